@@ -129,6 +129,60 @@ impl SensorMix {
     }
 }
 
+/// One frame as it goes on the wire, with the messages it carries.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PackedFrame {
+    /// The frame's bytes, delimiter included.
+    pub wire: Vec<u8>,
+    /// Postcard bytes of its messages.
+    pub payload_len: usize,
+    /// The messages, in order.
+    pub messages: Vec<Envelope<BoardMessage>>,
+}
+
+/// Packs timed messages into frames as the board does: a frame closes when the next message
+/// would not fit, or when that message comes `flush_interval_s` or more after the frame opened.
+pub fn pack_frames(
+    messages: impl IntoIterator<Item = (u64, Envelope<BoardMessage>)>,
+    clock_hz: u32,
+    flush_interval_s: f64,
+) -> impl Iterator<Item = PackedFrame> {
+    let flush_ticks = (flush_interval_s * f64::from(clock_hz)) as u64;
+    let mut messages = messages.into_iter().peekable();
+    let mut wire = [0u8; MAX_FRAME_LEN];
+    std::iter::from_fn(move || {
+        let mut frame = FrameBuilder::new();
+        let mut packed = Vec::new();
+        let mut opened_at = None;
+        while let Some((tick, envelope)) = messages.peek() {
+            let opened = *opened_at.get_or_insert(*tick);
+            if !packed.is_empty() && *tick >= opened + flush_ticks {
+                break;
+            }
+            if frame.push(envelope).is_err() {
+                // Cannot loop forever: the largest message fits an empty frame (a test checks).
+                if packed.is_empty() {
+                    messages.next();
+                    continue;
+                }
+                break;
+            }
+            packed.extend(messages.next().map(|(_, e)| e));
+        }
+        if packed.is_empty() {
+            return None;
+        }
+        let payload_len = frame.payload_len();
+        // Cannot fail: `wire` holds the largest frame.
+        let n = frame.finish(&mut wire).unwrap_or(0);
+        Some(PackedFrame {
+            wire: wire[..n].to_vec(),
+            payload_len,
+            messages: packed,
+        })
+    })
+}
+
 /// What a stretch of traffic costs on the wire.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LinkBudget {
@@ -145,42 +199,22 @@ pub struct LinkBudget {
 }
 
 impl LinkBudget {
-    /// Packs `mix`'s messages into frames as the board does: a frame closes when the next
-    /// message would not fit or `flush_interval_s` after it opened.
+    /// Packs `mix`'s messages as the board does (see [`pack_frames`]) and adds up the bytes.
     pub fn measure(mix: &SensorMix, duration_s: f64, flush_interval_s: f64) -> Self {
-        let flush_ticks = (flush_interval_s * f64::from(mix.clock_hz)) as u64;
-        let mut budget = LinkBudget {
-            duration_s,
-            ..Self::default()
-        };
-        let mut frame = FrameBuilder::new();
-        let mut opened_at = 0u64;
-        let mut wire = [0u8; MAX_FRAME_LEN];
-        let mut close = |frame: &mut FrameBuilder, budget: &mut LinkBudget| {
-            budget.payload_bytes += frame.payload_len() as u64;
-            // Cannot fail: `wire` holds the largest frame.
-            budget.wire_bytes += frame.finish(&mut wire).unwrap_or(0) as u64;
-            budget.frames += 1;
-        };
-        for (tick, envelope) in mix.messages(duration_s) {
-            if !frame.is_empty() && tick >= opened_at + flush_ticks {
-                close(&mut frame, &mut budget);
-            }
-            if frame.is_empty() {
-                opened_at = tick;
-            }
-            if frame.push(&envelope).is_err() {
-                close(&mut frame, &mut budget);
-                opened_at = tick;
-                // A single message always fits an empty frame (a test checks the largest).
-                let _ = frame.push(&envelope);
-            }
-            budget.messages += 1;
-        }
-        if !frame.is_empty() {
-            close(&mut frame, &mut budget);
-        }
-        budget
+        let frames = pack_frames(mix.messages(duration_s), mix.clock_hz, flush_interval_s);
+        frames.fold(
+            LinkBudget {
+                duration_s,
+                ..Self::default()
+            },
+            |mut budget, frame| {
+                budget.messages += frame.messages.len() as u64;
+                budget.frames += 1;
+                budget.payload_bytes += frame.payload_len as u64;
+                budget.wire_bytes += frame.wire.len() as u64;
+                budget
+            },
+        )
     }
 
     /// Wire bytes per second.

@@ -79,6 +79,9 @@ impl Stream {
 }
 
 /// Everything the board sends.
+// A trace is large beside the rest, but without an allocator there is no boxing it; the board
+// queues each stream's own type and builds a `BoardMessage` only to encode it.
+#[allow(clippy::large_enum_variant)]
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, PartialEq)]
 pub enum BoardMessage {
     /// Sent at boot and after every `Start`: who is talking, and in which dialect.

@@ -305,3 +305,19 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn the_largest_message_fits_one_frame() {
+    let largest = Envelope {
+        seq: u32::MAX,
+        message: BoardMessage::GprTrace(GprTrace {
+            trigger_tick: u64::MAX,
+            trace_index: u32::MAX,
+            encoder_count: i64::MIN,
+            samples: TraceSamples::from_samples(&[i16::MIN; MAX_TRACE_SAMPLES]).unwrap(),
+        }),
+    };
+    let wire = frame_of(std::slice::from_ref(&largest)).expect("fits");
+    assert!(wire.len() <= MAX_FRAME_LEN);
+    assert_eq!(receive(&wire, &[7]), vec![vec![largest]]);
+}

@@ -1,0 +1,33 @@
+//! `groundenc`: the host's command line.
+
+mod loopback;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// Localize a ground robot with GPR, wheel odometry and an IMU.
+#[derive(Parser)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Stream the nominal sensor mix through a pseudo-terminal pair with the real framing, and
+    /// check that every message arrives intact (or is counted lost where frames were damaged).
+    Loopback(loopback::Args),
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Cli::parse().command {
+        Command::Loopback(args) => loopback::run(&args),
+    }
+}

@@ -1,0 +1,214 @@
+//! # groundenc-link: the host end of the sensor-sync board's link
+//!
+//! [`BoardReader`] turns the bytes of any async reader (a serial port from [`open_serial`], a
+//! pseudo-terminal, a socket, a file of logged bytes) into [`LinkEvent`]s: each message with
+//! what its sequence number says about its stream, or a damaged frame. It refuses a board
+//! whose `Hello` speaks another dialect. [`CommandWriter`] frames host commands.
+
+use groundenc_protocol::{
+    encode_frame, BoardMessage, Deframer, Envelope, FrameError, HostMessage, Incompatible,
+    SequenceEvent, SequenceTracker, MAX_FRAME_LEN,
+};
+use std::collections::VecDeque;
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+
+/// Why the link stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// Reading or writing the port failed.
+    #[error("link I/O failed")]
+    Io(#[from] std::io::Error),
+    /// Opening the serial port failed.
+    #[error("cannot open serial port {path} at {baud} baud")]
+    Open {
+        /// The port.
+        path: String,
+        /// The requested baud rate.
+        baud: u32,
+        /// What the OS said.
+        #[source]
+        source: tokio_serial::Error,
+    },
+    /// The board speaks another dialect.
+    #[error("board refused")]
+    Incompatible(#[from] Incompatible),
+}
+
+/// Opens a serial port in raw 8N1 mode.
+pub fn open_serial(path: &str, baud: u32) -> Result<tokio_serial::SerialStream, LinkError> {
+    let builder = tokio_serial::new(path, baud);
+    tokio_serial::SerialStream::open(&builder).map_err(|source| LinkError::Open {
+        path: path.to_owned(),
+        baud,
+        source,
+    })
+}
+
+/// Something that arrived on the link.
+// Unboxed: at a few hundred events a second, moving a trace costs less than allocating it.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum LinkEvent {
+    /// A message, with what its sequence number says about its stream.
+    Message(Envelope<BoardMessage>, SequenceEvent),
+    /// A frame was damaged; its messages are lost (later gaps count them per stream).
+    Damaged(FrameError),
+}
+
+/// Totals for the bytes and frames seen by a [`BoardReader`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameCounts {
+    /// Bytes read.
+    pub bytes: u64,
+    /// Frames that passed their CRC.
+    pub frames: u64,
+    /// Frames that failed their CRC.
+    pub crc_mismatches: u64,
+    /// Frames cut short.
+    pub truncated: u64,
+    /// Runs of bytes too long to be a frame.
+    pub oversize: u64,
+    /// Frames whose messages did not decode.
+    pub decode_errors: u64,
+}
+
+/// Reads board messages from a byte stream.
+pub struct BoardReader<R> {
+    port: R,
+    deframer: Box<Deframer>,
+    chunk: Vec<u8>,
+    pending: VecDeque<LinkEvent>,
+    sequences: SequenceTracker,
+    counts: FrameCounts,
+    // Set by an incompatible Hello; returned once the messages before it are out.
+    refused: Option<Incompatible>,
+}
+
+impl<R: AsyncRead + Unpin> BoardReader<R> {
+    /// A reader over `port`.
+    pub fn new(port: R) -> Self {
+        Self {
+            port,
+            deframer: Box::new(Deframer::new()),
+            chunk: vec![0; 4096],
+            pending: VecDeque::new(),
+            sequences: SequenceTracker::new(),
+            counts: FrameCounts::default(),
+            refused: None,
+        }
+    }
+
+    /// The next event, or `None` at the end of the stream. An incompatible `Hello` is an
+    /// error; everything read before it was already returned.
+    pub async fn next(&mut self) -> Result<Option<LinkEvent>, LinkError> {
+        loop {
+            if let Some(event) = self.pending.pop_front() {
+                return Ok(Some(event));
+            }
+            if let Some(refused) = self.refused {
+                return Err(refused.into());
+            }
+            let n = self.port.read(&mut self.chunk).await?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.counts.bytes += n as u64;
+            self.take_bytes(n);
+        }
+    }
+
+    fn take_bytes(&mut self, n: usize) {
+        let chunk = std::mem::take(&mut self.chunk);
+        self.deframe(&chunk[..n]);
+        self.chunk = chunk;
+    }
+
+    fn deframe(&mut self, bytes: &[u8]) {
+        let mut rest = bytes;
+        while !rest.is_empty() && self.refused.is_none() {
+            let (event, remaining) = self.deframer.feed(rest);
+            rest = remaining;
+            let frame = match event {
+                None => continue,
+                Some(Err(e)) => {
+                    self.count_error(&e);
+                    self.pending.push_back(LinkEvent::Damaged(e));
+                    continue;
+                }
+                Some(Ok(frame)) => frame,
+            };
+            self.counts.frames += 1;
+            for message in frame.messages::<Envelope<BoardMessage>>() {
+                match message {
+                    Ok(envelope) => {
+                        if let BoardMessage::Hello(hello) = &envelope.message {
+                            if let Err(refused) = hello.check_compatible() {
+                                self.refused = Some(refused);
+                                return;
+                            }
+                            self.sequences.reset();
+                        }
+                        let seq = self
+                            .sequences
+                            .observe(envelope.message.stream(), envelope.seq);
+                        self.pending.push_back(LinkEvent::Message(envelope, seq));
+                    }
+                    Err(e) => {
+                        self.counts.decode_errors += 1;
+                        self.pending.push_back(LinkEvent::Damaged(e));
+                    }
+                }
+            }
+        }
+    }
+
+    fn count_error(&mut self, e: &FrameError) {
+        let counter = match e {
+            FrameError::CrcMismatch { .. } => &mut self.counts.crc_mismatches,
+            FrameError::Truncated { .. } => &mut self.counts.truncated,
+            FrameError::Oversize { .. } => &mut self.counts.oversize,
+            FrameError::Decode { .. } => &mut self.counts.decode_errors,
+        };
+        *counter += 1;
+    }
+
+    /// Losses and arrivals per stream.
+    pub fn sequences(&self) -> &SequenceTracker {
+        &self.sequences
+    }
+
+    /// Bytes and frames seen.
+    pub fn frame_counts(&self) -> FrameCounts {
+        self.counts
+    }
+}
+
+/// Sends host commands, numbering them.
+pub struct CommandWriter<W> {
+    port: W,
+    next_seq: u32,
+    wire: Vec<u8>,
+}
+
+impl<W: AsyncWrite + Unpin> CommandWriter<W> {
+    /// A writer over `port`, numbering commands from 0.
+    pub fn new(port: W) -> Self {
+        Self {
+            port,
+            next_seq: 0,
+            wire: vec![0; MAX_FRAME_LEN],
+        }
+    }
+
+    /// Frames and sends one command; returns the sequence number the board's reply will name.
+    pub async fn send(&mut self, message: HostMessage) -> Result<u32, LinkError> {
+        let seq = self.next_seq;
+        let envelope = Envelope { seq, message };
+        let n = encode_frame(&envelope, &mut self.wire)
+            .map_err(|e| std::io::Error::new(std::io::ErrorKind::InvalidInput, e))?;
+        self.port.write_all(&self.wire[..n]).await?;
+        self.port.flush().await?;
+        self.next_seq = self.next_seq.wrapping_add(1);
+        Ok(seq)
+    }
+}

@@ -1,0 +1,159 @@
+//! The reader against an in-memory board end and a real pseudo-terminal pair.
+
+use groundenc_link::{BoardReader, CommandWriter, LinkError, LinkEvent};
+use groundenc_protocol::budget::{pack_frames, NOMINAL_MIX};
+use groundenc_protocol::*;
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+fn encoder(seq: u32, count: i64) -> Envelope<BoardMessage> {
+    Envelope {
+        seq,
+        message: BoardMessage::EncoderSample(EncoderSample {
+            tick: 100 * u64::from(seq),
+            count,
+            last_edge_tick: 0,
+            illegal_transitions: 0,
+        }),
+    }
+}
+
+fn frame(messages: &[Envelope<BoardMessage>]) -> Vec<u8> {
+    let mut builder = FrameBuilder::new();
+    for m in messages {
+        builder.push(m).unwrap();
+    }
+    let mut wire = vec![0; MAX_FRAME_LEN];
+    let n = builder.finish(&mut wire).unwrap();
+    wire.truncate(n);
+    wire
+}
+
+async fn read_all<R: tokio::io::AsyncRead + Unpin>(
+    reader: &mut BoardReader<R>,
+) -> Result<Vec<LinkEvent>, LinkError> {
+    let mut events = Vec::new();
+    while let Some(e) = reader.next().await? {
+        events.push(e);
+    }
+    Ok(events)
+}
+
+#[tokio::test]
+async fn a_damaged_frame_shows_as_damage_then_as_a_gap_in_its_stream() {
+    let hello = Envelope {
+        seq: 0,
+        message: BoardMessage::Hello(Hello::for_this_build("test", "0", 1000).unwrap()),
+    };
+    let mut wire = frame(&[hello, encoder(0, 0)]);
+    let mut damaged = frame(&[encoder(1, 4), encoder(2, 8)]);
+    damaged[3] ^= 0x40;
+    wire.extend(damaged);
+    wire.extend(frame(&[encoder(3, 12)]));
+
+    let mut reader = BoardReader::new(&wire[..]);
+    let events = read_all(&mut reader).await.unwrap();
+    assert_eq!(events.len(), 4, "{events:?}");
+    assert!(matches!(
+        events[2],
+        LinkEvent::Damaged(FrameError::CrcMismatch { .. })
+    ));
+    assert!(matches!(
+        events[3],
+        LinkEvent::Message(_, SequenceEvent::Gap { lost: 2 })
+    ));
+    assert_eq!(reader.sequences().counts(Stream::Encoder).lost, 2);
+    let counts = reader.frame_counts();
+    assert_eq!((counts.frames, counts.crc_mismatches), (2, 1));
+    assert_eq!(counts.bytes, wire.len() as u64);
+}
+
+#[tokio::test]
+async fn an_incompatible_board_is_refused_after_what_came_before() {
+    let mut hello = Hello::for_this_build("old", "0", 1000).unwrap();
+    hello.schema_key = [0; 8];
+    let wire = frame(&[
+        encoder(0, 0),
+        Envelope {
+            seq: 0,
+            message: BoardMessage::Hello(hello),
+        },
+        encoder(1, 4),
+    ]);
+    let mut reader = BoardReader::new(&wire[..]);
+    assert!(matches!(
+        reader.next().await,
+        Ok(Some(LinkEvent::Message(..)))
+    ));
+    let refused = reader.next().await.unwrap_err();
+    assert!(matches!(
+        refused,
+        LinkError::Incompatible(Incompatible::SchemaKey { .. })
+    ));
+}
+
+#[tokio::test]
+async fn commands_are_numbered_and_framed() {
+    let (host, mut board) = tokio::io::duplex(4096);
+    let mut writer = CommandWriter::new(host);
+    assert_eq!(
+        writer
+            .send(HostMessage::Configure(Configure::default()))
+            .await
+            .unwrap(),
+        0
+    );
+    assert_eq!(writer.send(HostMessage::Start).await.unwrap(), 1);
+    drop(writer);
+    let mut bytes = Vec::new();
+    board.read_to_end(&mut bytes).await.unwrap();
+    let mut deframer: Deframer = Deframer::new();
+    let mut got = Vec::new();
+    let mut rest = &bytes[..];
+    while !rest.is_empty() {
+        let (event, remaining) = deframer.feed(rest);
+        rest = remaining;
+        if let Some(frame) = event {
+            let frame = frame.unwrap();
+            got.extend(
+                frame
+                    .messages::<Envelope<HostMessage>>()
+                    .map(Result::unwrap),
+            );
+        }
+    }
+    assert_eq!(got.len(), 2);
+    assert_eq!(
+        got[1],
+        Envelope {
+            seq: 1,
+            message: HostMessage::Start
+        }
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_nominal_mix_crosses_a_pseudo_terminal_intact() {
+    let (mut board, host) = tokio_serial::SerialStream::pair().unwrap();
+    let frames: Vec<_> =
+        pack_frames(NOMINAL_MIX.messages(1.0), NOMINAL_MIX.clock_hz, 0.01).collect();
+    let sent: Vec<_> = frames.iter().flat_map(|f| f.messages.clone()).collect();
+    let writer = tokio::spawn(async move {
+        for f in &frames {
+            board.write_all(&f.wire).await.unwrap();
+        }
+        board.flush().await.unwrap();
+        // Keep the board end open until the host has read everything.
+        tokio::time::sleep(std::time::Duration::from_millis(300)).await;
+    });
+    let mut reader = BoardReader::new(host);
+    let mut received = Vec::new();
+    while received.len() < sent.len() {
+        match tokio::time::timeout(std::time::Duration::from_secs(10), reader.next()).await {
+            Ok(Ok(Some(LinkEvent::Message(m, _)))) => received.push(m),
+            other => panic!("after {} messages: {other:?}", received.len()),
+        }
+    }
+    writer.await.unwrap();
+    assert_eq!(received, sent);
+    assert_eq!(reader.sequences().total_lost(), 0);
+}

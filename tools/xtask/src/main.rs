@@ -1,0 +1,244 @@
+//! `cargo xtask`: the project's automation, in Rust so that it runs wherever cargo does.
+//!
+//! `setup` installs what a fresh Debian machine lacks, `test` runs every check CI runs,
+//! `demo` runs the main job, `firmware` cross-builds for the board, `bench` prints the
+//! figures, `fuzz` runs the deframer fuzzer.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+/// The board's target triple (Cortex-M4F).
+const FIRMWARE_TARGET: &str = "thumbv7em-none-eabihf";
+/// Debian packages for the firmware cross-build, from bookworm-security (see `setup`).
+const CROSS_PACKAGES: &[&str] = &["rustc-web", "cargo-web", "rust-web-src", "lld"];
+/// Debian packages from the main archive.
+const PACKAGES: &[&str] = &["qemu-system-arm"];
+
+/// groundenc's project automation.
+#[derive(Parser)]
+struct Cli {
+    #[command(subcommand)]
+    command: Task,
+}
+
+#[derive(Subcommand)]
+enum Task {
+    /// Install what the project needs on a fresh machine (idempotent).
+    Setup,
+    /// Run every check: format, clippy, all tests, the firmware cross-build.
+    Test,
+    /// Run the main job end to end on simulated hardware.
+    Demo,
+    /// Cross-build the no_std crates and board images for the board.
+    Firmware,
+    /// Run the benchmarks and print their figures.
+    Bench,
+    /// Fuzz the deframer and decoder (needs the nightly toolchain).
+    Fuzz {
+        /// How long to fuzz, seconds.
+        #[arg(long, default_value_t = 300)]
+        seconds: u64,
+    },
+}
+
+fn main() -> Result<()> {
+    let root = workspace_root()?;
+    std::env::set_current_dir(&root)?;
+    match Cli::parse().command {
+        Task::Setup => setup(),
+        Task::Test => test(),
+        Task::Demo => demo(),
+        Task::Firmware => firmware(),
+        Task::Bench => bench(),
+        Task::Fuzz { seconds } => fuzz(seconds),
+    }
+}
+
+fn workspace_root() -> Result<PathBuf> {
+    let manifest = env!("CARGO_MANIFEST_DIR");
+    Path::new(manifest)
+        .ancestors()
+        .nth(2)
+        .map(Path::to_path_buf)
+        .context("xtask lives in tools/xtask")
+}
+
+/// Runs `program args…`, echoing it, and fails with the command named when it fails.
+fn run(program: &str, args: &[&str]) -> Result<()> {
+    run_command(Command::new(program).args(args))
+}
+
+fn run_command(command: &mut Command) -> Result<()> {
+    let shown = format!("{command:?}").replace('"', "");
+    eprintln!("xtask: $ {shown}");
+    let status = command
+        .status()
+        .with_context(|| format!("cannot start `{shown}`"))?;
+    if !status.success() {
+        bail!("`{shown}` failed ({status})");
+    }
+    Ok(())
+}
+
+fn cargo() -> Command {
+    Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+}
+
+fn setup() -> Result<()> {
+    let mut did = Vec::new();
+    let missing = |pkgs: &[&'static str]| -> Vec<&'static str> {
+        pkgs.iter().copied().filter(|p| !deb_installed(p)).collect()
+    };
+    let (cross, other) = (missing(CROSS_PACKAGES), missing(PACKAGES));
+    if !cross.is_empty() || !other.is_empty() {
+        if !is_root() {
+            bail!(
+                "missing Debian packages {:?}; run `cargo xtask setup` as root (it uses apt-get)",
+                [&cross[..], &other[..]].concat()
+            );
+        }
+        run("apt-get", &["update", "-q"])?;
+        let install = |extra: &[&str], pkgs: &[&str]| {
+            let mut cmd = Command::new("apt-get");
+            cmd.env("DEBIAN_FRONTEND", "noninteractive")
+                .args(["install", "-y", "-q", "--no-install-recommends"])
+                .args(extra)
+                .args(pkgs);
+            run_command(&mut cmd)
+        };
+        if !cross.is_empty() {
+            // Debian's security archive carries a rustc new enough for the workspace, with the
+            // library sources that -Zbuild-std needs (rustup cannot fetch targets here).
+            install(&["-t", "bookworm-security"], &cross)?;
+            did.push(format!("installed {}", cross.join(" ")));
+        }
+        if !other.is_empty() {
+            install(&[], &other)?;
+            did.push(format!("installed {}", other.join(" ")));
+        }
+    }
+    if did.is_empty() {
+        eprintln!("xtask setup: nothing to do, everything is installed");
+    } else {
+        eprintln!("xtask setup: {}", did.join("; "));
+    }
+    Ok(())
+}
+
+fn deb_installed(package: &str) -> bool {
+    Command::new("dpkg-query")
+        .args(["-W", "-f=${Status}", package])
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).contains("install ok installed"))
+        .unwrap_or(false)
+}
+
+fn is_root() -> bool {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| o.stdout.starts_with(b"0"))
+        .unwrap_or(false)
+}
+
+fn test() -> Result<()> {
+    setup()?;
+    let mut steps: Vec<(&str, f64)> = Vec::new();
+    let mut step = |name: &'static str, f: &dyn Fn() -> Result<()>| -> Result<()> {
+        let t = Instant::now();
+        f().with_context(|| format!("step `{name}` failed"))?;
+        steps.push((name, t.elapsed().as_secs_f64()));
+        Ok(())
+    };
+    step("format", &|| {
+        run_command(cargo().args(["fmt", "--all", "--check"]))
+    })?;
+    step("clippy", &|| {
+        run_command(cargo().args([
+            "clippy",
+            "--workspace",
+            "--all-targets",
+            "--all-features",
+            "--",
+            "-D",
+            "warnings",
+        ]))
+    })?;
+    step("tests", &|| {
+        run_command(cargo().args(["test", "--workspace", "--all-features"]))
+    })?;
+    step("firmware", &firmware)?;
+    eprintln!("xtask test: all steps passed");
+    for (name, secs) in steps {
+        eprintln!("  {name:<10} {secs:>7.1} s");
+    }
+    Ok(())
+}
+
+fn demo() -> Result<()> {
+    setup()?;
+    run_command(cargo().args([
+        "run",
+        "--quiet",
+        "--release",
+        "--package",
+        "groundenc-cli",
+        "--",
+        "loopback",
+    ]))
+}
+
+/// Cross-builds with Debian's rustc: rustup has no thumbv7em target here, so `core` is built
+/// from Debian's library sources (`-Zbuild-std`, allowed on a stable rustc by
+/// `RUSTC_BOOTSTRAP`).
+fn firmware() -> Result<()> {
+    for tool in ["/usr/bin/rustc", "/usr/bin/cargo", "/usr/bin/ld.lld"] {
+        if !Path::new(tool).exists() {
+            bail!("{tool} is missing: run `cargo xtask setup`");
+        }
+    }
+    let mut cmd = Command::new("/usr/bin/cargo");
+    // Drop rustup's variables so that Debian's cargo uses Debian's rustc throughout.
+    for var in ["RUSTUP_TOOLCHAIN", "RUSTC_WRAPPER", "CARGO", "RUSTFLAGS"] {
+        cmd.env_remove(var);
+    }
+    cmd.env("RUSTC", "/usr/bin/rustc")
+        .env("RUSTC_BOOTSTRAP", "1")
+        .args(["build", "--release", "--package", "groundenc-protocol"])
+        .args(["--target", FIRMWARE_TARGET, "-Zbuild-std=core"])
+        .args(["--target-dir", "target/firmware"]);
+    run_command(&mut cmd)
+}
+
+fn bench() -> Result<()> {
+    run_command(cargo().args([
+        "bench",
+        "--package",
+        "groundenc-protocol",
+        "--features",
+        "std",
+        "--bench",
+        "wire",
+    ]))
+}
+
+fn fuzz(seconds: u64) -> Result<()> {
+    let have_cargo_fuzz = Command::new("cargo")
+        .args(["fuzz", "--version"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !have_cargo_fuzz {
+        run("cargo", &["install", "cargo-fuzz", "--locked"])?;
+    }
+    let max_time = format!("-max_total_time={seconds}");
+    run_command(
+        Command::new("cargo")
+            .current_dir("protocol/fuzz")
+            .env_remove("RUSTUP_TOOLCHAIN")
+            .args(["+nightly", "fuzz", "run", "deframe_decode", "--", &max_time]),
+    )
+}
