@@ -1,0 +1,406 @@
+//! Frames waiting for the host link: bounded queues per stream, an explicit drop policy, and
+//! a transmitter that drains them without blocking.
+//!
+//! Sequence numbers are given when a message is queued, so a message dropped here shows on
+//! the host as a gap in its stream, as if the link had lost it. When a queue is full its
+//! oldest message goes (the newest IMU and encoder samples are worth more). Frames are packed
+//! in priority order (replies and status, then GPR traces, then IMU, then encoder), so
+//! when the link cannot keep up, encoder and IMU queues overflow first and GPR traces are
+//! the last to go.
+
+use groundenc_protocol::framing::{FrameBuilder, MAX_FRAME_LEN};
+use groundenc_protocol::{
+    BoardMessage, DropCounts, EncoderSample, Envelope, GprTrace, ImuSample, Stream,
+};
+use heapless::Deque;
+
+/// Replies and status messages waiting.
+pub const CONTROL_QUEUE_LEN: usize = 8;
+/// GPR traces waiting (about 400 bytes each at 201 samples).
+pub const GPR_QUEUE_LEN: usize = 4;
+/// IMU samples waiting: 80 ms at 400 Hz.
+pub const IMU_QUEUE_LEN: usize = 32;
+/// Encoder samples waiting: 160 ms at 200 Hz.
+pub const ENCODER_QUEUE_LEN: usize = 32;
+
+/// The queues.
+pub struct Outbox {
+    control: Deque<Envelope<BoardMessage>, CONTROL_QUEUE_LEN>,
+    gpr: Deque<Envelope<GprTrace>, GPR_QUEUE_LEN>,
+    imu: Deque<Envelope<ImuSample>, IMU_QUEUE_LEN>,
+    encoder: Deque<Envelope<EncoderSample>, ENCODER_QUEUE_LEN>,
+    next_seq: [u32; Stream::ALL.len()],
+    dropped: DropCounts,
+    oldest_tick: Option<u64>,
+}
+
+impl Default for Outbox {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Pushes to the back of a bounded queue, dropping the front when full; true if it dropped.
+fn push_dropping_oldest<T, const N: usize>(queue: &mut Deque<T, N>, item: T) -> bool {
+    let dropped = queue.is_full() && queue.pop_front().is_some();
+    // Cannot fail: there is room now.
+    let _ = queue.push_back(item);
+    dropped
+}
+
+impl Outbox {
+    /// Empty queues, sequence numbers from 0.
+    pub const fn new() -> Self {
+        Self {
+            control: Deque::new(),
+            gpr: Deque::new(),
+            imu: Deque::new(),
+            encoder: Deque::new(),
+            next_seq: [0; Stream::ALL.len()],
+            dropped: DropCounts {
+                encoder: 0,
+                imu: 0,
+                gpr: 0,
+                other: 0,
+            },
+            oldest_tick: None,
+        }
+    }
+
+    fn seq(&mut self, stream: Stream) -> u32 {
+        let seq = &mut self.next_seq[stream.index()];
+        let s = *seq;
+        *seq = s.wrapping_add(1);
+        s
+    }
+
+    fn touch(&mut self, tick: u64) {
+        self.oldest_tick.get_or_insert(tick);
+    }
+
+    /// Queues a reply or status message (Hello, TimeSync, Stats, Ack, Nack).
+    pub fn push_control(&mut self, message: BoardMessage, tick: u64) {
+        let seq = self.seq(message.stream());
+        self.touch(tick);
+        if push_dropping_oldest(&mut self.control, Envelope { seq, message }) {
+            self.dropped.other += 1;
+        }
+    }
+
+    /// Queues a GPR trace.
+    pub fn push_gpr(&mut self, message: GprTrace, tick: u64) {
+        let seq = self.seq(Stream::Gpr);
+        self.touch(tick);
+        if push_dropping_oldest(&mut self.gpr, Envelope { seq, message }) {
+            self.dropped.gpr += 1;
+        }
+    }
+
+    /// Queues an IMU sample.
+    pub fn push_imu(&mut self, message: ImuSample, tick: u64) {
+        let seq = self.seq(Stream::Imu);
+        self.touch(tick);
+        if push_dropping_oldest(&mut self.imu, Envelope { seq, message }) {
+            self.dropped.imu += 1;
+        }
+    }
+
+    /// Queues an encoder sample.
+    pub fn push_encoder(&mut self, message: EncoderSample, tick: u64) {
+        let seq = self.seq(Stream::Encoder);
+        self.touch(tick);
+        if push_dropping_oldest(&mut self.encoder, Envelope { seq, message }) {
+            self.dropped.encoder += 1;
+        }
+    }
+
+    /// Messages dropped so far, per stream.
+    pub fn dropped(&self) -> DropCounts {
+        self.dropped.clone()
+    }
+
+    /// Tick at which the oldest waiting message was queued.
+    pub fn oldest_tick(&self) -> Option<u64> {
+        self.oldest_tick
+    }
+
+    /// Messages waiting.
+    pub fn len(&self) -> usize {
+        self.control.len() + self.gpr.len() + self.imu.len() + self.encoder.len()
+    }
+
+    /// True when nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Forgets every waiting message and restarts sequence numbers and drop counts (at `Start`).
+    pub fn reset(&mut self) {
+        *self = Self::new();
+    }
+
+    /// Moves waiting messages into `frame`, in priority order, while they fit.
+    pub fn pack(&mut self, frame: &mut FrameBuilder) {
+        // Err only says that the frame is full; what did not fit stays queued.
+        let _ = self.pack_while_it_fits(frame);
+        if self.is_empty() {
+            self.oldest_tick = None;
+        }
+    }
+
+    fn pack_while_it_fits(&mut self, frame: &mut FrameBuilder) -> Result<(), FrameFull> {
+        drain(&mut self.control, frame, |m| m, Some)?;
+        drain(&mut self.gpr, frame, BoardMessage::GprTrace, |m| match m {
+            BoardMessage::GprTrace(t) => Some(t),
+            _ => None,
+        })?;
+        drain(&mut self.imu, frame, BoardMessage::ImuSample, |m| match m {
+            BoardMessage::ImuSample(s) => Some(s),
+            _ => None,
+        })?;
+        drain(
+            &mut self.encoder,
+            frame,
+            BoardMessage::EncoderSample,
+            |m| match m {
+                BoardMessage::EncoderSample(s) => Some(s),
+                _ => None,
+            },
+        )
+    }
+}
+
+/// The frame has no room for the next message.
+struct FrameFull;
+
+/// Moves a queue's messages into `frame` until one does not fit, which goes back to the front.
+/// `wrap` and `unwrap` convert between the queue's type and [`BoardMessage`].
+fn drain<T, const N: usize>(
+    queue: &mut Deque<Envelope<T>, N>,
+    frame: &mut FrameBuilder,
+    wrap: fn(T) -> BoardMessage,
+    unwrap: fn(BoardMessage) -> Option<T>,
+) -> Result<(), FrameFull> {
+    while let Some(Envelope { seq, message }) = queue.pop_front() {
+        let envelope = Envelope {
+            seq,
+            message: wrap(message),
+        };
+        if frame.push(&envelope).is_err() {
+            if let Some(message) = unwrap(envelope.message) {
+                // Cannot fail: the slot was just freed.
+                let _ = queue.push_front(Envelope { seq, message });
+            }
+            return Err(FrameFull);
+        }
+    }
+    Ok(())
+}
+
+/// Sends frames to the host UART a byte at a time as it has room, never blocking.
+pub struct Transmitter {
+    frame: FrameBuilder,
+    wire: [u8; MAX_FRAME_LEN],
+    len: usize,
+    sent: usize,
+    frames_sent: u32,
+}
+
+impl Default for Transmitter {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Transmitter {
+    /// An idle transmitter.
+    pub const fn new() -> Self {
+        Self {
+            frame: FrameBuilder::new(),
+            wire: [0; MAX_FRAME_LEN],
+            len: 0,
+            sent: 0,
+            frames_sent: 0,
+        }
+    }
+
+    /// True when the last frame has gone out.
+    pub fn is_idle(&self) -> bool {
+        self.sent == self.len
+    }
+
+    /// Frames completely written so far.
+    pub fn frames_sent(&self) -> u32 {
+        self.frames_sent
+    }
+
+    /// When idle, packs a frame from `outbox` if its oldest message has waited
+    /// `flush_ticks` (or a frame's worth is waiting); then writes what the UART takes now.
+    pub fn poll<W>(
+        &mut self,
+        outbox: &mut Outbox,
+        now: u64,
+        flush_ticks: u64,
+        uart: &mut W,
+    ) -> Result<(), W::Error>
+    where
+        W: embedded_io::Write + embedded_io::WriteReady,
+    {
+        if self.is_idle() {
+            let due = outbox
+                .oldest_tick()
+                .is_some_and(|t| now.saturating_sub(t) >= flush_ticks)
+                || outbox.len() >= IMU_QUEUE_LEN;
+            if due {
+                outbox.pack(&mut self.frame);
+                if !self.frame.is_empty() {
+                    // Cannot fail: `wire` holds the largest frame.
+                    self.len = self.frame.finish(&mut self.wire).unwrap_or(0);
+                    self.sent = 0;
+                }
+            }
+        }
+        while !self.is_idle() && uart.write_ready()? {
+            let n = uart.write(&self.wire[self.sent..self.len])?;
+            if n == 0 {
+                break;
+            }
+            self.sent += n;
+            if self.is_idle() {
+                self.frames_sent = self.frames_sent.wrapping_add(1);
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use groundenc_protocol::{Deframer, TraceSamples};
+
+    fn imu(tick: u64) -> ImuSample {
+        ImuSample {
+            tick,
+            accel_mps2: [0.0, 0.0, 9.81],
+            gyro_radps: [0.0; 3],
+            orientation_wxyz: None,
+            device_time: None,
+            status: 0,
+        }
+    }
+
+    fn trace(index: u32) -> GprTrace {
+        GprTrace {
+            trigger_tick: 0,
+            trace_index: index,
+            encoder_count: 0,
+            samples: TraceSamples::from_samples(&[7; 201]).unwrap(),
+        }
+    }
+
+    fn unpack(frame: &mut FrameBuilder) -> std::vec::Vec<Envelope<BoardMessage>> {
+        let mut wire = [0u8; MAX_FRAME_LEN];
+        let n = frame.finish(&mut wire).unwrap();
+        let mut deframer: Deframer = Deframer::new();
+        let (event, _) = deframer.feed(&wire[..n]);
+        event
+            .unwrap()
+            .unwrap()
+            .messages()
+            .map(Result::unwrap)
+            .collect()
+    }
+
+    #[test]
+    fn a_full_queue_drops_its_oldest_and_counts_it_and_the_host_sees_the_gap() {
+        let mut outbox = Outbox::new();
+        for t in 0..(IMU_QUEUE_LEN as u64 + 3) {
+            outbox.push_imu(imu(t), t);
+        }
+        assert_eq!(outbox.dropped().imu, 3);
+        let mut frame = FrameBuilder::new();
+        outbox.pack(&mut frame);
+        let got = unpack(&mut frame);
+        assert_eq!(got.len(), IMU_QUEUE_LEN);
+        assert_eq!(got[0].seq, 3, "seq 0..2 were dropped: a gap of 3");
+    }
+
+    #[test]
+    fn traces_go_before_imu_and_encoder_when_the_frame_is_short() {
+        let mut outbox = Outbox::new();
+        for t in 0..IMU_QUEUE_LEN as u64 {
+            outbox.push_imu(imu(t), t);
+        }
+        for i in 0..3 {
+            outbox.push_gpr(trace(i), 0);
+        }
+        let mut frame = FrameBuilder::new();
+        outbox.pack(&mut frame);
+        let got = unpack(&mut frame);
+        let traces = got
+            .iter()
+            .filter(|e| e.message.stream() == Stream::Gpr)
+            .count();
+        assert_eq!(traces, 2, "two traces fill most of a frame");
+        assert!(matches!(got[0].message, BoardMessage::GprTrace(_)));
+        // What did not fit is still queued, in order.
+        assert_eq!(outbox.gpr.front().unwrap().seq, 2);
+        assert_eq!(outbox.imu.len() + got.len() - 2, IMU_QUEUE_LEN);
+    }
+
+    /// A UART that takes `room` bytes per poll.
+    struct SlowUart {
+        room: usize,
+        free: usize,
+        out: std::vec::Vec<u8>,
+    }
+    impl embedded_io::ErrorType for SlowUart {
+        type Error = core::convert::Infallible;
+    }
+    impl embedded_io::Write for SlowUart {
+        fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+            let n = buf.len().min(self.free);
+            self.free -= n;
+            self.out.extend_from_slice(&buf[..n]);
+            Ok(n)
+        }
+        fn flush(&mut self) -> Result<(), Self::Error> {
+            Ok(())
+        }
+    }
+    impl embedded_io::WriteReady for SlowUart {
+        fn write_ready(&mut self) -> Result<bool, Self::Error> {
+            Ok(self.free > 0)
+        }
+    }
+
+    #[test]
+    fn the_transmitter_waits_for_the_flush_interval_then_drains_as_the_uart_allows() {
+        let mut outbox = Outbox::new();
+        let mut tx = Transmitter::new();
+        let mut uart = SlowUart {
+            room: 16,
+            free: 16,
+            out: std::vec::Vec::new(),
+        };
+        outbox.push_imu(imu(100), 100);
+        tx.poll(&mut outbox, 105, 10, &mut uart).unwrap();
+        assert!(uart.out.is_empty(), "not due yet");
+        let mut polls = 0;
+        let mut now = 110;
+        loop {
+            tx.poll(&mut outbox, now, 10, &mut uart).unwrap();
+            uart.free = uart.room;
+            polls += 1;
+            now += 1;
+            if tx.is_idle() {
+                break;
+            }
+        }
+        assert!(polls > 1, "a frame takes several polls at 16 bytes each");
+        assert_eq!(tx.frames_sent(), 1);
+        assert_eq!(*uart.out.last().unwrap(), 0);
+        assert!(outbox.is_empty() && outbox.oldest_tick().is_none());
+    }
+}

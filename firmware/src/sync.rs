@@ -1,0 +1,333 @@
+//! The board's logic: host commands, encoder sampling, GPR triggering, IMU samples, stats.
+//!
+//! [`SensorSync`] owns no peripheral. The board calls it from its main loop with what the
+//! peripherals delivered (bytes and ticks) and the ports to write to; interrupt handlers only
+//! move bytes into queues, so nothing here runs in, or blocks, an interrupt.
+
+use embedded_io::{Error as _, ErrorKind};
+use groundenc_protocol::{
+    Ack, BoardMessage, Configure, Deframer, EncoderSample, Envelope, Hello, HostMessage, ImuSample,
+    Nack, NackReason, Stats, TimeSync, TriggerOutput,
+};
+
+use crate::encoder::{EncoderReading, WheelGeometry};
+use crate::gpr::{NogginRadar, TraceScheduler};
+use crate::imu::{ImuReading, XbusParser};
+use crate::outbox::{Outbox, Transmitter};
+
+/// Longest host command frame the board accepts, decoded (a `Configure` is about 40 bytes).
+pub const MAX_COMMAND_LEN: usize = 96;
+/// How long a message may wait for the next frame: 10 ms.
+pub const FLUSH_INTERVAL_NS: u64 = 10_000_000;
+
+/// A port that could not be written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PortFault {
+    /// The host link.
+    Host(ErrorKind),
+    /// The GPR's serial port.
+    Gpr(ErrorKind),
+}
+
+/// The sensor-sync logic of one board.
+pub struct SensorSync {
+    hello: Hello,
+    config: Configure,
+    streaming: bool,
+    wheel: WheelGeometry,
+    scheduler: TraceScheduler,
+    radar: NogginRadar,
+    imu: XbusParser,
+    commands: Deframer<MAX_COMMAND_LEN>,
+    outbox: Outbox,
+    tx: Transmitter,
+    next_encoder_tick: u64,
+    next_stats_tick: u64,
+    last_encoder: EncoderReading,
+    host_frame_errors: u32,
+    uart_overruns: u32,
+}
+
+impl SensorSync {
+    /// The board's logic, configured as the rig ([`Configure::default`]); queues a `Hello`.
+    /// `None` when a name is longer than `Hello` allows.
+    pub fn new(board: &str, firmware_version: &str, clock_hz: u32) -> Option<Self> {
+        let hello = Hello::for_this_build(board, firmware_version, clock_hz)?;
+        let config = Configure::default();
+        let mut sync = Self {
+            wheel: wheel_of(&config),
+            scheduler: scheduler_of(&config, clock_hz),
+            radar: radar_of(&config, clock_hz),
+            imu: XbusParser::new(config.imu_baud, clock_hz),
+            config,
+            hello,
+            streaming: false,
+            commands: Deframer::new(),
+            outbox: Outbox::new(),
+            tx: Transmitter::new(),
+            next_encoder_tick: 0,
+            next_stats_tick: 0,
+            last_encoder: EncoderReading::default(),
+            host_frame_errors: 0,
+            uart_overruns: 0,
+        };
+        sync.outbox
+            .push_control(BoardMessage::Hello(sync.hello.clone()), 0);
+        Some(sync)
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> &Configure {
+        &self.config
+    }
+
+    /// True between `Start` and `Stop`.
+    pub fn is_streaming(&self) -> bool {
+        self.streaming
+    }
+
+    /// The wheel's geometry in force.
+    pub fn wheel(&self) -> WheelGeometry {
+        self.wheel
+    }
+
+    fn clock_hz(&self) -> u32 {
+        self.hello.clock_hz
+    }
+
+    /// Takes bytes from the host link, completed at `now`, and answers the commands in them.
+    pub fn on_host_bytes(&mut self, bytes: &[u8], now: u64) {
+        let mut rest = bytes;
+        while !rest.is_empty() {
+            let (event, remaining) = self.commands.feed(rest);
+            rest = remaining;
+            // Commands are copied out of the frame, which borrows the deframer.
+            let mut commands = heapless::Vec::<Option<Envelope<HostMessage>>, 4>::new();
+            match event {
+                None => {}
+                Some(Err(_)) => {
+                    let _ = commands.push(None);
+                }
+                Some(Ok(frame)) => {
+                    for message in frame.messages::<Envelope<HostMessage>>() {
+                        let bad = message.is_err();
+                        if commands.push(message.ok()).is_err() || bad {
+                            break;
+                        }
+                    }
+                }
+            }
+            for command in commands {
+                match command {
+                    Some(Envelope { seq, message }) => self.handle(seq, message, now),
+                    None => {
+                        self.host_frame_errors += 1;
+                        self.reply(None, Err(NackReason::Undecodable), now);
+                    }
+                }
+            }
+        }
+    }
+
+    fn reply(&mut self, seq: Option<u32>, result: Result<(), NackReason>, now: u64) {
+        let message = match (seq, result) {
+            (Some(command_seq), Ok(())) => BoardMessage::Ack(Ack { command_seq }),
+            (command_seq, Err(reason)) => BoardMessage::Nack(Nack {
+                command_seq,
+                reason,
+            }),
+            (None, Ok(())) => return,
+        };
+        self.outbox.push_control(message, now);
+    }
+
+    fn handle(&mut self, seq: u32, command: HostMessage, now: u64) {
+        let result = match command {
+            HostMessage::Configure(config) => self.configure(config),
+            HostMessage::Start => {
+                self.start(now);
+                // The Ack goes after the fresh Hello and its restarted sequence numbers.
+                Ok(())
+            }
+            HostMessage::Stop => {
+                self.streaming = false;
+                Ok(())
+            }
+            HostMessage::Ping(ping) => {
+                self.outbox.push_control(
+                    BoardMessage::TimeSync(TimeSync {
+                        ping_seq: seq,
+                        host_send_ns: ping.host_send_ns,
+                        board_receive_tick: now,
+                        board_send_tick: now,
+                    }),
+                    now,
+                );
+                return;
+            }
+        };
+        self.reply(Some(seq), result, now);
+    }
+
+    fn configure(&mut self, config: Configure) -> Result<(), NackReason> {
+        if self.streaming {
+            return Err(NackReason::Busy);
+        }
+        config.validate().map_err(NackReason::InvalidConfig)?;
+        if config.trigger_output == TriggerOutput::Pulse {
+            // No board image wires a trigger pin yet.
+            return Err(NackReason::Unsupported);
+        }
+        let hz = self.clock_hz();
+        self.wheel = wheel_of(&config);
+        self.scheduler = scheduler_of(&config, hz);
+        self.radar = radar_of(&config, hz);
+        self.imu = XbusParser::new(config.imu_baud, hz);
+        self.config = config;
+        Ok(())
+    }
+
+    fn start(&mut self, now: u64) {
+        let hz = self.clock_hz();
+        self.outbox.reset();
+        self.scheduler = scheduler_of(&self.config, hz);
+        self.radar = radar_of(&self.config, hz);
+        self.imu = XbusParser::new(self.config.imu_baud, hz);
+        self.host_frame_errors = 0;
+        self.uart_overruns = 0;
+        self.next_encoder_tick = now;
+        self.next_stats_tick = now + u64::from(hz);
+        self.streaming = true;
+        self.outbox
+            .push_control(BoardMessage::Hello(self.hello.clone()), now);
+    }
+
+    /// Takes bytes from the IMU's port, the last of which arrived at `last_byte_tick`.
+    pub fn on_imu_bytes(&mut self, bytes: &[u8], last_byte_tick: u64) {
+        let (streaming, outbox) = (self.streaming, &mut self.outbox);
+        self.imu.push(bytes, last_byte_tick, |r: ImuReading| {
+            if streaming {
+                outbox.push_imu(
+                    ImuSample {
+                        tick: r.tick,
+                        accel_mps2: r.accel_mps2,
+                        gyro_radps: r.gyro_radps,
+                        orientation_wxyz: r.orientation_wxyz,
+                        device_time: r.sample_time_fine,
+                        status: r.status,
+                    },
+                    last_byte_tick,
+                );
+            }
+        });
+    }
+
+    /// Takes bytes from the GPR's port, received by `now`.
+    pub fn on_gpr_bytes(&mut self, bytes: &[u8], now: u64) {
+        if let Some(trace) = self.radar.push(bytes) {
+            if self.streaming {
+                self.outbox.push_gpr(trace, now);
+            }
+        }
+    }
+
+    /// Counts bytes a UART lost to overrun.
+    pub fn on_uart_overrun(&mut self) {
+        self.uart_overruns += 1;
+    }
+
+    /// Runs everything that is due at `now`: encoder samples, GPR triggers and timeouts,
+    /// stats, and writing frames to the host as far as its UART takes them.
+    pub fn poll<G, H>(
+        &mut self,
+        now: u64,
+        encoder: EncoderReading,
+        gpr: &mut G,
+        host: &mut H,
+    ) -> Result<(), PortFault>
+    where
+        G: embedded_io::Write,
+        H: embedded_io::Write + embedded_io::WriteReady,
+    {
+        self.last_encoder = encoder;
+        if self.streaming {
+            self.sample(now, encoder, gpr)?;
+        }
+        let flush_ticks = crate::clock::ns_to_ticks(FLUSH_INTERVAL_NS, self.clock_hz());
+        self.tx
+            .poll(&mut self.outbox, now, flush_ticks, host)
+            .map_err(|e| PortFault::Host(e.kind()))
+    }
+
+    fn sample<G: embedded_io::Write>(
+        &mut self,
+        now: u64,
+        encoder: EncoderReading,
+        gpr: &mut G,
+    ) -> Result<(), PortFault> {
+        let hz = u64::from(self.clock_hz());
+        if now >= self.next_encoder_tick {
+            self.outbox.push_encoder(
+                EncoderSample {
+                    tick: now,
+                    count: encoder.count,
+                    last_edge_tick: encoder.last_edge_tick,
+                    illegal_transitions: encoder.illegal_transitions,
+                },
+                now,
+            );
+            let period = hz / u64::from(self.config.encoder_rate_hz).max(1);
+            // Stay on the grid unless a whole period was missed.
+            self.next_encoder_tick = (self.next_encoder_tick + period).max(now + 1);
+        }
+        self.radar.check_timeout(now);
+        if self.radar.is_idle() && self.scheduler.due(now, encoder.count) {
+            self.radar
+                .request(gpr, now, encoder.count)
+                .map_err(|e| PortFault::Gpr(e.kind()))?;
+            self.scheduler.requested(now, encoder.count);
+        }
+        if now >= self.next_stats_tick {
+            self.next_stats_tick = now + hz;
+            let stats = self.stats(now);
+            self.outbox.push_control(BoardMessage::Stats(stats), now);
+        }
+        Ok(())
+    }
+
+    /// The health counters now.
+    pub fn stats(&self, now: u64) -> Stats {
+        let imu = self.imu.counters();
+        let gpr = self.radar.counters();
+        Stats {
+            tick: now,
+            frames_sent: self.tx.frames_sent(),
+            dropped: self.outbox.dropped(),
+            uart_overruns: self.uart_overruns,
+            imu_checksum_errors: imu.checksum_errors,
+            imu_malformed: imu.malformed,
+            gpr_timeouts: gpr.timeouts,
+            gpr_malformed: gpr.malformed,
+            encoder_illegal_transitions: self.last_encoder.illegal_transitions,
+            host_frame_errors: self.host_frame_errors,
+        }
+    }
+}
+
+fn wheel_of(config: &Configure) -> WheelGeometry {
+    WheelGeometry {
+        ppr: config.encoder_ppr,
+        circumference_m: config.wheel_circumference_m,
+    }
+}
+
+fn scheduler_of(config: &Configure, clock_hz: u32) -> TraceScheduler {
+    TraceScheduler::new(config.trace_trigger, wheel_of(config), clock_hz)
+}
+
+/// A radar that must answer within twice its reply's transmission time plus 50 ms.
+fn radar_of(config: &Configure, clock_hz: u32) -> NogginRadar {
+    let points = usize::from(config.gpr_points);
+    let reply = NogginRadar::reply_ticks(points, config.gpr_baud, clock_hz);
+    NogginRadar::new(points, 2 * reply + u64::from(clock_hz) / 20)
+}
