@@ -134,9 +134,16 @@ impl Outbox {
         self.len() == 0
     }
 
-    /// Forgets every waiting message and restarts sequence numbers and drop counts (at `Start`).
-    pub fn reset(&mut self) {
-        *self = Self::new();
+    /// At `Start`: forgets waiting sensor data (numbered in the run before) and restarts
+    /// sequence numbers and drop counts. Replies still waiting go out as they are: they come
+    /// before the new `Hello`, which tells the host to restart its counting.
+    pub fn restart(&mut self) {
+        self.gpr.clear();
+        self.imu.clear();
+        self.encoder.clear();
+        self.next_seq = [0; Stream::ALL.len()];
+        self.dropped = DropCounts::default();
+        self.oldest_tick = self.control.front().map(|_| self.oldest_tick.unwrap_or(0));
     }
 
     /// Moves waiting messages into `frame`, in priority order, while they fit.

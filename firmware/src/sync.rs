@@ -189,7 +189,7 @@ impl SensorSync {
 
     fn start(&mut self, now: u64) {
         let hz = self.clock_hz();
-        self.outbox.reset();
+        self.outbox.restart();
         self.scheduler = scheduler_of(&self.config, hz);
         self.radar = radar_of(&self.config, hz);
         self.imu = XbusParser::new(self.config.imu_baud, hz);

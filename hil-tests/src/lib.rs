@@ -1,0 +1,226 @@
+//! # groundenc-hil-tests: the firmware against simulated hardware
+//!
+//! [`VirtualRig`] runs the firmware's core in-process on a virtual clock, wired to the
+//! simulated Noggin, MTi-30 and wheel of `groundenc-devices` and to a host UART of a given
+//! baud rate, and collects what the host receives. The QEMU tests (`tests/qemu.rs`) run the
+//! real board image with the same devices over sockets.
+
+use groundenc_devices::{
+    synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
+};
+use groundenc_firmware::encoder::EncoderReading;
+use groundenc_firmware::sync::SensorSync;
+use groundenc_protocol::{
+    encode_frame, BoardMessage, Deframer, Envelope, HostMessage, SequenceTracker, MAX_FRAME_LEN,
+};
+
+/// Board clock of the virtual rig, Hz (the QEMU board's too).
+pub const CLOCK_HZ: u32 = 25_000_000;
+
+/// A UART that moves bytes no faster than its baud rate (8N1).
+struct VirtualUart {
+    bytes_per_tick: f64,
+    credit: f64,
+    out: Vec<u8>,
+}
+
+impl embedded_io::ErrorType for VirtualUart {
+    type Error = core::convert::Infallible;
+}
+
+impl embedded_io::Write for VirtualUart {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        let n = buf.len().min(self.credit as usize);
+        self.credit -= n as f64;
+        self.out.extend_from_slice(&buf[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+impl embedded_io::WriteReady for VirtualUart {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(self.credit >= 1.0)
+    }
+}
+
+/// Ticks that `len` bytes take on a UART at `baud` (8N1).
+fn transmission_ticks(len: usize, baud: u32) -> u64 {
+    len as u64 * 10 * u64::from(CLOCK_HZ) / u64::from(baud)
+}
+
+/// Bytes on their way from a device, delivered at a tick.
+struct InFlight {
+    at_tick: u64,
+    bytes: Vec<u8>,
+}
+
+/// The firmware core with simulated peripherals, on a virtual clock.
+pub struct VirtualRig {
+    /// The firmware's core.
+    pub sync: SensorSync,
+    /// The radar.
+    pub radar: NogginEmulator,
+    /// The IMU.
+    pub imu: MtiEmulator,
+    /// The wheel.
+    pub wheel: EncoderStimulus,
+    host_uart: VirtualUart,
+    gpr_baud: u32,
+    imu_baud: u32,
+    in_flight: Option<InFlight>,
+    imu_in_flight: std::collections::VecDeque<InFlight>,
+    now: u64,
+    deframer: Box<Deframer>,
+    next_command_seq: u32,
+    /// Everything the host received, in order.
+    pub received: Vec<Envelope<BoardMessage>>,
+    /// Sequence accounting of what the host received.
+    pub sequences: SequenceTracker,
+    /// Frames that arrived damaged (none expected: the virtual link is clean).
+    pub damaged_frames: u64,
+}
+
+impl VirtualRig {
+    /// A rig whose host link runs at `host_baud`, radar as `behaviour`, wheel at `speed_mps`.
+    pub fn new(host_baud: u32, behaviour: RadarBehaviour, profile: Vec<(f64, f64)>) -> Self {
+        let sync =
+            SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ).expect("names fit");
+        let config = sync.config().clone();
+        Self {
+            radar: NogginEmulator::new(usize::from(config.gpr_points), behaviour),
+            imu: MtiEmulator::new(200),
+            wheel: EncoderStimulus::new(
+                config.encoder_ppr,
+                f64::from(config.wheel_circumference_m),
+                profile,
+            ),
+            host_uart: VirtualUart {
+                bytes_per_tick: f64::from(host_baud) / 10.0 / f64::from(CLOCK_HZ),
+                credit: 0.0,
+                out: Vec::new(),
+            },
+            gpr_baud: config.gpr_baud,
+            imu_baud: config.imu_baud,
+            sync,
+            in_flight: None,
+            imu_in_flight: std::collections::VecDeque::new(),
+            now: 0,
+            deframer: Box::new(Deframer::new()),
+            next_command_seq: 0,
+            received: Vec::new(),
+            sequences: SequenceTracker::new(),
+            damaged_frames: 0,
+        }
+    }
+
+    /// Sends a host command; returns its sequence number.
+    pub fn command(&mut self, message: HostMessage) -> u32 {
+        let seq = self.next_command_seq;
+        self.next_command_seq += 1;
+        let mut wire = [0u8; MAX_FRAME_LEN];
+        let n = encode_frame(&Envelope { seq, message }, &mut wire).expect("commands fit");
+        self.sync.on_host_bytes(&wire[..n], self.now);
+        seq
+    }
+
+    /// Seconds of virtual time so far.
+    pub fn time_s(&self) -> f64 {
+        self.now as f64 / f64::from(CLOCK_HZ)
+    }
+
+    /// Runs the main loop in steps of `step_us` until `until_s`.
+    pub fn run_until(&mut self, until_s: f64, step_us: u64) {
+        let step = step_us * u64::from(CLOCK_HZ) / 1_000_000;
+        let end = (until_s * f64::from(CLOCK_HZ)) as u64;
+        while self.now < end {
+            self.now += step;
+            let t = self.time_s();
+            // Each IMU message arrives whole once its last byte is in, stamped with that time.
+            for (sent_s, bytes) in self.imu.messages_until(t) {
+                let sent = (sent_s * f64::from(CLOCK_HZ)) as u64;
+                let at_tick = sent + transmission_ticks(bytes.len(), self.imu_baud);
+                self.imu_in_flight.push_back(InFlight { at_tick, bytes });
+            }
+            while self
+                .imu_in_flight
+                .front()
+                .is_some_and(|m| m.at_tick <= self.now)
+            {
+                if let Some(m) = self.imu_in_flight.pop_front() {
+                    self.sync.on_imu_bytes(&m.bytes, m.at_tick);
+                }
+            }
+            if self
+                .in_flight
+                .as_ref()
+                .is_some_and(|f| f.at_tick <= self.now)
+            {
+                if let Some(reply) = self.in_flight.take() {
+                    self.sync.on_gpr_bytes(&reply.bytes, self.now);
+                }
+            }
+            let encoder = EncoderReading {
+                count: self.wheel.count(t),
+                last_edge_tick: self.now,
+                illegal_transitions: 0,
+            };
+            self.host_uart.credit =
+                (self.host_uart.credit + step as f64 * self.host_uart.bytes_per_tick).min(64.0);
+            let mut gpr_port = Vec::new();
+            self.sync
+                .poll(self.now, encoder, &mut gpr_port, &mut self.host_uart)
+                .expect("virtual ports never fail");
+            if !gpr_port.is_empty() {
+                let reply = self.radar.receive(&gpr_port, |i| synthetic_trace(201, i));
+                if !reply.is_empty() {
+                    // The reply arrives after its transmission time at the radar's baud.
+                    let at_tick = self.now + transmission_ticks(reply.len(), self.gpr_baud);
+                    self.in_flight = Some(InFlight {
+                        at_tick,
+                        bytes: reply,
+                    });
+                }
+            }
+            self.take_host_bytes();
+        }
+    }
+
+    fn take_host_bytes(&mut self) {
+        let bytes = std::mem::take(&mut self.host_uart.out);
+        let mut rest = &bytes[..];
+        while !rest.is_empty() {
+            let (event, remaining) = self.deframer.feed(rest);
+            rest = remaining;
+            match event {
+                None => {}
+                Some(Err(_)) => self.damaged_frames += 1,
+                Some(Ok(frame)) => {
+                    for m in frame.messages::<Envelope<BoardMessage>>() {
+                        match m {
+                            Ok(envelope) => {
+                                if matches!(envelope.message, BoardMessage::Hello(_)) {
+                                    self.sequences.reset();
+                                }
+                                self.sequences
+                                    .observe(envelope.message.stream(), envelope.seq);
+                                self.received.push(envelope);
+                            }
+                            Err(_) => self.damaged_frames += 1,
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The received messages of one kind, picked by `pick`.
+    pub fn messages<'a, T: 'a>(
+        &'a self,
+        pick: impl Fn(&'a BoardMessage) -> Option<&'a T> + 'a,
+    ) -> impl Iterator<Item = &'a T> + 'a {
+        self.received.iter().filter_map(move |e| pick(&e.message))
+    }
+}

@@ -1,0 +1,239 @@
+//! # groundenc-devices: the board's peripherals, simulated
+//!
+//! Each device speaks its real wire format, byte for byte, so the firmware cannot tell it
+//! from the rig: the same code drives the firmware's core in-process (virtual time) and the
+//! firmware image in QEMU (over sockets). Devices are plain state machines: bytes in, bytes
+//! out, at times the caller chooses.
+//!
+//! - [`NogginEmulator`]: answers `T\r` with a trace of `2 * points + 6` bytes, or misbehaves
+//!   on request (never answers, answers short).
+//! - [`MtiEmulator`]: XBus MTData2 messages at a fixed rate.
+//! - [`EncoderStimulus`]: the ×4 count of a wheel on a cart moving along a speed profile, and
+//!   the tiny record format the QEMU board reads the count from.
+
+use groundenc_firmware::gpr::{reply_len, SAMPLES_OFFSET, TRACE_REQUEST};
+use groundenc_firmware::imu::{write_mtdata2, ImuReading};
+
+/// How the simulated radar behaves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RadarBehaviour {
+    /// Answers every request in full.
+    Normal,
+    /// Never answers.
+    Silent,
+    /// Answers with only this many bytes.
+    Short(usize),
+}
+
+/// A Sensors & Software Noggin on its serial port.
+pub struct NogginEmulator {
+    points: usize,
+    behaviour: RadarBehaviour,
+    request: Vec<u8>,
+    traces: u32,
+}
+
+impl NogginEmulator {
+    /// A radar taking `points` samples a trace.
+    pub fn new(points: usize, behaviour: RadarBehaviour) -> Self {
+        Self {
+            points,
+            behaviour,
+            request: Vec::new(),
+            traces: 0,
+        }
+    }
+
+    /// Traces taken so far.
+    pub fn traces(&self) -> u32 {
+        self.traces
+    }
+
+    /// Takes bytes from the board; returns the reply to every complete request among them.
+    /// `trace(index)` gives the samples of the `index`-th trace.
+    pub fn receive(&mut self, bytes: &[u8], mut trace: impl FnMut(u32) -> Vec<i16>) -> Vec<u8> {
+        let mut out = Vec::new();
+        for &b in bytes {
+            self.request.push(b);
+            if !self.request.ends_with(TRACE_REQUEST) {
+                continue;
+            }
+            self.request.clear();
+            let index = self.traces;
+            self.traces += 1;
+            let mut reply = vec![0u8; reply_len(self.points)];
+            reply[..SAMPLES_OFFSET].copy_from_slice(&[0x02, (index >> 8) as u8, index as u8]);
+            let samples = trace(index);
+            for (i, chunk) in reply[SAMPLES_OFFSET..SAMPLES_OFFSET + 2 * self.points]
+                .chunks_exact_mut(2)
+                .enumerate()
+            {
+                chunk.copy_from_slice(&samples.get(i).copied().unwrap_or(0).to_be_bytes());
+            }
+            match self.behaviour {
+                RadarBehaviour::Normal => out.extend_from_slice(&reply),
+                RadarBehaviour::Silent => {}
+                RadarBehaviour::Short(n) => out.extend_from_slice(&reply[..n.min(reply.len())]),
+            }
+        }
+        out
+    }
+}
+
+/// A synthetic trace: direct wave then a reflection whose time depends on `index`, so that
+/// consecutive traces differ and a test can tell which trace it got.
+pub fn synthetic_trace(points: usize, index: u32) -> Vec<i16> {
+    (0..points)
+        .map(|i| {
+            let t = i as f32;
+            let direct = 20_000.0 * (-((t - 20.0) / 3.0).powi(2)).exp();
+            let apex = 80.0 + (index % 50) as f32;
+            let reflection = -6_000.0 * (-((t - apex) / 4.0).powi(2)).exp();
+            (direct + reflection) as i16
+        })
+        .collect()
+}
+
+/// An XSENS MTi-30 streaming MTData2.
+pub struct MtiEmulator {
+    rate_hz: u32,
+    sent: u64,
+}
+
+impl MtiEmulator {
+    /// An IMU at `rate_hz`.
+    pub fn new(rate_hz: u32) -> Self {
+        Self { rate_hz, sent: 0 }
+    }
+
+    /// Messages sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+
+    /// Every message due by `time_s` since start, with the time it starts to be sent; the
+    /// values are those of a level IMU turning slowly, with SampleTimeFine at 10 kHz.
+    pub fn messages_until(&mut self, time_s: f64) -> Vec<(f64, Vec<u8>)> {
+        let mut out = Vec::new();
+        while (self.sent as f64) / f64::from(self.rate_hz) <= time_s {
+            let t = self.sent as f64 / f64::from(self.rate_hz);
+            let reading = ImuReading {
+                tick: 0,
+                accel_mps2: [0.05 * (t as f32).sin(), 0.0, 9.806_65],
+                gyro_radps: [0.0, 0.0, 0.1],
+                orientation_wxyz: Some([
+                    (0.05 * t).cos() as f32,
+                    0.0,
+                    0.0,
+                    (0.05 * t).sin() as f32,
+                ]),
+                sample_time_fine: Some((t * 10_000.0) as u32),
+                status: 0x3,
+            };
+            let mut wire = [0u8; 128];
+            let n = write_mtdata2(&reading, &mut wire);
+            out.push((t, wire[..n].to_vec()));
+            self.sent += 1;
+        }
+        out
+    }
+}
+
+/// A wheel on a cart that moves along a piecewise-constant speed profile.
+pub struct EncoderStimulus {
+    counts_per_m: f64,
+    // (start time s, speed m/s), sorted by time.
+    profile: Vec<(f64, f64)>,
+}
+
+/// Record tags of the QEMU board's stimulus port (UART3): `b'C'` + count as `i32` little
+/// endian sets the encoder timer; `b'Q'` ends the run (the board exits QEMU).
+pub mod stimulus {
+    /// Tag of a count record (5 bytes).
+    pub const COUNT: u8 = b'C';
+    /// Tag of the quit record (1 byte).
+    pub const QUIT: u8 = b'Q';
+
+    /// The 5-byte record that sets the counter to `count`.
+    pub fn count_record(count: i64) -> [u8; 5] {
+        let c = (count as i32).to_le_bytes();
+        [COUNT, c[0], c[1], c[2], c[3]]
+    }
+}
+
+impl EncoderStimulus {
+    /// A wheel of `circumference_m` with `ppr` lines (×4 counts), moving as `profile` says:
+    /// `(from time s, speed m/s)` steps; negative speeds reverse.
+    pub fn new(ppr: u16, circumference_m: f64, profile: Vec<(f64, f64)>) -> Self {
+        Self {
+            counts_per_m: 4.0 * f64::from(ppr) / circumference_m,
+            profile,
+        }
+    }
+
+    /// Distance travelled at `time_s`, metres (signed).
+    pub fn distance_m(&self, time_s: f64) -> f64 {
+        let mut d = 0.0;
+        for (i, &(start, speed)) in self.profile.iter().enumerate() {
+            let end = self.profile.get(i + 1).map_or(f64::INFINITY, |p| p.0);
+            if time_s <= start {
+                break;
+            }
+            d += speed * (time_s.min(end) - start);
+        }
+        d
+    }
+
+    /// The ×4 count at `time_s`.
+    pub fn count(&self, time_s: f64) -> i64 {
+        (self.distance_m(time_s) * self.counts_per_m).floor() as i64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use groundenc_firmware::gpr::NogginRadar;
+    use groundenc_firmware::imu::XbusParser;
+
+    #[test]
+    fn the_noggin_answers_each_request_with_a_full_reply() {
+        let mut radar = NogginEmulator::new(201, RadarBehaviour::Normal);
+        let reply = radar.receive(b"T\rT", |i| synthetic_trace(201, i));
+        assert_eq!(reply.len(), reply_len(201));
+        let reply2 = radar.receive(b"\r", |i| synthetic_trace(201, i));
+        assert_eq!(radar.traces(), 2);
+        // The firmware's side reads it back.
+        let mut board = NogginRadar::new(201, 1_000);
+        board.request(&mut Vec::new(), 0, 0).unwrap();
+        let trace = board.push(&reply2).unwrap();
+        assert_eq!(
+            trace.samples.iter().collect::<Vec<_>>(),
+            synthetic_trace(201, 1)
+        );
+    }
+
+    #[test]
+    fn the_mti_sends_at_its_rate_and_the_firmware_parses_every_message() {
+        let mut imu = MtiEmulator::new(200);
+        let bytes: Vec<u8> = imu
+            .messages_until(0.999)
+            .into_iter()
+            .flat_map(|(_, m)| m)
+            .collect();
+        assert_eq!(imu.sent(), 200);
+        let mut parser = XbusParser::new(921_600, 25_000_000);
+        let mut n = 0;
+        parser.push(&bytes, 1_000_000_000, |_| n += 1);
+        assert_eq!(n, 200);
+        assert_eq!(parser.counters().checksum_errors, 0);
+    }
+
+    #[test]
+    fn the_wheel_follows_its_profile_with_stops_and_reversal() {
+        let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 1.0), (1.0, 0.0), (2.0, -0.5)]);
+        assert_eq!(wheel.count(0.5), 4096);
+        assert_eq!(wheel.count(1.5), 8192);
+        assert_eq!(wheel.count(3.0), 4096);
+    }
+}
