@@ -44,6 +44,16 @@ impl<C: HardwareCounter> ExtendedClock<C> {
         self.period.store(p.wrapping_add(1), Ordering::Release);
     }
 
+    /// For boards without a half-period interrupt: call at least once per half wrap (85 s for
+    /// a 32-bit counter at 25 MHz) from the one context that reads the clock. The period's
+    /// parity must match the counter's top bit; a mismatch is one half-period passed.
+    pub fn catch_up(&self) {
+        let top_bit = (self.counter.count() >> (C::BITS - 1)) & 1;
+        if top_bit != self.period.load(Ordering::Relaxed) & 1 {
+            self.on_half_period();
+        }
+    }
+
     /// Ticks since the counter started, 64 bits: wraps after millennia.
     pub fn now(&self) -> u64 {
         let period = self.period.load(Ordering::Acquire);
@@ -136,6 +146,18 @@ mod tests {
         assert_eq!(clock.now(), 0x1_0002);
         clock.on_half_period();
         assert_eq!(clock.now(), 0x1_0002);
+    }
+
+    #[test]
+    fn polled_catching_up_replaces_the_interrupt() {
+        let clock = ExtendedClock::new(Counter16(Cell::new(0)), 1);
+        let mut t = 0u64;
+        while t < 10 * 0x1_0000 {
+            clock.counter().0.set((t & 0xFFFF) as u32);
+            clock.catch_up();
+            assert_eq!(clock.now(), t);
+            t += 0x3FFF; // under half a wrap between polls
+        }
     }
 
     #[test]

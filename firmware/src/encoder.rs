@@ -152,6 +152,11 @@ impl<T: EncoderTimer> HardwareEncoder<T> {
         }
     }
 
+    /// The timer, for the board's wiring.
+    pub fn timer_mut(&mut self) -> &mut T {
+        &mut self.timer
+    }
+
     /// Reads the timer and returns the extended count.
     pub fn update(&mut self) -> EncoderReading {
         let raw = self.timer.count();

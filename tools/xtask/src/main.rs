@@ -12,6 +12,11 @@ use std::time::Instant;
 
 /// The board's target triple (Cortex-M4F).
 const FIRMWARE_TARGET: &str = "thumbv7em-none-eabihf";
+/// Board image packages, each with its own `.cargo/config.toml`.
+const BOARDS: &[&str] = &["firmware/boards/qemu-mps2-an386"];
+/// The QEMU board's image, once built.
+const QEMU_IMAGE: &str =
+    "firmware/boards/qemu-mps2-an386/target/thumbv7em-none-eabihf/release/groundenc-board-qemu";
 /// Debian packages for the firmware cross-build, from bookworm-security (see `setup`).
 const CROSS_PACKAGES: &[&str] = &["rustc-web", "cargo-web", "rust-web-src", "lld"];
 /// Debian packages from the main archive.
@@ -167,10 +172,19 @@ fn test() -> Result<()> {
             "warnings",
         ]))
     })?;
+    step("firmware", &firmware)?;
     step("tests", &|| {
         run_command(cargo().args(["test", "--workspace", "--all-features"]))
     })?;
-    step("firmware", &firmware)?;
+    step("hil-qemu", &|| {
+        let image = workspace_root()?.join(QEMU_IMAGE);
+        run_command(
+            cargo()
+                .args(["test", "--package", "groundenc-hil-tests", "--test", "qemu"])
+                .args(["--", "--ignored"])
+                .env("GROUNDENC_QEMU_ELF", image),
+        )
+    })?;
     eprintln!("xtask test: all steps passed");
     for (name, secs) in steps {
         eprintln!("  {name:<10} {secs:>7.1} s");
@@ -193,24 +207,45 @@ fn demo() -> Result<()> {
 
 /// Cross-builds with Debian's rustc: rustup has no thumbv7em target here, so `core` is built
 /// from Debian's library sources (`-Zbuild-std`, allowed on a stable rustc by
-/// `RUSTC_BOOTSTRAP`).
+/// `RUSTC_BOOTSTRAP`). First the portable crates, then each board image in its own folder,
+/// where its `.cargo/config.toml` applies.
 fn firmware() -> Result<()> {
     for tool in ["/usr/bin/rustc", "/usr/bin/cargo", "/usr/bin/ld.lld"] {
         if !Path::new(tool).exists() {
             bail!("{tool} is missing: run `cargo xtask setup`");
         }
     }
+    run_command(
+        debian_cargo()
+            .args(["build", "--release"])
+            .args([
+                "--package",
+                "groundenc-protocol",
+                "--package",
+                "groundenc-firmware",
+            ])
+            .args(["--target", FIRMWARE_TARGET, "-Zbuild-std=core"])
+            .args(["--target-dir", "target/firmware"]),
+    )?;
+    for board in BOARDS {
+        run_command(
+            debian_cargo()
+                .current_dir(board)
+                .args(["build", "--release"]),
+        )?;
+    }
+    Ok(())
+}
+
+/// Debian's cargo with Debian's rustc, rustup's variables removed.
+fn debian_cargo() -> Command {
     let mut cmd = Command::new("/usr/bin/cargo");
-    // Drop rustup's variables so that Debian's cargo uses Debian's rustc throughout.
     for var in ["RUSTUP_TOOLCHAIN", "RUSTC_WRAPPER", "CARGO", "RUSTFLAGS"] {
         cmd.env_remove(var);
     }
     cmd.env("RUSTC", "/usr/bin/rustc")
-        .env("RUSTC_BOOTSTRAP", "1")
-        .args(["build", "--release", "--package", "groundenc-protocol"])
-        .args(["--target", FIRMWARE_TARGET, "-Zbuild-std=core"])
-        .args(["--target-dir", "target/firmware"]);
-    run_command(&mut cmd)
+        .env("RUSTC_BOOTSTRAP", "1");
+    cmd
 }
 
 fn bench() -> Result<()> {

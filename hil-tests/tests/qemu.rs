@@ -1,0 +1,207 @@
+//! The board image in QEMU (mps2-an386) against the simulated Noggin, MTi-30 and wheel, with
+//! the host's own link code on UART0.
+//!
+//! Needs the image and `qemu-system-arm`, so it is ignored by a plain `cargo test`;
+//! `cargo xtask test` builds the image and runs it with
+//! `GROUNDENC_QEMU_ELF=… cargo test -p groundenc-hil-tests --test qemu -- --ignored`.
+
+use groundenc_devices::{
+    stimulus, synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
+};
+use groundenc_link::{BoardReader, CommandWriter, LinkEvent};
+use groundenc_protocol::*;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use tokio::net::{UnixListener, UnixStream};
+
+/// QEMU with the board image, its four UARTs connected to sockets this harness listens on.
+async fn boot(elf: &str, dir: &std::path::Path) -> (tokio::process::Child, Vec<UnixStream>) {
+    let paths: Vec<PathBuf> = (0..4).map(|i| dir.join(format!("uart{i}.sock"))).collect();
+    let listeners: Vec<UnixListener> = paths
+        .iter()
+        .map(|p| UnixListener::bind(p).expect("bind socket"))
+        .collect();
+    let mut qemu = tokio::process::Command::new("qemu-system-arm");
+    qemu.args([
+        "-machine",
+        "mps2-an386",
+        "-display",
+        "none",
+        "-monitor",
+        "none",
+    ])
+    .args([
+        "-semihosting-config",
+        "enable=on,target=native",
+        "-kernel",
+        elf,
+    ])
+    .kill_on_drop(true);
+    for (i, p) in paths.iter().enumerate() {
+        qemu.arg("-chardev")
+            .arg(format!("socket,id=u{i},path={}", p.display()))
+            .arg("-serial")
+            .arg(format!("chardev:u{i}"));
+    }
+    let child = qemu
+        .spawn()
+        .expect("qemu-system-arm on PATH (cargo xtask setup)");
+    let mut streams = Vec::new();
+    for l in listeners {
+        let accepted = tokio::time::timeout(Duration::from_secs(20), l.accept()).await;
+        streams.push(
+            accepted
+                .expect("QEMU connects its UARTs")
+                .expect("accept")
+                .0,
+        );
+    }
+    (child, streams)
+}
+
+/// The next message from the board; `None` when the link closed.
+async fn next<R: tokio::io::AsyncRead + Unpin>(
+    reader: &mut BoardReader<R>,
+) -> Option<Envelope<BoardMessage>> {
+    match tokio::time::timeout(Duration::from_secs(10), reader.next()).await {
+        Ok(Ok(Some(LinkEvent::Message(m, _)))) => Some(m),
+        Ok(Ok(Some(LinkEvent::Damaged(e)))) => panic!("damaged frame: {e}"),
+        Ok(Ok(None)) => None,
+        Ok(Err(e)) => panic!("link: {e}"),
+        Err(_) => panic!("no frame for 10 s after {:?}", reader.frame_counts()),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the board image and QEMU: run by cargo xtask test"]
+async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
+    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
+    let dir = std::env::temp_dir().join(format!("groundenc-hil-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mut qemu, mut uarts) = boot(&elf, &dir).await;
+    let stim = uarts.pop().unwrap();
+    let imu = uarts.pop().unwrap();
+    let gpr = uarts.pop().unwrap();
+    let host = uarts.pop().unwrap();
+    let started = Instant::now();
+
+    // The radar: answers every request.
+    let radar = tokio::spawn(async move {
+        let (mut rx, mut tx) = gpr.into_split();
+        let mut noggin = NogginEmulator::new(201, RadarBehaviour::Normal);
+        let mut buf = [0u8; 64];
+        while let Ok(n) = rx.read(&mut buf).await {
+            if n == 0 {
+                break;
+            }
+            let reply = noggin.receive(&buf[..n], |i| synthetic_trace(201, i));
+            if tx.write_all(&reply).await.is_err() {
+                break;
+            }
+        }
+        noggin.traces()
+    });
+    // The IMU at 200 Hz, and the wheel at 0.4 m/s, in real time.
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let sensors = tokio::spawn(async move {
+        let (mut imu, mut stim) = (imu, stim);
+        let mut mti = MtiEmulator::new(200);
+        let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
+        let mut tick = tokio::time::interval(Duration::from_millis(1));
+        loop {
+            tokio::select! {
+                _ = tick.tick() => {}
+                _ = stop_rx.changed() => break,
+            }
+            let t = started.elapsed().as_secs_f64();
+            for (_, m) in mti.messages_until(t) {
+                imu.write_all(&m).await.unwrap();
+            }
+            stim.write_all(&stimulus::count_record(wheel.count(t)))
+                .await
+                .unwrap();
+        }
+        stim.write_all(&[stimulus::QUIT]).await.unwrap();
+        (mti.sent(), wheel.count(started.elapsed().as_secs_f64()))
+    });
+
+    let (host_rx, host_tx) = host.into_split();
+    let mut reader = BoardReader::new(host_rx);
+    let mut writer = CommandWriter::new(host_tx);
+    let mut received = Vec::new();
+    let boot_hello = next(&mut reader).await.expect("a frame at boot");
+    assert!(
+        matches!(boot_hello.message, BoardMessage::Hello(ref h) if h.board.as_str() == "qemu-mps2-an386")
+    );
+    let configure = writer
+        .send(HostMessage::Configure(Configure::default()))
+        .await
+        .unwrap();
+    let start = writer.send(HostMessage::Start).await.unwrap();
+    let streaming = Instant::now();
+    while streaming.elapsed() < Duration::from_secs(3) {
+        received.extend(next(&mut reader).await);
+    }
+    let stop = writer.send(HostMessage::Stop).await.unwrap();
+    // After Stop only the Ack is due; then let the board go, and read to the end of the link.
+    stop_tx.send(true).unwrap();
+    let (imu_sent, final_count) = sensors.await.unwrap();
+    while let Some(m) = next(&mut reader).await {
+        received.push(m);
+    }
+    let status = tokio::time::timeout(Duration::from_secs(10), qemu.wait())
+        .await
+        .expect("QEMU exits after the quit record")
+        .unwrap();
+    let radar_traces = radar.await.unwrap();
+    std::fs::remove_dir_all(&dir).ok();
+    assert!(
+        status.success(),
+        "the board exits through semihosting with success: {status}"
+    );
+
+    let acks: Vec<u32> = received
+        .iter()
+        .filter_map(|e| match &e.message {
+            BoardMessage::Ack(a) => Some(a.command_seq),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(acks, [configure, start, stop]);
+    let count = |f: fn(&BoardMessage) -> bool| received.iter().filter(|e| f(&e.message)).count();
+    assert_eq!(
+        count(|m| matches!(m, BoardMessage::Hello(_))),
+        1,
+        "the Hello after Start"
+    );
+    let encoder = count(|m| matches!(m, BoardMessage::EncoderSample(_)));
+    let imu = count(|m| matches!(m, BoardMessage::ImuSample(_)));
+    let traces: Vec<&GprTrace> = received
+        .iter()
+        .filter_map(|e| match &e.message {
+            BoardMessage::GprTrace(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert!(count(|m| matches!(m, BoardMessage::Stats(_))) >= 1);
+    assert!(encoder > 100, "{encoder} encoder samples");
+    // The IMU streamed before Start too: only samples while streaming are sent.
+    assert!(
+        imu > 300 && imu as u64 <= imu_sent,
+        "{imu} of {imu_sent} IMU samples"
+    );
+    assert!(traces.len() >= 10, "{} traces", traces.len());
+    assert!(traces.len() as u32 <= radar_traces);
+    let spacing = 164;
+    for pair in traces.windows(2) {
+        let moved = pair[1].encoder_count - pair[0].encoder_count;
+        assert!(moved >= spacing, "traces {moved} counts apart");
+        assert_eq!(
+            pair[1].samples.iter().collect::<Vec<_>>(),
+            synthetic_trace(201, pair[1].trace_index)
+        );
+    }
+    assert!(traces.last().unwrap().encoder_count <= final_count);
+    assert_eq!(reader.sequences().total_lost(), 0, "no message lost");
+}
