@@ -257,7 +257,108 @@ fn bench() -> Result<()> {
         "std",
         "--bench",
         "wire",
-    ]))
+    ]))?;
+    firmware()?;
+    firmware_figures()
+}
+
+/// Clock of the Cortex-M4 the CPU share is given for, Hz.
+const TARGET_CPU_HZ: f64 = 168e6;
+/// Cycles per instruction assumed on it: flash wait states at 168 MHz, mostly hidden by the
+/// ART accelerator, and memory-heavy copying.
+const ASSUMED_CPI: f64 = 1.5;
+
+/// Flash and RAM of each image, and the firmware's instruction costs measured in QEMU.
+fn firmware_figures() -> Result<()> {
+    let board = workspace_root()?.join(QEMU_IMAGE);
+    let (flash, ram) = image_size(&board)?;
+    println!("firmware image {QEMU_IMAGE}: flash {flash} B, static RAM {ram} B");
+    let cost_image = board.with_file_name("cost");
+    let out = Command::new("qemu-system-arm")
+        .args([
+            "-machine",
+            "mps2-an386",
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+        ])
+        .args([
+            "-serial",
+            "null",
+            "-semihosting-config",
+            "enable=on,target=native",
+        ])
+        .args(["-icount", "shift=0", "-kernel"])
+        .arg(&cost_image)
+        .output()
+        .context("cannot run qemu-system-arm (cargo xtask setup)")?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    if !out.status.success() {
+        bail!("the cost image failed ({}): {text}", out.status);
+    }
+    let figure = |name: &str| -> Result<f64> {
+        text.lines()
+            .find_map(|l| l.strip_prefix(&format!("cost.{name} ")))
+            .with_context(|| format!("the cost image printed no {name}"))?
+            .trim()
+            .parse()
+            .with_context(|| format!("{name} is not a number"))
+    };
+    // The nominal mix of the link budget, and one frame per 10 ms.
+    let rates = [
+        ("IMU message", "imu_message_instructions", 400.0),
+        ("encoder sample", "encoder_sample_instructions", 200.0),
+        ("GPR trace", "gpr_trace_instructions", 20.0),
+        ("frame (10 ms of traffic)", "frame_10ms_instructions", 100.0),
+    ];
+    println!("instructions per item, QEMU -icount shift=0 (1 instruction = 1 ns):");
+    let mut per_second = 0.0;
+    for (label, name, hz) in rates {
+        let n = figure(name)?;
+        per_second += n * hz;
+        println!("  {label:<26} {n:>7.0} instructions x {hz:>5.0} /s");
+    }
+    let share = per_second * ASSUMED_CPI / TARGET_CPU_HZ;
+    println!(
+        "  total {per_second:.0} instructions/s = {:.2} % of a {:.0} MHz Cortex-M4 at {ASSUMED_CPI} cycles per instruction",
+        100.0 * share,
+        TARGET_CPU_HZ / 1e6
+    );
+    println!(
+        "  worst-case stack of this workload: {} B",
+        figure("stack_bytes")?
+    );
+    Ok(())
+}
+
+/// (flash, static RAM) in bytes of an ELF image, from `size -A`.
+fn image_size(elf: &Path) -> Result<(u64, u64)> {
+    let out = Command::new("size")
+        .arg("-A")
+        .arg(elf)
+        .output()
+        .context("cannot run `size` (binutils)")?;
+    let (mut flash, mut ram) = (0, 0);
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let mut cols = line.split_whitespace();
+        let (Some(name), Some(size)) =
+            (cols.next(), cols.next().and_then(|s| s.parse::<u64>().ok()))
+        else {
+            continue;
+        };
+        match name {
+            ".vector_table" | ".text" | ".rodata" => flash += size,
+            // Initialised data lives in flash and is copied to RAM.
+            ".data" => {
+                flash += size;
+                ram += size;
+            }
+            ".bss" | ".uninit" => ram += size,
+            _ => {}
+        }
+    }
+    Ok((flash, ram))
 }
 
 fn fuzz(seconds: u64) -> Result<()> {

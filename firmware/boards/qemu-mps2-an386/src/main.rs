@@ -13,11 +13,9 @@
 #![no_std]
 #![no_main]
 
-mod cmsdk;
-
-use cmsdk::{DualTimer, Uart, UART_BASES};
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hprintln};
+use cortex_m_semihosting::debug;
+use groundenc_board_qemu::cmsdk::{DualTimer, Uart, UART_BASES};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
 use groundenc_firmware::sync::SensorSync;
@@ -119,11 +117,4 @@ fn main() -> ! {
             debug::exit(debug::EXIT_SUCCESS);
         }
     }
-}
-
-#[panic_handler]
-fn panic(info: &core::panic::PanicInfo) -> ! {
-    hprintln!("groundenc-board-qemu: {}", info);
-    debug::exit(debug::EXIT_FAILURE);
-    loop {}
 }
