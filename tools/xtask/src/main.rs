@@ -13,7 +13,15 @@ use std::time::Instant;
 /// The board's target triple (Cortex-M4F).
 const FIRMWARE_TARGET: &str = "thumbv7em-none-eabihf";
 /// Board image packages, each with its own `.cargo/config.toml`.
-const BOARDS: &[&str] = &["firmware/boards/qemu-mps2-an386"];
+const BOARDS: &[&str] = &[
+    "firmware/boards/qemu-mps2-an386",
+    "firmware/boards/nucleo-f446re",
+];
+/// Each board's image, once built.
+const BOARD_IMAGES: &[&str] = &[
+    QEMU_IMAGE,
+    "firmware/boards/nucleo-f446re/target/thumbv7em-none-eabihf/release/groundenc-board-nucleo-f446re",
+];
 /// The QEMU board's image, once built.
 const QEMU_IMAGE: &str =
     "firmware/boards/qemu-mps2-an386/target/thumbv7em-none-eabihf/release/groundenc-board-qemu";
@@ -270,10 +278,12 @@ const ASSUMED_CPI: f64 = 1.5;
 
 /// Flash and RAM of each image, and the firmware's instruction costs measured in QEMU.
 fn firmware_figures() -> Result<()> {
-    let board = workspace_root()?.join(QEMU_IMAGE);
-    let (flash, ram) = image_size(&board)?;
-    println!("firmware image {QEMU_IMAGE}: flash {flash} B, static RAM {ram} B");
-    let cost_image = board.with_file_name("cost");
+    let root = workspace_root()?;
+    for image in BOARD_IMAGES {
+        let (flash, ram) = image_size(&root.join(image))?;
+        println!("firmware image {image}: flash {flash} B, static RAM {ram} B");
+    }
+    let cost_image = root.join(QEMU_IMAGE).with_file_name("cost");
     let out = Command::new("qemu-system-arm")
         .args([
             "-machine",
