@@ -86,6 +86,11 @@ impl SensorSync {
         self.streaming
     }
 
+    /// True when nothing waits to be sent and no frame is half-written.
+    pub fn is_drained(&self) -> bool {
+        self.outbox.is_empty() && self.tx.is_idle()
+    }
+
     /// The wheel's geometry in force.
     pub fn wheel(&self) -> WheelGeometry {
         self.wheel

@@ -108,7 +108,9 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         let (mut imu, mut stim) = (imu, stim);
         let mut mti = MtiEmulator::new(200);
         let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
-        let mut tick = tokio::time::interval(Duration::from_millis(1));
+        // QEMU moves a UART's bytes one at a time through its I/O loop: keep the stimulus
+        // light (a count every 5 ms) so the radar and IMU bytes are not held up behind it.
+        let mut tick = tokio::time::interval(Duration::from_millis(5));
         loop {
             tokio::select! {
                 _ = tick.tick() => {}
@@ -122,8 +124,15 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
                 .await
                 .unwrap();
         }
-        stim.write_all(&[stimulus::QUIT]).await.unwrap();
-        (mti.sent(), wheel.count(started.elapsed().as_secs_f64()))
+        stim.write_all(stimulus::QUIT).await.unwrap();
+        // Returned, not dropped: QEMU discards what the guest has not read yet when the
+        // other end hangs up.
+        (
+            mti.sent(),
+            wheel.count(started.elapsed().as_secs_f64()),
+            stim,
+            imu,
+        )
     });
 
     let (host_rx, host_tx) = host.into_split();
@@ -144,12 +153,30 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         received.extend(next(&mut reader).await);
     }
     let stop = writer.send(HostMessage::Stop).await.unwrap();
-    // After Stop only the Ack is due; then let the board go, and read to the end of the link.
-    stop_tx.send(true).unwrap();
-    let (imu_sent, final_count) = sensors.await.unwrap();
-    while let Some(m) = next(&mut reader).await {
+    // Wait for the Stop's Ack before ending the run: the quit record travels on another UART
+    // and could overtake it.
+    loop {
+        let m = next(&mut reader).await.expect("the Ack of Stop");
+        let acked =
+            matches!(m.message, BoardMessage::Ack(Ack { command_seq }) if command_seq == stop);
         received.push(m);
+        if acked {
+            break;
+        }
     }
+    stop_tx.send(true).unwrap();
+    let (imu_sent, final_count, _stim, _imu) = sensors.await.unwrap();
+    // The board answers the quit record once it has worked through the bytes before it.
+    let rest = tokio::time::timeout(Duration::from_secs(60), async {
+        let mut rest = Vec::new();
+        while let Ok(Some(event)) = reader.next().await {
+            if let LinkEvent::Message(m, _) = event {
+                rest.push(m);
+            }
+        }
+        rest
+    });
+    received.extend(rest.await.expect("the link closes when the board exits"));
     let status = tokio::time::timeout(Duration::from_secs(10), qemu.wait())
         .await
         .expect("QEMU exits after the quit record")

@@ -146,18 +146,16 @@ pub struct EncoderStimulus {
     profile: Vec<(f64, f64)>,
 }
 
-/// Record tags of the QEMU board's stimulus port (UART3): `b'C'` + count as `i32` little
-/// endian sets the encoder timer; `b'Q'` ends the run (the board exits QEMU).
+/// The QEMU board's stimulus port (UART3): one line per record, so that a receiver that
+/// missed bytes (at boot, say) is back in step at the next newline. `C<count>\n` sets the
+/// encoder timer to a decimal ×4 count; `Q\n` ends the run (the board exits QEMU).
 pub mod stimulus {
-    /// Tag of a count record (5 bytes).
-    pub const COUNT: u8 = b'C';
-    /// Tag of the quit record (1 byte).
-    pub const QUIT: u8 = b'Q';
+    /// The record that ends the run.
+    pub const QUIT: &[u8] = b"Q\n";
 
-    /// The 5-byte record that sets the counter to `count`.
-    pub fn count_record(count: i64) -> [u8; 5] {
-        let c = (count as i32).to_le_bytes();
-        [COUNT, c[0], c[1], c[2], c[3]]
+    /// The record that sets the counter to `count`.
+    pub fn count_record(count: i64) -> Vec<u8> {
+        format!("C{}\n", count as i32).into_bytes()
     }
 }
 

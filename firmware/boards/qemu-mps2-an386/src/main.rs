@@ -8,8 +8,9 @@
 //! | 2 | XSENS MTi-30 | 921 600 |
 //! | 3 | encoder stimulus: QEMU has no quadrature timer, so the harness sends the count | 115 200 |
 //!
-//! Stimulus records: `b'C'` + `i32` little-endian sets the encoder timer's count; `b'Q'`
-//! ends the run: the board drains its frames for 10 ms and exits QEMU (semihosting).
+//! Stimulus records, one per line so that bytes lost at boot cost one record: `C<count>`
+//! sets the encoder timer to a decimal count; `Q` ends the run: the board sends what it
+//! still holds, then exits QEMU (semihosting).
 #![no_std]
 #![no_main]
 
@@ -28,36 +29,62 @@ const CLOCK_HZ: u32 = 25_000_000;
 struct StimulusCounter {
     count: u32,
     changed_at: Option<u64>,
-    record: [u8; 5],
-    len: usize,
+    line: heapless::Vec<u8, 16>,
+    // A line longer than any record: skipped up to its newline.
+    overlong: bool,
 }
 
 impl StimulusCounter {
     /// Takes stimulus bytes; returns true when the harness asked to quit.
     fn take(&mut self, bytes: &[u8], now: u64) -> bool {
+        let mut quit = false;
         for &b in bytes {
-            if self.len == 0 {
-                match b {
-                    b'Q' => return true,
-                    b'C' => self.len = 1,
-                    _ => {} // not a record start: skip
-                }
+            if b != b'\n' {
+                self.overlong |= self.line.push(b).is_err();
                 continue;
             }
-            self.record[self.len] = b;
-            self.len += 1;
-            if self.len == 5 {
-                self.len = 0;
-                let [_, a, b, c, d] = self.record;
-                let count = u32::from_le_bytes([a, b, c, d]);
-                if count != self.count {
-                    self.count = count;
-                    self.changed_at = Some(now);
+            if !self.overlong {
+                match self.line.split_first() {
+                    Some((b'Q', [])) => quit = true,
+                    Some((b'C', digits)) => {
+                        if let Some(count) = parse_i32(digits) {
+                            self.set(count as u32, now);
+                        }
+                    }
+                    _ => {} // not a record: skipped
                 }
             }
+            self.line.clear();
+            self.overlong = false;
         }
-        false
+        quit
     }
+
+    fn set(&mut self, count: u32, now: u64) {
+        if count != self.count {
+            self.count = count;
+            self.changed_at = Some(now);
+        }
+    }
+}
+
+/// A decimal `i32` with an optional minus sign.
+fn parse_i32(text: &[u8]) -> Option<i32> {
+    let (negative, digits) = match text.split_first()? {
+        (b'-', rest) => (true, rest),
+        _ => (false, text),
+    };
+    if digits.is_empty() {
+        return None;
+    }
+    let mut value: i32 = 0;
+    for &d in digits {
+        if !d.is_ascii_digit() {
+            return None;
+        }
+        value = value.checked_mul(10)?.checked_add(i32::from(d - b'0'))?;
+    }
+    Some(if negative { -value } else { value })
 }
 
 impl EncoderTimer for StimulusCounter {
@@ -84,7 +111,7 @@ fn main() -> ! {
     let mut imu = Uart::new(UART_BASES[2], config.imu_baud, CLOCK_HZ);
     let mut stimulus = Uart::new(UART_BASES[3], 115_200, CLOCK_HZ);
     let mut encoder = HardwareEncoder::new(StimulusCounter::default());
-    let mut quit_at = None;
+    let mut quitting = false;
     let mut buf = [0u8; 64];
     loop {
         clock.catch_up();
@@ -107,13 +134,11 @@ fn main() -> ! {
             }
         }
         let n = stimulus.read_available(&mut buf);
-        if encoder.timer_mut().take(&buf[..n], now) && quit_at.is_none() {
-            quit_at = Some(now + u64::from(CLOCK_HZ) / 100);
-        }
+        quitting |= encoder.timer_mut().take(&buf[..n], now);
         let reading = encoder.update();
         // The UARTs cannot fail (their error type is Infallible).
         let _ = sync.poll(now, reading, &mut gpr, &mut host);
-        if quit_at.is_some_and(|t| now >= t) {
+        if quitting && sync.is_drained() {
             debug::exit(debug::EXIT_SUCCESS);
         }
     }
