@@ -1,6 +1,7 @@
 //! `groundenc`: the host's command line.
 
 mod loopback;
+mod solve;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -18,6 +19,8 @@ enum Command {
     /// Stream the nominal sensor mix through a pseudo-terminal pair with the real framing, and
     /// check that every message arrives intact (or is counted lost where frames were damaged).
     Loopback(loopback::Args),
+    /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt) and report it.
+    Solve(solve::Args),
 }
 
 fn main() -> Result<()> {
@@ -29,5 +32,6 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::Loopback(args) => loopback::run(&args),
+        Command::Solve(args) => solve::run(&args),
     }
 }

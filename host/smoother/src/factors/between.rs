@@ -1,0 +1,106 @@
+//! Between: `e = log(z⁻¹ · x₁⁻¹ · x₂)`, the odometry and loop-closure factor.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::{value_of, Factor, FactorError, LieGroup};
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+
+/// A measured relative pose between two variables.
+pub struct BetweenFactor<G> {
+    keys: [Key; 2],
+    measured: G,
+    noise: NoiseModel,
+}
+
+impl<G: LieGroup> BetweenFactor<G> {
+    /// `from⁻¹ · to` should be `measured`, with `noise`.
+    pub fn new(from: Key, to: Key, measured: G, noise: NoiseModel) -> Self {
+        Self {
+            keys: [from, to],
+            measured,
+            noise,
+        }
+    }
+
+    /// The measured relative pose.
+    pub fn measured(&self) -> &G {
+        &self.measured
+    }
+}
+
+impl<G: LieGroup> Factor for BetweenFactor<G> {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+
+    fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let x1: G = value_of(values, self.keys[0])?;
+        let x2: G = value_of(values, self.keys[1])?;
+        let relative = x1.inverse().compose(&x2);
+        let e = self.measured.inverse().compose(&relative).log();
+        let jr_inv = G::right_jacobian_inverse(&e);
+        // Perturbing x₁ on the right moves the relative pose by -Ad(relative⁻¹) δ₁.
+        let j1 = -(&jr_inv * relative.inverse().adjoint());
+        Ok((e, vec![j1, jr_inv]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factors::numerical_jacobians;
+    use crate::variables::{Pose2, Pose3, Variable};
+    use nalgebra::{Vector3, Vector6};
+
+    #[test]
+    fn between_jacobians_match_numerical_differentiation() {
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose2(Pose2::new(1.0, 2.0, 2.5)));
+        values.insert(Key(1), Variable::Pose2(Pose2::new(-1.0, 0.5, -2.9)));
+        values.insert(
+            Key(2),
+            Variable::Pose3(Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0))),
+        );
+        values.insert(
+            Key(3),
+            Variable::Pose3(Pose3::exp(&Vector6::new(-2.0, 0.5, 0.9, -1.0, 0.0, 2.0))),
+        );
+        let f2 = BetweenFactor::new(
+            Key(0),
+            Key(1),
+            Pose2::exp(&Vector3::new(0.3, -0.2, 1.0)),
+            NoiseModel::unit(3),
+        );
+        let f3 = BetweenFactor::new(
+            Key(2),
+            Key(3),
+            Pose3::exp(&Vector6::new(0.1, 0.2, -0.3, 0.5, 0.5, 0.5)),
+            NoiseModel::unit(6),
+        );
+        for f in [&f2 as &dyn Factor, &f3] {
+            let analytic = f.evaluate(&values).unwrap().1;
+            let numeric = numerical_jacobians(f, &values);
+            for (a, n) in analytic.iter().zip(&numeric) {
+                assert!((a - n).abs().max() < 1e-5, "{a}\n{n}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_wrong_variable_type_is_a_clear_error() {
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose2(Pose2::identity()));
+        values.insert(Key(1), Variable::Pose3(Pose3::identity()));
+        let f = BetweenFactor::new(Key(0), Key(1), Pose2::identity(), NoiseModel::unit(3));
+        let err = f.evaluate(&values).unwrap_err();
+        assert_eq!(
+            err.to_string(),
+            "variable 1 is a Pose3, the factor expects a Pose2"
+        );
+    }
+}

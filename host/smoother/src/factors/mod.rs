@@ -1,0 +1,192 @@
+//! Factors: each a small struct with one line of maths, its error and analytic Jacobians.
+
+mod between;
+mod prior;
+
+pub use between::BetweenFactor;
+pub use prior::PriorFactor;
+
+use nalgebra::{DMatrix, DVector};
+
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+use crate::variables::{Pose2, Pose3, Variable};
+
+/// Why a factor could not be evaluated.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FactorError {
+    /// A key the factor needs has no value.
+    #[error("variable {0} has no value")]
+    MissingValue(Key),
+    /// The value has another type than the factor expects.
+    #[error("variable {key} is a {found}, the factor expects a {expected}")]
+    WrongType {
+        /// The variable.
+        key: Key,
+        /// What it holds.
+        found: &'static str,
+        /// What the factor needs.
+        expected: &'static str,
+    },
+}
+
+/// A factor linearised at the current values: whitened error `b` and Jacobians `A`, so that
+/// the local problem is `min ‖A δ + b‖²`.
+#[derive(Debug, Clone)]
+pub struct LinearFactor {
+    /// The variables, in the order of `jacobians`.
+    pub keys: Vec<Key>,
+    /// Whitened error.
+    pub error: DVector<f64>,
+    /// Whitened Jacobians, one per key.
+    pub jacobians: Vec<DMatrix<f64>>,
+}
+
+/// A factor of the graph.
+pub trait Factor: Send + Sync {
+    /// The variables it constrains.
+    fn keys(&self) -> &[Key];
+
+    /// Its noise model.
+    fn noise(&self) -> &NoiseModel;
+
+    /// The raw (unwhitened) error at `values`, and its Jacobians, one per key, with respect
+    /// to right perturbations of the variables.
+    fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError>;
+
+    /// Its share of the graph error: `0.5‖whitened error‖²` (or the robust loss).
+    fn error(&self, values: &Values) -> Result<f64, FactorError> {
+        Ok(self.noise().loss(&self.evaluate(values)?.0))
+    }
+
+    /// The whitened linearisation at `values`.
+    fn linearize(&self, values: &Values) -> Result<LinearFactor, FactorError> {
+        let (mut error, mut jacobians) = self.evaluate(values)?;
+        self.noise().whiten_system(&mut error, &mut jacobians);
+        Ok(LinearFactor {
+            keys: self.keys().to_vec(),
+            error,
+            jacobians,
+        })
+    }
+}
+
+/// The Lie-group operations the pose factors need, for Pose2 and Pose3 alike.
+pub trait LieGroup: Copy + Send + Sync + 'static {
+    /// Tangent dimension.
+    const DIM: usize;
+    /// Name, for errors.
+    const NAME: &'static str;
+    /// `self · other`.
+    fn compose(&self, other: &Self) -> Self;
+    /// `self⁻¹`.
+    fn inverse(&self) -> Self;
+    /// Logarithm map.
+    fn log(&self) -> DVector<f64>;
+    /// Adjoint matrix.
+    fn adjoint(&self) -> DMatrix<f64>;
+    /// Inverse right Jacobian at tangent `xi`.
+    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64>;
+    /// The value of this type stored in `variable`.
+    fn from_variable(variable: &Variable) -> Option<Self>;
+}
+
+fn dmatrix<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> DMatrix<f64> {
+    DMatrix::from_column_slice(R, C, m.as_slice())
+}
+
+impl LieGroup for Pose2 {
+    const DIM: usize = 3;
+    const NAME: &'static str = "Pose2";
+    fn compose(&self, other: &Self) -> Self {
+        Pose2::compose(self, other)
+    }
+    fn inverse(&self) -> Self {
+        Pose2::inverse(self)
+    }
+    fn log(&self) -> DVector<f64> {
+        DVector::from_column_slice(Pose2::log(self).as_slice())
+    }
+    fn adjoint(&self) -> DMatrix<f64> {
+        dmatrix(&Pose2::adjoint(self))
+    }
+    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64> {
+        dmatrix(&Pose2::right_jacobian_inverse(
+            &nalgebra::Vector3::from_column_slice(xi.as_slice()),
+        ))
+    }
+    fn from_variable(variable: &Variable) -> Option<Self> {
+        match variable {
+            Variable::Pose2(p) => Some(*p),
+            _ => None,
+        }
+    }
+}
+
+impl LieGroup for Pose3 {
+    const DIM: usize = 6;
+    const NAME: &'static str = "Pose3";
+    fn compose(&self, other: &Self) -> Self {
+        Pose3::compose(self, other)
+    }
+    fn inverse(&self) -> Self {
+        Pose3::inverse(self)
+    }
+    fn log(&self) -> DVector<f64> {
+        DVector::from_column_slice(Pose3::log(self).as_slice())
+    }
+    fn adjoint(&self) -> DMatrix<f64> {
+        dmatrix(&Pose3::adjoint(self))
+    }
+    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64> {
+        dmatrix(&Pose3::right_jacobian_inverse(
+            &nalgebra::Vector6::from_column_slice(xi.as_slice()),
+        ))
+    }
+    fn from_variable(variable: &Variable) -> Option<Self> {
+        match variable {
+            Variable::Pose3(p) => Some(*p),
+            _ => None,
+        }
+    }
+}
+
+/// The value of `key` as a `G`.
+fn value_of<G: LieGroup>(values: &Values, key: Key) -> Result<G, FactorError> {
+    let v = values.get(key).ok_or(FactorError::MissingValue(key))?;
+    G::from_variable(v).ok_or(FactorError::WrongType {
+        key,
+        found: match v {
+            Variable::Pose2(_) => "Pose2",
+            Variable::Pose3(_) => "Pose3",
+        },
+        expected: G::NAME,
+    })
+}
+
+/// Jacobians by central differences, for tests of every factor's analytic ones.
+#[cfg(test)]
+pub(crate) fn numerical_jacobians(factor: &dyn Factor, values: &Values) -> Vec<DMatrix<f64>> {
+    let h = 1e-6;
+    let (e0, _) = factor.evaluate(values).unwrap();
+    factor
+        .keys()
+        .iter()
+        .map(|&key| {
+            let x = *values.get(key).unwrap();
+            let mut j = DMatrix::zeros(e0.len(), x.dim());
+            for k in 0..x.dim() {
+                let mut d = vec![0.0; x.dim()];
+                d[k] = h;
+                let mut plus = values.clone();
+                plus.insert(key, x.retract(&d));
+                d[k] = -h;
+                let mut minus = values.clone();
+                minus.insert(key, x.retract(&d));
+                let diff = factor.evaluate(&plus).unwrap().0 - factor.evaluate(&minus).unwrap().0;
+                j.set_column(k, &(diff / (2.0 * h)));
+            }
+            j
+        })
+        .collect()
+}

@@ -1,0 +1,71 @@
+//! Prior: `e = log(z⁻¹ · x)`.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::{value_of, Factor, FactorError, LieGroup};
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+
+/// A prior on one variable: it should be `prior`.
+pub struct PriorFactor<G> {
+    keys: [Key; 1],
+    prior: G,
+    noise: NoiseModel,
+}
+
+impl<G: LieGroup> PriorFactor<G> {
+    /// `key` should be `prior`, with `noise`.
+    pub fn new(key: Key, prior: G, noise: NoiseModel) -> Self {
+        Self {
+            keys: [key],
+            prior,
+            noise,
+        }
+    }
+}
+
+impl<G: LieGroup> Factor for PriorFactor<G> {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+
+    fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let x: G = value_of(values, self.keys[0])?;
+        let e = self.prior.inverse().compose(&x).log();
+        let j = G::right_jacobian_inverse(&e);
+        Ok((e, vec![j]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factors::numerical_jacobians;
+    use crate::variables::{Pose2, Pose3, Variable};
+    use nalgebra::{Vector3, Vector6};
+
+    #[test]
+    fn prior_jacobians_match_numerical_differentiation() {
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose2(Pose2::new(1.0, 2.0, 2.5)));
+        values.insert(
+            Key(1),
+            Variable::Pose3(Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0))),
+        );
+        let f2 = PriorFactor::new(
+            Key(0),
+            Pose2::exp(&Vector3::new(0.2, 0.1, -2.0)),
+            NoiseModel::unit(3),
+        );
+        let f3 = PriorFactor::new(Key(1), Pose3::identity(), NoiseModel::unit(6));
+        for f in [&f2 as &dyn Factor, &f3] {
+            let analytic = f.evaluate(&values).unwrap().1;
+            let numeric = numerical_jacobians(f, &values);
+            assert!((&analytic[0] - &numeric[0]).abs().max() < 1e-5);
+        }
+    }
+}

@@ -1,0 +1,147 @@
+//! The nonlinear factor graph.
+
+use std::collections::HashMap;
+
+use crate::factors::{Factor, FactorError, LinearFactor};
+use crate::values::{Key, Values};
+
+/// Why a graph cannot be solved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GraphError {
+    /// A factor could not be evaluated.
+    #[error(transparent)]
+    Factor(#[from] FactorError),
+    /// A part of the graph has no prior (no unary factor): its position is arbitrary.
+    #[error("indeterminate system: variable {key} and the {size} variables connected to it have no prior; add a prior to one of them")]
+    NoPrior {
+        /// The smallest key of that part.
+        key: Key,
+        /// How many variables it has.
+        size: usize,
+    },
+    /// A value or an error is NaN or infinite.
+    #[error("variable {0} is not finite")]
+    NotFinite(Key),
+    /// A variable no factor touches.
+    #[error("indeterminate system: no factor constrains variable {0}")]
+    Unconstrained(Key),
+}
+
+/// Factors over keyed variables; the error is the sum of the factors' errors.
+#[derive(Default)]
+pub struct FactorGraph {
+    factors: Vec<Box<dyn Factor>>,
+}
+
+impl FactorGraph {
+    /// An empty graph.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a factor.
+    pub fn add(&mut self, factor: impl Factor + 'static) {
+        self.factors.push(Box::new(factor));
+    }
+
+    /// The factors.
+    pub fn factors(&self) -> &[Box<dyn Factor>] {
+        &self.factors
+    }
+
+    /// Number of factors.
+    pub fn len(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.factors.is_empty()
+    }
+
+    /// GTSAM's error: `0.5 · Σ‖whitened error‖²` (robust factors add their loss).
+    pub fn error(&self, values: &Values) -> Result<f64, GraphError> {
+        let mut sum = 0.0;
+        for f in &self.factors {
+            sum += f.error(values)?;
+        }
+        Ok(sum)
+    }
+
+    /// Every factor linearised at `values`.
+    pub fn linearize(&self, values: &Values) -> Result<Vec<LinearFactor>, GraphError> {
+        let linear = self
+            .factors
+            .iter()
+            .map(|f| f.linearize(values))
+            .collect::<Result<Vec<_>, _>>()?;
+        for l in &linear {
+            let finite = l.error.iter().all(|v| v.is_finite())
+                && l.jacobians.iter().all(|j| j.iter().all(|v| v.is_finite()));
+            if !finite {
+                return Err(GraphError::NotFinite(l.keys[0]));
+            }
+        }
+        Ok(linear)
+    }
+
+    /// Checks that the problem can have a unique solution as far as its structure shows:
+    /// finite values, every variable constrained, every connected part anchored by a prior.
+    pub fn check_determined(&self, values: &Values) -> Result<(), GraphError> {
+        if let Some((key, _)) = values.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(GraphError::NotFinite(key));
+        }
+        let index: HashMap<Key, usize> = values
+            .iter()
+            .enumerate()
+            .map(|(i, (k, _))| (k, i))
+            .collect();
+        let mut parent: Vec<usize> = (0..values.len()).collect();
+        let mut anchored = vec![false; values.len()];
+        let mut touched = vec![false; values.len()];
+        fn root(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
+            }
+            i
+        }
+        for f in &self.factors {
+            let ids: Vec<usize> = f
+                .keys()
+                .iter()
+                .map(|k| index.get(k).copied().ok_or(FactorError::MissingValue(*k)))
+                .collect::<Result<_, _>>()?;
+            for &i in &ids {
+                touched[i] = true;
+            }
+            if let [only] = ids[..] {
+                anchored[only] = true;
+            }
+            for w in ids.windows(2) {
+                let (a, b) = (root(&mut parent, w[0]), root(&mut parent, w[1]));
+                parent[a] = b;
+            }
+        }
+        let keys: Vec<Key> = values.iter().map(|(k, _)| k).collect();
+        if let Some(i) = touched.iter().position(|t| !t) {
+            return Err(GraphError::Unconstrained(keys[i]));
+        }
+        let mut parts: HashMap<usize, (Key, usize, bool)> = HashMap::new();
+        for i in 0..keys.len() {
+            let r = root(&mut parent, i);
+            let part = parts.entry(r).or_insert((keys[i], 0, false));
+            part.1 += 1;
+            part.2 |= anchored[i];
+        }
+        let mut unanchored: Vec<_> = parts.into_values().filter(|p| !p.2).collect();
+        unanchored.sort_by_key(|p| p.0);
+        match unanchored.first() {
+            Some(&(key, size, _)) => Err(GraphError::NoPrior {
+                key,
+                size: size - 1,
+            }),
+            None => Ok(()),
+        }
+    }
+}

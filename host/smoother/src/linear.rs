@@ -1,0 +1,163 @@
+//! The linear step: sparse normal equations `(AᵀA + λI) δ = -Aᵀb` on faer.
+//!
+//! The sparsity pattern depends only on which variables each factor touches, so it, its
+//! fill-reducing (AMD) ordering and its symbolic Cholesky factorisation are computed once per
+//! graph; each iteration only refills the numbers and factorises them.
+
+use std::collections::HashMap;
+
+use faer::prelude::*;
+use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::Side;
+use nalgebra::DVector;
+
+use crate::factors::LinearFactor;
+use crate::values::{Key, Values};
+
+/// Why the linear step failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinearError {
+    /// The normal equations are not positive definite: some direction is unconstrained.
+    #[error("indeterminate system: the normal equations are not positive definite (a variable is unconstrained in some direction)")]
+    NotPositiveDefinite,
+    /// A factor names a variable the system does not have.
+    #[error("variable {0} is not in the system")]
+    UnknownKey(Key),
+    /// faer could not allocate or build the matrix.
+    #[error("sparse linear algebra failed: {0}")]
+    Sparse(String),
+}
+
+/// Where each variable's tangent lives in the stacked vector δ.
+#[derive(Debug, Clone)]
+pub struct Ordering {
+    offsets: HashMap<Key, (usize, usize)>,
+    total: usize,
+}
+
+impl Ordering {
+    /// Variables in key order.
+    pub fn from_values(values: &Values) -> Self {
+        let mut offsets = HashMap::with_capacity(values.len());
+        let mut total = 0;
+        for (key, v) in values.iter() {
+            offsets.insert(key, (total, v.dim()));
+            total += v.dim();
+        }
+        Self { offsets, total }
+    }
+
+    /// Offset and dimension of `key`.
+    pub fn get(&self, key: Key) -> Option<(usize, usize)> {
+        self.offsets.get(&key).copied()
+    }
+
+    /// Length of δ.
+    pub fn total_dim(&self) -> usize {
+        self.total
+    }
+}
+
+/// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
+/// same order), then every diagonal entry once more for damping.
+fn for_each_entry(
+    ordering: &Ordering,
+    factors: &[LinearFactor],
+    lambda: f64,
+    mut entry: impl FnMut(usize, usize, f64),
+) -> Result<(), LinearError> {
+    for lf in factors {
+        for (a, &ka) in lf.keys.iter().enumerate() {
+            let (oa, da) = ordering.get(ka).ok_or(LinearError::UnknownKey(ka))?;
+            for (b, &kb) in lf.keys.iter().enumerate() {
+                let (ob, db) = ordering.get(kb).ok_or(LinearError::UnknownKey(kb))?;
+                if ob > oa {
+                    continue;
+                }
+                let block = lf.jacobians[a].transpose() * &lf.jacobians[b];
+                for i in 0..da {
+                    for j in 0..db {
+                        if oa == ob && j > i {
+                            continue;
+                        }
+                        entry(oa + i, ob + j, block[(i, j)]);
+                    }
+                }
+            }
+        }
+    }
+    for i in 0..ordering.total_dim() {
+        entry(i, i, lambda);
+    }
+    Ok(())
+}
+
+/// The normal equations of one graph structure, with their symbolic factorisation.
+pub struct NormalEquations {
+    ordering: Ordering,
+    pattern: SymbolicSparseColMat<usize>,
+    argsort: Argsort<usize>,
+    symbolic: SymbolicLlt<usize>,
+    values: Vec<f64>,
+}
+
+impl NormalEquations {
+    /// Analyses the structure of `factors` (linearised anywhere: only their keys matter).
+    pub fn new(ordering: Ordering, factors: &[LinearFactor]) -> Result<Self, LinearError> {
+        let n = ordering.total_dim();
+        let mut pairs = Vec::new();
+        for_each_entry(&ordering, factors, 0.0, |i, j, _| {
+            pairs.push(Pair::new(i, j))
+        })?;
+        let (pattern, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
+            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower)
+            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        Ok(Self {
+            ordering,
+            pattern,
+            argsort,
+            symbolic,
+            values: Vec::with_capacity(pairs.len()),
+        })
+    }
+
+    /// The ordering of δ.
+    pub fn ordering(&self) -> &Ordering {
+        &self.ordering
+    }
+
+    /// Solves `(AᵀA + λI) δ = -Aᵀb` for factors linearised at the current values.
+    pub fn solve(
+        &mut self,
+        factors: &[LinearFactor],
+        lambda: f64,
+    ) -> Result<DVector<f64>, LinearError> {
+        let n = self.ordering.total_dim();
+        self.values.clear();
+        let values = &mut self.values;
+        for_each_entry(&self.ordering, factors, lambda, |_, _, v| values.push(v))?;
+        let matrix =
+            SparseColMat::new_from_argsort(self.pattern.clone(), &self.argsort, &self.values)
+                .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), matrix.as_ref(), Side::Lower)
+            .map_err(|_| LinearError::NotPositiveDefinite)?;
+        let mut rhs = Col::<f64>::zeros(n);
+        for lf in factors {
+            for (a, &key) in lf.keys.iter().enumerate() {
+                let (offset, dim) = self.ordering.get(key).ok_or(LinearError::UnknownKey(key))?;
+                let g = lf.jacobians[a].transpose() * &lf.error;
+                for i in 0..dim {
+                    rhs[offset + i] -= g[i];
+                }
+            }
+        }
+        llt.solve_in_place(&mut rhs);
+        let delta = DVector::from_iterator(n, rhs.iter().copied());
+        if delta.iter().any(|v| !v.is_finite()) {
+            return Err(LinearError::NotPositiveDefinite);
+        }
+        Ok(delta)
+    }
+}

@@ -1,0 +1,79 @@
+//! Keys and the values they name.
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use crate::variables::Variable;
+
+/// A variable's name: GTSAM's layout, a character in the top byte and an index below it
+/// (`x17` is pose 17), or a bare number (g2o's vertex ids).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Key(pub u64);
+
+const INDEX_BITS: u32 = 56;
+
+impl Key {
+    /// The key `c i`, as GTSAM's `Symbol(c, i)`.
+    pub fn symbol(c: char, index: u64) -> Key {
+        Key((u64::from(c as u8) << INDEX_BITS) | (index & ((1 << INDEX_BITS) - 1)))
+    }
+
+    /// The index part.
+    pub fn index(&self) -> u64 {
+        self.0 & ((1 << INDEX_BITS) - 1)
+    }
+}
+
+impl fmt::Display for Key {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let c = (self.0 >> INDEX_BITS) as u8;
+        if c.is_ascii_alphabetic() {
+            write!(f, "{}{}", c as char, self.index())
+        } else {
+            write!(f, "{}", self.0)
+        }
+    }
+}
+
+/// The current estimate of every variable, in key order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Values {
+    map: BTreeMap<Key, Variable>,
+}
+
+impl Values {
+    /// No values.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Sets `key`'s value; returns the previous one.
+    pub fn insert(&mut self, key: Key, value: Variable) -> Option<Variable> {
+        self.map.insert(key, value)
+    }
+
+    /// `key`'s value.
+    pub fn get(&self, key: Key) -> Option<&Variable> {
+        self.map.get(&key)
+    }
+
+    /// Number of variables.
+    pub fn len(&self) -> usize {
+        self.map.len()
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.map.is_empty()
+    }
+
+    /// Keys and values in key order.
+    pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
+        self.map.iter().map(|(k, v)| (*k, v))
+    }
+
+    /// True when `key` has a value.
+    pub fn contains(&self, key: Key) -> bool {
+        self.map.contains_key(&key)
+    }
+}
