@@ -43,6 +43,8 @@ pub fn run(args: &Args) -> Result<()> {
         Optimizer::Gn => Method::GaussNewton,
         Optimizer::Lm => Method::levenberg_marquardt(),
     };
+    // One thread, so that the CPU time measured is all the work done.
+    faer::set_global_parallelism(faer::Par::Seq);
     let (wall, cpu) = (Instant::now(), thread_cpu_s());
     let solution = optimize(&graph, &problem.values, method, StoppingRule::default())
         .with_context(|| format!("cannot solve {}", args.file.display()))?;

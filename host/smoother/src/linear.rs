@@ -67,6 +67,7 @@ fn for_each_entry(
     lambda: f64,
     mut entry: impl FnMut(usize, usize, f64),
 ) -> Result<(), LinearError> {
+    let mut block = nalgebra::DMatrix::zeros(0, 0);
     for lf in factors {
         for (a, &ka) in lf.keys.iter().enumerate() {
             let (oa, da) = ordering.get(ka).ok_or(LinearError::UnknownKey(ka))?;
@@ -75,7 +76,8 @@ fn for_each_entry(
                 if ob > oa {
                     continue;
                 }
-                let block = lf.jacobians[a].transpose() * &lf.jacobians[b];
+                block.resize_mut(da, db, 0.0);
+                block.gemm_tr(1.0, &lf.jacobians[a], &lf.jacobians[b], 0.0);
                 for i in 0..da {
                     for j in 0..db {
                         if oa == ob && j > i {

@@ -37,6 +37,17 @@ struct Cli {
     command: Task,
 }
 
+/// The benchmark groups.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum Bench {
+    /// Protocol framing throughput and the link budget.
+    Wire,
+    /// Firmware image sizes and instruction costs in QEMU.
+    Firmware,
+    /// Pose-graph solving, ours beside GTSAM 4.3.0.
+    Smoother,
+}
+
 #[derive(Subcommand)]
 enum Task {
     /// Install what the project needs on a fresh machine (idempotent).
@@ -47,8 +58,12 @@ enum Task {
     Demo,
     /// Cross-build the no_std crates and board images for the board.
     Firmware,
-    /// Run the benchmarks and print their figures.
-    Bench,
+    /// Run the benchmarks and print their figures (all, or the ones named).
+    Bench {
+        /// Which: wire, firmware, smoother (default: all).
+        #[arg(value_enum)]
+        only: Vec<Bench>,
+    },
     /// Fuzz the deframer and decoder (needs the nightly toolchain).
     Fuzz {
         /// How long to fuzz, seconds.
@@ -65,7 +80,7 @@ fn main() -> Result<()> {
         Task::Test => test(),
         Task::Demo => demo(),
         Task::Firmware => firmware(),
-        Task::Bench => bench(),
+        Task::Bench { only } => bench(&only),
         Task::Fuzz { seconds } => fuzz(seconds),
     }
 }
@@ -256,18 +271,112 @@ fn debian_cargo() -> Command {
     cmd
 }
 
-fn bench() -> Result<()> {
-    run_command(cargo().args([
-        "bench",
-        "--package",
-        "groundenc-protocol",
-        "--features",
-        "std",
-        "--bench",
-        "wire",
-    ]))?;
-    firmware()?;
-    firmware_figures()
+fn bench(only: &[Bench]) -> Result<()> {
+    let wanted = |b: Bench| only.is_empty() || only.contains(&b);
+    if wanted(Bench::Wire) {
+        run_command(cargo().args([
+            "bench",
+            "--package",
+            "groundenc-protocol",
+            "--features",
+            "std",
+            "--bench",
+            "wire",
+        ]))?;
+    }
+    if wanted(Bench::Firmware) {
+        firmware()?;
+        firmware_figures()?;
+    }
+    if wanted(Bench::Smoother) {
+        smoother_figures()?;
+    }
+    Ok(())
+}
+
+/// The shared pose graphs the smoother is measured on.
+const POSE_GRAPHS: &[&str] = &[
+    "M3500",
+    "intel",
+    "MIT",
+    "city10000",
+    "w10000",
+    "sphere2500",
+    "parking-garage",
+];
+
+/// One JSON object per line from a command's stdout.
+fn json_lines(command: &mut Command) -> Result<Vec<serde_json::Value>> {
+    let shown = format!("{command:?}").replace('"', "");
+    let out = command
+        .output()
+        .with_context(|| format!("cannot start `{shown}`"))?;
+    if !out.status.success() {
+        bail!(
+            "`{shown}` failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).with_context(|| format!("`{shown}` printed {l:?}")))
+        .collect()
+}
+
+/// Our batch solvers beside GTSAM's on the same files, in the same run.
+fn smoother_figures() -> Result<()> {
+    let root = workspace_root()?;
+    let shared = root.join("../shared");
+    let peers = root.join("target/peers/bin/python");
+    if !peers.exists() {
+        run_command(
+            Command::new("bash")
+                .arg(shared.join("bench/setup-peers.sh"))
+                .arg(root.join("target/peers")),
+        )?;
+    }
+    run_command(cargo().args(["build", "--release", "--package", "groundenc-cli"]))?;
+    let ours_bin = root.join("target/release/groundenc");
+    println!("pose graphs, batch: ours (groundenc solve) beside GTSAM 4.3.0 (gtsam_posegraph.py), CPU seconds of the solve");
+    println!(
+        "  {:<15} {:<3} {:>15} {:>15} {:>9} {:>9} {:>7}",
+        "dataset", "", "final error", "GTSAM final", "ours s", "GTSAM s", "ratio"
+    );
+    for name in POSE_GRAPHS {
+        let file = shared.join(format!("data/posegraphs/{name}.g2o"));
+        // GTSAM may refuse a file (an indeterminate system): say so and go on.
+        let gtsam = json_lines(
+            Command::new(&peers)
+                .arg(shared.join("bench/gtsam_posegraph.py"))
+                .arg(&file)
+                .args(["--modes", "gn,lm"]),
+        )
+        .unwrap_or_else(|e| {
+            let reason = e.to_string();
+            let last = reason.lines().rfind(|l| !l.trim().is_empty()).unwrap_or("");
+            println!("  {name:<15} GTSAM failed: {}", last.trim());
+            Vec::new()
+        });
+        for mode in ["gn", "lm"] {
+            let ours = json_lines(Command::new(&ours_bin).arg("solve").arg(&file).args([
+                "--json",
+                "--optimizer",
+                mode,
+            ]))?;
+            let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+            let peer = gtsam.iter().find(|r| r["mode"] == mode);
+            let (peer_final, peer_s) = peer.map_or((f64::NAN, f64::NAN), |p| {
+                (num(p, "final_error"), num(p, "cpu_s"))
+            });
+            let ours_s = num(&ours[0], "solve_cpu_s");
+            println!(
+                "  {name:<15} {mode:<3} {:>15.6} {peer_final:>15.6} {ours_s:>9.3} {peer_s:>9.3} {:>7.2}",
+                num(&ours[0], "final_error"),
+                ours_s / peer_s
+            );
+        }
+    }
+    Ok(())
 }
 
 /// Clock of the Cortex-M4 the CPU share is given for, Hz.

@@ -38,6 +38,16 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
         &self.noise
     }
 
+    fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
+        let x1: G = value_of(values, self.keys[0])?;
+        let x2: G = value_of(values, self.keys[1])?;
+        Ok(self
+            .measured
+            .inverse()
+            .compose(&x1.inverse().compose(&x2))
+            .log())
+    }
+
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let x1: G = value_of(values, self.keys[0])?;
         let x2: G = value_of(values, self.keys[1])?;

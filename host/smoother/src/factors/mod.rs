@@ -54,9 +54,14 @@ pub trait Factor: Send + Sync {
     /// to right perturbations of the variables.
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError>;
 
+    /// The raw error alone; factors override it when their Jacobians cost more than it.
+    fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
+        Ok(self.evaluate(values)?.0)
+    }
+
     /// Its share of the graph error: `0.5‖whitened error‖²` (or the robust loss).
     fn error(&self, values: &Values) -> Result<f64, FactorError> {
-        Ok(self.noise().loss(&self.evaluate(values)?.0))
+        Ok(self.noise().loss(&self.error_vector(values)?))
     }
 
     /// The whitened linearisation at `values`.

@@ -33,6 +33,11 @@ impl<G: LieGroup> Factor for PriorFactor<G> {
         &self.noise
     }
 
+    fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
+        let x: G = value_of(values, self.keys[0])?;
+        Ok(self.prior.inverse().compose(&x).log())
+    }
+
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let x: G = value_of(values, self.keys[0])?;
         let e = self.prior.inverse().compose(&x).log();
