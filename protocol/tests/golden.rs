@@ -177,44 +177,38 @@ fn every_message_frames_to_its_golden_bytes() {
     );
 }
 
-#[test]
-fn golden_bytes_decode_to_their_messages() {
-    let golden = std::fs::read_to_string(GOLDEN).unwrap();
-    let mut lines = golden.lines().filter(|l| !l.starts_with('#'));
-    let mut deframer: Deframer = Deframer::new();
-    for (seq, (name, message)) in board_examples().into_iter().enumerate() {
+/// Decodes the next golden lines and compares them with `examples`, numbered from 0.
+fn check_examples<'a, M>(
+    lines: &mut impl Iterator<Item = &'a str>,
+    deframer: &mut Deframer,
+    examples: Vec<(&'static str, M)>,
+) where
+    M: serde::de::DeserializeOwned + PartialEq + std::fmt::Debug,
+{
+    for (seq, (name, message)) in examples.into_iter().enumerate() {
         let (_, h) = lines.next().unwrap().split_once(' ').unwrap();
         let wire = unhex(h);
         let (event, rest) = deframer.feed(&wire);
         assert!(rest.is_empty(), "{name}");
-        let frame = event.unwrap().unwrap();
-        let got: Vec<Envelope<BoardMessage>> = frame.messages().map(Result::unwrap).collect();
-        assert_eq!(
-            got,
-            [Envelope {
-                seq: seq as u32,
-                message
-            }],
-            "{name}"
-        );
-    }
-    for (seq, (name, message)) in host_examples().into_iter().enumerate() {
-        let (_, h) = lines.next().unwrap().split_once(' ').unwrap();
-        let wire = unhex(h);
-        let (event, _) = deframer.feed(&wire);
-        let got: Vec<Envelope<HostMessage>> = event
+        let got: Vec<Envelope<M>> = event
             .unwrap()
             .unwrap()
             .messages()
             .map(Result::unwrap)
             .collect();
-        assert_eq!(
-            got,
-            [Envelope {
-                seq: seq as u32,
-                message
-            }],
-            "{name}"
-        );
+        let want = Envelope {
+            seq: seq as u32,
+            message,
+        };
+        assert_eq!(got, [want], "{name}");
     }
+}
+
+#[test]
+fn golden_bytes_decode_to_their_messages() {
+    let golden = std::fs::read_to_string(GOLDEN).unwrap();
+    let mut lines = golden.lines().filter(|l| !l.starts_with('#'));
+    let mut deframer: Deframer = Deframer::new();
+    check_examples(&mut lines, &mut deframer, board_examples());
+    check_examples(&mut lines, &mut deframer, host_examples());
 }

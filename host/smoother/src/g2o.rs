@@ -9,7 +9,7 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3};
 
-use crate::factors::{BetweenFactor, PriorFactor};
+use crate::factors::{BetweenFactor, LieGroup, PriorFactor};
 use crate::graph::FactorGraph;
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
@@ -299,36 +299,19 @@ impl G2oProblem {
             }
         }
         for edge in &self.edges {
-            // Information matrices were checked positive definite when read.
             match edge {
                 G2oEdge::Se2 {
                     from,
                     to,
                     measured,
                     information,
-                } => {
-                    if let Ok(noise) = NoiseModel::from_information(DMatrix::from_column_slice(
-                        3,
-                        3,
-                        information.as_slice(),
-                    )) {
-                        graph.add(BetweenFactor::new(Key(*from), Key(*to), *measured, noise));
-                    }
-                }
+                } => add_between(&mut graph, *from, *to, *measured, information.as_slice()),
                 G2oEdge::Se3 {
                     from,
                     to,
                     measured,
                     information,
-                } => {
-                    if let Ok(noise) = NoiseModel::from_information(DMatrix::from_column_slice(
-                        6,
-                        6,
-                        information.as_slice(),
-                    )) {
-                        graph.add(BetweenFactor::new(Key(*from), Key(*to), *measured, noise));
-                    }
-                }
+                } => add_between(&mut graph, *from, *to, *measured, information.as_slice()),
             }
         }
         graph
@@ -370,6 +353,22 @@ impl G2oProblem {
             writeln!(out)?;
         }
         Ok(())
+    }
+}
+
+/// Adds `from⁻¹ · to = measured` with the (column-major, square) information matrix.
+fn add_between<G: LieGroup>(
+    graph: &mut FactorGraph,
+    from: u64,
+    to: u64,
+    measured: G,
+    information: &[f64],
+) {
+    // Information matrices were checked positive definite when read.
+    if let Ok(noise) =
+        NoiseModel::from_information(DMatrix::from_column_slice(G::DIM, G::DIM, information))
+    {
+        graph.add(BetweenFactor::new(Key(from), Key(to), measured, noise));
     }
 }
 

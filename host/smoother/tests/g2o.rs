@@ -2,7 +2,7 @@
 
 use groundenc_smoother::g2o::{G2oErrorKind, G2oProblem};
 use groundenc_smoother::graph::GraphError;
-use groundenc_smoother::optimizers::{optimize, Method, SolveError, StoppingRule};
+use groundenc_smoother::optimizers::{optimize, Method, Solution, SolveError, StoppingRule};
 use groundenc_smoother::Key;
 
 const SQUARE: &str = "\
@@ -21,17 +21,21 @@ fn kind(text: &str) -> (usize, G2oErrorKind) {
     (e.line, e.kind)
 }
 
-#[test]
-fn a_consistent_square_solves_to_zero_error() {
-    let problem = G2oProblem::parse(SQUARE, "square.g2o").unwrap();
-    let graph = problem.factor_graph(true);
-    let s = optimize(
+/// Gauss-Newton on g2o text, with or without the prior on the first pose.
+fn solve_text(text: &str, prior: bool) -> Result<Solution, SolveError> {
+    let problem = G2oProblem::parse(text, "test.g2o").unwrap();
+    let graph = problem.factor_graph(prior);
+    optimize(
         &graph,
         &problem.values,
         Method::GaussNewton,
         StoppingRule::default(),
     )
-    .unwrap();
+}
+
+#[test]
+fn a_consistent_square_solves_to_zero_error() {
+    let s = solve_text(SQUARE, true).unwrap();
     assert!(s.initial_error > 1.0);
     assert!(s.final_error < 1e-9, "{}", s.final_error);
 }
@@ -111,15 +115,7 @@ fn malformed_lines_are_named() {
 
 #[test]
 fn a_graph_without_a_prior_or_with_a_loose_part_is_indeterminate() {
-    let problem = G2oProblem::parse(SQUARE, "square.g2o").unwrap();
-    let no_prior = problem.factor_graph(false);
-    let err = optimize(
-        &no_prior,
-        &problem.values,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap_err();
+    let err = solve_text(SQUARE, false).unwrap_err();
     assert_eq!(
         err,
         SolveError::Graph(GraphError::NoPrior {
@@ -127,17 +123,9 @@ fn a_graph_without_a_prior_or_with_a_loose_part_is_indeterminate() {
             size: 3
         })
     );
-
     let loose =
         format!("{SQUARE}VERTEX_SE2 4 5 5 0\nVERTEX_SE2 5 6 5 0\nEDGE_SE2 4 5 1 0 0 1 0 0 1 0 1\n");
-    let problem = G2oProblem::parse(&loose, "loose.g2o").unwrap();
-    let err = optimize(
-        &problem.factor_graph(true),
-        &problem.values,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap_err();
+    let err = solve_text(&loose, true).unwrap_err();
     assert_eq!(
         err,
         SolveError::Graph(GraphError::NoPrior {
@@ -146,15 +134,7 @@ fn a_graph_without_a_prior_or_with_a_loose_part_is_indeterminate() {
         })
     );
     assert!(err.to_string().contains("variable 4"));
-
     let lonely = format!("{SQUARE}VERTEX_SE2 9 5 5 0\n");
-    let problem = G2oProblem::parse(&lonely, "lonely.g2o").unwrap();
-    let err = optimize(
-        &problem.factor_graph(true),
-        &problem.values,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap_err();
+    let err = solve_text(&lonely, true).unwrap_err();
     assert_eq!(err, SolveError::Graph(GraphError::Unconstrained(Key(9))));
 }
