@@ -10,6 +10,7 @@
 pub mod factors;
 pub mod g2o;
 pub mod graph;
+pub mod imu;
 pub mod linear;
 pub mod noise;
 pub mod optimizers;

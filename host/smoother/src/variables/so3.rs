@@ -66,3 +66,61 @@ pub fn left_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
 pub fn left_jacobian_inverse(w: &Vector3<f64>) -> Matrix3<f64> {
     right_jacobian_inverse(&-w)
 }
+
+/// `d/dθ [Jr(θ) c]` for a fixed vector `c`: how the right Jacobian's action changes with the
+/// rotation vector (GTSAM's `DexpFunctor::applyDexp` derivative).
+pub fn right_jacobian_action_derivative(theta: &Vector3<f64>, c: &Vector3<f64>) -> Matrix3<f64> {
+    // Jr(θ) c = c - b(t) θ×c + a(t) θ×(θ×c), t = |θ|.
+    let t = theta.norm();
+    let (b, a, grad_b, grad_a) = if t < SMALL_ANGLE {
+        (
+            0.5 - t * t / 24.0,
+            1.0 / 6.0 - t * t / 120.0,
+            -theta / 12.0,
+            -theta / 60.0,
+        )
+    } else {
+        let (s, co) = t.sin_cos();
+        let b = (1.0 - co) / (t * t);
+        let a = (t - s) / (t * t * t);
+        let db = s / (t * t) - 2.0 * (1.0 - co) / (t * t * t);
+        let da = (1.0 - co) / (t * t * t) - 3.0 * (t - s) / (t * t * t * t);
+        (b, a, theta * (db / t), theta * (da / t))
+    };
+    let txc = theta.cross(c);
+    let ttc = theta.cross(&txc);
+    -txc * grad_b.transpose()
+        + b * hat(c)
+        + ttc * grad_a.transpose()
+        + a * (theta.dot(c) * Matrix3::identity() + theta * c.transpose()
+            - 2.0 * c * theta.transpose())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_right_jacobian_action_derivative_matches_numerical_differentiation() {
+        let c = Vector3::new(0.3, -0.7, 1.1);
+        for theta in [
+            Vector3::new(0.1, 0.2, 0.3),
+            Vector3::new(1e-7, 0.0, -2e-7),
+            Vector3::new(-1.2, 0.4, 2.0),
+        ] {
+            let analytic = right_jacobian_action_derivative(&theta, &c);
+            let h = 1e-6;
+            let mut numeric = Matrix3::zeros();
+            for k in 0..3 {
+                let mut d = Vector3::zeros();
+                d[k] = h;
+                let diff = right_jacobian(&(theta + d)) * c - right_jacobian(&(theta - d)) * c;
+                numeric.set_column(k, &(diff / (2.0 * h)));
+            }
+            assert!(
+                (analytic - numeric).abs().max() < 1e-8,
+                "{theta:?}\n{analytic}\n{numeric}"
+            );
+        }
+    }
+}
