@@ -1,8 +1,10 @@
 //! Factors: each a small struct with one line of maths, its error and analytic Jacobians.
 
+mod along_track;
 mod between;
 mod prior;
 
+pub use along_track::AlongTrackFactor;
 pub use between::BetweenFactor;
 pub use prior::PriorFactor;
 
