@@ -295,6 +295,8 @@ impl G2oProblem {
                 match *first {
                     Variable::Pose2(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
                     Variable::Pose3(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
+                    // A g2o file holds poses only.
+                    Variable::Velocity(_) | Variable::ImuBias(_) => {}
                 }
             }
         }
@@ -317,7 +319,8 @@ impl G2oProblem {
         graph
     }
 
-    /// Writes the problem with `values` as its vertices, in g2o's conventions.
+    /// Writes the problem with `values` as its vertices, in g2o's conventions (g2o has no
+    /// vertex for velocities or biases: they are left out).
     pub fn write(&self, values: &Values, out: &mut impl Write) -> std::io::Result<()> {
         for (key, v) in values.iter() {
             match v {
@@ -327,6 +330,7 @@ impl G2oProblem {
                 Variable::Pose3(p) => {
                     writeln!(out, "VERTEX_SE3:QUAT {} {}", key.0, pose3_fields(p))?
                 }
+                Variable::Velocity(_) | Variable::ImuBias(_) => {}
             }
         }
         for edge in &self.edges {

@@ -11,10 +11,14 @@ use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, Vector3};
 
 use crate::variables::so3;
 
-type Matrix9 = SMatrix<f64, 9, 9>;
-type Matrix93 = SMatrix<f64, 9, 3>;
-type Matrix15 = SMatrix<f64, 15, 15>;
-type Vector9 = SVector<f64, 9>;
+/// A 9×9 matrix over a [`NavTangent`].
+pub type Matrix9 = SMatrix<f64, 9, 9>;
+/// A 9×3 Jacobian of `ζ`.
+pub type Matrix93 = SMatrix<f64, 9, 3>;
+/// A 15×15 covariance of `(θ, p, v, b_acc, b_gyro)`.
+pub type Matrix15 = SMatrix<f64, 15, 15>;
+/// The preintegrated vector `ζ = (θ, p, v)`.
+pub type Vector9 = SVector<f64, 9>;
 /// The combined IMU factor's error: `(rotation, position, velocity, b_acc, b_gyro)`.
 pub type Vector15 = SVector<f64, 15>;
 
@@ -104,20 +108,69 @@ pub struct NavState {
     pub v: Vector3<f64>,
 }
 
+/// Tangent of a [`NavState`]: `(ω, ρ, ν)`, rotation first, position and velocity
+/// increments in the body frame.
+pub type NavTangent = SVector<f64, 9>;
+
 impl NavState {
-    /// The SE₂(3) logarithm of `self⁻¹ · other`: `(ω, J_l⁻¹(ω) Δp, J_l⁻¹(ω) Δv)`.
-    fn log_between(&self, other: &NavState) -> Vector9 {
+    /// `self · other` on SE₂(3).
+    pub fn compose(&self, other: &NavState) -> NavState {
+        NavState {
+            rot: self.rot * other.rot,
+            p: self.p + self.rot * other.p,
+            v: self.v + self.rot * other.v,
+        }
+    }
+
+    /// `self⁻¹`.
+    pub fn inverse(&self) -> NavState {
         let rt = self.rot.transpose();
-        let w = so3::log(&nalgebra::UnitQuaternion::from_rotation_matrix(
-            &(rt * other.rot),
-        ));
+        NavState {
+            rot: rt,
+            p: -(rt * self.p),
+            v: -(rt * self.v),
+        }
+    }
+
+    /// The logarithm map: `(ω, J_l⁻¹(ω) p, J_l⁻¹(ω) v)`.
+    pub fn log(&self) -> NavTangent {
+        let w = so3::log(&nalgebra::UnitQuaternion::from_rotation_matrix(&self.rot));
         let jl_inv = so3::left_jacobian_inverse(&w);
-        let dp = jl_inv * (rt * (other.p - self.p));
-        let dv = jl_inv * (rt * (other.v - self.v));
-        let mut out = Vector9::zeros();
+        let mut out = NavTangent::zeros();
         out.fixed_rows_mut::<3>(0).copy_from(&w);
-        out.fixed_rows_mut::<3>(3).copy_from(&dp);
-        out.fixed_rows_mut::<3>(6).copy_from(&dv);
+        out.fixed_rows_mut::<3>(3).copy_from(&(jl_inv * self.p));
+        out.fixed_rows_mut::<3>(6).copy_from(&(jl_inv * self.v));
+        out
+    }
+
+    /// Adjoint in `(ω, ρ, ν)` order: `[[R, 0, 0], [p^ R, R, 0], [v^ R, 0, R]]`.
+    pub fn adjoint(&self) -> Matrix9 {
+        let r = self.rot.into_inner();
+        let mut ad = Matrix9::zeros();
+        for k in 0..3 {
+            ad.fixed_view_mut::<3, 3>(3 * k, 3 * k).copy_from(&r);
+        }
+        ad.fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&(so3::hat(&self.p) * r));
+        ad.fixed_view_mut::<3, 3>(6, 0)
+            .copy_from(&(so3::hat(&self.v) * r));
+        ad
+    }
+
+    /// Inverse right Jacobian of SE₂(3) at `xi`: SE(3)'s, once for position and once for velocity.
+    pub fn right_jacobian_inverse(xi: &NavTangent) -> Matrix9 {
+        let w: Vector3<f64> = xi.fixed_rows::<3>(0).into();
+        let jinv = so3::right_jacobian_inverse(&w);
+        let mut out = Matrix9::zeros();
+        for k in 0..3 {
+            out.fixed_view_mut::<3, 3>(3 * k, 3 * k).copy_from(&jinv);
+        }
+        for k in 1..3 {
+            let part: Vector3<f64> = xi.fixed_rows::<3>(3 * k).into();
+            let q = crate::variables::pose3::q_block(&w, &part);
+            out.fixed_view_mut::<3, 3>(3 * k, 0)
+                .copy_from(&(-jinv * q * jinv));
+        }
         out
     }
 }
@@ -240,6 +293,16 @@ impl PreintegratedCombinedMeasurements {
         Ok(())
     }
 
+    /// Jacobians of `ζ` in the accelerometer and gyroscope biases (9×3 each).
+    pub fn bias_jacobians(&self) -> (&Matrix93, &Matrix93) {
+        (&self.zeta_h_bias_accel, &self.zeta_h_bias_gyro)
+    }
+
+    /// The parameters integrated with.
+    pub fn params(&self) -> &PreintegrationParams {
+        &self.params
+    }
+
     /// Seconds integrated.
     pub fn delta_t(&self) -> f64 {
         self.delta_t
@@ -287,21 +350,25 @@ impl PreintegratedCombinedMeasurements {
             + self.zeta_h_bias_gyro * (bias.gyro - self.bias_hat.gyro)
     }
 
-    /// The state at the end of the samples, from `state_i` with biases `bias_i`, gravity and
-    /// the initial velocity included.
-    pub fn predict(&self, state_i: &NavState, bias_i: &ImuBias) -> NavState {
+    /// The motion `D` from `state_i` to the end of the samples, in `state_i`'s frame, with
+    /// biases `bias_i`, gravity and the initial velocity included: `predict = state_i · D`.
+    pub fn delta_state(&self, state_i: &NavState, bias_i: &ImuBias) -> NavState {
         let zeta = self.bias_corrected_delta(bias_i);
         let (t, g) = (self.delta_t, self.params.gravity_n);
         let rt = state_i.rot.transpose();
         let d_theta: Vector3<f64> = zeta.fixed_rows::<3>(0).into();
-        let d_p =
-            Vector3::from(zeta.fixed_rows::<3>(3)) + t * (rt * state_i.v) + 0.5 * t * t * (rt * g);
-        let d_v = Vector3::from(zeta.fixed_rows::<3>(6)) + t * (rt * g);
         NavState {
-            rot: state_i.rot * rotation_of(&d_theta),
-            p: state_i.p + state_i.rot * d_p,
-            v: state_i.v + state_i.rot * d_v,
+            rot: rotation_of(&d_theta),
+            p: Vector3::from(zeta.fixed_rows::<3>(3))
+                + t * (rt * state_i.v)
+                + 0.5 * t * t * (rt * g),
+            v: Vector3::from(zeta.fixed_rows::<3>(6)) + t * (rt * g),
         }
+    }
+
+    /// The state at the end of the samples, from `state_i` with biases `bias_i`.
+    pub fn predict(&self, state_i: &NavState, bias_i: &ImuBias) -> NavState {
+        state_i.compose(&self.delta_state(state_i, bias_i))
     }
 
     /// The combined IMU factor's unwhitened error in GTSAM's `Logmap` mode:
@@ -313,7 +380,10 @@ impl PreintegratedCombinedMeasurements {
         state_j: &NavState,
         bias_j: &ImuBias,
     ) -> Vector15 {
-        let nav = state_j.log_between(&self.predict(state_i, bias_i));
+        let nav = state_j
+            .inverse()
+            .compose(&self.predict(state_i, bias_i))
+            .log();
         let mut e = Vector15::zeros();
         e.fixed_rows_mut::<9>(0).copy_from(&nav);
         e.fixed_rows_mut::<3>(9)

@@ -172,3 +172,126 @@ fn bad_samples_are_refused_and_change_nothing() {
     ));
     assert_eq!(pim.delta_position(), before);
 }
+
+use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};
+use groundenc_smoother::noise::NoiseModel;
+use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
+use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
+use nalgebra::{DMatrix, UnitQuaternion};
+
+fn pose(s: &NavState) -> Pose3 {
+    Pose3::new(UnitQuaternion::from_rotation_matrix(&s.rot), s.p)
+}
+
+const KEYS: [Key; 6] = [Key(0), Key(1), Key(2), Key(3), Key(4), Key(5)];
+
+/// Values at the golden perturbed state j.
+fn perturbed_values(g: &Value) -> Values {
+    let (si, pj) = (state(&g["state_i"]), &g["perturbed_j"]);
+    let sj = state(pj);
+    let mut values = Values::new();
+    values.insert(KEYS[0], Variable::Pose3(pose(&si)));
+    values.insert(KEYS[1], Variable::Velocity(si.v));
+    values.insert(KEYS[2], Variable::Pose3(pose(&sj)));
+    values.insert(KEYS[3], Variable::Velocity(sj.v));
+    values.insert(
+        KEYS[4],
+        Variable::ImuBias(bias(&g["bias_acc"], &g["bias_gyro"])),
+    );
+    values.insert(
+        KEYS[5],
+        Variable::ImuBias(bias(&pj["bias_acc"], &pj["bias_gyro"])),
+    );
+    values
+}
+
+#[test]
+fn the_combined_imu_factor_gives_gtsams_error() {
+    let g = golden();
+    let factor = CombinedImuFactor::new(KEYS, integrated(&g)).unwrap();
+    let values = perturbed_values(&g);
+    let want = g["factor"]["Logmap"]["error_at_perturbed"]
+        .as_f64()
+        .unwrap();
+    let got = factor.error(&values).unwrap();
+    assert!((got - want).abs() < 1e-6 * want, "{got} vs {want}");
+}
+
+#[test]
+fn the_combined_imu_factor_jacobians_match_numerical_differentiation() {
+    let g = golden();
+    let factor = CombinedImuFactor::new(KEYS, integrated(&g)).unwrap();
+    let values = perturbed_values(&g);
+    let (_, analytic) = factor.evaluate(&values).unwrap();
+    let h = 1e-6;
+    for (k, key) in KEYS.iter().enumerate() {
+        let x = *values.get(*key).unwrap();
+        let mut numeric = DMatrix::zeros(15, x.dim());
+        for c in 0..x.dim() {
+            let mut d = vec![0.0; x.dim()];
+            let mut side = |s: f64| {
+                d[c] = s * h;
+                let mut v = values.clone();
+                v.insert(*key, x.retract(&d));
+                factor.evaluate(&v).unwrap().0
+            };
+            let diff = side(1.0) - side(-1.0);
+            numeric.set_column(c, &(diff / (2.0 * h)));
+        }
+        let worst = (&analytic[k] - &numeric).abs().max();
+        assert!(
+            worst < 1e-5,
+            "variable {k}: {worst:e}\n{}\n{numeric}",
+            analytic[k]
+        );
+    }
+}
+
+#[test]
+fn an_imu_factor_and_priors_on_state_i_recover_the_predicted_state_j() {
+    let g = golden();
+    let pim = integrated(&g);
+    let si = state(&g["state_i"]);
+    let bi = bias(&g["bias_acc"], &g["bias_gyro"]);
+    let predicted = pim.predict(&si, &bi);
+    let mut graph = FactorGraph::new();
+    graph.add(CombinedImuFactor::new(KEYS, pim).unwrap());
+    graph.add(PriorFactor::new(
+        KEYS[0],
+        pose(&si),
+        NoiseModel::isotropic(6, 1e-3).unwrap(),
+    ));
+    graph.add(PriorFactor::new(
+        KEYS[1],
+        si.v,
+        NoiseModel::isotropic(3, 1e-3).unwrap(),
+    ));
+    graph.add(PriorFactor::new(
+        KEYS[4],
+        bi,
+        NoiseModel::isotropic(6, 1e-3).unwrap(),
+    ));
+    let mut values = perturbed_values(&g);
+    values.insert(KEYS[5], Variable::ImuBias(bi));
+    let s = optimize(
+        &graph,
+        &values,
+        Method::GaussNewton,
+        StoppingRule::default(),
+    )
+    .unwrap();
+    let Some(Variable::Pose3(xj)) = s.values.get(KEYS[2]) else {
+        panic!("pose j")
+    };
+    assert!(
+        (xj.t - predicted.p).norm() < 1e-6,
+        "{} vs {}",
+        xj.t,
+        predicted.p
+    );
+    let Some(Variable::Velocity(vj)) = s.values.get(KEYS[3]) else {
+        panic!("velocity j")
+    };
+    assert!((vj - predicted.v).norm() < 1e-6);
+    assert!(s.final_error < 1e-9);
+}

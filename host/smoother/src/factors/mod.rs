@@ -2,10 +2,12 @@
 
 mod along_track;
 mod between;
+mod combined_imu;
 mod prior;
 
 pub use along_track::AlongTrackFactor;
 pub use between::BetweenFactor;
+pub use combined_imu::CombinedImuFactor;
 pub use prior::PriorFactor;
 
 use nalgebra::{DMatrix, DVector};
@@ -158,15 +160,72 @@ impl LieGroup for Pose3 {
     }
 }
 
+/// Velocities are a vector space: composition adds, every Jacobian is the identity.
+impl LieGroup for nalgebra::Vector3<f64> {
+    const DIM: usize = 3;
+    const NAME: &'static str = "Velocity";
+    fn compose(&self, other: &Self) -> Self {
+        self + other
+    }
+    fn inverse(&self) -> Self {
+        -self
+    }
+    fn log(&self) -> DVector<f64> {
+        DVector::from_column_slice(self.as_slice())
+    }
+    fn adjoint(&self) -> DMatrix<f64> {
+        DMatrix::identity(3, 3)
+    }
+    fn right_jacobian_inverse(_: &DVector<f64>) -> DMatrix<f64> {
+        DMatrix::identity(3, 3)
+    }
+    fn from_variable(variable: &Variable) -> Option<Self> {
+        match variable {
+            Variable::Velocity(v) => Some(*v),
+            _ => None,
+        }
+    }
+}
+
+/// Biases are a vector space too, accelerometer first.
+impl LieGroup for crate::imu::ImuBias {
+    const DIM: usize = 6;
+    const NAME: &'static str = "ImuBias";
+    fn compose(&self, other: &Self) -> Self {
+        Self {
+            accel: self.accel + other.accel,
+            gyro: self.gyro + other.gyro,
+        }
+    }
+    fn inverse(&self) -> Self {
+        Self {
+            accel: -self.accel,
+            gyro: -self.gyro,
+        }
+    }
+    fn log(&self) -> DVector<f64> {
+        DVector::from_iterator(6, self.accel.iter().chain(self.gyro.iter()).copied())
+    }
+    fn adjoint(&self) -> DMatrix<f64> {
+        DMatrix::identity(6, 6)
+    }
+    fn right_jacobian_inverse(_: &DVector<f64>) -> DMatrix<f64> {
+        DMatrix::identity(6, 6)
+    }
+    fn from_variable(variable: &Variable) -> Option<Self> {
+        match variable {
+            Variable::ImuBias(b) => Some(*b),
+            _ => None,
+        }
+    }
+}
+
 /// The value of `key` as a `G`.
 fn value_of<G: LieGroup>(values: &Values, key: Key) -> Result<G, FactorError> {
     let v = values.get(key).ok_or(FactorError::MissingValue(key))?;
     G::from_variable(v).ok_or(FactorError::WrongType {
         key,
-        found: match v {
-            Variable::Pose2(_) => "Pose2",
-            Variable::Pose3(_) => "Pose3",
-        },
+        found: v.kind(),
         expected: G::NAME,
     })
 }

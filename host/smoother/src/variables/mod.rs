@@ -8,6 +8,8 @@ use nalgebra::{DVector, Vector3, Vector6};
 pub use pose2::Pose2;
 pub use pose3::Pose3;
 
+use crate::imu::ImuBias;
+
 /// One estimated variable.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Variable {
@@ -15,6 +17,10 @@ pub enum Variable {
     Pose2(Pose2),
     /// A pose in space (6 degrees of freedom).
     Pose3(Pose3),
+    /// A velocity in the navigation frame, m/s (3).
+    Velocity(Vector3<f64>),
+    /// Accelerometer and gyroscope biases (6: accelerometer first).
+    ImuBias(ImuBias),
 }
 
 impl Variable {
@@ -23,6 +29,18 @@ impl Variable {
         match self {
             Variable::Pose2(_) => 3,
             Variable::Pose3(_) => 6,
+            Variable::Velocity(_) => 3,
+            Variable::ImuBias(_) => 6,
+        }
+    }
+
+    /// What kind of variable it is, for errors.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Variable::Pose2(_) => "Pose2",
+            Variable::Pose3(_) => "Pose3",
+            Variable::Velocity(_) => "Velocity",
+            Variable::ImuBias(_) => "ImuBias",
         }
     }
 
@@ -31,6 +49,11 @@ impl Variable {
         match self {
             Variable::Pose2(p) => Variable::Pose2(p.retract(&Vector3::from_column_slice(delta))),
             Variable::Pose3(p) => Variable::Pose3(p.retract(&Vector6::from_column_slice(delta))),
+            Variable::Velocity(v) => Variable::Velocity(v + Vector3::from_column_slice(delta)),
+            Variable::ImuBias(b) => Variable::ImuBias(ImuBias {
+                accel: b.accel + Vector3::from_column_slice(&delta[..3]),
+                gyro: b.gyro + Vector3::from_column_slice(&delta[3..]),
+            }),
         }
     }
 
@@ -41,6 +64,8 @@ impl Variable {
             Variable::Pose3(p) => {
                 p.t.iter().all(|v| v.is_finite()) && p.rot.coords.iter().all(|v| v.is_finite())
             }
+            Variable::Velocity(v) => v.iter().all(|x| x.is_finite()),
+            Variable::ImuBias(b) => b.accel.iter().chain(b.gyro.iter()).all(|x| x.is_finite()),
         }
     }
 
@@ -52,6 +77,16 @@ impl Variable {
             }
             (Variable::Pose3(a), Variable::Pose3(b)) => {
                 Some(DVector::from_column_slice(a.between(b).log().as_slice()))
+            }
+            (Variable::Velocity(a), Variable::Velocity(b)) => {
+                Some(DVector::from_column_slice((b - a).as_slice()))
+            }
+            (Variable::ImuBias(a), Variable::ImuBias(b)) => {
+                let (da, dg) = (b.accel - a.accel, b.gyro - a.gyro);
+                Some(DVector::from_iterator(
+                    6,
+                    da.iter().chain(dg.iter()).copied(),
+                ))
             }
             _ => None,
         }

@@ -25,7 +25,7 @@ fn join(w: &Vector3<f64>, v: &Vector3<f64>) -> Vector6<f64> {
 }
 
 /// GTSAM's `Q` block of SE(3)'s right Jacobian, for tangent `(ω, v)`.
-fn q_block(w: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
+pub(crate) fn q_block(w: &Vector3<f64>, v: &Vector3<f64>) -> Matrix3<f64> {
     let (ww, vv) = (so3::hat(w), so3::hat(v));
     let wvw = ww * vv * ww;
     let theta2 = w.norm_squared();
