@@ -4,7 +4,7 @@ pub mod pose2;
 pub mod pose3;
 pub mod so3;
 
-use nalgebra::{DVector, Vector3, Vector6};
+use nalgebra::{Vector3, Vector6};
 pub use pose2::Pose2;
 pub use pose3::Pose3;
 
@@ -66,29 +66,6 @@ impl Variable {
             }
             Variable::Velocity(v) => v.iter().all(|x| x.is_finite()),
             Variable::ImuBias(b) => b.accel.iter().chain(b.gyro.iter()).all(|x| x.is_finite()),
-        }
-    }
-
-    /// The tangent vector from `self` to `other`: `log(self⁻¹ · other)`.
-    pub fn local(&self, other: &Variable) -> Option<DVector<f64>> {
-        match (self, other) {
-            (Variable::Pose2(a), Variable::Pose2(b)) => {
-                Some(DVector::from_column_slice(a.between(b).log().as_slice()))
-            }
-            (Variable::Pose3(a), Variable::Pose3(b)) => {
-                Some(DVector::from_column_slice(a.between(b).log().as_slice()))
-            }
-            (Variable::Velocity(a), Variable::Velocity(b)) => {
-                Some(DVector::from_column_slice((b - a).as_slice()))
-            }
-            (Variable::ImuBias(a), Variable::ImuBias(b)) => {
-                let (da, dg) = (b.accel - a.accel, b.gyro - a.gyro);
-                Some(DVector::from_iterator(
-                    6,
-                    da.iter().chain(dg.iter()).copied(),
-                ))
-            }
-            _ => None,
         }
     }
 }
