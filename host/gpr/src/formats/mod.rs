@@ -1,0 +1,101 @@
+//! Readers of GPR file formats.
+
+mod dt1;
+mod dzt;
+
+use std::path::{Path, PathBuf};
+
+use crate::GprLine;
+
+/// A file format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// Sensors & Software DT1 with its HD header file.
+    Dt1,
+    /// GSSI DZT.
+    Dzt,
+}
+
+impl Format {
+    /// The name `inspect` prints.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Format::Dt1 => "dt1",
+            Format::Dzt => "dzt",
+        }
+    }
+}
+
+/// What is wrong with a file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReadErrorKind {
+    /// The file could not be read.
+    #[error("cannot read: {0}")]
+    Io(String),
+    /// The extension names no format this reads.
+    #[error("unknown format (expected .DT1 or .DZT)")]
+    UnknownFormat,
+    /// A header field is missing.
+    #[error("header field {0} is missing")]
+    MissingField(&'static str),
+    /// A header field has an impossible value.
+    #[error("header field {field} is {value}: {why}")]
+    BadField {
+        /// The field.
+        field: &'static str,
+        /// Its value, as text.
+        value: String,
+        /// What it should be.
+        why: &'static str,
+    },
+    /// The file ends inside a trace.
+    #[error("the file ends inside trace {trace} ({complete} complete traces before it)")]
+    Truncated {
+        /// The trace cut short (from 0).
+        trace: usize,
+        /// Complete traces before it.
+        complete: usize,
+    },
+    /// The sizes in the headers do not add up with the file.
+    #[error("sizes do not add up: {0}")]
+    Inconsistent(String),
+}
+
+/// A GPR file that cannot be read, with where.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{}: at byte {offset}: {kind}", path.display())]
+pub struct ReadError {
+    /// The file.
+    pub path: PathBuf,
+    /// Byte offset in it of the problem.
+    pub offset: u64,
+    /// What is wrong.
+    pub kind: ReadErrorKind,
+}
+
+impl ReadError {
+    fn new(path: &Path, offset: u64, kind: ReadErrorKind) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            offset,
+            kind,
+        }
+    }
+}
+
+fn read_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
+    std::fs::read(path).map_err(|e| ReadError::new(path, 0, ReadErrorKind::Io(e.to_string())))
+}
+
+/// Reads a GPR line, choosing the reader by extension (`.DT1` or `.DZT`, any case).
+pub fn read(path: &Path) -> Result<GprLine, ReadError> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase);
+    match ext.as_deref() {
+        Some("dt1") => dt1::read(path),
+        Some("dzt") => dzt::read(path),
+        _ => Err(ReadError::new(path, 0, ReadErrorKind::UnknownFormat)),
+    }
+}
