@@ -37,6 +37,25 @@ struct Cli {
     command: Task,
 }
 
+/// The fuzz targets, each in its crate's `fuzz/` folder.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum FuzzTarget {
+    /// The protocol's deframer and decoders (`protocol/fuzz`).
+    DeframeDecode,
+    /// The GPR file readers (`host/gpr/fuzz`).
+    GprReaders,
+}
+
+impl FuzzTarget {
+    /// (fuzz folder, target name).
+    fn location(self) -> (&'static str, &'static str) {
+        match self {
+            FuzzTarget::DeframeDecode => ("protocol/fuzz", "deframe_decode"),
+            FuzzTarget::GprReaders => ("host/gpr/fuzz", "gpr_readers"),
+        }
+    }
+}
+
 /// The benchmark groups.
 #[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
 enum Bench {
@@ -64,8 +83,11 @@ enum Task {
         #[arg(value_enum)]
         only: Vec<Bench>,
     },
-    /// Fuzz the deframer and decoder (needs the nightly toolchain).
+    /// Fuzz a parser (needs the nightly toolchain).
     Fuzz {
+        /// Which target.
+        #[arg(long, value_enum, default_value_t = FuzzTarget::DeframeDecode)]
+        target: FuzzTarget,
         /// How long to fuzz, seconds.
         #[arg(long, default_value_t = 300)]
         seconds: u64,
@@ -81,7 +103,7 @@ fn main() -> Result<()> {
         Task::Demo => demo(),
         Task::Firmware => firmware(),
         Task::Bench { only } => bench(&only),
-        Task::Fuzz { seconds } => fuzz(seconds),
+        Task::Fuzz { target, seconds } => fuzz(target, seconds),
     }
 }
 
@@ -480,7 +502,8 @@ fn image_size(elf: &Path) -> Result<(u64, u64)> {
     Ok((flash, ram))
 }
 
-fn fuzz(seconds: u64) -> Result<()> {
+fn fuzz(target: FuzzTarget, seconds: u64) -> Result<()> {
+    let (folder, name) = target.location();
     let have_cargo_fuzz = Command::new("cargo")
         .args(["fuzz", "--version"])
         .output()
@@ -492,8 +515,8 @@ fn fuzz(seconds: u64) -> Result<()> {
     let max_time = format!("-max_total_time={seconds}");
     run_command(
         Command::new("cargo")
-            .current_dir("protocol/fuzz")
+            .current_dir(folder)
             .env_remove("RUSTUP_TOOLCHAIN")
-            .args(["+nightly", "fuzz", "run", "deframe_decode", "--", &max_time]),
+            .args(["+nightly", "fuzz", "run", name, "--", &max_time]),
     )
 }

@@ -96,8 +96,17 @@ pub fn read(path: &Path) -> Result<GprLine, ReadError> {
         ReadError::new(path, 0, ReadErrorKind::Io("no .HD file beside it".into()))
     })?;
     let hd_text = String::from_utf8_lossy(&read_bytes(&hd_file)?).into_owned();
-    let hd = parse_hd(&hd_file, &hd_text)?;
-    let bytes = read_bytes(path)?;
+    parse(&read_bytes(path)?, path, &hd_text, &hd_file)
+}
+
+/// Parses a DT1 file's bytes with its HD's text; the paths name them in errors.
+pub fn parse(
+    bytes: &[u8],
+    path: &Path,
+    hd_text: &str,
+    hd_file: &Path,
+) -> Result<GprLine, ReadError> {
+    let hd = parse_hd(hd_file, hd_text)?;
     let trace_len = TRACE_HEADER_LEN + 2 * hd.points;
     let complete = bytes.len() / trace_len;
     if bytes.len() % trace_len != 0 {

@@ -8,6 +8,7 @@
 use std::path::Path;
 
 use super::{read_bytes, Format, ReadError, ReadErrorKind};
+
 use crate::GprLine;
 
 const HEADER_LEN: usize = 1024;
@@ -34,7 +35,11 @@ fn antenna_frequency_mhz(name: &str) -> Option<f64> {
 
 /// Reads a DZT file.
 pub fn read(path: &Path) -> Result<GprLine, ReadError> {
-    let bytes = read_bytes(path)?;
+    parse(&read_bytes(path)?, path)
+}
+
+/// Parses the bytes of a DZT file; `path` names it in errors.
+pub fn parse(bytes: &[u8], path: &Path) -> Result<GprLine, ReadError> {
     let err = |offset: usize, kind| ReadError::new(path, offset as u64, kind);
     if bytes.len() < HEADER_LEN {
         return Err(err(

@@ -1,7 +1,7 @@
 //! Readers of GPR file formats.
 
-mod dt1;
-mod dzt;
+pub mod dt1;
+pub mod dzt;
 
 use std::path::{Path, PathBuf};
 
