@@ -3,8 +3,11 @@
 //! [`GprLine`] is one radar line as a file holds it: traces of samples with their timing and
 //! positions. [`formats`] reads Sensors & Software DT1/HD (the Noggin's and pulseEKKO's) and
 //! GSSI DZT files into it; a bad file is an error naming the file and the byte offset.
+//! [`processing`] is the trace-by-trace chain (time zero, dewow, band-pass, SEC gain,
+//! background removal, normalisation) configured in TOML.
 
 pub mod formats;
+pub mod processing;
 
 pub use formats::{read, Format, ReadError, ReadErrorKind};
 
