@@ -53,12 +53,12 @@ pub fn parse(bytes: &[u8], path: &Path) -> Result<GprLine, ReadError> {
     let bad = |offset: usize, field: &'static str, value: String, why: &'static str| {
         err(offset, ReadErrorKind::BadField { field, value, why })
     };
-    let rh_data = usize::from(u16_at(&bytes, 2));
-    let samples = usize::from(u16_at(&bytes, 4));
-    let bits = u16_at(&bytes, 6);
-    let range_ns = f64::from(f32_at(&bytes, 26));
-    let scans_per_m = f64::from(f32_at(&bytes, 14));
-    let channels = usize::from(u16_at(&bytes, 52));
+    let rh_data = usize::from(u16_at(bytes, 2));
+    let samples = usize::from(u16_at(bytes, 4));
+    let bits = u16_at(bytes, 6);
+    let range_ns = f64::from(f32_at(bytes, 26));
+    let scans_per_m = f64::from(f32_at(bytes, 14));
+    let channels = usize::from(u16_at(bytes, 52));
     if samples == 0 {
         return Err(bad(4, "rh_nsamp", samples.to_string(), "must be positive"));
     }
