@@ -4,10 +4,12 @@
 //! positions. [`formats`] reads Sensors & Software DT1/HD (the Noggin's and pulseEKKO's) and
 //! GSSI DZT files into it; a bad file is an error naming the file and the byte offset.
 //! [`processing`] is the trace-by-trace chain (time zero, dewow, band-pass, SEC gain,
-//! background removal, normalisation) configured in TOML.
+//! background removal, normalisation) configured in TOML; [`submap`] cuts processed traces
+//! into submaps on a uniform along-track grid, with validity rules and saliency.
 
 pub mod formats;
 pub mod processing;
+pub mod submap;
 
 pub use formats::{read, Format, ReadError, ReadErrorKind};
 
