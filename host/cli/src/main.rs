@@ -1,5 +1,6 @@
 //! `groundenc`: the host's command line.
 
+mod bscan;
 mod inspect;
 mod loopback;
 mod solve;
@@ -20,6 +21,8 @@ enum Command {
     /// Stream the nominal sensor mix through a pseudo-terminal pair with the real framing, and
     /// check that every message arrives intact (or is counted lost where frames were damaged).
     Loopback(loopback::Args),
+    /// Draw a GPR line's raw and processed B-scans side by side (PNG).
+    Bscan(bscan::Args),
     /// Describe a GPR file (DT1/HD or DZT): shape, timing, positions, sums.
     Inspect(inspect::Args),
     /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt) and report it.
@@ -37,5 +40,6 @@ fn main() -> Result<()> {
         Command::Loopback(args) => loopback::run(&args),
         Command::Solve(args) => solve::run(&args),
         Command::Inspect(args) => inspect::run(&args),
+        Command::Bscan(args) => bscan::run(&args),
     }
 }

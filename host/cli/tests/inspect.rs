@@ -69,3 +69,47 @@ fn a_bad_file_is_a_clear_error_not_a_panic() {
     assert!(err.contains("short.DZT: at byte 100"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn bscan_draws_a_png_of_a_real_line_and_refuses_a_bad_config() {
+    let dir = std::env::temp_dir().join(format!("groundenc-bscan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let line = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/gpr-files/RGPR/cornino/yyline3.DT1");
+    let png = dir.join("yyline3.png");
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .arg("bscan")
+        .arg(&line)
+        .arg("-o")
+        .arg(&png)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&png).unwrap();
+    assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+    // IHDR: width and height, big-endian, at bytes 16..24.
+    assert_eq!(u32::from_be_bytes(bytes[16..20].try_into().unwrap()), 1600);
+    assert_eq!(u32::from_be_bytes(bytes[20..24].try_into().unwrap()), 800);
+    let config = dir.join("bad.toml");
+    std::fs::write(
+        &config,
+        "[sec_gain]\na_per_ns = -1.0\nb = 1.0\nflatten_ns = 10.0\n",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .arg("bscan")
+        .arg(&line)
+        .arg("-o")
+        .arg(dir.join("never.png"))
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr)
+        .contains("sec_gain.a_per_ns = -1: must be non-negative"));
+}

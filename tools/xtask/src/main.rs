@@ -28,7 +28,8 @@ const QEMU_IMAGE: &str =
 /// Debian packages for the firmware cross-build, from bookworm-security (see `setup`).
 const CROSS_PACKAGES: &[&str] = &["rustc-web", "cargo-web", "rust-web-src", "lld"];
 /// Debian packages from the main archive.
-const PACKAGES: &[&str] = &["qemu-system-arm"];
+/// (QEMU for the board image; DejaVu for the text in pictures.)
+const PACKAGES: &[&str] = &["qemu-system-arm", "fonts-dejavu-core"];
 
 /// groundenc's project automation.
 #[derive(Parser)]
