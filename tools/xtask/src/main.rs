@@ -66,6 +66,8 @@ enum Bench {
     Firmware,
     /// Pose-graph solving, ours beside GTSAM 4.3.0.
     Smoother,
+    /// GPR processing-chain throughput and memory.
+    Gpr,
 }
 
 #[derive(Subcommand)]
@@ -80,7 +82,7 @@ enum Task {
     Firmware,
     /// Run the benchmarks and print their figures (all, or the ones named).
     Bench {
-        /// Which: wire, firmware, smoother (default: all).
+        /// Which: wire, firmware, smoother, gpr (default: all).
         #[arg(value_enum)]
         only: Vec<Bench>,
     },
@@ -313,6 +315,9 @@ fn bench(only: &[Bench]) -> Result<()> {
     }
     if wanted(Bench::Smoother) {
         smoother_figures()?;
+    }
+    if wanted(Bench::Gpr) {
+        run_command(cargo().args(["bench", "--package", "groundenc-gpr", "--bench", "chain"]))?;
     }
     Ok(())
 }
