@@ -4,10 +4,12 @@
 //! three header bytes, the samples as big-endian `i16`, three trailer bytes. Radars with a
 //! trigger input get a GPIO pulse instead ([`PulseTrigger`]); their samples are recorded by
 //! the radar itself and the board sends each trigger as a trace with no samples.
+//! [`RadarPort`] sends a request either way.
 
 use embedded_hal::delay::DelayNs;
 use embedded_hal::digital::OutputPin;
-use groundenc_protocol::{GprTrace, TraceSamples, TraceTrigger, MAX_TRACE_SAMPLES};
+use embedded_io::ErrorKind;
+use groundenc_protocol::{GprTrace, TraceSamples, TraceTrigger, TriggerOutput, MAX_TRACE_SAMPLES};
 
 use crate::encoder::WheelGeometry;
 
@@ -137,14 +139,9 @@ impl NogginRadar {
         self.pending.is_none()
     }
 
-    /// Sends a trace request on the radar's port; the trace carries `tick` and `count`.
-    pub fn request<W: embedded_io::Write>(
-        &mut self,
-        port: &mut W,
-        tick: u64,
-        count: i64,
-    ) -> Result<(), W::Error> {
-        port.write_all(TRACE_REQUEST)?;
+    /// Records that a request went out at `tick` with the wheel at `count`: the reply that
+    /// follows is that trace.
+    pub fn expect_reply(&mut self, tick: u64, count: i64) {
         self.reply.clear();
         self.stray = false;
         self.pending = Some(Request {
@@ -153,7 +150,6 @@ impl NogginRadar {
             index: self.next_index,
         });
         self.next_index = self.next_index.wrapping_add(1);
-        Ok(())
     }
 
     /// Takes bytes from the radar's port; returns the trace when its reply is complete.
@@ -208,41 +204,72 @@ impl NogginRadar {
     }
 }
 
-/// A GPIO trigger for radars with a trigger input: a short high pulse per trace.
-pub struct PulseTrigger<P> {
-    pin: P,
-    width_ns: u32,
-    next_index: u32,
+/// A radar trigger input, when the board wires one.
+pub trait Pulse {
+    /// Pulses the trigger input once.
+    fn pulse(&mut self) -> Result<(), ErrorKind>;
 }
 
-impl<P: OutputPin> PulseTrigger<P> {
-    /// A trigger on `pin` with pulses `width_ns` long (a few microseconds: the pulse blocks).
-    pub fn new(pin: P, width_ns: u32) -> Self {
+/// No trigger pin: pulses are unsupported.
+pub struct NoPulse;
+
+impl Pulse for NoPulse {
+    fn pulse(&mut self) -> Result<(), ErrorKind> {
+        Err(ErrorKind::Unsupported)
+    }
+}
+
+/// A GPIO trigger for radars with a trigger input: a short high pulse per trace.
+pub struct PulseTrigger<P, D> {
+    pin: P,
+    delay: D,
+    width_ns: u32,
+}
+
+impl<P: OutputPin, D: DelayNs> PulseTrigger<P, D> {
+    /// A trigger on `pin` with pulses `width_ns` long, timed by `delay` (a few microseconds:
+    /// the pulse blocks).
+    pub fn new(pin: P, delay: D, width_ns: u32) -> Self {
         Self {
             pin,
+            delay,
             width_ns,
-            next_index: 0,
         }
     }
+}
 
-    /// Pulses the pin and returns the trigger record (a trace without samples).
-    pub fn fire(
-        &mut self,
-        delay: &mut impl DelayNs,
-        tick: u64,
-        count: i64,
-    ) -> Result<GprTrace, P::Error> {
-        self.pin.set_high()?;
-        delay.delay_ns(self.width_ns);
-        self.pin.set_low()?;
-        let index = self.next_index;
-        self.next_index = self.next_index.wrapping_add(1);
-        Ok(GprTrace {
-            trigger_tick: tick,
-            trace_index: index,
-            encoder_count: count,
-            samples: TraceSamples::default(),
-        })
+impl<P: OutputPin, D: DelayNs> Pulse for PulseTrigger<P, D> {
+    fn pulse(&mut self) -> Result<(), ErrorKind> {
+        use embedded_hal::digital::Error;
+        self.pin.set_high().map_err(|e| map_pin(e.kind()))?;
+        self.delay.delay_ns(self.width_ns);
+        self.pin.set_low().map_err(|e| map_pin(e.kind()))
+    }
+}
+
+fn map_pin(_: embedded_hal::digital::ErrorKind) -> ErrorKind {
+    ErrorKind::Other
+}
+
+/// Where the board's trace requests go: the radar's serial port (`T\r`), and its trigger
+/// input when one is wired.
+pub struct RadarPort<W, P = NoPulse> {
+    /// The radar's serial port.
+    pub serial: W,
+    /// Its trigger input.
+    pub pulse: P,
+}
+
+impl<W: embedded_io::Write, P: Pulse> RadarPort<W, P> {
+    /// Asks for a trace the way `output` says.
+    pub fn trigger(&mut self, output: TriggerOutput) -> Result<(), ErrorKind> {
+        match output {
+            TriggerOutput::Serial => {
+                use embedded_io::Error;
+                self.serial.write_all(TRACE_REQUEST).map_err(|e| e.kind())
+            }
+            TriggerOutput::Pulse => self.pulse.pulse(),
+        }
     }
 }
 
@@ -306,9 +333,17 @@ mod tests {
     #[test]
     fn a_reply_in_pieces_gives_the_trace_with_its_trigger() {
         let mut radar = NogginRadar::new(201, 1000);
-        let mut port = std::vec::Vec::new();
-        radar.request(&mut port, 77, 1640).unwrap();
-        assert_eq!(port, b"T\r");
+        let mut port = RadarPort {
+            serial: std::vec::Vec::new(),
+            pulse: NoPulse,
+        };
+        port.trigger(TriggerOutput::Serial).unwrap();
+        assert_eq!(port.serial, b"T\r");
+        assert_eq!(
+            port.trigger(TriggerOutput::Pulse),
+            Err(ErrorKind::Unsupported)
+        );
+        radar.expect_reply(77, 1640);
         let r = reply(201, -100);
         assert!(radar.push(&r[..100]).is_none());
         let trace = radar.push(&r[100..]).expect("complete");
@@ -326,14 +361,13 @@ mod tests {
     #[test]
     fn a_radar_that_never_answers_times_out_and_the_next_request_works() {
         let mut radar = NogginRadar::new(201, 1000);
-        let mut port = std::vec::Vec::new();
-        radar.request(&mut port, 0, 0).unwrap();
+        radar.expect_reply(0, 0);
         radar.check_timeout(1000);
         assert!(!radar.is_idle());
         radar.check_timeout(1001);
         assert!(radar.is_idle());
         assert_eq!(radar.counters().timeouts, 1);
-        radar.request(&mut port, 2000, 5).unwrap();
+        radar.expect_reply(2000, 5);
         let trace = radar.push(&reply(201, 0)).unwrap();
         assert_eq!(
             trace.trace_index, 1,
@@ -344,8 +378,7 @@ mod tests {
     #[test]
     fn short_replies_and_stray_bytes_are_malformed() {
         let mut radar = NogginRadar::new(201, 1000);
-        let mut port = std::vec::Vec::new();
-        radar.request(&mut port, 0, 0).unwrap();
+        radar.expect_reply(0, 0);
         radar.push(&[1, 2, 3]);
         radar.check_timeout(5000);
         assert_eq!(
@@ -358,7 +391,7 @@ mod tests {
         radar.push(&[9; 10]);
         radar.push(&[9; 10]);
         assert_eq!(radar.counters().malformed, 2, "one burst counts once");
-        radar.request(&mut port, 6000, 0).unwrap();
+        radar.expect_reply(6000, 0);
         let mut long = reply(201, 0);
         long.push(0xEE);
         assert!(radar.push(&long).is_some());
@@ -366,19 +399,24 @@ mod tests {
     }
 
     #[test]
-    fn a_pulse_trigger_pulses_and_records() {
+    fn a_pulse_trigger_pulses_through_the_radar_port() {
         let mut pin = PinMock::new(&[
             Transaction::set(State::High),
             Transaction::set(State::Low),
             Transaction::set(State::High),
             Transaction::set(State::Low),
         ]);
-        let mut trigger = PulseTrigger::new(pin.clone(), 2_000);
-        let first = trigger.fire(&mut NoopDelay::new(), 10, 100).unwrap();
-        let second = trigger.fire(&mut NoopDelay::new(), 20, 264).unwrap();
-        assert_eq!((first.trace_index, second.trace_index), (0, 1));
-        assert!(second.samples.is_empty());
-        assert_eq!(second.encoder_count, 264);
+        let pulse = PulseTrigger::new(pin.clone(), NoopDelay::new(), 2_000);
+        let mut port = RadarPort {
+            serial: std::vec::Vec::new(),
+            pulse,
+        };
+        port.trigger(TriggerOutput::Pulse).unwrap();
+        port.trigger(TriggerOutput::Pulse).unwrap();
+        assert!(
+            port.serial.is_empty(),
+            "a pulse sends nothing on the serial port"
+        );
         pin.done();
     }
 }

@@ -6,12 +6,12 @@
 
 use embedded_io::{Error as _, ErrorKind};
 use groundenc_protocol::{
-    Ack, BoardMessage, Configure, Deframer, EncoderSample, Envelope, Hello, HostMessage, ImuSample,
-    Nack, NackReason, Stats, TimeSync, TriggerOutput,
+    Ack, BoardMessage, Configure, Deframer, EncoderSample, Envelope, GprTrace, Hello, HostMessage,
+    ImuSample, Nack, NackReason, Stats, TimeSync, TraceSamples, TriggerOutput,
 };
 
 use crate::encoder::{EncoderReading, WheelGeometry};
-use crate::gpr::{NogginRadar, TraceScheduler};
+use crate::gpr::{NogginRadar, Pulse, RadarPort, TraceScheduler};
 use crate::imu::{ImuReading, XbusParser};
 use crate::outbox::{Outbox, Transmitter};
 
@@ -46,6 +46,9 @@ pub struct SensorSync {
     last_encoder: EncoderReading,
     host_frame_errors: u32,
     uart_overruns: u32,
+    // Whether the board wires a trigger pin, and the index of the next pulse.
+    pulse_wired: bool,
+    next_pulse_index: u32,
 }
 
 impl SensorSync {
@@ -70,10 +73,18 @@ impl SensorSync {
             last_encoder: EncoderReading::default(),
             host_frame_errors: 0,
             uart_overruns: 0,
+            pulse_wired: false,
+            next_pulse_index: 0,
         };
         sync.outbox
             .push_control(BoardMessage::Hello(sync.hello.clone()), 0);
         Some(sync)
+    }
+
+    /// Says that this board wires a radar trigger pin, so `Configure` may ask for pulses.
+    pub fn with_pulse_trigger(mut self) -> Self {
+        self.pulse_wired = true;
+        self
     }
 
     /// The configuration in force.
@@ -179,8 +190,7 @@ impl SensorSync {
             return Err(NackReason::Busy);
         }
         config.validate().map_err(NackReason::InvalidConfig)?;
-        if config.trigger_output == TriggerOutput::Pulse {
-            // No board image wires a trigger pin yet.
+        if config.trigger_output == TriggerOutput::Pulse && !self.pulse_wired {
             return Err(NackReason::Unsupported);
         }
         let hz = self.clock_hz();
@@ -200,6 +210,7 @@ impl SensorSync {
         self.imu = XbusParser::new(self.config.imu_baud, hz);
         self.host_frame_errors = 0;
         self.uart_overruns = 0;
+        self.next_pulse_index = 0;
         self.next_encoder_tick = now;
         self.next_stats_tick = now + u64::from(hz);
         self.streaming = true;
@@ -243,20 +254,21 @@ impl SensorSync {
 
     /// Runs everything that is due at `now`: encoder samples, GPR triggers and timeouts,
     /// stats, and writing frames to the host as far as its UART takes them.
-    pub fn poll<G, H>(
+    pub fn poll<G, P, H>(
         &mut self,
         now: u64,
         encoder: EncoderReading,
-        gpr: &mut G,
+        radar: &mut RadarPort<G, P>,
         host: &mut H,
     ) -> Result<(), PortFault>
     where
         G: embedded_io::Write,
+        P: Pulse,
         H: embedded_io::Write + embedded_io::WriteReady,
     {
         self.last_encoder = encoder;
         if self.streaming {
-            self.sample(now, encoder, gpr)?;
+            self.sample(now, encoder, radar)?;
         }
         let flush_ticks = crate::clock::ns_to_ticks(FLUSH_INTERVAL_NS, self.clock_hz());
         self.tx
@@ -264,11 +276,11 @@ impl SensorSync {
             .map_err(|e| PortFault::Host(e.kind()))
     }
 
-    fn sample<G: embedded_io::Write>(
+    fn sample<G: embedded_io::Write, P: Pulse>(
         &mut self,
         now: u64,
         encoder: EncoderReading,
-        gpr: &mut G,
+        radar: &mut RadarPort<G, P>,
     ) -> Result<(), PortFault> {
         let hz = u64::from(self.clock_hz());
         if now >= self.next_encoder_tick {
@@ -287,10 +299,23 @@ impl SensorSync {
         }
         self.radar.check_timeout(now);
         if self.radar.is_idle() && self.scheduler.due(now, encoder.count) {
-            self.radar
-                .request(gpr, now, encoder.count)
-                .map_err(|e| PortFault::Gpr(e.kind()))?;
+            let output = self.config.trigger_output;
+            radar.trigger(output).map_err(PortFault::Gpr)?;
             self.scheduler.requested(now, encoder.count);
+            match output {
+                TriggerOutput::Serial => self.radar.expect_reply(now, encoder.count),
+                // The radar records the samples itself: the trigger is the record.
+                TriggerOutput::Pulse => {
+                    let trace = GprTrace {
+                        trigger_tick: now,
+                        trace_index: self.next_pulse_index,
+                        encoder_count: encoder.count,
+                        samples: TraceSamples::default(),
+                    };
+                    self.next_pulse_index = self.next_pulse_index.wrapping_add(1);
+                    self.outbox.push_gpr(trace, now);
+                }
+            }
         }
         if now >= self.next_stats_tick {
             self.next_stats_tick = now + hz;

@@ -9,6 +9,7 @@ use groundenc_devices::{
     synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
 use groundenc_firmware::encoder::EncoderReading;
+use groundenc_firmware::gpr::{Pulse, RadarPort};
 use groundenc_firmware::sync::SensorSync;
 use groundenc_protocol::{
     encode_frame, BoardMessage, Deframer, Envelope, HostMessage, SequenceTracker, MAX_FRAME_LEN,
@@ -46,6 +47,20 @@ impl embedded_io::WriteReady for VirtualUart {
     }
 }
 
+/// A radar's trigger input: counts the pulses it receives.
+#[derive(Debug, Default)]
+pub struct TriggerInput {
+    /// Pulses received.
+    pub pulses: u32,
+}
+
+impl Pulse for &mut TriggerInput {
+    fn pulse(&mut self) -> Result<(), embedded_io::ErrorKind> {
+        self.pulses += 1;
+        Ok(())
+    }
+}
+
 /// Ticks that `len` bytes take on a UART at `baud` (8N1).
 fn transmission_ticks(len: usize, baud: u32) -> u64 {
     len as u64 * 10 * u64::from(CLOCK_HZ) / u64::from(baud)
@@ -63,6 +78,8 @@ pub struct VirtualRig {
     pub sync: SensorSync,
     /// The radar.
     pub radar: NogginEmulator,
+    /// The radar's trigger input, for `TriggerOutput::Pulse`.
+    pub trigger_input: TriggerInput,
     /// The IMU.
     pub imu: MtiEmulator,
     /// The wheel.
@@ -86,11 +103,13 @@ pub struct VirtualRig {
 impl VirtualRig {
     /// A rig whose host link runs at `host_baud`, radar as `behaviour`, wheel at `speed_mps`.
     pub fn new(host_baud: u32, behaviour: RadarBehaviour, profile: Vec<(f64, f64)>) -> Self {
-        let sync =
-            SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ).expect("names fit");
+        let sync = SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ)
+            .expect("names fit")
+            .with_pulse_trigger();
         let config = sync.config().clone();
         Self {
             radar: NogginEmulator::new(usize::from(config.gpr_points), behaviour),
+            trigger_input: TriggerInput::default(),
             imu: MtiEmulator::new(200),
             wheel: EncoderStimulus::new(
                 config.encoder_ppr,
@@ -169,10 +188,14 @@ impl VirtualRig {
             };
             self.host_uart.credit =
                 (self.host_uart.credit + step as f64 * self.host_uart.bytes_per_tick).min(64.0);
-            let mut gpr_port = Vec::new();
+            let mut port = RadarPort {
+                serial: Vec::new(),
+                pulse: &mut self.trigger_input,
+            };
             self.sync
-                .poll(self.now, encoder, &mut gpr_port, &mut self.host_uart)
+                .poll(self.now, encoder, &mut port, &mut self.host_uart)
                 .expect("virtual ports never fail");
+            let gpr_port = port.serial;
             if !gpr_port.is_empty() {
                 let reply = self.radar.receive(&gpr_port, |i| synthetic_trace(201, i));
                 if !reply.is_empty() {

@@ -228,3 +228,33 @@ fn bad_commands_are_refused_with_their_reason() {
         ]
     );
 }
+
+#[test]
+fn a_pulse_trigger_fires_by_distance_and_sends_trigger_records() {
+    let mut rig = VirtualRig::new(921_600, RadarBehaviour::Normal, vec![(0.0, 0.4)]);
+    let pulse = Configure {
+        trigger_output: TriggerOutput::Pulse,
+        ..Configure::default()
+    };
+    rig.command(HostMessage::Configure(pulse));
+    rig.command(HostMessage::Start);
+    rig.run_until(2.0, STEP_US);
+    let records: Vec<&GprTrace> = rig
+        .messages(|m| match m {
+            BoardMessage::GprTrace(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert!(
+        (38..=41).contains(&records.len()),
+        "{} records",
+        records.len()
+    );
+    assert!(records.iter().all(|t| t.samples.is_empty()));
+    assert_eq!(rig.trigger_input.pulses as usize, records.len());
+    assert_eq!(rig.radar.traces(), 0, "nothing asked on the serial port");
+    let spacing = rig.sync.wheel().m_to_counts(0.02) as i64;
+    assert!(records
+        .windows(2)
+        .all(|w| w[1].encoder_count - w[0].encoder_count >= spacing));
+}

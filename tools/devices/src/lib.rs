@@ -203,7 +203,7 @@ mod tests {
         assert_eq!(radar.traces(), 2);
         // The firmware's side reads it back.
         let mut board = NogginRadar::new(201, 1_000);
-        board.request(&mut Vec::new(), 0, 0).unwrap();
+        board.expect_reply(0, 0);
         let trace = board.push(&reply2).unwrap();
         assert_eq!(
             trace.samples.iter().collect::<Vec<_>>(),

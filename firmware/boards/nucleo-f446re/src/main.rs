@@ -8,6 +8,7 @@
 //! | IMU TX / RX | PC6 / PC7 | USART6, 921 600 baud (MTi-30) |
 //! | encoder A / B | PA15 / PB3 | TIM2 in encoder mode (×4, 32-bit) |
 //! | encoder A, again | PA0 | TIM5 channel 1: captures the time of every A edge |
+//! | radar trigger out | PA8 | push-pull, a 10 µs high pulse per trace (`TriggerOutput::Pulse`) |
 //!
 //! TIM5 runs free at 84 MHz over 32 bits and is the board clock. Received bytes land in
 //! circular DMA buffers that the main loop drains, so no byte waits on an interrupt; frames
@@ -21,6 +22,7 @@ use core::sync::atomic::{compiler_fence, Ordering};
 use cortex_m_rt::entry;
 use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
+use groundenc_firmware::gpr::{PulseTrigger, RadarPort};
 use groundenc_firmware::sync::SensorSync;
 use stm32f4xx_hal::dma::traits::{PeriAddress, Stream};
 use stm32f4xx_hal::dma::{DmaChannel, DmaDirection, StreamsTuple};
@@ -165,7 +167,7 @@ impl<T: embedded_io::Write + TxISR> embedded_io::WriteReady for BlockingTx<T> {
 
 #[entry]
 fn main() -> ! {
-    let Some(dp) = pac::Peripherals::take() else {
+    let (Some(dp), Some(cp)) = (pac::Peripherals::take(), cortex_m::Peripherals::take()) else {
         panic!("peripherals taken twice");
     };
     // The ST-LINK feeds an 8 MHz clock to HSE (bypass).
@@ -190,8 +192,10 @@ fn main() -> ! {
     let qei = Qei::new(dp.TIM2, encoder_pins, &mut rcc);
     let mut encoder = HardwareEncoder::new(Encoder { qei, clock });
 
+    // This board wires a trigger pin (PA8), so pulses may be configured.
     let sync = cortex_m::singleton!(: Option<SensorSync> =
-        SensorSync::new("nucleo-f446re", env!("CARGO_PKG_VERSION"), CLOCK_HZ));
+        SensorSync::new("nucleo-f446re", env!("CARGO_PKG_VERSION"), CLOCK_HZ)
+            .map(SensorSync::with_pulse_trigger));
     let Some(Some(sync)) = sync else {
         panic!("board name too long for Hello")
     };
@@ -228,7 +232,18 @@ fn main() -> ! {
     let (host_tx, host_rx) = host.split();
     let (gpr_tx, gpr_rx) = gpr.split();
     let (_imu_tx, imu_rx) = imu.split();
-    let (mut host_tx, mut gpr_tx) = (BlockingTx(host_tx), BlockingTx(gpr_tx));
+    let pulse = PulseTrigger::new(
+        gpioa.pa8.into_push_pull_output(),
+        cp.SYST.delay(&rcc.clocks),
+        10_000,
+    );
+    let (mut host_tx, mut radar) = (
+        BlockingTx(host_tx),
+        RadarPort {
+            serial: BlockingTx(gpr_tx),
+            pulse,
+        },
+    );
 
     let dma1 = StreamsTuple::new(dp.DMA1, &mut rcc);
     let dma2 = StreamsTuple::new(dp.DMA2, &mut rcc);
@@ -258,6 +273,6 @@ fn main() -> ! {
         }
         let reading = encoder.update();
         // A UART error leaves the byte unsent; the host sees the gap in its sequence numbers.
-        let _ = sync.poll(now, reading, &mut gpr_tx, &mut host_tx);
+        let _ = sync.poll(now, reading, &mut radar, &mut host_tx);
     }
 }

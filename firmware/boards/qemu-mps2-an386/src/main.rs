@@ -19,6 +19,7 @@ use cortex_m_semihosting::debug;
 use groundenc_board_qemu::cmsdk::{DualTimer, Uart, UART_BASES};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
+use groundenc_firmware::gpr::{NoPulse, RadarPort};
 use groundenc_firmware::sync::SensorSync;
 
 /// The board's peripheral clock (and the clock of every timestamp).
@@ -107,7 +108,11 @@ fn main() -> ! {
     };
     let config = sync.config().clone();
     let mut host = Uart::new(UART_BASES[0], config.host_baud, CLOCK_HZ);
-    let mut gpr = Uart::new(UART_BASES[1], config.gpr_baud, CLOCK_HZ);
+    // QEMU has no trigger pin: serial requests only.
+    let mut radar = RadarPort {
+        serial: Uart::new(UART_BASES[1], config.gpr_baud, CLOCK_HZ),
+        pulse: NoPulse,
+    };
     let mut imu = Uart::new(UART_BASES[2], config.imu_baud, CLOCK_HZ);
     let mut stimulus = Uart::new(UART_BASES[3], 115_200, CLOCK_HZ);
     let mut encoder = HardwareEncoder::new(StimulusCounter::default());
@@ -120,7 +125,7 @@ fn main() -> ! {
         if n > 0 {
             sync.on_host_bytes(&buf[..n], now);
         }
-        let n = gpr.read_available(&mut buf);
+        let n = radar.serial.read_available(&mut buf);
         if n > 0 {
             sync.on_gpr_bytes(&buf[..n], now);
         }
@@ -128,7 +133,7 @@ fn main() -> ! {
         if n > 0 {
             sync.on_imu_bytes(&buf[..n], now);
         }
-        for uart in [&mut host, &mut gpr, &mut imu] {
+        for uart in [&mut host, &mut radar.serial, &mut imu] {
             if uart.take_overrun() {
                 sync.on_uart_overrun();
             }
@@ -137,7 +142,7 @@ fn main() -> ! {
         quitting |= encoder.timer_mut().take(&buf[..n], now);
         let reading = encoder.update();
         // The UARTs cannot fail (their error type is Infallible).
-        let _ = sync.poll(now, reading, &mut gpr, &mut host);
+        let _ = sync.poll(now, reading, &mut radar, &mut host);
         if quitting && sync.is_drained() {
             debug::exit(debug::EXIT_SUCCESS);
         }

@@ -14,7 +14,7 @@ use cortex_m_semihosting::{debug, hprintln};
 use groundenc_board_qemu::cmsdk::DualTimer;
 use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
 use groundenc_firmware::encoder::EncoderReading;
-use groundenc_firmware::gpr::{reply_len, SAMPLES_OFFSET};
+use groundenc_firmware::gpr::{reply_len, NoPulse, RadarPort, SAMPLES_OFFSET};
 use groundenc_firmware::imu::{write_mtdata2, ImuReading};
 use groundenc_firmware::sync::SensorSync;
 use groundenc_protocol::{encode_frame, Envelope, HostMessage, MAX_FRAME_LEN};
@@ -83,7 +83,13 @@ fn main() -> ! {
     else {
         panic!("no SensorSync");
     };
-    let (mut gpr, mut host) = (Sink, Sink);
+    let (mut gpr, mut host) = (
+        RadarPort {
+            serial: Sink,
+            pulse: NoPulse,
+        },
+        Sink,
+    );
     let mut wire = [0u8; MAX_FRAME_LEN];
     let n = encode_frame(
         &Envelope {
