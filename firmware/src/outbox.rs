@@ -241,18 +241,9 @@ impl Transmitter {
         self.frames_sent
     }
 
-    /// When idle, packs a frame from `outbox` if its oldest message has waited
-    /// `flush_ticks` (or a frame's worth is waiting); then writes what the UART takes now.
-    pub fn poll<W>(
-        &mut self,
-        outbox: &mut Outbox,
-        now: u64,
-        flush_ticks: u64,
-        uart: &mut W,
-    ) -> Result<(), W::Error>
-    where
-        W: embedded_io::Write + embedded_io::WriteReady,
-    {
+    /// When idle and a frame is due (its oldest message has waited `flush_ticks`, or a
+    /// frame's worth waits), packs it; true when there are bytes to send.
+    fn pack_if_due(&mut self, outbox: &mut Outbox, now: u64, flush_ticks: u64) -> bool {
         if self.is_idle() {
             let due = outbox
                 .oldest_tick()
@@ -267,6 +258,21 @@ impl Transmitter {
                 }
             }
         }
+        !self.is_idle()
+    }
+
+    /// Packs a frame if one is due, then writes what the UART takes now.
+    pub fn poll<W>(
+        &mut self,
+        outbox: &mut Outbox,
+        now: u64,
+        flush_ticks: u64,
+        uart: &mut W,
+    ) -> Result<(), W::Error>
+    where
+        W: embedded_io::Write + embedded_io::WriteReady,
+    {
+        self.pack_if_due(outbox, now, flush_ticks);
         while !self.is_idle() && uart.write_ready()? {
             let n = uart.write(&self.wire[self.sent..self.len])?;
             if n == 0 {
@@ -278,6 +284,18 @@ impl Transmitter {
             }
         }
         Ok(())
+    }
+
+    /// For a DMA transmitter: the next frame whole, when one is due and the last one went;
+    /// the caller copies it to its DMA buffer, so it counts as sent.
+    pub fn next_frame(&mut self, outbox: &mut Outbox, now: u64, flush_ticks: u64) -> Option<&[u8]> {
+        if !self.pack_if_due(outbox, now, flush_ticks) {
+            return None;
+        }
+        let frame = &self.wire[self.sent..self.len];
+        self.sent = self.len;
+        self.frames_sent = self.frames_sent.wrapping_add(1);
+        Some(frame)
     }
 }
 
@@ -409,5 +427,21 @@ mod tests {
         assert_eq!(tx.frames_sent(), 1);
         assert_eq!(*uart.out.last().unwrap(), 0);
         assert!(outbox.is_empty() && outbox.oldest_tick().is_none());
+    }
+
+    #[test]
+    fn a_dma_transmitter_takes_whole_frames_when_due() {
+        let mut outbox = Outbox::new();
+        let mut tx = Transmitter::new();
+        assert!(tx.next_frame(&mut outbox, 0, 10).is_none(), "nothing waits");
+        outbox.push_imu(imu(100), 100);
+        assert!(tx.next_frame(&mut outbox, 105, 10).is_none(), "not due yet");
+        let frame = tx.next_frame(&mut outbox, 110, 10).expect("due").to_vec();
+        assert_eq!(frame.last(), Some(&0), "a whole frame, delimiter included");
+        let mut deframer: Deframer = Deframer::new();
+        let (event, rest) = deframer.feed(&frame);
+        assert!(rest.is_empty() && event.unwrap().is_ok());
+        assert_eq!(tx.frames_sent(), 1);
+        assert!(tx.is_idle() && tx.next_frame(&mut outbox, 200, 10).is_none());
     }
 }

@@ -266,14 +266,41 @@ impl SensorSync {
         P: Pulse,
         H: embedded_io::Write + embedded_io::WriteReady,
     {
+        self.poll_sensors(now, encoder, radar)?;
+        let flush_ticks = self.flush_ticks();
+        self.tx
+            .poll(&mut self.outbox, now, flush_ticks, host)
+            .map_err(|e| PortFault::Host(e.kind()))
+    }
+
+    /// [`SensorSync::poll`] without the host link, for boards that send frames by DMA with
+    /// [`SensorSync::next_frame`].
+    pub fn poll_sensors<G, P>(
+        &mut self,
+        now: u64,
+        encoder: EncoderReading,
+        radar: &mut RadarPort<G, P>,
+    ) -> Result<(), PortFault>
+    where
+        G: embedded_io::Write,
+        P: Pulse,
+    {
         self.last_encoder = encoder;
         if self.streaming {
             self.sample(now, encoder, radar)?;
         }
-        let flush_ticks = crate::clock::ns_to_ticks(FLUSH_INTERVAL_NS, self.clock_hz());
-        self.tx
-            .poll(&mut self.outbox, now, flush_ticks, host)
-            .map_err(|e| PortFault::Host(e.kind()))
+        Ok(())
+    }
+
+    /// The next frame for the host, whole, when one is due: for a DMA transmitter, which
+    /// copies it out and calls again once that transfer is done.
+    pub fn next_frame(&mut self, now: u64) -> Option<&[u8]> {
+        let flush_ticks = self.flush_ticks();
+        self.tx.next_frame(&mut self.outbox, now, flush_ticks)
+    }
+
+    fn flush_ticks(&self) -> u64 {
+        crate::clock::ns_to_ticks(FLUSH_INTERVAL_NS, self.clock_hz())
     }
 
     fn sample<G: embedded_io::Write, P: Pulse>(

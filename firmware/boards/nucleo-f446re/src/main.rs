@@ -12,7 +12,7 @@
 //!
 //! TIM5 runs free at 84 MHz over 32 bits and is the board clock. Received bytes land in
 //! circular DMA buffers that the main loop drains, so no byte waits on an interrupt; frames
-//! to the host go out as the UART has room.
+//! to the host go out whole by DMA (DMA1 stream 6).
 #![no_std]
 #![no_main]
 
@@ -24,6 +24,7 @@ use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
 use groundenc_firmware::gpr::{PulseTrigger, RadarPort};
 use groundenc_firmware::sync::SensorSync;
+use groundenc_protocol::MAX_FRAME_LEN;
 use stm32f4xx_hal::dma::traits::{PeriAddress, Stream};
 use stm32f4xx_hal::dma::{DmaChannel, DmaDirection, StreamsTuple};
 use stm32f4xx_hal::pac;
@@ -138,6 +139,47 @@ impl<S: Stream> DmaRx<S> {
     }
 }
 
+/// The host link's transmitter: whole frames by DMA, from a buffer the frame is copied to.
+struct DmaTx<S> {
+    stream: S,
+    buffer: &'static mut [u8; MAX_FRAME_LEN],
+}
+
+impl<S: Stream> DmaTx<S> {
+    /// `stream` writing to `peripheral` (a USART's data register) on `channel`.
+    fn new(
+        mut stream: S,
+        channel: DmaChannel,
+        peripheral: u32,
+        buffer: &'static mut [u8; MAX_FRAME_LEN],
+    ) -> Self {
+        stream.set_channel(channel);
+        stream.set_direction(DmaDirection::MemoryToPeripheral);
+        stream.set_peripheral_address(peripheral);
+        stream.set_memory_address(buffer.as_ptr() as u32);
+        stream.set_memory_increment(true);
+        stream.set_peripheral_increment(false);
+        stream.set_circular_mode(false);
+        Self { stream, buffer }
+    }
+
+    /// True when the last frame has been handed to the USART.
+    fn is_idle(&self) -> bool {
+        !self.stream.is_enabled()
+    }
+
+    /// Starts sending `frame` (at most `MAX_FRAME_LEN` bytes; the caller waits for idle).
+    fn send(&mut self, frame: &[u8]) {
+        let n = frame.len().min(MAX_FRAME_LEN);
+        self.buffer[..n].copy_from_slice(&frame[..n]);
+        self.stream.clear_all_flags();
+        self.stream.set_number_of_transfers(n as u16);
+        compiler_fence(Ordering::SeqCst);
+        // SAFETY: the stream is idle and configured, and the buffer lives forever.
+        unsafe { self.stream.enable() };
+    }
+}
+
 /// A USART transmitter that blocks for its first byte, as embedded-io asks.
 struct BlockingTx<T>(T);
 
@@ -203,7 +245,7 @@ fn main() -> ! {
     let serial = |baud: u32| {
         SerialConfig::default()
             .baudrate(baud.bps())
-            .dma(DmaConfig::Rx)
+            .dma(DmaConfig::TxRx)
     };
     let Ok(host) = Serial::new(
         dp.USART2,
@@ -237,8 +279,8 @@ fn main() -> ! {
         cp.SYST.delay(&rcc.clocks),
         10_000,
     );
-    let (mut host_tx, mut radar) = (
-        BlockingTx(host_tx),
+    let (host_tx_address, mut radar) = (
+        host_tx.address(),
         RadarPort {
             serial: BlockingTx(gpr_tx),
             pulse,
@@ -252,6 +294,10 @@ fn main() -> ! {
         panic!("buffers made twice")
     };
     let mut host_rx = DmaRx::start(dma1.5, DmaChannel::Channel4, host_rx.address(), host_buf);
+    let Some(tx_buf) = cortex_m::singleton!(: [u8; MAX_FRAME_LEN] = [0; MAX_FRAME_LEN]) else {
+        panic!("buffer made twice")
+    };
+    let mut host_tx = DmaTx::new(dma1.6, DmaChannel::Channel4, host_tx_address, tx_buf);
     let mut gpr_rx = DmaRx::start(dma2.2, DmaChannel::Channel4, gpr_rx.address(), gpr_buf);
     let mut imu_rx = DmaRx::start(dma2.1, DmaChannel::Channel5, imu_rx.address(), imu_buf);
 
@@ -272,7 +318,12 @@ fn main() -> ! {
             sync.on_imu_bytes(&buf[..n], now);
         }
         let reading = encoder.update();
-        // A UART error leaves the byte unsent; the host sees the gap in its sequence numbers.
-        let _ = sync.poll(now, reading, &mut radar, &mut host_tx);
+        // A UART error leaves the request unsent; the radar's timeout counts it.
+        let _ = sync.poll_sensors(now, reading, &mut radar);
+        if host_tx.is_idle() {
+            if let Some(frame) = sync.next_frame(now) {
+                host_tx.send(frame);
+            }
+        }
     }
 }
