@@ -2,7 +2,8 @@
 //! trace with bounded memory so that it serves live streams and files alike.
 //!
 //! Order: time-zero alignment → dewow → band-pass → SEC gain → background removal →
-//! normalisation → threshold. Every stage is optional.
+//! normalisation → threshold. Every stage is optional. Before them, [`LocalAverager`]
+//! merges traces recorded closer together than a given distance.
 //!
 //! ```toml
 //! normalize = true         # peak |amplitude| of every trace scaled to 1
@@ -381,6 +382,93 @@ impl Processor {
     }
 }
 
+/// Local averaging: traces recorded closer together than `min_spacing_m` (a cart standing
+/// still, or slower than the trigger spacing) are averaged into one, placed at their mean
+/// distance. Runs before the chain, on raw traces with their wheel distance.
+pub struct LocalAverager {
+    min_spacing_m: f64,
+    sum: Vec<f64>,
+    distance_sum: f64,
+    time_s: f64,
+    count: usize,
+    anchor_m: Option<f64>,
+}
+
+/// A trace (or the average of several) with where and when it begins.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacedTrace {
+    /// Time of the first trace averaged, s.
+    pub time_s: f64,
+    /// Mean wheel distance of the traces averaged, m.
+    pub distance_m: f64,
+    /// The (averaged) samples.
+    pub samples: Vec<f64>,
+    /// How many traces were averaged.
+    pub count: usize,
+}
+
+impl LocalAverager {
+    /// Averages traces within `min_spacing_m` of the first of their group.
+    pub fn new(min_spacing_m: f64) -> Result<Self, ConfigError> {
+        check(
+            "min_spacing_m",
+            min_spacing_m,
+            min_spacing_m >= 0.0,
+            "must be non-negative",
+        )?;
+        Ok(Self {
+            min_spacing_m,
+            sum: Vec::new(),
+            distance_sum: 0.0,
+            time_s: 0.0,
+            count: 0,
+            anchor_m: None,
+        })
+    }
+
+    /// Takes a trace; returns the previous group's average once this trace is far enough away.
+    pub fn push(&mut self, time_s: f64, distance_m: f64, trace: &[f64]) -> Option<PlacedTrace> {
+        let out = match self.anchor_m {
+            Some(anchor) if (distance_m - anchor).abs() < self.min_spacing_m => None,
+            Some(_) => self.take(),
+            None => None,
+        };
+        if self.count == 0 {
+            self.anchor_m = Some(distance_m);
+            self.time_s = time_s;
+            self.sum = vec![0.0; trace.len()];
+        }
+        for (s, v) in self.sum.iter_mut().zip(trace) {
+            *s += v;
+        }
+        self.distance_sum += distance_m;
+        self.count += 1;
+        out
+    }
+
+    /// The group in progress, at the end of a stream.
+    pub fn flush(&mut self) -> Option<PlacedTrace> {
+        self.take()
+    }
+
+    fn take(&mut self) -> Option<PlacedTrace> {
+        if self.count == 0 {
+            return None;
+        }
+        let n = self.count as f64;
+        let out = PlacedTrace {
+            time_s: self.time_s,
+            distance_m: self.distance_sum / n,
+            samples: self.sum.iter().map(|s| s / n).collect(),
+            count: self.count,
+        };
+        self.count = 0;
+        self.distance_sum = 0.0;
+        self.anchor_m = None;
+        Some(out)
+    }
+}
+
 /// `x` less its centred running mean over `2·half + 1` samples (shorter at the ends).
 fn running_mean_removed(x: &[f64], half: usize) -> Vec<f64> {
     let mut prefix = Vec::with_capacity(x.len() + 1);
@@ -541,6 +629,21 @@ mod tests {
         } else {
             v.abs() < 1e-12
         }));
+    }
+
+    #[test]
+    fn traces_closer_than_the_spacing_are_averaged_at_their_mean_distance() {
+        let mut a = LocalAverager::new(0.01).unwrap();
+        assert_eq!(a.push(0.0, 0.000, &[1.0, 2.0]), None);
+        assert_eq!(a.push(0.1, 0.004, &[3.0, 4.0]), None);
+        assert_eq!(a.push(0.2, 0.008, &[5.0, 6.0]), None);
+        let first = a.push(0.3, 0.020, &[7.0, 8.0]).unwrap();
+        assert_eq!((first.count, first.samples.clone()), (3, vec![3.0, 4.0]));
+        assert!((first.distance_m - 0.004).abs() < 1e-12 && first.time_s == 0.0);
+        let last = a.flush().unwrap();
+        assert_eq!((last.count, last.distance_m), (1, 0.020));
+        assert!(a.flush().is_none());
+        assert!(LocalAverager::new(-1.0).is_err());
     }
 
     #[test]
