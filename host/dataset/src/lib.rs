@@ -1,0 +1,278 @@
+//! # groundenc-dataset: sequence folders in the CMU-GPR layout
+//!
+//! A sequence is a folder of four CSV files, one header row each, times in seconds:
+//!
+//! | file | columns |
+//! |---|---|
+//! | `gpr_meas.csv` | `tstamp, amp1 … ampN` (a trace per row) |
+//! | `imu_meas.csv` | `tstamp, ax, ay, az, gx, gy, gz, qw, qx, qy, qz` (m/s², rad/s) |
+//! | `we_odom_meas.csv` | `tstamp, distx` (wheel distance, m) |
+//! | `ts_meas.csv` | `tstamp, px, py, pz` (total-station position, m) |
+//!
+//! The simulated world writes this layout, so a real CMU-GPR sequence drops in wherever a
+//! simulated one goes. A malformed row is an error naming the file, line and column.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// The GPR traces file.
+pub const GPR_FILE: &str = "gpr_meas.csv";
+/// The IMU file.
+pub const IMU_FILE: &str = "imu_meas.csv";
+/// The wheel-odometry file.
+pub const ODOMETRY_FILE: &str = "we_odom_meas.csv";
+/// The ground-truth file.
+pub const GROUND_TRUTH_FILE: &str = "ts_meas.csv";
+
+/// What is wrong with a sequence.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DatasetError {
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        message: String,
+    },
+    /// A row has the wrong number of columns.
+    #[error("{path}:{line}: {found} columns, expected {expected}")]
+    Columns {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// Columns found.
+        found: usize,
+        /// Columns expected.
+        expected: usize,
+    },
+    /// A field is not a finite number.
+    #[error("{path}:{line}: column {column} ({text:?}) is not a finite number")]
+    NotANumber {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// The text.
+        text: String,
+    },
+    /// Time went backwards.
+    #[error("{path}:{line}: time {time_s} s comes before the previous row's {previous_s} s")]
+    TimeBackwards {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// This row's time.
+        time_s: f64,
+        /// The previous row's.
+        previous_s: f64,
+    },
+}
+
+/// One GPR trace.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GprRecord {
+    /// Time, s.
+    pub time_s: f64,
+    /// Amplitudes (the rig: mV, 201 samples).
+    pub amplitudes: Vec<f64>,
+}
+
+/// One IMU sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuRecord {
+    /// Time, s.
+    pub time_s: f64,
+    /// Specific force, m/s².
+    pub accel_mps2: [f64; 3],
+    /// Angular rate, rad/s.
+    pub gyro_radps: [f64; 3],
+    /// Orientation quaternion (w, x, y, z).
+    pub orientation_wxyz: [f64; 4],
+}
+
+/// One wheel-odometry reading.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OdometryRecord {
+    /// Time, s.
+    pub time_s: f64,
+    /// Distance travelled, m.
+    pub distance_m: f64,
+}
+
+/// One total-station position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroundTruthRecord {
+    /// Time, s.
+    pub time_s: f64,
+    /// Prism position, m.
+    pub position_m: [f64; 3],
+}
+
+/// A whole sequence.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Sequence {
+    /// GPR traces.
+    pub gpr: Vec<GprRecord>,
+    /// IMU samples.
+    pub imu: Vec<ImuRecord>,
+    /// Wheel odometry.
+    pub odometry: Vec<OdometryRecord>,
+    /// Ground truth.
+    pub ground_truth: Vec<GroundTruthRecord>,
+}
+
+/// Rows of numbers of one CSV file (header skipped), each checked for width and time order.
+fn rows(path: &Path, width: Option<usize>) -> Result<Vec<Vec<f64>>, DatasetError> {
+    let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    let mut out: Vec<Vec<f64>> = Vec::new();
+    let mut expected = width;
+    for (n, line) in text.lines().enumerate().skip(1) {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let line_no = n + 1;
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let want = *expected.get_or_insert(fields.len());
+        if fields.len() != want {
+            return Err(DatasetError::Columns {
+                path: path.to_path_buf(),
+                line: line_no,
+                found: fields.len(),
+                expected: want,
+            });
+        }
+        let mut values = Vec::with_capacity(fields.len());
+        for (c, f) in fields.iter().enumerate() {
+            match f.parse::<f64>() {
+                Ok(v) if v.is_finite() => values.push(v),
+                _ => {
+                    return Err(DatasetError::NotANumber {
+                        path: path.to_path_buf(),
+                        line: line_no,
+                        column: c + 1,
+                        text: (*f).to_owned(),
+                    })
+                }
+            }
+        }
+        if let Some(previous) = out.last() {
+            if values[0] < previous[0] {
+                return Err(DatasetError::TimeBackwards {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    time_s: values[0],
+                    previous_s: previous[0],
+                });
+            }
+        }
+        out.push(values);
+    }
+    Ok(out)
+}
+
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    let mut a = [0.0; N];
+    a.copy_from_slice(&v[..N]);
+    a
+}
+
+fn write_file(path: &Path, text: &str) -> Result<(), DatasetError> {
+    std::fs::write(path, text).map_err(|e| DatasetError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+impl Sequence {
+    /// Reads a sequence folder.
+    pub fn read(dir: &Path) -> Result<Self, DatasetError> {
+        let gpr = rows(&dir.join(GPR_FILE), None)?
+            .into_iter()
+            .map(|r| GprRecord {
+                time_s: r[0],
+                amplitudes: r[1..].to_vec(),
+            })
+            .collect();
+        let imu = rows(&dir.join(IMU_FILE), Some(11))?
+            .into_iter()
+            .map(|r| ImuRecord {
+                time_s: r[0],
+                accel_mps2: array(&r[1..4]),
+                gyro_radps: array(&r[4..7]),
+                orientation_wxyz: array(&r[7..11]),
+            })
+            .collect();
+        let odometry = rows(&dir.join(ODOMETRY_FILE), Some(2))?
+            .into_iter()
+            .map(|r| OdometryRecord {
+                time_s: r[0],
+                distance_m: r[1],
+            })
+            .collect();
+        let ground_truth = rows(&dir.join(GROUND_TRUTH_FILE), Some(4))?
+            .into_iter()
+            .map(|r| GroundTruthRecord {
+                time_s: r[0],
+                position_m: array(&r[1..4]),
+            })
+            .collect();
+        Ok(Self {
+            gpr,
+            imu,
+            odometry,
+            ground_truth,
+        })
+    }
+
+    /// Writes the sequence into `dir` (created if missing), full precision.
+    pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
+        std::fs::create_dir_all(dir).map_err(|e| DatasetError::Io {
+            path: dir.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let samples = self.gpr.first().map_or(0, |g| g.amplitudes.len());
+        let mut gpr = String::from("tstamp");
+        for i in 1..=samples {
+            let _ = write!(gpr, ",amp{i}");
+        }
+        gpr.push('\n');
+        for g in &self.gpr {
+            let _ = write!(gpr, "{}", g.time_s);
+            for a in &g.amplitudes {
+                let _ = write!(gpr, ",{a}");
+            }
+            gpr.push('\n');
+        }
+        write_file(&dir.join(GPR_FILE), &gpr)?;
+        let mut imu = String::from("tstamp,ax,ay,az,gx,gy,gz,qw,qx,qy,qz\n");
+        for r in &self.imu {
+            let values = [r.time_s]
+                .into_iter()
+                .chain(r.accel_mps2)
+                .chain(r.gyro_radps)
+                .chain(r.orientation_wxyz);
+            let row: Vec<String> = values.map(|v| v.to_string()).collect();
+            let _ = writeln!(imu, "{}", row.join(","));
+        }
+        write_file(&dir.join(IMU_FILE), &imu)?;
+        let mut odometry = String::from("tstamp,distx\n");
+        for r in &self.odometry {
+            let _ = writeln!(odometry, "{},{}", r.time_s, r.distance_m);
+        }
+        write_file(&dir.join(ODOMETRY_FILE), &odometry)?;
+        let mut truth = String::from("tstamp,px,py,pz\n");
+        for r in &self.ground_truth {
+            let [x, y, z] = r.position_m;
+            let _ = writeln!(truth, "{},{x},{y},{z}", r.time_s);
+        }
+        write_file(&dir.join(GROUND_TRUTH_FILE), &truth)
+    }
+}
