@@ -24,6 +24,9 @@ pub struct Args {
     /// Print one JSON object instead of the report.
     #[arg(long)]
     json: bool,
+    /// Also write the bytes the board end sent to this frame log.
+    #[arg(long)]
+    record: Option<std::path::PathBuf>,
 }
 
 /// What the host end saw.
@@ -62,6 +65,10 @@ pub fn run(args: &Args) -> Result<()> {
         } else {
             expected.extend(frame.messages.iter().cloned());
         }
+    }
+    if let Some(path) = &args.record {
+        let bytes: Vec<u8> = frames.iter().flat_map(|f| f.wire.iter().copied()).collect();
+        std::fs::write(path, bytes).with_context(|| format!("cannot write {}", path.display()))?;
     }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)

@@ -113,3 +113,47 @@ fn bscan_draws_a_png_of_a_real_line_and_refuses_a_bad_config() {
     assert!(String::from_utf8_lossy(&out.stderr)
         .contains("sec_gain.a_per_ns = -1: must be non-negative"));
 }
+
+#[test]
+fn a_recorded_loopback_inspects_as_a_frame_log() {
+    let path = std::env::temp_dir().join(format!("groundenc-rec-{}.frames", std::process::id()));
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .args([
+            "loopback",
+            "--seconds",
+            "1",
+            "--corrupt-every",
+            "10",
+            "--json",
+            "--record",
+        ])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .args(["inspect", "--json"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(got["format"], "frames");
+    assert_eq!(
+        got["damaged_frames"], 9,
+        "frames 10, 20, … 90 of 100 were damaged"
+    );
+    assert_eq!(
+        got["streams"]["imu"]["received"].as_u64().unwrap()
+            + got["streams"]["imu"]["lost"].as_u64().unwrap(),
+        400
+    );
+}

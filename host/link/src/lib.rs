@@ -3,7 +3,8 @@
 //! [`BoardReader`] turns the bytes of any async reader (a serial port from [`open_serial`], a
 //! pseudo-terminal, a socket, a file of logged bytes) into [`LinkEvent`]s: each message with
 //! what its sequence number says about its stream, or a damaged frame. It refuses a board
-//! whose `Hello` speaks another dialect. [`CommandWriter`] frames host commands.
+//! whose `Hello` speaks another dialect. [`CommandWriter`] frames host commands, and
+//! [`FrameLog`] reads a recorded link back.
 
 use groundenc_protocol::{
     encode_frame, BoardMessage, Deframer, Envelope, FrameError, HostMessage, Incompatible,
@@ -210,5 +211,41 @@ impl<W: AsyncWrite + Unpin> CommandWriter<W> {
         self.port.flush().await?;
         self.next_seq = self.next_seq.wrapping_add(1);
         Ok(seq)
+    }
+}
+
+/// A recorded link: the bytes a board sent, as a file.
+#[derive(Debug, Clone, Default)]
+pub struct FrameLog {
+    /// The messages, in order.
+    pub messages: Vec<Envelope<BoardMessage>>,
+    /// Damaged frames, each with its byte offset in the file.
+    pub damaged: Vec<FrameError>,
+    /// Losses and arrivals per stream.
+    pub sequences: SequenceTracker,
+    /// Bytes and frames seen.
+    pub counts: FrameCounts,
+}
+
+impl FrameLog {
+    /// Reads a frame log (the raw bytes of a board link, as `groundenc loopback --record`
+    /// writes them). Damaged frames are listed and skipped; a board of another dialect is
+    /// an error.
+    pub fn read(path: &std::path::Path) -> Result<Self, LinkError> {
+        let bytes = std::fs::read(path)?;
+        let runtime = tokio::runtime::Builder::new_current_thread().build()?;
+        runtime.block_on(async {
+            let mut reader = BoardReader::new(&bytes[..]);
+            let mut log = FrameLog::default();
+            while let Some(event) = reader.next().await? {
+                match event {
+                    LinkEvent::Message(m, _) => log.messages.push(m),
+                    LinkEvent::Damaged(e) => log.damaged.push(e),
+                }
+            }
+            log.sequences = reader.sequences().clone();
+            log.counts = reader.frame_counts();
+            Ok(log)
+        })
     }
 }

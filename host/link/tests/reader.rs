@@ -157,3 +157,23 @@ async fn the_nominal_mix_crosses_a_pseudo_terminal_intact() {
     assert_eq!(received, sent);
     assert_eq!(reader.sequences().total_lost(), 0);
 }
+
+#[test]
+fn a_frame_log_reads_back_with_its_damage_and_losses() {
+    let hello = Envelope {
+        seq: 0,
+        message: BoardMessage::Hello(Hello::for_this_build("log", "0", 1000).unwrap()),
+    };
+    let mut bytes = frame(&[hello, encoder(0, 0)]);
+    let mut damaged = frame(&[encoder(1, 4)]);
+    damaged[3] ^= 0x40;
+    bytes.extend(damaged);
+    bytes.extend(frame(&[encoder(2, 8)]));
+    let path = std::env::temp_dir().join(format!("groundenc-log-{}.frames", std::process::id()));
+    std::fs::write(&path, &bytes).unwrap();
+    let log = groundenc_link::FrameLog::read(&path).unwrap();
+    assert_eq!(log.messages.len(), 3);
+    assert_eq!(log.damaged.len(), 1);
+    assert_eq!(log.sequences.counts(Stream::Encoder).lost, 1);
+    assert_eq!(log.counts.bytes, bytes.len() as u64);
+}
