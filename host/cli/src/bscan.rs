@@ -29,7 +29,7 @@ pub struct Args {
 }
 
 /// A default chain that suits most lines: dewow over a tenth of the window, a gentle gain.
-fn default_config(line: &GprLine) -> Result<ProcessingConfig> {
+pub(crate) fn default_config(line: &GprLine) -> Result<ProcessingConfig> {
     let window = line.time_window_ns;
     let text = format!(
         "[dewow]\nwindow_ns = {}\n[sec_gain]\na_per_ns = {}\nb = 1.0\nflatten_ns = {}\n[background]\n",
@@ -57,22 +57,7 @@ pub fn run(args: &Args) -> Result<()> {
     };
     let mut processor = Processor::new(config, line.samples_per_trace, line.sample_interval_ns)?;
     let traces = line.traces();
-    let raw: Vec<Vec<f64>> = (0..traces)
-        .map(|t| {
-            let trace = line.trace(args.channel, t).unwrap_or(&[]);
-            trace
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| {
-                    if i < line.header_samples {
-                        0.0
-                    } else {
-                        f64::from(v)
-                    }
-                })
-                .collect()
-        })
-        .collect();
+    let raw = raw_traces(&line, args.channel);
     // The whole line is one submap here: its background is its own mean.
     raw.iter().for_each(|t| {
         processor.process(t);
@@ -84,14 +69,7 @@ pub fn run(args: &Args) -> Result<()> {
     } else {
         (0..traces).map(|i| i as f64).collect()
     };
-    let font = std::fs::read(FONT)
-        .with_context(|| format!("cannot read the font {FONT} (cargo xtask setup installs it)"))?;
-    plotters::style::register_font(
-        "sans-serif",
-        FontStyle::Normal,
-        Box::leak(font.into_boxed_slice()),
-    )
-    .map_err(|_| anyhow::anyhow!("{FONT} is not a usable font"))?;
+    register_font()?;
     let root = BitMapBackend::new(&args.output, (1600, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let (left, right) = root.split_horizontally(800);
@@ -130,7 +108,37 @@ pub fn run(args: &Args) -> Result<()> {
     Ok(())
 }
 
-fn draw(
+/// The samples of every trace of `channel` as numbers, header samples zeroed.
+pub(crate) fn raw_traces(line: &GprLine, channel: usize) -> Vec<Vec<f64>> {
+    (0..line.traces())
+        .map(|t| {
+            let trace = line.trace(channel, t).unwrap_or(&[]);
+            let value = |(i, &v): (usize, &i32)| {
+                if i < line.header_samples {
+                    0.0
+                } else {
+                    f64::from(v)
+                }
+            };
+            trace.iter().enumerate().map(value).collect()
+        })
+        .collect()
+}
+
+/// Registers the font plotters draws text with.
+pub(crate) fn register_font() -> Result<()> {
+    let font = std::fs::read(FONT)
+        .with_context(|| format!("cannot read the font {FONT} (cargo xtask setup installs it)"))?;
+    plotters::style::register_font(
+        "sans-serif",
+        FontStyle::Normal,
+        Box::leak(font.into_boxed_slice()),
+    )
+    .map_err(|_| anyhow::anyhow!("{FONT} is not a usable font"))
+}
+
+/// Draws `traces` (columns at `positions`) as a grey-scale B-scan with axes.
+pub(crate) fn draw(
     area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
     title: &str,
     x_label: &str,

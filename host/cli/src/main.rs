@@ -4,6 +4,7 @@ mod bscan;
 mod inspect;
 mod loopback;
 mod solve;
+mod submaps;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -23,6 +24,8 @@ enum Command {
     Loopback(loopback::Args),
     /// Draw a GPR line's raw and processed B-scans side by side (PNG).
     Bscan(bscan::Args),
+    /// Cut a GPR line into submaps, check them and draw each (PNG), for tuning a site.
+    Submaps(submaps::Args),
     /// Describe a GPR file (DT1/HD or DZT): shape, timing, positions, sums.
     Inspect(inspect::Args),
     /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt) and report it.
@@ -41,5 +44,6 @@ fn main() -> Result<()> {
         Command::Solve(args) => solve::run(&args),
         Command::Inspect(args) => inspect::run(&args),
         Command::Bscan(args) => bscan::run(&args),
+        Command::Submaps(args) => submaps::run(&args),
     }
 }

@@ -157,3 +157,36 @@ fn a_recorded_loopback_inspects_as_a_frame_log() {
         400
     );
 }
+
+#[test]
+fn submaps_cuts_a_real_line_checks_and_draws_each() {
+    let dir = std::env::temp_dir().join(format!("groundenc-submaps-{}", std::process::id()));
+    let line = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/gpr-files/RGPR/cornino/yyline3.DT1");
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .arg("submaps")
+        .arg(&line)
+        .arg("-o")
+        .arg(&dir)
+        .args(["--length-m", "10", "--resolution-m", "0.05"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = String::from_utf8_lossy(&out.stdout);
+    // 97.5 m of line: nine whole 10 m submaps and a 7.5 m tail that is too short.
+    assert_eq!(
+        report.lines().filter(|l| l.contains("saliency")).count(),
+        9,
+        "{report}"
+    );
+    assert!(report
+        .lines()
+        .last()
+        .unwrap()
+        .contains("rejected: only 7.500 m of travel"));
+    assert!(dir.join("submap-008.png").exists() && !dir.join("submap-009.png").exists());
+}
