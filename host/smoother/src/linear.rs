@@ -6,10 +6,15 @@
 
 use std::collections::HashMap;
 
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
 use faer::prelude::*;
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
+use faer::sparse::linalg::cholesky::{
+    factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
+};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
-use faer::Side;
+use faer::{Conj, Side};
 use nalgebra::DVector;
 
 use crate::factors::LinearFactor;
@@ -100,8 +105,11 @@ pub struct NormalEquations {
     ordering: Ordering,
     pattern: SymbolicSparseColMat<usize>,
     argsort: Argsort<usize>,
-    symbolic: SymbolicLlt<usize>,
+    symbolic: SymbolicCholesky<usize>,
     values: Vec<f64>,
+    // The factor's numbers and the scratch of factorising and solving, kept across iterations.
+    factor: Vec<f64>,
+    scratch: MemBuffer,
 }
 
 impl NormalEquations {
@@ -114,14 +122,33 @@ impl NormalEquations {
         })?;
         let (pattern, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
             .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
-        let symbolic = SymbolicLlt::try_new(pattern.as_ref(), Side::Lower)
-            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        // Pose graphs are chains of 3×3 or 6×6 blocks: the supernodal factorisation's dense
+        // kernels beat the simplicial one that faer's heuristic picks for such sparse factors.
+        let params = CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+            ..Default::default()
+        };
+        let symbolic = factorize_symbolic_cholesky(
+            pattern.as_ref(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            params,
+        )
+        .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let par = faer::get_global_parallelism();
+        let scratch = MemBuffer::new(
+            symbolic
+                .factorize_numeric_llt_scratch::<f64>(par, Default::default())
+                .or(symbolic.solve_in_place_scratch::<f64>(1, par)),
+        );
         Ok(Self {
             ordering,
             pattern,
             argsort,
+            factor: vec![0.0; symbolic.len_val()],
             symbolic,
             values: Vec::with_capacity(pairs.len()),
+            scratch,
         })
     }
 
@@ -143,7 +170,18 @@ impl NormalEquations {
         let matrix =
             SparseColMat::new_from_argsort(self.pattern.clone(), &self.argsort, &self.values)
                 .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
-        let llt = Llt::try_new_with_symbolic(self.symbolic.clone(), matrix.as_ref(), Side::Lower)
+        let par = faer::get_global_parallelism();
+        let llt = self
+            .symbolic
+            .factorize_numeric_llt::<f64>(
+                &mut self.factor,
+                matrix.as_ref(),
+                Side::Lower,
+                LltRegularization::default(),
+                par,
+                MemStack::new(&mut self.scratch),
+                Default::default(),
+            )
             .map_err(|_| LinearError::NotPositiveDefinite)?;
         let mut rhs = Col::<f64>::zeros(n);
         for lf in factors {
@@ -155,7 +193,12 @@ impl NormalEquations {
                 }
             }
         }
-        llt.solve_in_place(&mut rhs);
+        llt.solve_in_place_with_conj(
+            Conj::No,
+            rhs.as_mat_mut(),
+            par,
+            MemStack::new(&mut self.scratch),
+        );
         let delta = DVector::from_iterator(n, rhs.iter().copied());
         if delta.iter().any(|v| !v.is_finite()) {
             return Err(LinearError::NotPositiveDefinite);
