@@ -1,8 +1,23 @@
 //! `groundenc inspect --json` on every shared GPR file agrees with the peer readers.
 
 use serde_json::Value;
+use std::ffi::OsStr;
 use std::path::Path;
 use std::process::Command;
+
+/// Runs `groundenc` with `args`, asserts it succeeded, and returns what it printed.
+fn groundenc<I: AsRef<OsStr>>(args: impl IntoIterator<Item = I>) -> Vec<u8> {
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out.stdout
+}
 
 #[test]
 fn inspect_agrees_with_peer_reference_on_every_shared_file() {
@@ -11,17 +26,12 @@ fn inspect_agrees_with_peer_reference_on_every_shared_file() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("peer-reference.json")).unwrap())
             .unwrap();
     for (name, peer) in reference.as_object().unwrap() {
-        let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-            .args(["inspect", "--json"])
-            .arg(dir.join(name))
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{name}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+        let stdout = groundenc([
+            OsStr::new("inspect"),
+            OsStr::new("--json"),
+            dir.join(name).as_os_str(),
+        ]);
+        let got: Value = serde_json::from_slice(&stdout).unwrap();
         assert_eq!(got["format"], peer["format"], "{name}");
         assert_eq!(got["traces"], peer["traces"], "{name}");
         assert_eq!(
@@ -77,18 +87,12 @@ fn bscan_draws_a_png_of_a_real_line_and_refuses_a_bad_config() {
     let line = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../../shared/data/gpr-files/RGPR/cornino/yyline3.DT1");
     let png = dir.join("yyline3.png");
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .arg("bscan")
-        .arg(&line)
-        .arg("-o")
-        .arg(&png)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    groundenc([
+        OsStr::new("bscan"),
+        line.as_os_str(),
+        OsStr::new("-o"),
+        png.as_os_str(),
+    ]);
     let bytes = std::fs::read(&png).unwrap();
     assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
     // IHDR: width and height, big-endian, at bytes 16..24.
@@ -117,35 +121,22 @@ fn bscan_draws_a_png_of_a_real_line_and_refuses_a_bad_config() {
 #[test]
 fn a_recorded_loopback_inspects_as_a_frame_log() {
     let path = std::env::temp_dir().join(format!("groundenc-rec-{}.frames", std::process::id()));
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .args([
-            "loopback",
-            "--seconds",
-            "1",
-            "--corrupt-every",
-            "10",
-            "--json",
-            "--record",
-        ])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .args(["inspect", "--json"])
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let loopback = [
+        "loopback",
+        "--seconds",
+        "1",
+        "--corrupt-every",
+        "10",
+        "--json",
+        "--record",
+    ];
+    groundenc(loopback.iter().map(OsStr::new).chain([path.as_os_str()]));
+    let stdout = groundenc([
+        OsStr::new("inspect"),
+        OsStr::new("--json"),
+        path.as_os_str(),
+    ]);
+    let got: Value = serde_json::from_slice(&stdout).unwrap();
     assert_eq!(got["format"], "frames");
     assert_eq!(
         got["damaged_frames"], 9,
@@ -163,20 +154,18 @@ fn submaps_cuts_a_real_line_checks_and_draws_each() {
     let dir = std::env::temp_dir().join(format!("groundenc-submaps-{}", std::process::id()));
     let line = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../../shared/data/gpr-files/RGPR/cornino/yyline3.DT1");
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .arg("submaps")
-        .arg(&line)
-        .arg("-o")
-        .arg(&dir)
-        .args(["--length-m", "10", "--resolution-m", "0.05"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let options = ["--length-m", "10", "--resolution-m", "0.05"].map(OsStr::new);
+    let stdout = groundenc(
+        [
+            OsStr::new("submaps"),
+            line.as_os_str(),
+            OsStr::new("-o"),
+            dir.as_os_str(),
+        ]
+        .into_iter()
+        .chain(options),
     );
-    let report = String::from_utf8_lossy(&out.stdout);
+    let report = String::from_utf8_lossy(&stdout);
     // 97.5 m of line: nine whole 10 m submaps and a 7.5 m tail that is too short.
     assert_eq!(
         report.lines().filter(|l| l.contains("saliency")).count(),

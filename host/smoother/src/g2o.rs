@@ -209,26 +209,17 @@ impl G2oProblem {
                 Ok(v as u64)
             };
             match tag {
-                "VERTEX_SE2" => {
+                "VERTEX_SE2" | "VERTEX_SE3:QUAT" => {
                     let key = id(0)?;
-                    let pose = Pose2::new(numbers[1], numbers[2], numbers[3]);
-                    if problem
-                        .values
-                        .insert(Key(key), Variable::Pose2(pose))
-                        .is_some()
-                    {
-                        return Err(err(G2oErrorKind::DuplicateVertex(key)));
-                    }
-                }
-                "VERTEX_SE3:QUAT" => {
-                    let key = id(0)?;
-                    let pose =
-                        pose3(&numbers[1..8]).ok_or_else(|| err(G2oErrorKind::ZeroQuaternion))?;
-                    if problem
-                        .values
-                        .insert(Key(key), Variable::Pose3(pose))
-                        .is_some()
-                    {
+                    let variable = if tag == "VERTEX_SE2" {
+                        Variable::Pose2(Pose2::new(numbers[1], numbers[2], numbers[3]))
+                    } else {
+                        Variable::Pose3(
+                            pose3(&numbers[1..8])
+                                .ok_or_else(|| err(G2oErrorKind::ZeroQuaternion))?,
+                        )
+                    };
+                    if problem.values.insert(Key(key), variable).is_some() {
                         return Err(err(G2oErrorKind::DuplicateVertex(key)));
                     }
                 }
