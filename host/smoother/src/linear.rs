@@ -13,7 +13,7 @@ use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
 };
 use faer::sparse::linalg::SupernodalThreshold;
-use faer::sparse::{Argsort, Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 use faer::{Conj, Side};
 use nalgebra::DVector;
 
@@ -103,10 +103,10 @@ fn for_each_entry(
 /// The normal equations of one graph structure, with their symbolic factorisation.
 pub struct NormalEquations {
     ordering: Ordering,
-    pattern: SymbolicSparseColMat<usize>,
-    argsort: Argsort<usize>,
+    // The matrix, its pattern fixed; each entry visited lands at `slots[k]` of its values.
+    matrix: SparseColMat<usize, f64>,
+    slots: Vec<usize>,
     symbolic: SymbolicCholesky<usize>,
-    values: Vec<f64>,
     // The factor's numbers and the scratch of factorising and solving, kept across iterations.
     factor: Vec<f64>,
     scratch: MemBuffer,
@@ -120,8 +120,18 @@ impl NormalEquations {
         for_each_entry(&ordering, factors, 0.0, |i, j, _| {
             pairs.push(Pair::new(i, j))
         })?;
-        let (pattern, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
+        let (pattern, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
             .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        // Where each visited entry lives among the values (rows are sorted in each column).
+        let (col_ptr, row_idx) = (pattern.col_ptr(), pattern.row_idx());
+        let slots = pairs
+            .iter()
+            .map(|p| {
+                let (start, end) = (col_ptr[p.col], col_ptr[p.col + 1]);
+                let offset = row_idx[start..end].binary_search(&p.row).unwrap_or(0);
+                start + offset
+            })
+            .collect();
         // Pose graphs are chains of 3×3 or 6×6 blocks: the supernodal factorisation's dense
         // kernels beat the simplicial one that faer's heuristic picks for such sparse factors.
         let params = CholeskySymbolicParams {
@@ -141,13 +151,13 @@ impl NormalEquations {
                 .factorize_numeric_llt_scratch::<f64>(par, Default::default())
                 .or(symbolic.solve_in_place_scratch::<f64>(1, par)),
         );
+        let nnz = pattern.row_idx().len();
         Ok(Self {
             ordering,
-            pattern,
-            argsort,
+            matrix: SparseColMat::new(pattern, vec![0.0; nnz]),
+            slots,
             factor: vec![0.0; symbolic.len_val()],
             symbolic,
-            values: Vec::with_capacity(pairs.len()),
             scratch,
         })
     }
@@ -164,18 +174,19 @@ impl NormalEquations {
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
         let n = self.ordering.total_dim();
-        self.values.clear();
-        let values = &mut self.values;
-        for_each_entry(&self.ordering, factors, lambda, |_, _, v| values.push(v))?;
-        let matrix =
-            SparseColMat::new_from_argsort(self.pattern.clone(), &self.argsort, &self.values)
-                .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let (values, slots) = (self.matrix.val_mut(), &self.slots);
+        values.fill(0.0);
+        let mut k = 0;
+        for_each_entry(&self.ordering, factors, lambda, |_, _, v| {
+            values[slots[k]] += v;
+            k += 1;
+        })?;
         let par = faer::get_global_parallelism();
         let llt = self
             .symbolic
             .factorize_numeric_llt::<f64>(
                 &mut self.factor,
-                matrix.as_ref(),
+                self.matrix.as_ref(),
                 Side::Lower,
                 LltRegularization::default(),
                 par,
