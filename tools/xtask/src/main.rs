@@ -333,6 +333,9 @@ const POSE_GRAPHS: &[&str] = &[
     "parking-garage",
 ];
 
+/// Runs per solver and file; the fastest is reported (the machine is shared).
+const REPS: usize = 3;
+
 /// One JSON object per line from a command's stdout.
 fn json_lines(command: &mut Command) -> Result<Vec<serde_json::Value>> {
     let shown = format!("{command:?}").replace('"', "");
@@ -365,7 +368,7 @@ fn smoother_figures() -> Result<()> {
     }
     run_command(cargo().args(["build", "--release", "--package", "groundenc-cli"]))?;
     let ours_bin = root.join("target/release/groundenc");
-    println!("pose graphs, batch: ours (groundenc solve) beside GTSAM 4.3.0 (gtsam_posegraph.py), CPU seconds of the solve");
+    println!("pose graphs, batch: ours (groundenc solve) beside GTSAM 4.3.0 (gtsam_posegraph.py), CPU seconds of the solve, fastest of {REPS}");
     println!(
         "  {:<15} {:<3} {:>15} {:>15} {:>9} {:>9} {:>7}",
         "dataset", "", "final error", "GTSAM final", "ours s", "GTSAM s", "ratio"
@@ -377,7 +380,7 @@ fn smoother_figures() -> Result<()> {
             Command::new(&peers)
                 .arg(shared.join("bench/gtsam_posegraph.py"))
                 .arg(&file)
-                .args(["--modes", "gn,lm"]),
+                .args(["--modes", "gn,lm", "--reps", &REPS.to_string()]),
         )
         .unwrap_or_else(|e| {
             let reason = e.to_string();
@@ -386,17 +389,28 @@ fn smoother_figures() -> Result<()> {
             Vec::new()
         });
         for mode in ["gn", "lm"] {
-            let ours = json_lines(Command::new(&ours_bin).arg("solve").arg(&file).args([
-                "--json",
-                "--optimizer",
-                mode,
-            ]))?;
+            let mut ours = Vec::new();
+            for _ in 0..REPS {
+                ours.extend(json_lines(
+                    Command::new(&ours_bin).arg("solve").arg(&file).args([
+                        "--json",
+                        "--optimizer",
+                        mode,
+                    ]),
+                )?);
+            }
             let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-            let peer = gtsam.iter().find(|r| r["mode"] == mode);
-            let (peer_final, peer_s) = peer.map_or((f64::NAN, f64::NAN), |p| {
-                (num(p, "final_error"), num(p, "cpu_s"))
-            });
-            let ours_s = num(&ours[0], "solve_cpu_s");
+            let fastest = |rows: &[&serde_json::Value], k: &str| {
+                rows.iter().map(|r| num(r, k)).fold(f64::NAN, f64::min)
+            };
+            let peers: Vec<&serde_json::Value> =
+                gtsam.iter().filter(|r| r["mode"] == mode).collect();
+            let (peer_final, peer_s) = match peers.first() {
+                Some(p) => (num(p, "final_error"), fastest(&peers, "cpu_s")),
+                None => (f64::NAN, f64::NAN),
+            };
+            let ours_rows: Vec<&serde_json::Value> = ours.iter().collect();
+            let ours_s = fastest(&ours_rows, "solve_cpu_s");
             println!(
                 "  {name:<15} {mode:<3} {:>15.6} {peer_final:>15.6} {ours_s:>9.3} {peer_s:>9.3} {:>7.2}",
                 num(&ours[0], "final_error"),
