@@ -108,8 +108,8 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         let (mut imu, mut stim) = (imu, stim);
         let mut mti = MtiEmulator::new(200);
         let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
-        // QEMU moves a UART's bytes one at a time through its I/O loop: keep the stimulus
-        // light (a count every 5 ms) so the radar and IMU bytes are not held up behind it.
+        // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds (under
+        // 0.6 cm of travel between counts) and keeps the stimulus UART's traffic light.
         let mut tick = tokio::time::interval(Duration::from_millis(5));
         loop {
             tokio::select! {
