@@ -15,7 +15,7 @@ const MAX_CELLS: usize = 500;
 /// Options of `groundenc bscan`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// A GPR file: `.DT1` (with its `.HD`) or `.DZT`.
+    /// A GPR file: `.DT1` (with its `.HD`), `.DZT`, or a CMU-GPR sequence folder.
     file: PathBuf,
     /// The PNG to write.
     #[arg(short, long)]
@@ -64,20 +64,11 @@ pub fn run(args: &Args) -> Result<()> {
     });
     processor.end_submap();
     let processed: Vec<Vec<f64>> = raw.iter().map(|t| processor.process(t)).collect();
-    let positions: Vec<f64> = if line.positions_m.len() == traces {
-        line.positions_m.clone()
-    } else {
-        (0..traces).map(|i| i as f64).collect()
-    };
+    let (positions, axis_label) = axis(&line);
     register_font()?;
     let root = BitMapBackend::new(&args.output, (1600, 800)).into_drawing_area();
     root.fill(&WHITE)?;
     let (left, right) = root.split_horizontally(800);
-    let axis_label = if line.positions_m.len() == traces {
-        "distance along track (m)"
-    } else {
-        "trace"
-    };
     let name = args
         .file
         .file_name()
@@ -106,6 +97,25 @@ pub fn run(args: &Args) -> Result<()> {
         args.output.display()
     );
     Ok(())
+}
+
+/// The across axis: the positions along the track; travel along the path where the line
+/// turns back (a wheel that reverses); trace numbers without positions.
+fn axis(line: &GprLine) -> (Vec<f64>, &'static str) {
+    let p = &line.positions_m;
+    if p.len() != line.traces() {
+        return ((0..line.traces()).map(|i| i as f64).collect(), "trace");
+    }
+    if p.windows(2).all(|w| w[1] >= w[0]) {
+        return (p.clone(), "distance along track (m)");
+    }
+    let travel = std::iter::once(0.0)
+        .chain(p.windows(2).scan(0.0, |s, w| {
+            *s += (w[1] - w[0]).abs();
+            Some(*s)
+        }))
+        .collect();
+    (travel, "travel along the path (m)")
 }
 
 /// The samples of every trace of `channel` as numbers, header samples zeroed.

@@ -3,6 +3,7 @@
 mod bscan;
 mod inspect;
 mod loopback;
+mod simulate;
 mod solve;
 mod submaps;
 
@@ -28,6 +29,8 @@ enum Command {
     Submaps(submaps::Args),
     /// Describe a GPR file (DT1/HD or DZT): shape, timing, positions, sums.
     Inspect(inspect::Args),
+    /// The simulated world: the benchmark suite, one sequence, a scene's picture, gprMax.
+    Simulate(simulate::Args),
     /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt) and report it.
     Solve(solve::Args),
 }
@@ -45,5 +48,6 @@ fn main() -> Result<()> {
         Command::Inspect(args) => inspect::run(&args),
         Command::Bscan(args) => bscan::run(&args),
         Command::Submaps(args) => submaps::run(&args),
+        Command::Simulate(args) => simulate::run(&args),
     }
 }

@@ -23,6 +23,65 @@ pub const IMU_FILE: &str = "imu_meas.csv";
 pub const ODOMETRY_FILE: &str = "we_odom_meas.csv";
 /// The ground-truth file.
 pub const GROUND_TRUTH_FILE: &str = "ts_meas.csv";
+/// What made the sequence (the simulator writes it; a real CMU-GPR sequence has none).
+pub const METADATA_FILE: &str = "metadata.json";
+
+/// What a GPR reader needs to know of the radar, under `radar` in `metadata.json`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RadarSettings {
+    /// Time between samples, ns.
+    pub sample_interval_ns: f64,
+    /// Antenna centre frequency, MHz.
+    pub frequency_mhz: f64,
+    /// Transmitter–receiver separation, m.
+    pub tx_rx_offset_m: f64,
+}
+
+impl RadarSettings {
+    /// The rig's Noggin 500 (201 samples of 0.2 ns, 0.18 m separation): what a CMU-GPR
+    /// sequence without metadata is taken to be.
+    pub const NOGGIN_500: RadarSettings = RadarSettings {
+        sample_interval_ns: 0.2,
+        frequency_mhz: 500.0,
+        tx_rx_offset_m: 0.18,
+    };
+
+    /// The settings in `dir`'s `metadata.json`, or `None` when it has none.
+    pub fn read(dir: &Path) -> Result<Option<Self>, DatasetError> {
+        let path = dir.join(METADATA_FILE);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => {
+                return Err(DatasetError::Io {
+                    path,
+                    message: e.to_string(),
+                })
+            }
+        };
+        #[derive(serde::Deserialize)]
+        struct Metadata {
+            radar: RadarSettings,
+        }
+        let m: Metadata = serde_json::from_str(&text).map_err(|e| DatasetError::Metadata {
+            path: path.clone(),
+            line: e.line(),
+            message: e.to_string(),
+        })?;
+        let r = m.radar;
+        if !(r.sample_interval_ns > 0.0 && r.sample_interval_ns.is_finite()) {
+            return Err(DatasetError::Metadata {
+                path,
+                line: 0,
+                message: format!(
+                    "radar.sample_interval_ns is {}: it must be a positive number",
+                    r.sample_interval_ns
+                ),
+            });
+        }
+        Ok(Some(r))
+    }
+}
 
 /// What is wrong with a sequence.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -33,6 +92,16 @@ pub enum DatasetError {
         /// The file.
         path: PathBuf,
         /// What the OS said.
+        message: String,
+    },
+    /// `metadata.json` is not what the simulator writes.
+    #[error("{path}:{line}: {message}")]
+    Metadata {
+        /// The file.
+        path: PathBuf,
+        /// The line (0: not known).
+        line: usize,
+        /// What is wrong.
         message: String,
     },
     /// A row has the wrong number of columns.

@@ -1,8 +1,8 @@
 //! # groundenc-gpr: ground-penetrating radar lines
 //!
 //! [`GprLine`] is one radar line as a file holds it: traces of samples with their timing and
-//! positions. [`formats`] reads Sensors & Software DT1/HD (the Noggin's and pulseEKKO's) and
-//! GSSI DZT files into it; a bad file is an error naming the file and the byte offset.
+//! positions. [`formats`] reads Sensors & Software DT1/HD (the Noggin's and pulseEKKO's),
+//! GSSI DZT files and CMU-GPR sequence folders into it; a bad file is an error naming the file and the byte offset.
 //! [`processing`] is the trace-by-trace chain (time zero, dewow, band-pass, SEC gain,
 //! background removal, normalisation) configured in TOML; [`submap`] cuts processed traces
 //! into submaps on a uniform along-track grid, with validity rules and saliency.

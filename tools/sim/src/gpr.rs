@@ -4,7 +4,7 @@
 //! two-way travel time and scaled by its reflection coefficient, the transmission losses
 //! through the interfaces above it, attenuation `exp(-α r)` in each layer crossed,
 //! geometric spreading (`1/r` for an interface, `1/r^1.5` for a cylinder, `1/r²` for a
-//! sphere) and the antenna's footprint (a cos² pattern about the vertical for each leg), so
+//! sphere) and the antennas' footprint (a cos θ pattern about the vertical for each), so
 //! a revisit with a lateral offset sees the same objects weaker or not at all. Paths are
 //! straight rays through the layers below the antenna's midpoint, taken as locally flat:
 //! transmitter → reflection point → receiver, the reflection point being where the path is
@@ -28,7 +28,7 @@ use crate::scene::{Cylinder, Medium, Plate, Scene, Sphere, Target};
 pub const C_M_PER_NS: f64 = 0.299_792_458;
 
 /// Amplitude of reflections at the reference distance beside the direct wave's 1.
-const REFLECTION_SCALE: f64 = 0.05;
+const REFLECTION_SCALE: f64 = 0.2;
 /// The reference distance of the spreading laws, m.
 const REFERENCE_M: f64 = 0.1;
 /// How much of the wave the antenna's shield lets out upward.
@@ -112,7 +112,7 @@ impl Conditions {
             gain: rng.random_range(0.85..1.15),
             gain_drift_per_s: rng.random_range(-5e-4..5e-4),
             eps_scale: rng.random_range(0.97..1.05),
-            noise: rng.random_range(0.001..0.003),
+            noise: rng.random_range(0.0005..0.0015),
             time_zero_jitter_ns: rng.random_range(0.01..0.04),
             wow: rng.random_range(0.05..0.2),
             wow_peak_ns: rng.random_range(8.0..20.0),
@@ -300,11 +300,15 @@ impl Cylinder {
 
 impl Plate {
     /// The point of the face below `p`, or the nearest point of its rim (where it
-    /// diffracts) when `p` is not over it; and whether it is the rim.
-    fn specular(&self, p: Vector3<f64>) -> (Vector3<f64>, bool) {
+    /// diffracts) when `p` is not over it; and how far `p` is inside the rim (negative
+    /// outside), m.
+    fn specular(&self, p: Vector3<f64>) -> (Vector3<f64>, f64) {
         let [x0, x1, y0, y1] = self.extent_m;
         let (x, y) = (p.x.clamp(x0, x1), p.y.clamp(y0, y1));
-        (Vector3::new(x, y, self.depth_m), x != p.x || y != p.y)
+        let inside = (p.x - x0).min(x1 - p.x).min(p.y - y0).min(y1 - p.y);
+        let outside = (x - p.x).hypot(y - p.y);
+        let signed = if inside >= 0.0 { inside } else { -outside };
+        (Vector3::new(x, y, self.depth_m), signed)
     }
 }
 
@@ -364,7 +368,7 @@ impl Antenna {
             let r = ((r1 + r2) / 2.0).max(REFERENCE_M / 2.0);
             let spreading = (REFERENCE_M / r).powf(power);
             let pattern = if point.z > 0.0 {
-                (point.z / r1).powi(2) * (point.z / r2).powi(2) * column.transmission(point.z)
+                (point.z / r1) * (point.z / r2) * column.transmission(point.z)
             } else {
                 SHIELD_LEAK
             };
@@ -392,15 +396,20 @@ impl Antenna {
                     }
                 }
                 Target::Plate(plate) => {
-                    let (p, rim) = plate.specular(mid);
+                    let (p, inside_m) = plate.specular(mid);
                     if horizontal(p, mid) < FOOTPRINT_REACH_M {
-                        // Over the face it is a mirror; off it, its rim diffracts.
-                        let (coefficient, power) = if rim {
-                            (0.5 * plate.reflection, 1.5)
+                        // Over the face it is a mirror, off it its rim diffracts with half
+                        // the mirror's amplitude at the edge; the change is spread over
+                        // the first Fresnel zone, √(λ·depth/2).
+                        let wavelength_m =
+                            column.media[0].velocity_m_per_ns() * 1e3 / self.centre_mhz;
+                        let fresnel_m = (wavelength_m * plate.depth_m / 2.0).sqrt();
+                        let share = if inside_m >= 0.0 {
+                            1.0 - 0.5 * (-inside_m / fresnel_m).exp()
                         } else {
-                            (plate.reflection, 1.0)
+                            0.5
                         };
-                        reflect(p, coefficient, power);
+                        reflect(p, share * plate.reflection, 1.0);
                     }
                 }
             }
@@ -450,7 +459,7 @@ impl Antenna {
         let arrivals = self.arrivals(scene, pose, time_s, c.eps_scale);
         let mut trace = self.synthesize(&arrivals, jitter);
         let direct_ns = self.offset_m / C_M_PER_NS;
-        let wow = c.wow * rng.random_range(0.8..1.2);
+        let wow = c.wow * rng.random_range(0.97..1.03);
         let gain = c.gain * (1.0 + c.gain_drift_per_s * time_s);
         let noise = Normal::new(0.0, c.noise.max(0.0)).ok();
         for (i, sample) in trace.iter_mut().enumerate() {

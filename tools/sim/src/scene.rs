@@ -249,10 +249,11 @@ impl Environment {
                 let top = slab_base.depth_m;
                 let base_bottom = draw.interface(top + 0.15..top + 0.3, 0.03, 0.02);
                 let spacing = draw.rng.random_range(0.2..0.35);
-                draw.rebar_mat(&mut targets, 0.05..0.08, spacing, 0.03);
+                let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
+                draw.rebar_mat(&mut targets, 0.05..0.08, angle, spacing, 0.03);
                 draw.clutter(&mut targets, area * 25.0, 0.01..top, 0.06);
                 draw.stones(&mut targets, area * 0.5, top..top + 0.5);
-                for _ in 0..(area * 0.3).ceil() as usize {
+                for _ in 0..(area * 0.12).ceil() as usize {
                     let (depth, r) = (
                         0.1..0.45,
                         if draw.rng.random_bool(0.5) { 0.4 } else { -1.0 },
@@ -271,9 +272,11 @@ impl Environment {
                 let slab_base = draw.interface(0.2..0.3, 0.005, 0.005);
                 let top = slab_base.depth_m;
                 let base_bottom = draw.interface(top + 0.2..top + 0.4, 0.01, 0.01);
+                // Top and bottom mats, laid square to the building.
                 let spacing = draw.rng.random_range(0.15..0.2);
-                draw.rebar_mat(&mut targets, 0.05..0.07, spacing, 0.005);
-                draw.rebar_mat(&mut targets, top - 0.06..top - 0.04, spacing, 0.005);
+                let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
+                draw.rebar_mat(&mut targets, 0.05..0.07, angle, spacing, 0.005);
+                draw.rebar_mat(&mut targets, top - 0.06..top - 0.04, angle, spacing, 0.005);
                 draw.clutter(&mut targets, area * 10.0, 0.01..top, 0.04);
                 if draw.rng.random_bool(0.5) {
                     draw.pipe(&mut targets, 0.4..0.7, -1.0);
@@ -423,18 +426,18 @@ impl Draw<'_> {
     }
 
     /// A rebar mat: two orthogonal sets of 8–16 mm bars at `spacing_m` with irregularity
-    /// `jitter_m`, rotated by a random angle, at a depth in `depth`.
+    /// `jitter_m`, turned by `angle` from the map's axes, at a depth in `depth`.
     fn rebar_mat(
         &mut self,
         targets: &mut Vec<Target>,
         depth: std::ops::Range<f64>,
+        angle: f64,
         spacing_m: f64,
         jitter_m: f64,
     ) {
         let b = self.bounds_m;
         let (cx, cy) = self.centre();
         let half = 0.5 * (b[1] - b[0]).hypot(b[3] - b[2]);
-        let angle: f64 = self.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
         let depth_m = self.rng.random_range(depth);
         let radius_m = self.rng.random_range(0.004..0.008);
         for set in 0..2 {
@@ -459,10 +462,10 @@ impl Draw<'_> {
         }
     }
 
-    /// A car parked somewhere in the map: the sill along its side, 0.2–0.4 m up, there
-    /// for a while.
+    /// A car body or an overhead duct somewhere over the map, 0.5–1.5 m up, there for a
+    /// while.
     fn car(&mut self) -> AboveGround {
-        let [x, y, height] = self.point(0.2..0.4);
+        let [x, y, height] = self.point(0.5..1.5);
         let heading: f64 = self.rng.random_range(0.0..std::f64::consts::PI);
         let (dx, dy) = (heading.cos() * 2.0, heading.sin() * 2.0);
         let arrives = self.rng.random_range(-60.0..120.0);

@@ -5,6 +5,7 @@ use groundenc_dataset::{GroundTruthRecord, ImuRecord, OdometryRecord};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use serde::Serialize;
 
 use crate::trajectory::Trajectory;
 
@@ -13,7 +14,7 @@ pub const GRAVITY_MPS2: f64 = 9.81;
 
 /// The wheel encoder: 1024 lines (×4 counts), a wheel whose true size differs from the
 /// nominal, and slip.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct EncoderModel {
     /// Lines per revolution.
     pub ppr: u32,
@@ -41,7 +42,7 @@ impl Default for EncoderModel {
 
 /// The XSENS MTi-30, from a 2 h Allan variance: continuous-time noise densities and random
 /// walks, and a turn-on bias drawn once.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct ImuModel {
     /// Gyro noise density, rad/s/√Hz.
     pub gyro_noise: f64,
@@ -74,7 +75,7 @@ impl Default for ImuModel {
 }
 
 /// The Leica TS15 total station tracking a prism on the cart.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct TotalStationModel {
     /// Standard deviation per axis, m.
     pub sigma_m: f64,

@@ -11,7 +11,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 /// The shapes the paper drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum PathKind {
     /// A rectangular loop (6 m × 3 m) driven twice.
     Loop,
@@ -31,6 +32,11 @@ impl PathKind {
         PathKind::LShape,
         PathKind::Lawnmower,
     ];
+
+    /// The kind called `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
 
     /// The name used on the command line and in metadata.
     pub fn name(self) -> &'static str {
@@ -174,7 +180,7 @@ pub struct SpeedProfile {
 
 impl SpeedProfile {
     /// A hand-pulled cart over `travel_m`: legs at speeds drawn in 0.3–1.2 m/s joined by
-    /// smooth changes, with a stop of 1–3 s now and then.
+    /// smooth changes, with a stop of 1.5–4 s now and then.
     pub fn hand_pulled(travel_m: f64, rng: &mut ChaCha8Rng) -> Self {
         let dt_s = 0.001;
         let mut travel = vec![0.0];
@@ -186,16 +192,23 @@ impl SpeedProfile {
         while s < travel_m {
             if stop_left > 0.0 {
                 stop_left -= dt_s;
-                target = 0.0;
+                // Standing still, then off again at a new pace.
+                target = if stop_left > 0.0 {
+                    0.0
+                } else {
+                    rng.random_range(0.3..1.2)
+                };
             } else if leg_left <= 0.0 {
                 leg_left = rng.random_range(1.0..4.0);
                 if rng.random_bool(0.25) {
-                    stop_left = rng.random_range(1.0..3.0);
+                    stop_left = rng.random_range(1.5..4.0);
                 }
                 target = rng.random_range(0.3..1.2);
             }
-            // First-order approach to the target speed: a person does not jerk the cart.
-            speed += (target - speed) * (dt_s / 0.6);
+            // First-order approach to the target speed: a person does not jerk the cart,
+            // but brakes quicker than they speed up.
+            let lag_s = if target < speed { 0.3 } else { 0.6 };
+            speed += (target - speed) * (dt_s / lag_s);
             if stop_left <= 0.0 && speed < 0.05 {
                 speed = speed.max(0.05);
             }

@@ -24,6 +24,9 @@ fn every_path_is_driven_at_cart_speeds_with_stops_and_loops_close() {
             "{}: top speed {top}",
             kind.name()
         );
+        // A person pulls at a walking pace, stops included: no creeping.
+        let mean = states.iter().map(|s| s.velocity_mps.norm()).sum::<f64>() / states.len() as f64;
+        assert!(mean > 0.35, "{}: mean speed {mean}", kind.name());
         let end = states.last().unwrap();
         match kind {
             PathKind::Loop | PathKind::ForwardBack => {

@@ -1,5 +1,6 @@
 //! Readers of GPR file formats.
 
+pub mod cmu;
 pub mod dt1;
 pub mod dzt;
 
@@ -14,6 +15,8 @@ pub enum Format {
     Dt1,
     /// GSSI DZT.
     Dzt,
+    /// A CMU-GPR sequence folder.
+    CmuGpr,
 }
 
 impl Format {
@@ -22,6 +25,7 @@ impl Format {
         match self {
             Format::Dt1 => "dt1",
             Format::Dzt => "dzt",
+            Format::CmuGpr => "cmu-gpr",
         }
     }
 }
@@ -33,8 +37,11 @@ pub enum ReadErrorKind {
     #[error("cannot read: {0}")]
     Io(String),
     /// The extension names no format this reads.
-    #[error("unknown format (expected .DT1 or .DZT)")]
+    #[error("unknown format (expected .DT1, .DZT or a CMU-GPR sequence folder)")]
     UnknownFormat,
+    /// A sequence folder's file is malformed (the message names the file and line).
+    #[error("{0}")]
+    Sequence(String),
     /// A header field is missing.
     #[error("header field {0} is missing")]
     MissingField(&'static str),
@@ -63,7 +70,10 @@ pub enum ReadErrorKind {
 
 /// A GPR file that cannot be read, with where.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{}: at byte {offset}: {kind}", path.display())]
+#[error("{}: {}{kind}", path.display(), match kind {
+    ReadErrorKind::Sequence(_) => String::new(),
+    _ => format!("at byte {offset}: "),
+})]
 pub struct ReadError {
     /// The file.
     pub path: PathBuf,
@@ -87,8 +97,12 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>, ReadError> {
     std::fs::read(path).map_err(|e| ReadError::new(path, 0, ReadErrorKind::Io(e.to_string())))
 }
 
-/// Reads a GPR line, choosing the reader by extension (`.DT1` or `.DZT`, any case).
+/// Reads a GPR line, choosing the reader by extension (`.DT1` or `.DZT`, any case), or a
+/// CMU-GPR sequence folder.
 pub fn read(path: &Path) -> Result<GprLine, ReadError> {
+    if cmu::is_sequence(path) {
+        return cmu::read(path);
+    }
     let ext = path
         .extension()
         .and_then(|e| e.to_str())

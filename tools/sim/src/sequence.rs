@@ -1,0 +1,366 @@
+//! Whole sequences: a scene, a path driven over it, and what every sensor recorded, in the
+//! CMU-GPR layout with a `metadata.json` that holds every parameter; and the benchmark
+//! suite of 15 sequences like the paper's (7 garage, 5 basement, 3 factory).
+
+use std::path::Path;
+
+use groundenc_dataset::{DatasetError, GprRecord, OdometryRecord, Sequence};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::gpr::{to_noggin_raw, Antenna, AntennaPose, Conditions};
+use crate::scene::{Environment, Scene, Target};
+use crate::sensors::{seeded, EncoderModel, ImuModel, TotalStationModel};
+use crate::trajectory::{PathKind, Trajectory};
+
+/// When the radar is asked for a trace.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Trigger {
+    /// At a fixed rate, as the rig asks its Noggin (20 Hz).
+    Periodic {
+        /// Traces per second.
+        rate_hz: f64,
+    },
+    /// Each time the wheel has turned this far, as the sensor-sync board can.
+    Distance {
+        /// Along-track spacing, m.
+        spacing_m: f64,
+    },
+}
+
+/// Everything a simulated sequence is made from.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SequenceConfig {
+    /// The site.
+    pub environment: Environment,
+    /// The path.
+    pub path: PathKind,
+    /// The seed of all randomness.
+    pub seed: u64,
+    /// The radar.
+    pub antenna: Antenna,
+    /// When it records.
+    pub trigger: Trigger,
+    /// Between the trigger (the trace's time stamp) and the radar's sampling, s.
+    pub radar_latency_s: f64,
+    /// The wheel encoder.
+    pub encoder: EncoderModel,
+    /// The IMU.
+    pub imu: ImuModel,
+    /// The total station.
+    pub total_station: TotalStationModel,
+    /// Margin of the mapped scene around the path, m.
+    pub margin_m: f64,
+}
+
+impl SequenceConfig {
+    /// The rig's defaults: a Noggin 500 at 20 Hz, 1024-PPR encoder, MTi-30, TS15.
+    pub fn new(environment: Environment, path: PathKind, seed: u64) -> Self {
+        Self {
+            environment,
+            path,
+            seed,
+            antenna: Antenna::noggin(),
+            trigger: Trigger::Periodic { rate_hz: 20.0 },
+            radar_latency_s: 0.004,
+            encoder: EncoderModel::default(),
+            imu: ImuModel::default(),
+            total_station: TotalStationModel::default(),
+            margin_m: 1.0,
+        }
+    }
+}
+
+/// How many of each kind of target a scene holds, for the metadata.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct SceneSummary {
+    /// Layers.
+    pub layers: usize,
+    /// Cylinders (rebar, pipes, conduits).
+    pub cylinders: usize,
+    /// Spheres (stones, clutter).
+    pub spheres: usize,
+    /// Flat voids.
+    pub voids: usize,
+    /// Reflectors above the ground (cars).
+    pub above_ground: usize,
+}
+
+impl SceneSummary {
+    fn of(scene: &Scene) -> Self {
+        let mut s = Self {
+            layers: scene.media.len(),
+            above_ground: scene.above_ground.len(),
+            ..Self::default()
+        };
+        for t in &scene.targets {
+            match t {
+                Target::Cylinder(_) => s.cylinders += 1,
+                Target::Sphere(_) => s.spheres += 1,
+                Target::Plate(_) => s.voids += 1,
+            }
+        }
+        s
+    }
+}
+
+/// The contents of `metadata.json`: what made the sequence, and what a reader needs to
+/// know of its radar (`radar`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Metadata {
+    /// What wrote it.
+    pub generator: String,
+    /// The configuration.
+    pub config: SequenceConfig,
+    /// The pass's conditions drawn from the seed.
+    pub conditions: Conditions,
+    /// The mapped area (x_min, x_max, y_min, y_max), m.
+    pub scene_bounds_m: [f64; 4],
+    /// What the scene holds.
+    pub scene: SceneSummary,
+    /// What a GPR reader needs.
+    pub radar: groundenc_dataset::RadarSettings,
+    /// Duration, s.
+    pub duration_s: f64,
+    /// Traces recorded.
+    pub traces: usize,
+}
+
+/// A simulated sequence with its truth.
+#[derive(Debug, Clone)]
+pub struct Simulated {
+    /// What the sensors recorded.
+    pub sequence: Sequence,
+    /// Every parameter.
+    pub metadata: Metadata,
+    /// The ground it drove over.
+    pub scene: Scene,
+    /// Where it really went.
+    pub trajectory: Trajectory,
+}
+
+/// Independent random streams of one seed, so that changing one part (say, the scene)
+/// leaves the others as they were.
+fn stream(seed: u64, part: u64) -> ChaCha8Rng {
+    let mut rng = seeded(seed);
+    rng.set_stream(part);
+    rng
+}
+
+/// Bounds of the trajectory with a margin, m.
+fn bounds(trajectory: &Trajectory, margin_m: f64) -> [f64; 4] {
+    let mut b = [
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    let steps = (trajectory.duration_s() * 10.0) as usize;
+    for k in 0..=steps {
+        let p = trajectory.state(k as f64 / 10.0).position_m;
+        b = [b[0].min(p.x), b[1].max(p.x), b[2].min(p.y), b[3].max(p.y)];
+    }
+    [
+        b[0] - margin_m,
+        b[1] + margin_m,
+        b[2] - margin_m,
+        b[3] + margin_m,
+    ]
+}
+
+/// The trigger times: periodic, or when the measured wheel distance has moved on by the
+/// spacing (the board counts encoder edges either way).
+fn trigger_times(trigger: Trigger, duration_s: f64, odometry: &[OdometryRecord]) -> Vec<f64> {
+    match trigger {
+        Trigger::Periodic { rate_hz } => {
+            let n = (duration_s * rate_hz).floor() as usize;
+            (0..=n).map(|k| k as f64 / rate_hz).collect()
+        }
+        Trigger::Distance { spacing_m } => {
+            let mut last: Option<f64> = None;
+            odometry
+                .iter()
+                .filter_map(|o| match last {
+                    Some(l) if (o.distance_m - l).abs() < spacing_m => None,
+                    _ => {
+                        last = Some(o.distance_m);
+                        Some(o.time_s)
+                    }
+                })
+                .collect()
+        }
+    }
+}
+
+/// Simulates one sequence.
+pub fn simulate(config: &SequenceConfig) -> Simulated {
+    let trajectory = Trajectory::new(config.path, &mut stream(config.seed, 0));
+    let bounds_m = bounds(&trajectory, config.margin_m);
+    let scene = config
+        .environment
+        .scene(bounds_m, &mut stream(config.seed, 1));
+    let conditions = Conditions::draw(&mut stream(config.seed, 2));
+    let odometry = config
+        .encoder
+        .measure(&trajectory, &mut stream(config.seed, 3));
+    let imu = config.imu.measure(&trajectory, &mut stream(config.seed, 4));
+    let ground_truth = config
+        .total_station
+        .measure(&trajectory, &mut stream(config.seed, 5));
+    let mut radar = stream(config.seed, 6);
+    let gpr: Vec<GprRecord> = trigger_times(config.trigger, trajectory.duration_s(), &odometry)
+        .into_iter()
+        .map(|t| {
+            // The latency varies a little from trace to trace.
+            let sampled = t + config.radar_latency_s * radar.random_range(0.8..1.2);
+            let s = trajectory.state(sampled);
+            let pose = AntennaPose {
+                x_m: s.position_m.x,
+                y_m: s.position_m.y,
+                heading_rad: s.rot.matrix()[(1, 0)].atan2(s.rot.matrix()[(0, 0)]),
+            };
+            let trace = config
+                .antenna
+                .trace(&scene, pose, sampled, &conditions, &mut radar);
+            GprRecord {
+                time_s: t,
+                amplitudes: to_noggin_raw(&trace).into_iter().map(f64::from).collect(),
+            }
+        })
+        .collect();
+    let metadata = Metadata {
+        generator: format!("groundenc-sim {}", env!("CARGO_PKG_VERSION")),
+        config: config.clone(),
+        conditions,
+        scene_bounds_m: bounds_m,
+        scene: SceneSummary::of(&scene),
+        radar: groundenc_dataset::RadarSettings {
+            sample_interval_ns: config.antenna.dt_ns,
+            frequency_mhz: config.antenna.centre_mhz,
+            tx_rx_offset_m: config.antenna.offset_m,
+        },
+        duration_s: trajectory.duration_s(),
+        traces: gpr.len(),
+    };
+    Simulated {
+        sequence: Sequence {
+            gpr,
+            imu,
+            odometry,
+            ground_truth,
+        },
+        metadata,
+        scene,
+        trajectory,
+    }
+}
+
+impl Simulated {
+    /// Writes the sequence folder: the four CSV files and `metadata.json`.
+    pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
+        self.sequence.write(dir)?;
+        let json = serde_json::to_string_pretty(&self.metadata)
+            .expect("metadata is plain numbers and names");
+        let path = dir.join(groundenc_dataset::METADATA_FILE);
+        std::fs::write(&path, json + "\n").map_err(|e| DatasetError::Io {
+            path,
+            message: e.to_string(),
+        })
+    }
+}
+
+/// One sequence of the benchmark suite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SuiteEntry {
+    /// Its folder's name.
+    pub name: &'static str,
+    /// The site.
+    pub environment: Environment,
+    /// The path.
+    pub path: PathKind,
+    /// The seed.
+    pub seed: u64,
+}
+
+/// The benchmark suite: 15 sequences as the paper's (7 garage, 5 basement, 3 factory),
+/// with fixed seeds; loops and turns are commonest in the garage, as there.
+pub const SUITE: [SuiteEntry; 15] = {
+    use Environment::*;
+    use PathKind::*;
+    const fn e(
+        name: &'static str,
+        environment: Environment,
+        path: PathKind,
+        seed: u64,
+    ) -> SuiteEntry {
+        SuiteEntry {
+            name,
+            environment,
+            path,
+            seed,
+        }
+    }
+    [
+        e("garage-01-loop", Garage, Loop, 101),
+        e("garage-02-l-shape", Garage, LShape, 102),
+        e("garage-03-loop", Garage, Loop, 103),
+        e("garage-04-forward-back", Garage, ForwardBack, 104),
+        e("garage-05-l-shape", Garage, LShape, 105),
+        e("garage-06-lawnmower", Garage, Lawnmower, 106),
+        e("garage-07-loop", Garage, Loop, 107),
+        e("basement-01-forward-back", Basement, ForwardBack, 201),
+        e("basement-02-l-shape", Basement, LShape, 202),
+        e("basement-03-forward-back", Basement, ForwardBack, 203),
+        e("basement-04-loop", Basement, Loop, 204),
+        e("basement-05-lawnmower", Basement, Lawnmower, 205),
+        e("factory-01-forward-back", Factory, ForwardBack, 301),
+        e("factory-02-l-shape", Factory, LShape, 302),
+        e("factory-03-loop", Factory, Loop, 303),
+    ]
+};
+
+impl SuiteEntry {
+    /// Its configuration: the rig's defaults.
+    pub fn config(&self) -> SequenceConfig {
+        SequenceConfig::new(self.environment, self.path, self.seed)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_triggering_follows_the_wheel_both_ways() {
+        let odometry: Vec<_> = [0.0, 0.004, 0.011, 0.019, 0.03, 0.021, 0.009]
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| OdometryRecord {
+                time_s: i as f64,
+                distance_m: d,
+            })
+            .collect();
+        let times = trigger_times(Trigger::Distance { spacing_m: 0.01 }, 6.0, &odometry);
+        assert_eq!(times, [0.0, 2.0, 4.0, 6.0]);
+        let periodic = trigger_times(Trigger::Periodic { rate_hz: 2.0 }, 1.2, &[]);
+        assert_eq!(periodic, [0.0, 0.5, 1.0]);
+    }
+
+    #[test]
+    fn the_suite_is_the_papers_mix() {
+        let count = |env| SUITE.iter().filter(|e| e.environment == env).count();
+        assert_eq!(
+            (
+                count(Environment::Garage),
+                count(Environment::Basement),
+                count(Environment::Factory)
+            ),
+            (7, 5, 3)
+        );
+        let mut names: Vec<_> = SUITE.iter().map(|e| e.name).collect();
+        names.dedup();
+        assert_eq!(names.len(), 15);
+    }
+}
