@@ -242,15 +242,47 @@ fn test() -> Result<()> {
 
 fn demo() -> Result<()> {
     setup()?;
-    run_command(cargo().args([
-        "run",
-        "--quiet",
-        "--release",
-        "--package",
-        "groundenc-cli",
-        "--",
-        "loopback",
-    ]))
+    let groundenc = |args: &[&str]| {
+        run_command(
+            cargo()
+                .args([
+                    "run",
+                    "--quiet",
+                    "--release",
+                    "--package",
+                    "groundenc-cli",
+                    "--",
+                ])
+                .args(args),
+        )
+    };
+    // The board's link, then the simulated world: the benchmark suite and a look at one
+    // of its sequences, as the localizer will read them.
+    groundenc(&["loopback"])?;
+    let out = Path::new("target/demo");
+    let suite = out.join("suite");
+    let sequence = suite.join("factory-02-l-shape");
+    let path = |p: &Path| p.to_string_lossy().into_owned();
+    groundenc(&["simulate", "suite", &path(&suite)])?;
+    groundenc(&["inspect", &path(&sequence)])?;
+    groundenc(&[
+        "bscan",
+        &path(&sequence),
+        "-o",
+        &path(&out.join("factory-02-bscan.png")),
+    ])?;
+    groundenc(&[
+        "simulate",
+        "scene",
+        "--env",
+        "factory",
+        "--path",
+        "l-shape",
+        "--seed",
+        "302",
+        "-o",
+        &path(&out.join("factory-02-scene.png")),
+    ])
 }
 
 /// Cross-builds with Debian's rustc: rustup has no thumbv7em target here, so `core` is built
