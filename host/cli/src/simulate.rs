@@ -53,6 +53,10 @@ enum What {
         /// Trigger the radar every this many metres of wheel travel instead of at 20 Hz.
         #[arg(long)]
         trigger_spacing_m: Option<f64>,
+        /// Drive over the ground of this seed instead (another pass over the same ground,
+        /// another day: other drive, conditions and noise).
+        #[arg(long)]
+        scene_seed: Option<u64>,
         /// The sequence folder to write.
         out_dir: PathBuf,
     },
@@ -91,9 +95,11 @@ pub fn run(args: &Args) -> Result<()> {
         What::Sequence {
             which,
             trigger_spacing_m,
+            scene_seed,
             out_dir,
         } => {
             let mut config = SequenceConfig::new(which.env, which.path, which.seed);
+            config.scene_seed = *scene_seed;
             if let Some(spacing_m) = *trigger_spacing_m {
                 if !(spacing_m > 0.0 && spacing_m.is_finite()) {
                     return Err(anyhow!("--trigger-spacing-m {spacing_m}: must be positive"));

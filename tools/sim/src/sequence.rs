@@ -2,8 +2,6 @@
 //! CMU-GPR layout with a `metadata.json` that holds every parameter; and the benchmark
 //! suite of 15 sequences like the paper's (7 garage, 5 basement, 3 factory).
 
-use std::path::Path;
-
 use groundenc_dataset::{DatasetError, GprRecord, OdometryRecord, Sequence};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -12,7 +10,7 @@ use serde::Serialize;
 use crate::gpr::{to_noggin_raw, Antenna, AntennaPose, Conditions};
 use crate::scene::{Environment, Scene, Target};
 use crate::sensors::{seeded, EncoderModel, ImuModel, TotalStationModel};
-use crate::trajectory::{PathKind, Trajectory};
+use crate::trajectory::{Path, PathKind, Trajectory};
 
 /// When the radar is asked for a trace.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -39,6 +37,9 @@ pub struct SequenceConfig {
     pub path: PathKind,
     /// The seed of all randomness.
     pub seed: u64,
+    /// The seed of the ground, when it is not `seed`'s: another pass over the same ground
+    /// (same scene, another day's drive and conditions).
+    pub scene_seed: Option<u64>,
     /// The radar.
     pub antenna: Antenna,
     /// When it records.
@@ -62,6 +63,7 @@ impl SequenceConfig {
             environment,
             path,
             seed,
+            scene_seed: None,
             antenna: Antenna::noggin(),
             trigger: Trigger::Periodic { rate_hz: 20.0 },
             radar_latency_s: 0.004,
@@ -149,18 +151,20 @@ fn stream(seed: u64, part: u64) -> ChaCha8Rng {
     rng
 }
 
-/// Bounds of the trajectory with a margin, m.
-fn bounds(trajectory: &Trajectory, margin_m: f64) -> [f64; 4] {
+/// Bounds of the path with a margin, m: of the path itself, not of one drive along it, so
+/// two drives of the same kind map the same area (the sway is far inside the margin).
+fn bounds(kind: PathKind, margin_m: f64) -> [f64; 4] {
+    let path = Path::new(kind);
     let mut b = [
         f64::INFINITY,
         f64::NEG_INFINITY,
         f64::INFINITY,
         f64::NEG_INFINITY,
     ];
-    let steps = (trajectory.duration_s() * 10.0) as usize;
+    let steps = (path.length_m() * 100.0) as usize;
     for k in 0..=steps {
-        let p = trajectory.state(k as f64 / 10.0).position_m;
-        b = [b[0].min(p.x), b[1].max(p.x), b[2].min(p.y), b[3].max(p.y)];
+        let (x, y, _) = path.at(k as f64 / 100.0);
+        b = [b[0].min(x), b[1].max(x), b[2].min(y), b[3].max(y)];
     }
     [
         b[0] - margin_m,
@@ -197,10 +201,11 @@ fn trigger_times(trigger: Trigger, duration_s: f64, odometry: &[OdometryRecord])
 /// Simulates one sequence.
 pub fn simulate(config: &SequenceConfig) -> Simulated {
     let trajectory = Trajectory::new(config.path, &mut stream(config.seed, 0));
-    let bounds_m = bounds(&trajectory, config.margin_m);
-    let scene = config
-        .environment
-        .scene(bounds_m, &mut stream(config.seed, 1));
+    let bounds_m = bounds(config.path, config.margin_m);
+    let scene = config.environment.scene(
+        bounds_m,
+        &mut stream(config.scene_seed.unwrap_or(config.seed), 1),
+    );
     let conditions = Conditions::draw(&mut stream(config.seed, 2));
     let odometry = config
         .encoder
@@ -259,7 +264,7 @@ pub fn simulate(config: &SequenceConfig) -> Simulated {
 
 impl Simulated {
     /// Writes the sequence folder: the four CSV files and `metadata.json`.
-    pub fn write(&self, dir: &Path) -> Result<(), DatasetError> {
+    pub fn write(&self, dir: &std::path::Path) -> Result<(), DatasetError> {
         self.sequence.write(dir)?;
         let json = serde_json::to_string_pretty(&self.metadata)
             .expect("metadata is plain numbers and names");

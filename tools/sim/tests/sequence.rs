@@ -130,3 +130,19 @@ fn going_back_over_the_same_ground_sees_the_same_traces() {
         "0.5 m away {elsewhere}, revisit {same}"
     );
 }
+
+#[test]
+fn a_second_pass_over_the_same_ground_sees_the_same_scene_under_other_conditions() {
+    let first = SequenceConfig::new(Environment::Garage, PathKind::Loop, 1);
+    let second = SequenceConfig {
+        seed: 2,
+        scene_seed: Some(1),
+        ..first.clone()
+    };
+    let (a, b) = (simulate(&first), simulate(&second));
+    assert_eq!(a.scene, b.scene);
+    assert_ne!(a.metadata.conditions, b.metadata.conditions);
+    assert_ne!(a.sequence.odometry, b.sequence.odometry);
+    let other = simulate(&SequenceConfig { seed: 2, ..first });
+    assert_ne!(a.scene, other.scene);
+}
