@@ -92,20 +92,6 @@ pub struct Conditions {
 }
 
 impl Conditions {
-    /// No drift, no noise, no artefacts: the physics alone.
-    pub const IDEAL: Conditions = Conditions {
-        gain: 1.0,
-        gain_drift_per_s: 0.0,
-        eps_scale: 1.0,
-        noise: 0.0,
-        time_zero_jitter_ns: 0.0,
-        wow: 0.0,
-        wow_peak_ns: 10.0,
-        ringing: 0.0,
-        ringing_mhz: 500.0,
-        ringing_decay_ns: 5.0,
-    };
-
     /// Conditions of one pass (a sequence), drawn as a day on site varies.
     pub fn draw(rng: &mut ChaCha8Rng) -> Self {
         Self {
