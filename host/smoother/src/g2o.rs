@@ -283,31 +283,50 @@ impl G2oProblem {
         let mut graph = FactorGraph::new();
         if prior_on_first {
             if let Some((key, first)) = self.values.iter().next() {
-                match *first {
-                    Variable::Pose2(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
-                    Variable::Pose3(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
-                    // A g2o file holds poses only.
-                    Variable::Velocity(_) | Variable::ImuBias(_) => {}
-                }
+                add_prior(&mut graph, key, first);
             }
         }
         for edge in &self.edges {
-            match edge {
-                G2oEdge::Se2 {
-                    from,
-                    to,
-                    measured,
-                    information,
-                } => add_between(&mut graph, *from, *to, *measured, information.as_slice()),
-                G2oEdge::Se3 {
-                    from,
-                    to,
-                    measured,
-                    information,
-                } => add_between(&mut graph, *from, *to, *measured, information.as_slice()),
-            }
+            add_edge(&mut graph, edge);
         }
         graph
+    }
+
+    /// The incremental protocol of `gtsam_posegraph.py` (GTSAM's `timeIncremental`): one
+    /// step per vertex in key order, adding the unit prior (first vertex) or every edge
+    /// whose later vertex it is.
+    pub fn incremental_steps(&self) -> Vec<IncrementalStep> {
+        let keys: Vec<Key> = self.values.iter().map(|(k, _)| k).collect();
+        let step_of: std::collections::HashMap<Key, usize> =
+            keys.iter().enumerate().map(|(i, &k)| (k, i)).collect();
+        let mut steps: Vec<IncrementalStep> = self
+            .values
+            .iter()
+            .map(|(key, value)| IncrementalStep {
+                key,
+                factors: FactorGraph::new(),
+                odometry: None,
+                file_value: *value,
+            })
+            .collect();
+        if let (Some(first), Some(&key)) = (steps.first_mut(), keys.first()) {
+            add_prior(&mut first.factors, key, &first.file_value);
+        }
+        for edge in &self.edges {
+            let (from, to) = edge.vertices();
+            let (Some(&a), Some(&b)) = (step_of.get(&Key(from)), step_of.get(&Key(to))) else {
+                continue;
+            };
+            let step = &mut steps[a.max(b)];
+            add_edge(&mut step.factors, edge);
+            if step.odometry.is_none() && a.max(b) == a.min(b) + 1 {
+                step.odometry = Some(IncrementalOdometry {
+                    previous: keys[a.min(b)],
+                    relative: edge.relative(a < b),
+                });
+            }
+        }
+        steps
     }
 
     /// Writes the problem with `values` as its vertices, in g2o's conventions (g2o has no
@@ -348,6 +367,96 @@ impl G2oProblem {
             writeln!(out)?;
         }
         Ok(())
+    }
+}
+
+/// One update of the incremental protocol: a new pose and the factors that arrive with it.
+pub struct IncrementalStep {
+    /// The new pose.
+    pub key: Key,
+    /// The factors whose later vertex is this pose.
+    pub factors: FactorGraph,
+    /// The odometry edge from the previous pose, if there is one.
+    odometry: Option<IncrementalOdometry>,
+    /// The pose's value in the file.
+    file_value: Variable,
+}
+
+/// The previous pose and the relative pose from it to the new one.
+struct IncrementalOdometry {
+    previous: Key,
+    relative: Variable,
+}
+
+impl IncrementalStep {
+    /// The new pose's initial value: the previous pose's current estimate composed with the
+    /// odometry edge, or the file's value when there is no such edge or estimate.
+    pub fn initial_value(&self, estimate: impl Fn(Key) -> Option<Variable>) -> Variable {
+        let composed =
+            self.odometry
+                .as_ref()
+                .and_then(|o| match (estimate(o.previous)?, o.relative) {
+                    (Variable::Pose2(p), Variable::Pose2(m)) => {
+                        Some(Variable::Pose2(p.compose(&m)))
+                    }
+                    (Variable::Pose3(p), Variable::Pose3(m)) => {
+                        Some(Variable::Pose3(p.compose(&m)))
+                    }
+                    _ => None,
+                });
+        composed.unwrap_or(self.file_value)
+    }
+}
+
+impl G2oEdge {
+    /// The edge's vertices, `(from, to)`.
+    pub fn vertices(&self) -> (u64, u64) {
+        match self {
+            G2oEdge::Se2 { from, to, .. } | G2oEdge::Se3 { from, to, .. } => (*from, *to),
+        }
+    }
+
+    /// The relative pose from `from` to `to` (`forward`), or back.
+    fn relative(&self, forward: bool) -> Variable {
+        match self {
+            G2oEdge::Se2 { measured, .. } => Variable::Pose2(if forward {
+                *measured
+            } else {
+                measured.inverse()
+            }),
+            G2oEdge::Se3 { measured, .. } => Variable::Pose3(if forward {
+                *measured
+            } else {
+                measured.inverse()
+            }),
+        }
+    }
+}
+
+/// Adds GTSAM's unit-noise prior at `value` (poses only: a g2o file holds nothing else).
+fn add_prior(graph: &mut FactorGraph, key: Key, value: &Variable) {
+    match *value {
+        Variable::Pose2(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
+        Variable::Pose3(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
+        Variable::Velocity(_) | Variable::ImuBias(_) => {}
+    }
+}
+
+/// Adds an edge's between factor.
+fn add_edge(graph: &mut FactorGraph, edge: &G2oEdge) {
+    match edge {
+        G2oEdge::Se2 {
+            from,
+            to,
+            measured,
+            information,
+        } => add_between(graph, *from, *to, *measured, information.as_slice()),
+        G2oEdge::Se3 {
+            from,
+            to,
+            measured,
+            information,
+        } => add_between(graph, *from, *to, *measured, information.as_slice()),
     }
 }
 

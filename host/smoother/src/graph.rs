@@ -49,6 +49,16 @@ impl FactorGraph {
         &self.factors
     }
 
+    /// Adds every factor of `other`.
+    pub fn extend(&mut self, other: FactorGraph) {
+        self.factors.extend(other.factors);
+    }
+
+    /// The factors, owned.
+    pub fn into_factors(self) -> Vec<Box<dyn Factor>> {
+        self.factors
+    }
+
     /// Number of factors.
     pub fn len(&self) -> usize {
         self.factors.len()

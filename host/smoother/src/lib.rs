@@ -11,6 +11,7 @@ pub mod factors;
 pub mod g2o;
 pub mod graph;
 pub mod imu;
+pub mod isam2;
 pub mod linear;
 pub mod noise;
 pub mod optimizers;

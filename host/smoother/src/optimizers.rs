@@ -39,7 +39,8 @@ impl Default for StoppingRule {
 }
 
 impl StoppingRule {
-    fn converged(&self, before: f64, after: f64) -> bool {
+    /// True when a step from error `before` to `after` is too small to go on.
+    pub fn converged(&self, before: f64, after: f64) -> bool {
         let decrease = before - after;
         after <= 0.0
             || decrease.abs() < self.absolute_error_tol

@@ -52,6 +52,11 @@ impl Values {
         self.map.insert(key, value)
     }
 
+    /// Removes `key`; returns its value.
+    pub fn remove(&mut self, key: Key) -> Option<Variable> {
+        self.map.remove(&key)
+    }
+
     /// `key`'s value.
     pub fn get(&self, key: Key) -> Option<&Variable> {
         self.map.get(&key)

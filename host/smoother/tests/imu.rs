@@ -174,6 +174,7 @@ fn bad_samples_are_refused_and_change_nothing() {
 }
 
 use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};
+use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
 use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
@@ -247,40 +248,39 @@ fn the_combined_imu_factor_jacobians_match_numerical_differentiation() {
     }
 }
 
-#[test]
-fn an_imu_factor_and_priors_on_state_i_recover_the_predicted_state_j() {
+/// Priors on state i and bias i, and the IMU factor to state j; with the predicted state j.
+fn imu_problem() -> (FactorGraph, FactorGraph, Values, NavState) {
     let g = golden();
     let pim = integrated(&g);
     let si = state(&g["state_i"]);
     let bi = bias(&g["bias_acc"], &g["bias_gyro"]);
     let predicted = pim.predict(&si, &bi);
-    let mut graph = FactorGraph::new();
-    graph.add(CombinedImuFactor::new(KEYS, pim).unwrap());
-    graph.add(PriorFactor::new(
+    let mut priors = FactorGraph::new();
+    priors.add(PriorFactor::new(
         KEYS[0],
         pose(&si),
         NoiseModel::isotropic(6, 1e-3).unwrap(),
     ));
-    graph.add(PriorFactor::new(
+    priors.add(PriorFactor::new(
         KEYS[1],
         si.v,
         NoiseModel::isotropic(3, 1e-3).unwrap(),
     ));
-    graph.add(PriorFactor::new(
+    priors.add(PriorFactor::new(
         KEYS[4],
         bi,
         NoiseModel::isotropic(6, 1e-3).unwrap(),
     ));
+    let mut imu = FactorGraph::new();
+    imu.add(CombinedImuFactor::new(KEYS, pim).unwrap());
     let mut values = perturbed_values(&g);
     values.insert(KEYS[5], Variable::ImuBias(bi));
-    let s = optimize(
-        &graph,
-        &values,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap();
-    let Some(Variable::Pose3(xj)) = s.values.get(KEYS[2]) else {
+    (priors, imu, values, predicted)
+}
+
+/// State j of `values` is the predicted one.
+fn assert_state_j(values: &Values, predicted: &NavState) {
+    let Some(Variable::Pose3(xj)) = values.get(KEYS[2]) else {
         panic!("pose j")
     };
     assert!(
@@ -289,9 +289,53 @@ fn an_imu_factor_and_priors_on_state_i_recover_the_predicted_state_j() {
         xj.t,
         predicted.p
     );
-    let Some(Variable::Velocity(vj)) = s.values.get(KEYS[3]) else {
+    let Some(Variable::Velocity(vj)) = values.get(KEYS[3]) else {
         panic!("velocity j")
     };
     assert!((vj - predicted.v).norm() < 1e-6);
+}
+
+#[test]
+fn an_imu_factor_and_priors_on_state_i_recover_the_predicted_state_j() {
+    let (mut graph, imu, values, predicted) = imu_problem();
+    graph.extend(imu);
+    let s = optimize(
+        &graph,
+        &values,
+        Method::GaussNewton,
+        StoppingRule::default(),
+    )
+    .unwrap();
+    assert_state_j(&s.values, &predicted);
     assert!(s.final_error < 1e-9);
+}
+
+#[test]
+fn isam2_estimates_poses_velocities_and_biases_step_by_step() {
+    let (priors, imu, values, predicted) = imu_problem();
+    let mut isam = Isam2::new(Isam2Params::default());
+    // State i first, as the rig would add it; then the IMU factor brings state j.
+    let (mut first, mut second) = (Values::new(), Values::new());
+    for (key, value) in values.iter() {
+        let target = if [KEYS[0], KEYS[1], KEYS[4]].contains(&key) {
+            &mut first
+        } else {
+            &mut second
+        };
+        target.insert(key, *value);
+    }
+    isam.update(priors, first).unwrap();
+    isam.update(imu, second).unwrap();
+    for _ in 0..3 {
+        isam.relinearize_all().unwrap();
+    }
+    assert_state_j(&isam.calculate_estimate(), &predicted);
+    // The pose's marginal is 6 × 6, in GTSAM's (rotation, translation) order, and tighter
+    // at state i, which has a prior, than at state j.
+    let (ci, cj) = (
+        isam.marginal_covariance(KEYS[0]).unwrap(),
+        isam.marginal_covariance(KEYS[2]).unwrap(),
+    );
+    assert_eq!(cj.shape(), (6, 6));
+    assert!(cj.trace() > ci.trace());
 }

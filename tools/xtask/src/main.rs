@@ -405,6 +405,7 @@ fn smoother_figures() -> Result<()> {
         "  {:<15} {:<3} {:>15} {:>15} {:>9} {:>9} {:>7}",
         "dataset", "", "final error", "GTSAM final", "ours s", "GTSAM s", "ratio"
     );
+    let mut optimum = std::collections::HashMap::new();
     for name in POSE_GRAPHS {
         let file = shared.join(format!("data/posegraphs/{name}.g2o"));
         // GTSAM may refuse a file (an indeterminate system): say so and go on.
@@ -443,12 +444,78 @@ fn smoother_figures() -> Result<()> {
             };
             let ours_rows: Vec<&serde_json::Value> = ours.iter().collect();
             let ours_s = fastest(&ours_rows, "solve_cpu_s");
+            if mode == "gn" {
+                optimum.insert(*name, num(&ours[0], "final_error"));
+            }
             println!(
                 "  {name:<15} {mode:<3} {:>15.6} {peer_final:>15.6} {ours_s:>9.3} {peer_s:>9.3} {:>7.2}",
                 num(&ours[0], "final_error"),
                 ours_s / peer_s
             );
         }
+    }
+    incremental_figures(&peers, &ours_bin, &shared, &optimum)
+}
+
+/// iSAM2, one pose per update, ours beside GTSAM's (once each: GTSAM's take minutes).
+fn incremental_figures(
+    peers: &Path,
+    ours_bin: &Path,
+    shared: &Path,
+    optimum: &std::collections::HashMap<&str, f64>,
+) -> Result<()> {
+    println!("pose graphs, iSAM2 one pose per update (relinearize skip 10, threshold 0.1): CPU seconds summed over update(), per-update milliseconds median/p99/max");
+    println!(
+        "  {:<15} {:>13} {:>13} {:>13} {:>9} {:>8} {:>8} {:>6} {:>20} {:>20}",
+        "dataset",
+        "last update",
+        "GTSAM",
+        "finished",
+        "vs batch",
+        "ours s",
+        "GTSAM s",
+        "ratio",
+        "ours ms",
+        "GTSAM ms"
+    );
+    let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let ms = |v: &serde_json::Value| {
+        format!(
+            "{:.2}/{:.1}/{:.1}",
+            num(v, "update_ms_median"),
+            num(v, "update_ms_p99"),
+            num(v, "update_ms_max")
+        )
+    };
+    for name in POSE_GRAPHS {
+        let file = shared.join(format!("data/posegraphs/{name}.g2o"));
+        let gtsam = json_lines(
+            Command::new(peers)
+                .arg(shared.join("bench/gtsam_posegraph.py"))
+                .arg(&file)
+                .args(["--modes", "isam2"]),
+        );
+        let ours = json_lines(
+            Command::new(ours_bin)
+                .arg("solve")
+                .arg(&file)
+                .args(["--json", "--incremental"]),
+        )?;
+        let ours = &ours[0];
+        let (peer_final, peer_s, peer_ms) = match gtsam.as_ref().ok().and_then(|g| g.first()) {
+            Some(p) => (num(p, "final_error"), num(p, "sum_update_cpu_s"), ms(p)),
+            None => (f64::NAN, f64::NAN, "GTSAM failed".to_string()),
+        };
+        let finished = num(ours, "final_error");
+        let batch = optimum.get(name).copied().unwrap_or(f64::NAN);
+        let ours_s = num(ours, "solve_cpu_s");
+        println!(
+            "  {name:<15} {:>13.4} {peer_final:>13.4} {finished:>13.4} {:>8.4}% {ours_s:>8.2} {peer_s:>8.2} {:>6.2} {:>20} {peer_ms:>20}",
+            num(ours, "last_update_error"),
+            100.0 * (finished - batch) / batch,
+            ours_s / peer_s,
+            ms(ours),
+        );
     }
     Ok(())
 }

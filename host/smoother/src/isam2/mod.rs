@@ -1,0 +1,680 @@
+//! iSAM2 (Kaess et al. 2012): incremental smoothing on a Bayes tree.
+//!
+//! Each [`Isam2::update`] adds factors and variables, relinearises the variables whose step
+//! has grown past a per-type threshold (every `relinearize_skip` updates), removes the top
+//! of the tree that the new factors and relinearised variables touch, re-eliminates just
+//! that top (its variables with the new ones ordered last, the untouched subtrees below it
+//! standing in by their cached marginal factors), and back-substitutes only where the
+//! solution changes by more than the wildfire threshold. The estimate is the linearisation
+//! point moved by the current step, as GTSAM's `calculateEstimate`.
+
+mod bayes_tree;
+mod hessian;
+mod ordering;
+
+use std::collections::HashMap;
+
+use faer::Mat;
+use nalgebra::{DMatrix, DVector};
+
+use crate::factors::{Factor, FactorError};
+use crate::graph::FactorGraph;
+use crate::values::{Key, Values};
+use crate::variables::Variable;
+use bayes_tree::{clear_positions, eliminate, Clique, Indeterminate, Scratch, NONE};
+use hessian::HessianFactor;
+
+/// Why an update was refused. The smoother is left as it was before the update.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Isam2Error {
+    /// A new value's key is already a variable.
+    #[error("variable {0} already exists")]
+    DuplicateVariable(Key),
+    /// A value, error or Jacobian is NaN or infinite.
+    #[error("variable {0} is not finite (its value, or a factor's error or Jacobian on it)")]
+    NotFinite(Key),
+    /// A factor names a variable that has no value.
+    #[error("a factor names variable {0}, which has no value")]
+    MissingValue(Key),
+    /// A new variable that no factor constrains.
+    #[error("indeterminate system: no factor constrains variable {0}")]
+    Unconstrained(Key),
+    /// Elimination met a direction nothing constrains (a missing prior, say).
+    #[error("indeterminate system: variable {0} is unconstrained in some direction (is a prior missing?)")]
+    Indeterminate(Key),
+    /// A factor could not be evaluated.
+    #[error(transparent)]
+    Factor(#[from] FactorError),
+    /// A query names a variable the smoother does not have.
+    #[error("variable {0} is not in the smoother")]
+    UnknownVariable(Key),
+}
+
+/// Relinearisation thresholds per variable type: a variable is relinearised when any
+/// component of its step exceeds its type's threshold (tangent units: rad, m, m/s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RelinearizationThresholds {
+    /// Planar poses.
+    pub pose2: f64,
+    /// Poses in space.
+    pub pose3: f64,
+    /// Velocities.
+    pub velocity: f64,
+    /// IMU biases.
+    pub imu_bias: f64,
+}
+
+impl RelinearizationThresholds {
+    /// One threshold for every type.
+    pub fn all(threshold: f64) -> Self {
+        Self {
+            pose2: threshold,
+            pose3: threshold,
+            velocity: threshold,
+            imu_bias: threshold,
+        }
+    }
+
+    fn of(&self, v: &Variable) -> f64 {
+        match v {
+            Variable::Pose2(_) => self.pose2,
+            Variable::Pose3(_) => self.pose3,
+            Variable::Velocity(_) => self.velocity,
+            Variable::ImuBias(_) => self.imu_bias,
+        }
+    }
+}
+
+/// iSAM2's settings (GTSAM's defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Isam2Params {
+    /// When a variable is relinearised.
+    pub relinearize_threshold: RelinearizationThresholds,
+    /// Relinearisation is checked every this many updates.
+    pub relinearize_skip: usize,
+    /// Back-substitution stops descending where the step changes by less than this.
+    pub wildfire_threshold: f64,
+}
+
+impl Default for Isam2Params {
+    fn default() -> Self {
+        Self {
+            relinearize_threshold: RelinearizationThresholds::all(0.1),
+            relinearize_skip: 10,
+            wildfire_threshold: 0.001,
+        }
+    }
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateReport {
+    /// Variables relinearised.
+    pub relinearized: usize,
+    /// Variables re-eliminated (the top of the tree plus the new ones).
+    pub reeliminated: usize,
+    /// Cliques of the tree after the update.
+    pub cliques: usize,
+    /// Cliques whose step was recomputed.
+    pub back_substituted: usize,
+}
+
+/// The incremental smoother.
+pub struct Isam2 {
+    params: Isam2Params,
+    /// Linearisation point.
+    theta: Values,
+    /// Variable slots: key, dimension, current step, factors, clique.
+    keys: Vec<Key>,
+    slots: HashMap<Key, usize>,
+    dims: Vec<usize>,
+    delta: Vec<DVector<f64>>,
+    var_factors: Vec<Vec<usize>>,
+    var_clique: Vec<usize>,
+    /// Factors, their variables (slots), and their linearisation at `theta` when current.
+    factors: Vec<Box<dyn Factor>>,
+    factor_vars: Vec<Vec<usize>>,
+    linear: Vec<Option<HessianFactor>>,
+    /// The Bayes tree: an arena of cliques, its free slots and roots.
+    cliques: Vec<Option<Clique>>,
+    free: Vec<usize>,
+    roots: Vec<usize>,
+    updates: usize,
+    scratch: Scratch,
+}
+
+/// What an update must undo if it fails.
+struct Checkpoint {
+    variables: usize,
+    factors: usize,
+}
+
+impl Isam2 {
+    /// An empty smoother.
+    pub fn new(params: Isam2Params) -> Self {
+        Self {
+            params,
+            theta: Values::new(),
+            keys: Vec::new(),
+            slots: HashMap::new(),
+            dims: Vec::new(),
+            delta: Vec::new(),
+            var_factors: Vec::new(),
+            var_clique: Vec::new(),
+            factors: Vec::new(),
+            factor_vars: Vec::new(),
+            linear: Vec::new(),
+            cliques: Vec::new(),
+            free: Vec::new(),
+            roots: Vec::new(),
+            updates: 0,
+            scratch: Scratch::default(),
+        }
+    }
+
+    /// Adds `factors` and the initial values of the variables they introduce, and updates
+    /// the estimate. On error nothing changes.
+    pub fn update(
+        &mut self,
+        factors: FactorGraph,
+        values: Values,
+    ) -> Result<UpdateReport, Isam2Error> {
+        self.check(&factors, &values)?;
+        let checkpoint = self.add(factors, values);
+        let relinearize = self.updates % self.params.relinearize_skip.max(1) == 0;
+        let threshold = relinearize.then_some(self.params.relinearize_threshold);
+        self.finish_update(checkpoint, threshold)
+    }
+
+    /// Relinearises every variable whose step is not zero and re-eliminates the whole tree:
+    /// one Gauss-Newton iteration, with a fresh ordering. After the last measurement, a few
+    /// of these take the estimate to the batch optimum.
+    pub fn relinearize_all(&mut self) -> Result<UpdateReport, Isam2Error> {
+        let checkpoint = self.add(FactorGraph::new(), Values::new());
+        self.finish_update(checkpoint, Some(RelinearizationThresholds::all(0.0)))
+    }
+
+    fn finish_update(
+        &mut self,
+        checkpoint: Checkpoint,
+        relinearize: Option<RelinearizationThresholds>,
+    ) -> Result<UpdateReport, Isam2Error> {
+        match self.recalculate(&checkpoint, relinearize) {
+            Ok(report) => {
+                self.updates += 1;
+                Ok(report)
+            }
+            Err(e) => {
+                self.rollback(checkpoint);
+                Err(e)
+            }
+        }
+    }
+
+    /// Refuses bad input before anything changes.
+    fn check(&self, factors: &FactorGraph, values: &Values) -> Result<(), Isam2Error> {
+        for (key, value) in values.iter() {
+            if self.slots.contains_key(&key) {
+                return Err(Isam2Error::DuplicateVariable(key));
+            }
+            if !value.is_finite() {
+                return Err(Isam2Error::NotFinite(key));
+            }
+        }
+        for f in factors.factors() {
+            for &key in f.keys() {
+                if !self.slots.contains_key(&key) && !values.contains(key) {
+                    return Err(Isam2Error::MissingValue(key));
+                }
+            }
+        }
+        for (key, _) in values.iter() {
+            if !factors.factors().iter().any(|f| f.keys().contains(&key)) {
+                return Err(Isam2Error::Unconstrained(key));
+            }
+        }
+        Ok(())
+    }
+
+    /// Appends the new variables and factors (linearised later, when eliminated).
+    fn add(&mut self, factors: FactorGraph, values: Values) -> Checkpoint {
+        let checkpoint = Checkpoint {
+            variables: self.keys.len(),
+            factors: self.factors.len(),
+        };
+        for (key, value) in values.iter() {
+            self.slots.insert(key, self.keys.len());
+            self.keys.push(key);
+            self.dims.push(value.dim());
+            self.delta.push(DVector::zeros(value.dim()));
+            self.var_factors.push(Vec::new());
+            self.var_clique.push(NONE);
+            self.theta.insert(key, *value);
+        }
+        for factor in factors.into_factors() {
+            let id = self.factors.len();
+            let vars: Vec<usize> = factor.keys().iter().map(|k| self.slots[k]).collect();
+            for &v in &vars {
+                self.var_factors[v].push(id);
+            }
+            self.factor_vars.push(vars);
+            self.factors.push(factor);
+            self.linear.push(None);
+        }
+        self.scratch.grow(self.keys.len());
+        checkpoint
+    }
+
+    /// Undoes a failed update.
+    fn rollback(&mut self, checkpoint: Checkpoint) {
+        for key in self.keys.drain(checkpoint.variables..) {
+            self.slots.remove(&key);
+            self.theta.remove(key);
+        }
+        self.dims.truncate(checkpoint.variables);
+        self.delta.truncate(checkpoint.variables);
+        self.var_factors.truncate(checkpoint.variables);
+        self.var_clique.truncate(checkpoint.variables);
+        for list in &mut self.var_factors {
+            while list.last().is_some_and(|&f| f >= checkpoint.factors) {
+                list.pop();
+            }
+        }
+        self.factors.truncate(checkpoint.factors);
+        self.factor_vars.truncate(checkpoint.factors);
+        self.linear.truncate(checkpoint.factors);
+    }
+
+    /// Relinearises, re-eliminates the affected top and back-substitutes.
+    fn recalculate(
+        &mut self,
+        checkpoint: &Checkpoint,
+        relinearize: Option<RelinearizationThresholds>,
+    ) -> Result<UpdateReport, Isam2Error> {
+        let n = self.keys.len();
+        let mut marked = vec![false; n];
+        let mut constrained = vec![false; n];
+        for vars in &self.factor_vars[checkpoint.factors..] {
+            for &v in vars {
+                marked[v] = true;
+                constrained[v] = true;
+            }
+        }
+        // Fluid relinearisation: the variables whose step outgrew the threshold, and every
+        // variable sharing a factor with one, are re-eliminated.
+        let mut relinearized = Vec::new();
+        if let Some(thresholds) = relinearize {
+            for v in 0..checkpoint.variables {
+                let value = self
+                    .theta
+                    .get(self.keys[v])
+                    .copied()
+                    .expect("slot has a value");
+                let threshold = thresholds.of(&value);
+                if self.delta[v]
+                    .iter()
+                    .any(|&x| x != 0.0 && x.abs() >= threshold)
+                {
+                    relinearized.push((v, value));
+                }
+            }
+        }
+        // Restored if the re-elimination fails.
+        let mut undo = Vec::with_capacity(relinearized.len());
+        for &(v, value) in &relinearized {
+            let moved = value.retract(self.delta[v].as_slice());
+            undo.push((
+                v,
+                value,
+                std::mem::replace(&mut self.delta[v], DVector::zeros(self.dims[v])),
+            ));
+            self.theta.insert(self.keys[v], moved);
+            for &f in &self.var_factors[v] {
+                self.linear[f] = None;
+                for &u in &self.factor_vars[f] {
+                    marked[u] = true;
+                }
+            }
+        }
+        let result = self.reeliminate(checkpoint, &marked, &constrained, relinearized.len());
+        if result.is_err() {
+            for (v, value, delta) in undo {
+                self.theta.insert(self.keys[v], value);
+                self.delta[v] = delta;
+                for &f in &self.var_factors[v] {
+                    self.linear[f] = None;
+                }
+            }
+        }
+        result
+    }
+
+    fn reeliminate(
+        &mut self,
+        checkpoint: &Checkpoint,
+        marked: &[bool],
+        constrained: &[bool],
+        relinearized: usize,
+    ) -> Result<UpdateReport, Isam2Error> {
+        // The top: every clique holding a marked variable, and the path to its root.
+        let mut removed = Vec::new();
+        let mut is_removed = vec![false; self.cliques.len()];
+        for v in (0..checkpoint.variables).filter(|&v| marked[v]) {
+            let mut c = self.var_clique[v];
+            while c != NONE && !is_removed[c] {
+                is_removed[c] = true;
+                removed.push(c);
+                c = self.clique(c).parent;
+            }
+        }
+        let mut affected: Vec<usize> = removed
+            .iter()
+            .flat_map(|&c| self.clique(c).frontals.iter().copied())
+            .chain(checkpoint.variables..self.keys.len())
+            .collect();
+        affected.sort_unstable();
+        let mut is_affected = vec![false; self.keys.len()];
+        for &v in &affected {
+            is_affected[v] = true;
+        }
+        let orphans: Vec<usize> = removed
+            .iter()
+            .flat_map(|&c| self.clique(c).children.iter().copied())
+            .filter(|&c| !is_removed[c])
+            .collect();
+        // The factors wholly inside the top, linearised at theta.
+        let mut inside = Vec::new();
+        let mut seen = vec![false; self.factors.len()];
+        for &v in &affected {
+            for &f in &self.var_factors[v] {
+                if !seen[f] && self.factor_vars[f].iter().all(|&u| is_affected[u]) {
+                    seen[f] = true;
+                    inside.push(f);
+                }
+            }
+        }
+        for &f in &inside {
+            if self.linear[f].is_none() {
+                let linear = self.factors[f].linearize(&self.theta)?;
+                let finite = linear.error.iter().all(|x| x.is_finite())
+                    && linear
+                        .jacobians
+                        .iter()
+                        .all(|j| j.iter().all(|x| x.is_finite()));
+                if !finite {
+                    return Err(Isam2Error::NotFinite(linear.keys[0]));
+                }
+                self.linear[f] = Some(HessianFactor::from_linear(
+                    &linear,
+                    self.factor_vars[f].clone(),
+                ));
+            }
+        }
+        let pool: Vec<&HessianFactor> = inside
+            .iter()
+            .filter_map(|&f| self.linear[f].as_ref())
+            .chain(orphans.iter().map(|&c| &live(&self.cliques, c).marginal))
+            .collect();
+        // Order the top (new factors' variables last) and eliminate it.
+        let local: HashMap<usize, usize> =
+            affected.iter().enumerate().map(|(i, &v)| (v, i)).collect();
+        let local_vars: Vec<Vec<usize>> = pool
+            .iter()
+            .map(|f| f.vars.iter().map(|v| local[v]).collect())
+            .collect();
+        let last: Vec<bool> = affected.iter().map(|&v| constrained[v]).collect();
+        let order: Vec<usize> = ordering::constrained_minimum_degree(
+            affected.len(),
+            local_vars.iter().map(|v| &v[..]),
+            &last,
+        )
+        .into_iter()
+        .map(|i| affected[i])
+        .collect();
+        let eliminated = eliminate(&order, &self.dims, &pool, &mut self.scratch);
+        let new_cliques = match eliminated {
+            Ok(c) => c,
+            Err(Indeterminate(v)) => {
+                clear_positions(&order, &mut self.scratch);
+                return Err(Isam2Error::Indeterminate(self.keys[v]));
+            }
+        };
+        drop(pool);
+        // Commit: the new top replaces the old; orphans hang from the clique of their
+        // separator's first-eliminated variable.
+        let orphan_parents: Vec<usize> = orphans
+            .iter()
+            .map(|&c| {
+                let sep = &self.clique(c).separator;
+                *sep.iter()
+                    .min_by_key(|&&v| self.scratch.position[v])
+                    .expect("an orphan has a separator")
+            })
+            .collect();
+        clear_positions(&order, &mut self.scratch);
+        for &c in &removed {
+            self.cliques[c] = None;
+            self.free.push(c);
+        }
+        self.roots.retain(|&r| !is_removed[r]);
+        let ids: Vec<usize> = new_cliques.iter().map(|_| self.allocate()).collect();
+        let mut replaced = vec![false; self.cliques.len()];
+        for (clique, &id) in new_cliques.into_iter().zip(&ids) {
+            for &v in &clique.frontals {
+                self.var_clique[v] = id;
+            }
+            let parent = if clique.parent == NONE {
+                NONE
+            } else {
+                ids[clique.parent]
+            };
+            if parent == NONE {
+                self.roots.push(id);
+            }
+            let children = clique.children.iter().map(|&c| ids[c]).collect();
+            replaced[id] = true;
+            self.cliques[id] = Some(Clique {
+                parent,
+                children,
+                ..clique
+            });
+        }
+        for (&orphan, &v) in orphans.iter().zip(&orphan_parents) {
+            let parent = self.var_clique[v];
+            self.clique_mut(orphan).parent = parent;
+            self.clique_mut(parent).children.push(orphan);
+        }
+        let back_substituted = self.back_substitute(&replaced);
+        Ok(UpdateReport {
+            relinearized,
+            reeliminated: order.len(),
+            cliques: self.cliques.len() - self.free.len(),
+            back_substituted,
+        })
+    }
+
+    fn allocate(&mut self) -> usize {
+        match self.free.pop() {
+            Some(id) => id,
+            None => {
+                self.cliques.push(None);
+                self.cliques.len() - 1
+            }
+        }
+    }
+
+    fn clique(&self, c: usize) -> &Clique {
+        live(&self.cliques, c)
+    }
+
+    fn clique_mut(&mut self, c: usize) -> &mut Clique {
+        self.cliques[c].as_mut().expect("a live clique")
+    }
+
+    /// Wildfire back-substitution, as GTSAM's `optimizeWildfire`: a clique's step is
+    /// recomputed where it was re-eliminated or a separator variable changed; a step that
+    /// moved by less than the threshold is kept as it was and does not propagate, so the
+    /// descent stops where the solution no longer changes. Returns how many cliques were
+    /// recomputed.
+    fn back_substitute(&mut self, replaced: &[bool]) -> usize {
+        let threshold = self.params.wildfire_threshold;
+        let mut changed = vec![false; self.keys.len()];
+        let mut stack = self.roots.clone();
+        let mut count = 0;
+        while let Some(c) = stack.pop() {
+            let clique = live(&self.cliques, c);
+            let is_replaced = replaced.get(c).copied().unwrap_or(false);
+            if !is_replaced && !clique.separator.iter().any(|&v| changed[v]) {
+                continue;
+            }
+            count += 1;
+            let step = clique.solve(&self.delta);
+            let mut k = 0;
+            let moved = clique.frontals.iter().any(|&v| {
+                let d = &self.delta[v];
+                let far = (0..d.len()).any(|i| (d[i] - step[k + i]).abs() >= threshold);
+                k += d.len();
+                far
+            });
+            if is_replaced || moved {
+                let mut k = 0;
+                for &v in &clique.frontals {
+                    changed[v] = true;
+                    for x in self.delta[v].iter_mut() {
+                        *x = step[k];
+                        k += 1;
+                    }
+                }
+            }
+            stack.extend_from_slice(&clique.children);
+        }
+        count
+    }
+
+    /// The current estimate: the linearisation point moved by the current step.
+    pub fn calculate_estimate(&self) -> Values {
+        let mut out = Values::new();
+        for (v, &key) in self.keys.iter().enumerate() {
+            out.insert(key, self.estimate_of_slot(v));
+        }
+        out
+    }
+
+    /// One variable's current estimate.
+    pub fn estimate(&self, key: Key) -> Option<Variable> {
+        self.slots.get(&key).map(|&v| self.estimate_of_slot(v))
+    }
+
+    fn estimate_of_slot(&self, v: usize) -> Variable {
+        let value = self.theta.get(self.keys[v]).expect("slot has a value");
+        value.retract(self.delta[v].as_slice())
+    }
+
+    /// The estimate with the step back-substituted through the whole tree (no wildfire),
+    /// as GTSAM's `calculateBestEstimate`.
+    pub fn calculate_best_estimate(&self) -> Values {
+        let mut delta = self.delta.clone();
+        let mut stack = self.roots.clone();
+        while let Some(c) = stack.pop() {
+            let clique = self.clique(c);
+            let step = clique.solve(&delta);
+            let mut k = 0;
+            for &v in &clique.frontals {
+                for x in delta[v].iter_mut() {
+                    *x = step[k];
+                    k += 1;
+                }
+            }
+            stack.extend_from_slice(&clique.children);
+        }
+        let mut out = Values::new();
+        for (v, &key) in self.keys.iter().enumerate() {
+            let value = self.theta.get(key).expect("slot has a value");
+            out.insert(key, value.retract(delta[v].as_slice()));
+        }
+        out
+    }
+
+    /// The marginal covariance of one variable in its tangent space at the linearisation
+    /// point, from the Bayes tree: the covariance is propagated from the root down the path
+    /// to the variable's clique, so variables near the root (the recent ones) are cheap.
+    pub fn marginal_covariance(&self, key: Key) -> Result<DMatrix<f64>, Isam2Error> {
+        let &slot = self
+            .slots
+            .get(&key)
+            .ok_or(Isam2Error::UnknownVariable(key))?;
+        let mut path = Vec::new();
+        let mut c = self.var_clique[slot];
+        while c != NONE {
+            path.push(c);
+            c = self.clique(c).parent;
+        }
+        // Joint covariance over the variables of the clique last visited.
+        let mut vars: Vec<usize> = Vec::new();
+        let mut joint = Mat::<f64>::zeros(0, 0);
+        for &c in path.iter().rev() {
+            let clique = self.clique(c);
+            let at = hessian::offsets(vars.iter().map(|&v| self.dims[v]));
+            let sep_offsets = hessian::offsets(clique.separator.iter().map(|&v| self.dims[v]));
+            let ns = sep_offsets[sep_offsets.len() - 1];
+            let mut sigma_ss = Mat::<f64>::zeros(ns, ns);
+            for (a, &va) in clique.separator.iter().enumerate() {
+                let ia = at[vars
+                    .iter()
+                    .position(|&u| u == va)
+                    .expect("running intersection")];
+                for (b, &vb) in clique.separator.iter().enumerate() {
+                    let ib = at[vars
+                        .iter()
+                        .position(|&u| u == vb)
+                        .expect("running intersection")];
+                    for i in 0..self.dims[va] {
+                        for j in 0..self.dims[vb] {
+                            sigma_ss[(sep_offsets[a] + i, sep_offsets[b] + j)] =
+                                joint[(ia + i, ib + j)];
+                        }
+                    }
+                }
+            }
+            joint = clique.joint_covariance(&sigma_ss);
+            vars = clique
+                .frontals
+                .iter()
+                .chain(&clique.separator)
+                .copied()
+                .collect();
+        }
+        let at = hessian::offsets(vars.iter().map(|&v| self.dims[v]));
+        let k = vars
+            .iter()
+            .position(|&u| u == slot)
+            .expect("the variable's clique");
+        let d = self.dims[slot];
+        Ok(DMatrix::from_fn(d, d, |i, j| joint[(at[k] + i, at[k] + j)]))
+    }
+
+    /// Number of variables.
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+
+    /// True when there is no variable.
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+
+    /// Number of factors.
+    pub fn factor_count(&self) -> usize {
+        self.factors.len()
+    }
+
+    /// Number of cliques in the Bayes tree.
+    pub fn clique_count(&self) -> usize {
+        self.cliques.len() - self.free.len()
+    }
+}
+
+/// The clique at arena index `c`, which the tree links to and so must be live.
+fn live(cliques: &[Option<Clique>], c: usize) -> &Clique {
+    cliques[c].as_ref().expect("a live clique")
+}

@@ -1,0 +1,97 @@
+//! The elimination ordering of the re-eliminated top: minimum degree, with the variables of
+//! the newest factors constrained to come last (so that the next update's top stays small).
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+/// Orders `n` variables (local indices) connected by `factors` (each a list of local
+/// indices): every variable with `last[v]` comes after all others; within each group the
+/// variable of least degree in the elimination graph goes first, ties to the lower index.
+pub(crate) fn constrained_minimum_degree<'a>(
+    n: usize,
+    factors: impl Iterator<Item = &'a [usize]>,
+    last: &[bool],
+) -> Vec<usize> {
+    let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); n];
+    for vars in factors {
+        for &a in vars {
+            adjacency[a].extend(vars.iter().copied().filter(|&b| b != a));
+        }
+    }
+    for list in &mut adjacency {
+        list.sort_unstable();
+        list.dedup();
+    }
+    let mut heap: BinaryHeap<Reverse<(bool, usize, usize)>> = (0..n)
+        .map(|v| Reverse((last[v], adjacency[v].len(), v)))
+        .collect();
+    let mut eliminated = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    while let Some(Reverse((_, degree, v))) = heap.pop() {
+        if eliminated[v] || degree != adjacency[v].len() {
+            continue;
+        }
+        eliminated[v] = true;
+        order.push(v);
+        // Eliminating v joins its neighbours into a clique.
+        let neighbours = std::mem::take(&mut adjacency[v]);
+        for &u in &neighbours {
+            let mut merged = Vec::with_capacity(adjacency[u].len() + neighbours.len());
+            let (mut i, mut j) = (0, 0);
+            let (a, b) = (&adjacency[u], &neighbours);
+            while i < a.len() || j < b.len() {
+                let next = match (a.get(i), b.get(j)) {
+                    (Some(&x), Some(&y)) if x == y => {
+                        i += 1;
+                        j += 1;
+                        x
+                    }
+                    (Some(&x), Some(&y)) if x < y => {
+                        i += 1;
+                        x
+                    }
+                    (Some(&x), None) => {
+                        i += 1;
+                        x
+                    }
+                    (_, Some(&y)) => {
+                        j += 1;
+                        y
+                    }
+                    (None, None) => unreachable!(),
+                };
+                if next != u && next != v {
+                    merged.push(next);
+                }
+            }
+            adjacency[u] = merged;
+            heap.push(Reverse((last[u], adjacency[u].len(), u)));
+        }
+    }
+    order
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_chain_is_eliminated_from_its_ends_and_constrained_variables_come_last() {
+        // 0 - 1 - 2 - 3 - 4, with 4 and 3 constrained.
+        let edges = [[0, 1], [1, 2], [2, 3], [3, 4]];
+        let last = [false, false, false, true, true];
+        let order = constrained_minimum_degree(5, edges.iter().map(|e| &e[..]), &last);
+        assert_eq!(order.len(), 5);
+        assert_eq!(&order[3..].iter().copied().collect::<Vec<_>>(), &[3, 4]);
+        assert_eq!(order[0], 0, "the free end has degree 1");
+    }
+
+    #[test]
+    fn a_star_eliminates_its_leaves_before_its_hub() {
+        let edges = [[0, 1], [0, 2], [0, 3], [0, 4]];
+        let order = constrained_minimum_degree(5, edges.iter().map(|e| &e[..]), &[false; 5]);
+        assert_eq!(order[..3], [1, 2, 3]);
+        // Once three leaves are gone the hub and the last leaf tie at degree 1.
+        assert_eq!(order[3], 0);
+    }
+}

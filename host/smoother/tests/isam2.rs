@@ -1,0 +1,367 @@
+//! iSAM2 against the batch solver: the same optimum on the shared pose graphs, partial
+//! re-elimination and wildfire back-substitution on a growing chain, marginal covariances
+//! against the inverse of the full information matrix, and bad updates refused whole.
+
+use groundenc_smoother::factors::{BetweenFactor, PriorFactor};
+use groundenc_smoother::g2o::G2oProblem;
+use groundenc_smoother::isam2::{Isam2, Isam2Error, Isam2Params, RelinearizationThresholds};
+use groundenc_smoother::linear::Ordering;
+use groundenc_smoother::noise::NoiseModel;
+use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
+use groundenc_smoother::{FactorGraph, Key, Pose2, Values, Variable};
+use nalgebra::DMatrix;
+use std::path::Path;
+
+fn x(i: u64) -> Key {
+    Key::symbol('x', i)
+}
+
+/// Runs the incremental protocol of `gtsam_posegraph.py` on a shared pose graph.
+fn replay(name: &str) -> (G2oProblem, FactorGraph, Isam2) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/posegraphs")
+        .join(name);
+    let problem = G2oProblem::read(&path).unwrap();
+    let graph = problem.factor_graph(true);
+    let mut isam = Isam2::new(Isam2Params::default());
+    for step in problem.incremental_steps() {
+        let mut values = Values::new();
+        values.insert(step.key, step.initial_value(|k| isam.estimate(k)));
+        isam.update(step.factors, values).unwrap();
+    }
+    (problem, graph, isam)
+}
+
+fn relative(ours: f64, optimum: f64) -> f64 {
+    (ours - optimum).abs() / optimum
+}
+
+#[test]
+fn m3500_incrementally_reaches_the_batch_optimum() {
+    let (problem, graph, mut isam) = replay("M3500.g2o");
+    let batch = optimize(
+        &graph,
+        &problem.values,
+        Method::GaussNewton,
+        StoppingRule::default(),
+    )
+    .unwrap();
+    // Straight after the last update the estimate is as close as GTSAM's iSAM2 gets
+    // (68.9735, 0.023 % above the optimum, with the same thresholds).
+    let last = graph.error(&isam.calculate_estimate()).unwrap();
+    assert!(
+        relative(last, batch.final_error) < 1e-3,
+        "{last} vs {}",
+        batch.final_error
+    );
+    let best = graph.error(&isam.calculate_best_estimate()).unwrap();
+    assert!(
+        best <= last + 1e-9,
+        "full back-substitution {best} > {last}"
+    );
+    // Relinearising everything a few times reaches the optimum itself.
+    let mut error = last;
+    for _ in 0..5 {
+        isam.relinearize_all().unwrap();
+        error = graph.error(&isam.calculate_estimate()).unwrap();
+    }
+    assert!(
+        relative(error, batch.final_error) < 1e-4,
+        "{error} vs {}",
+        batch.final_error
+    );
+}
+
+/// A robot driving a 10 × 10 square, odometry with a small bias, and optionally a loop
+/// closure back to the start after each lap.
+fn square_drive(poses: u64) -> Vec<(FactorGraph, Values)> {
+    let noise = NoiseModel::diagonal(&[0.05, 0.05, 0.02]).unwrap();
+    let mut truth = Pose2::new(0.0, 0.0, 0.0);
+    let mut guess = truth;
+    let mut steps = Vec::new();
+    let mut first = FactorGraph::new();
+    first.add(PriorFactor::new(
+        x(0),
+        truth,
+        NoiseModel::isotropic(3, 1e-3).unwrap(),
+    ));
+    let mut values = Values::new();
+    values.insert(x(0), Variable::Pose2(truth));
+    steps.push((first, values));
+    let mut path = vec![truth];
+    for i in 1..poses {
+        let turn = if i % 10 == 0 {
+            std::f64::consts::FRAC_PI_2
+        } else {
+            0.0
+        };
+        let step = Pose2::new(1.0, 0.0, turn);
+        truth = truth.compose(&step);
+        path.push(truth);
+        let measured = Pose2::new(1.02, 0.01 * (i as f64).sin(), turn + 0.005);
+        guess = guess.compose(&measured);
+        let mut factors = FactorGraph::new();
+        factors.add(BetweenFactor::new(x(i - 1), x(i), measured, noise.clone()));
+        if i % 40 == 0 {
+            // Back at a corner seen one lap ago.
+            let back = path[(i - 40) as usize].between(&truth);
+            factors.add(BetweenFactor::new(x(i - 40), x(i), back, noise.clone()));
+        }
+        let mut values = Values::new();
+        values.insert(x(i), Variable::Pose2(guess));
+        steps.push((factors, values));
+    }
+    steps
+}
+
+/// All of `square_drive(poses)` as one graph and its initial values.
+fn whole(poses: u64) -> (FactorGraph, Values) {
+    let mut graph = FactorGraph::new();
+    let mut values = Values::new();
+    for (factors, v) in square_drive(poses) {
+        graph.extend(factors);
+        for (k, value) in v.iter() {
+            values.insert(k, *value);
+        }
+    }
+    (graph, values)
+}
+
+#[test]
+fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed() {
+    let steps = square_drive(200);
+    let (graph, initial) = whole(200);
+    let mut isam = Isam2::new(Isam2Params::default());
+    let mut odometry_only = Vec::new();
+    let mut closures = Vec::new();
+    for (i, (factors, values)) in steps.into_iter().enumerate() {
+        let closure = factors.len() > 1;
+        let report = isam.update(factors, values).unwrap();
+        if closure {
+            closures.push(report);
+        } else if i % 10 != 0 {
+            odometry_only.push(report);
+        }
+    }
+    // A pose appended by odometry touches only the newest cliques (relinearisation every
+    // tenth update aside), and the wildfire stops well short of the whole tree.
+    let typical = &odometry_only[odometry_only.len() / 2..];
+    assert!(
+        typical.iter().all(|r| r.reeliminated <= 4),
+        "{:?}",
+        typical.iter().map(|r| r.reeliminated).collect::<Vec<_>>()
+    );
+    // The update after a loop closure still carries its correction down the tree.
+    let short = typical.iter().filter(|r| r.back_substituted <= 4).count();
+    assert!(
+        short * 10 >= typical.len() * 9,
+        "{:?}",
+        typical
+            .iter()
+            .map(|r| r.back_substituted)
+            .collect::<Vec<_>>()
+    );
+    // A loop closure re-eliminates the path back to the pose it closes on.
+    assert!(closures.iter().any(|r| r.reeliminated >= 10));
+    // And the estimate is the batch optimum's, to iSAM2's thresholds.
+    let batch = optimize(
+        &graph,
+        &initial,
+        Method::GaussNewton,
+        StoppingRule::default(),
+    )
+    .unwrap();
+    let error = graph.error(&isam.calculate_estimate()).unwrap();
+    assert!(
+        relative(error, batch.final_error) < 1e-2,
+        "{error} vs {}",
+        batch.final_error
+    );
+}
+
+#[test]
+fn relinearisation_thresholds_apply_per_variable_type() {
+    let run = |threshold: f64| {
+        let mut isam = Isam2::new(Isam2Params {
+            relinearize_threshold: RelinearizationThresholds {
+                pose2: threshold,
+                ..RelinearizationThresholds::all(0.0)
+            },
+            relinearize_skip: 1,
+            ..Isam2Params::default()
+        });
+        square_drive(120)
+            .into_iter()
+            .map(|(f, v)| isam.update(f, v).unwrap().relinearized)
+            .sum::<usize>()
+    };
+    assert_eq!(run(f64::INFINITY), 0, "poses never relinearised");
+    assert!(
+        run(0.01) > run(0.1),
+        "a smaller threshold relinearises more"
+    );
+}
+
+/// `H = Σ JᵀJ` of the graph linearised at `values`, dense.
+fn information(graph: &FactorGraph, values: &Values) -> (DMatrix<f64>, Ordering) {
+    let ordering = Ordering::from_values(values);
+    let n = ordering.total_dim();
+    let mut h = DMatrix::zeros(n, n);
+    for lf in graph.linearize(values).unwrap() {
+        for (a, &ka) in lf.keys.iter().enumerate() {
+            for (b, &kb) in lf.keys.iter().enumerate() {
+                let (oa, da) = ordering.get(ka).unwrap();
+                let (ob, db) = ordering.get(kb).unwrap();
+                let block = lf.jacobians[a].transpose() * &lf.jacobians[b];
+                let mut view = h.view_mut((oa, ob), (da, db));
+                view += block;
+            }
+        }
+    }
+    (h, ordering)
+}
+
+#[test]
+fn marginal_covariances_match_the_inverse_of_the_information_matrix() {
+    let steps = square_drive(90);
+    let (graph, _) = whole(90);
+    let mut isam = Isam2::new(Isam2Params::default());
+    for (f, v) in steps {
+        isam.update(f, v).unwrap();
+    }
+    // At convergence the step is zero, so the linearisation point is the estimate.
+    for _ in 0..4 {
+        isam.relinearize_all().unwrap();
+    }
+    let (h, ordering) = information(&graph, &isam.calculate_estimate());
+    let covariance = h.try_inverse().unwrap();
+    for i in [89, 88, 60, 0] {
+        let (o, d) = ordering.get(x(i)).unwrap();
+        let expected = covariance.view((o, o), (d, d)).into_owned();
+        let ours = isam.marginal_covariance(x(i)).unwrap();
+        let worst = (&ours - &expected).abs().max() / expected.abs().max();
+        assert!(worst < 1e-6, "x{i}: {worst:e}\n{ours}\n{expected}");
+    }
+    assert!(matches!(
+        isam.marginal_covariance(x(1000)),
+        Err(Isam2Error::UnknownVariable(_))
+    ));
+}
+
+#[test]
+fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
+    let steps = square_drive(30);
+    let noise = NoiseModel::isotropic(3, 0.1).unwrap();
+    let mut isam = Isam2::new(Isam2Params::default());
+    // The first update without a prior: nothing fixes the frame.
+    let mut no_prior = FactorGraph::new();
+    no_prior.add(BetweenFactor::new(
+        x(0),
+        x(1),
+        Pose2::new(1.0, 0.0, 0.0),
+        noise.clone(),
+    ));
+    let mut two = Values::new();
+    two.insert(x(0), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+    two.insert(x(1), Variable::Pose2(Pose2::new(1.0, 0.0, 0.0)));
+    assert!(matches!(
+        isam.update(no_prior, two),
+        Err(Isam2Error::Indeterminate(_))
+    ));
+    assert!(isam.is_empty());
+    for (i, (factors, values)) in steps.into_iter().enumerate() {
+        if i == 20 {
+            // A factor on a pose that does not exist.
+            let mut unknown = FactorGraph::new();
+            unknown.add(BetweenFactor::new(
+                x(3),
+                x(999),
+                Pose2::new(1.0, 0.0, 0.0),
+                noise.clone(),
+            ));
+            let err = isam.update(unknown, Values::new()).unwrap_err();
+            assert_eq!(err, Isam2Error::MissingValue(x(999)));
+            assert_eq!(
+                err.to_string(),
+                "a factor names variable x999, which has no value"
+            );
+            // A value that is already a variable.
+            let mut dup = Values::new();
+            dup.insert(x(5), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+            let mut f = FactorGraph::new();
+            f.add(BetweenFactor::new(
+                x(4),
+                x(5),
+                Pose2::new(1.0, 0.0, 0.0),
+                noise.clone(),
+            ));
+            assert_eq!(
+                isam.update(f, dup),
+                Err(Isam2Error::DuplicateVariable(x(5)))
+            );
+            // A NaN initial value.
+            let mut nan = Values::new();
+            nan.insert(x(500), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));
+            let mut f = FactorGraph::new();
+            f.add(BetweenFactor::new(
+                x(19),
+                x(500),
+                Pose2::new(1.0, 0.0, 0.0),
+                noise.clone(),
+            ));
+            assert_eq!(isam.update(f, nan), Err(Isam2Error::NotFinite(x(500))));
+            // A NaN measurement, found when the factor is linearised.
+            let mut f = FactorGraph::new();
+            f.add(BetweenFactor::new(
+                x(18),
+                x(19),
+                Pose2::new(f64::NAN, 0.0, 0.0),
+                noise.clone(),
+            ));
+            assert!(matches!(
+                isam.update(f, Values::new()),
+                Err(Isam2Error::NotFinite(_))
+            ));
+            // A new pose no factor touches.
+            let mut lonely = Values::new();
+            lonely.insert(x(600), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+            assert_eq!(
+                isam.update(FactorGraph::new(), lonely),
+                Err(Isam2Error::Unconstrained(x(600)))
+            );
+            // Two new poses tied to each other but to nothing else.
+            let mut adrift = FactorGraph::new();
+            adrift.add(BetweenFactor::new(
+                x(700),
+                x(701),
+                Pose2::new(1.0, 0.0, 0.0),
+                noise.clone(),
+            ));
+            let mut pair = Values::new();
+            pair.insert(x(700), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+            pair.insert(x(701), Variable::Pose2(Pose2::new(1.0, 0.0, 0.0)));
+            assert!(matches!(
+                isam.update(adrift, pair),
+                Err(Isam2Error::Indeterminate(_))
+            ));
+            assert_eq!(isam.len(), 20);
+        }
+        isam.update(factors, values).unwrap();
+    }
+    // Every refusal left the smoother as it was: it reaches the optimum of the good updates.
+    assert_eq!(isam.len(), 30);
+    let (graph, initial) = whole(30);
+    let batch = optimize(
+        &graph,
+        &initial,
+        Method::GaussNewton,
+        StoppingRule::default(),
+    )
+    .unwrap();
+    let error = graph.error(&isam.calculate_estimate()).unwrap();
+    assert!(
+        relative(error, batch.final_error) < 1e-2,
+        "{error} vs {}",
+        batch.final_error
+    );
+}
