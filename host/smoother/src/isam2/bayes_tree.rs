@@ -8,9 +8,10 @@ use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
 use faer::prelude::{Reborrow, ReborrowMut};
-use faer::{Accum, Col, Mat, Par};
+use faer::{Accum, Mat, MatMut, Par};
 use nalgebra::DVector;
 
+use super::dense::{column, column_mut, Dense};
 use super::hessian::{offsets, HessianFactor};
 
 /// No clique, no position.
@@ -28,11 +29,11 @@ pub(crate) struct Clique {
     /// Child cliques (arena indices).
     pub children: Vec<usize>,
     /// Lower Cholesky factor of the frontal information block.
-    pub l: Mat<f64>,
+    pub l: Dense,
     /// `L⁻¹ H_FS`.
-    pub s: Mat<f64>,
+    pub s: Dense,
     /// `-L⁻¹ g_F`.
-    pub d: Col<f64>,
+    pub d: Vec<f64>,
     /// This clique's subtree marginalised onto its separator: what a re-elimination above
     /// it takes in place of the subtree (GTSAM's cached factor).
     pub marginal: HessianFactor,
@@ -43,20 +44,35 @@ pub(crate) struct Clique {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct Indeterminate(pub usize);
 
-/// Scratch sized to the number of variables, reused across updates.
-#[derive(Debug, Default)]
+/// Scratch reused across updates.
+#[derive(Default)]
 pub(crate) struct Scratch {
     /// Position of each variable in the current ordering, or `NONE`.
     pub position: Vec<usize>,
-    /// Offset of each variable in the clique being assembled.
+    /// Free for the caller: an index per variable, `NONE` between uses.
+    pub index: Vec<usize>,
+    work: Work,
+}
+
+/// What eliminating one clique needs besides its factors.
+#[derive(Default)]
+struct Work {
+    /// Offset of each variable in the clique being assembled, `NONE` between uses.
     local: Vec<usize>,
+    /// The clique's dense information and linear term.
+    information: Vec<f64>,
+    linear: Vec<f64>,
+    /// The Cholesky kernel's scratch, for frontal blocks up to `cholesky_dim`.
+    cholesky: Option<MemBuffer>,
+    cholesky_dim: usize,
 }
 
 impl Scratch {
     /// Makes room for `n` variables.
     pub fn grow(&mut self, n: usize) {
         self.position.resize(n, NONE);
-        self.local.resize(n, NONE);
+        self.work.local.resize(n, NONE);
+        self.index.resize(n, NONE);
     }
 }
 
@@ -76,40 +92,68 @@ pub(crate) fn eliminate(
         scratch.position[v] = p;
     }
     let position = &scratch.position;
-    // Symbolic elimination: each factor goes to its first variable; each variable's
-    // separator is what its factors and its children's separators leave once it is gone.
-    let mut assigned: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for (i, f) in factors.iter().enumerate() {
-        let first = f.vars.iter().map(|&v| position[v]).min().unwrap_or(0);
-        assigned[first].push(i);
+    // Each factor goes to its first variable (flat lists by position).
+    let mut assigned_start = vec![0; n + 1];
+    let firsts: Vec<usize> = factors
+        .iter()
+        .map(|f| f.vars.iter().map(|&v| position[v]).min().unwrap_or(0))
+        .collect();
+    for &p in &firsts {
+        assigned_start[p + 1] += 1;
     }
-    let mut pending: Vec<Vec<usize>> = vec![Vec::new(); n];
-    let mut separators: Vec<Vec<usize>> = Vec::with_capacity(n);
-    let mut children: Vec<Vec<usize>> = vec![Vec::new(); n];
     for p in 0..n {
-        let mut s = std::mem::take(&mut pending[p]);
-        for &i in &assigned[p] {
+        assigned_start[p + 1] += assigned_start[p];
+    }
+    let mut cursor = assigned_start.clone();
+    let mut assigned = vec![0; factors.len()];
+    for (i, &p) in firsts.iter().enumerate() {
+        assigned[cursor[p]] = i;
+        cursor[p] += 1;
+    }
+    let assigned_to = |p: usize| &assigned[assigned_start[p]..assigned_start[p + 1]];
+    // Symbolic elimination: each variable's separator is what its factors and its
+    // children's separators leave once it is gone. Children are linked lists, separators
+    // one flat list, so that a large top costs few allocations.
+    let mut first_child = vec![NONE; n];
+    let mut next_sibling = vec![NONE; n];
+    let mut sep_start = Vec::with_capacity(n + 1);
+    sep_start.push(0);
+    let mut sep_flat: Vec<usize> = Vec::new();
+    let mut s: Vec<usize> = Vec::new();
+    for p in 0..n {
+        s.clear();
+        for &i in assigned_to(p) {
             s.extend(factors[i].vars.iter().map(|&v| position[v]));
+        }
+        let mut c = first_child[p];
+        while c != NONE {
+            s.extend_from_slice(&sep_flat[sep_start[c] + 1..sep_start[c + 1]]);
+            c = next_sibling[c];
         }
         s.sort_unstable();
         s.dedup();
         s.retain(|&q| q != p);
         if let Some(&parent) = s.first() {
-            pending[parent].extend_from_slice(&s[1..]);
-            children[parent].push(p);
+            next_sibling[p] = first_child[parent];
+            first_child[parent] = p;
         }
-        separators.push(s);
+        sep_flat.extend_from_slice(&s);
+        sep_start.push(sep_flat.len());
     }
+    let separator_of = |p: usize| &sep_flat[sep_start[p]..sep_start[p + 1]];
+    let children_of = |p: usize| {
+        std::iter::successors((first_child[p] != NONE).then_some(first_child[p]), |&c| {
+            (next_sibling[c] != NONE).then_some(next_sibling[c])
+        })
+    };
     // Supernodes: a variable joins its child's clique when that child's separator is the
     // variable and its own separator, so the clique's conditional is one dense block.
     let mut clique_of = vec![NONE; n];
     let mut frontals: Vec<Vec<usize>> = Vec::new();
     for p in 0..n {
-        let merge = children[p]
-            .iter()
-            .find(|&&q| separators[q].len() == separators[p].len() + 1);
+        let merge = children_of(p).find(|&q| separator_of(q).len() == separator_of(p).len() + 1);
         match merge {
-            Some(&q) => {
+            Some(q) => {
                 clique_of[p] = clique_of[q];
                 frontals[clique_of[q]].push(p);
             }
@@ -129,23 +173,23 @@ pub(crate) fn eliminate(
     let mut cliques: Vec<Clique> = Vec::with_capacity(by_top.len());
     for &c in &by_top {
         let top = frontals[c][frontals[c].len() - 1];
-        let parent = separators[top]
+        let parent = separator_of(top)
             .first()
             .map_or(NONE, |&q| rank[clique_of[q]]);
         let own: Vec<usize> = frontals[c].iter().map(|&p| order[p]).collect();
-        let separator: Vec<usize> = separators[top].iter().map(|&p| order[p]).collect();
+        let separator: Vec<usize> = separator_of(top).iter().map(|&p| order[p]).collect();
         let child_ids: Vec<usize> = frontals[c]
             .iter()
-            .flat_map(|&p| children[p].iter())
-            .map(|&q| rank[clique_of[q]])
+            .flat_map(|&p| children_of(p))
+            .map(|q| rank[clique_of[q]])
             .filter(|&child| child != rank[c])
             .collect();
         let mut incoming: Vec<&HessianFactor> = frontals[c]
             .iter()
-            .flat_map(|&p| assigned[p].iter().map(|&i| factors[i]))
+            .flat_map(|&p| assigned_to(p).iter().map(|&i| factors[i]))
             .collect();
         incoming.extend(child_ids.iter().map(|&child| &cliques[child].marginal));
-        let clique = eliminate_clique(own, separator, parent, dims, &incoming, &mut scratch.local)?;
+        let clique = eliminate_clique(own, separator, parent, dims, &incoming, &mut scratch.work)?;
         cliques.push(Clique {
             children: child_ids,
             ..clique
@@ -169,45 +213,55 @@ fn eliminate_clique(
     parent: usize,
     dims: &[usize],
     factors: &[&HessianFactor],
-    local: &mut [usize],
+    work: &mut Work,
 ) -> Result<Clique, Indeterminate> {
     let layout = offsets(frontals.iter().chain(&separator).map(|&v| dims[v]));
     for (k, &v) in frontals.iter().chain(&separator).enumerate() {
-        local[v] = layout[k];
+        work.local[v] = layout[k];
     }
     let (nf, n) = (layout[frontals.len()], layout[layout.len() - 1]);
-    let mut h = Mat::<f64>::zeros(n, n);
-    let mut g = Col::<f64>::zeros(n);
+    let (h, g) = (&mut work.information, &mut work.linear);
+    h.clear();
+    h.resize(n * n, 0.0);
+    g.clear();
+    g.resize(n, 0.0);
     for f in factors {
         for (a, &va) in f.vars.iter().enumerate() {
-            let (fa, da, la) = (f.offsets[a], dims[va], local[va]);
+            let (fa, da, la) = (f.offsets[a], dims[va], work.local[va]);
             for i in 0..da {
                 g[la + i] += f.linear[fa + i];
             }
             for (b, &vb) in f.vars.iter().enumerate() {
-                let (fb, db, lb) = (f.offsets[b], dims[vb], local[vb]);
-                for j in 0..db {
-                    for i in 0..da {
-                        h[(la + i, lb + j)] += f.information[(fa + i, fb + j)];
+                let (fb, lb) = (f.offsets[b], work.local[vb]);
+                for j in 0..dims[vb] {
+                    let from = &f.information.col(fb + j)[fa..fa + da];
+                    let to = &mut h[(lb + j) * n + la..(lb + j) * n + la + da];
+                    for (t, x) in to.iter_mut().zip(from) {
+                        *t += x;
                     }
                 }
             }
         }
     }
     for &v in frontals.iter().chain(&separator) {
-        local[v] = NONE;
+        work.local[v] = NONE;
     }
-    let (mut hff, mut hfs, _, mut hss) = h.as_mut().split_at_mut(nf, nf);
-    let mut buffer = MemBuffer::new(cholesky_in_place_scratch::<f64>(
-        nf,
-        Par::Seq,
-        Default::default(),
-    ));
+    let h = MatMut::from_column_major_slice_mut(h, n, n);
+    let (mut hff, mut hfs, _, mut hss) = h.split_at_mut(nf, nf);
+    if work.cholesky.is_none() || work.cholesky_dim < nf {
+        work.cholesky_dim = 2 * nf;
+        work.cholesky = Some(MemBuffer::new(cholesky_in_place_scratch::<f64>(
+            work.cholesky_dim,
+            Par::Seq,
+            Default::default(),
+        )));
+    }
+    let stack = work.cholesky.as_mut().expect("allocated above");
     cholesky_in_place(
         hff.rb_mut(),
         Default::default(),
         Par::Seq,
-        MemStack::new(&mut buffer),
+        MemStack::new(stack),
         Default::default(),
     )
     .map_err(
@@ -216,32 +270,37 @@ fn eliminate_clique(
             Indeterminate(frontals[k])
         },
     )?;
-    let l = Mat::from_fn(nf, nf, |i, j| if i >= j { hff[(i, j)] } else { 0.0 });
+    let mut l = Dense::zeros(nf, nf);
+    for j in 0..nf {
+        for i in j..nf {
+            l.col_mut(j)[i] = hff[(i, j)];
+        }
+    }
     solve_lower_triangular_in_place(l.as_ref(), hfs.rb_mut(), Par::Seq);
-    let mut d = Col::from_fn(nf, |i| -g[i]);
-    solve_lower_triangular_in_place(l.as_ref(), d.as_mat_mut(), Par::Seq);
-    let s = hfs.to_owned();
+    let mut d: Vec<f64> = g[..nf].iter().map(|x| -x).collect();
+    solve_lower_triangular_in_place(l.as_ref(), column_mut(&mut d), Par::Seq);
+    let s = Dense::from_ref(hfs.rb());
     matmul(
         hss.rb_mut(),
         Accum::Add,
-        s.transpose(),
+        s.as_ref().transpose(),
         s.as_ref(),
         -1.0,
         Par::Seq,
     );
-    let mut gs = Col::from_fn(n - nf, |i| g[nf + i]);
+    let mut gs = g[nf..].to_vec();
     matmul(
-        gs.as_mat_mut(),
+        column_mut(&mut gs),
         Accum::Add,
-        s.transpose(),
-        d.as_mat(),
+        s.as_ref().transpose(),
+        column(&d),
         1.0,
         Par::Seq,
     );
     let marginal = HessianFactor {
         offsets: offsets(separator.iter().map(|&v| dims[v])),
         vars: separator.clone(),
-        information: hss.to_owned(),
+        information: Dense::from_ref(hss.rb()),
         linear: gs,
     };
     Ok(Clique {
@@ -258,18 +317,22 @@ fn eliminate_clique(
 
 impl Clique {
     /// The frontal variables' step given the separator's: `δ_F = L⁻ᵀ (d - S δ_S)`.
-    pub fn solve(&self, delta: &[DVector<f64>]) -> Col<f64> {
+    pub fn solve(&self, delta: &[DVector<f64>]) -> Vec<f64> {
         let mut rhs = self.d.clone();
         let mut k = 0;
         for &v in &self.separator {
-            for (j, x) in delta[v].iter().enumerate() {
-                for i in 0..rhs.nrows() {
-                    rhs[i] -= self.s[(i, k + j)] * x;
+            for &x in delta[v].iter() {
+                for (r, s) in rhs.iter_mut().zip(self.s.col(k)) {
+                    *r -= s * x;
                 }
+                k += 1;
             }
-            k += delta[v].len();
         }
-        solve_upper_triangular_in_place(self.l.transpose(), rhs.as_mat_mut(), Par::Seq);
+        solve_upper_triangular_in_place(
+            self.l.as_ref().transpose(),
+            column_mut(&mut rhs),
+            Par::Seq,
+        );
         rhs
     }
 
@@ -281,7 +344,7 @@ impl Clique {
         let mut l_inv = Mat::<f64>::identity(nf, nf);
         solve_lower_triangular_in_place(self.l.as_ref(), l_inv.as_mut(), Par::Seq);
         let mut w = self.s.clone();
-        solve_upper_triangular_in_place(self.l.transpose(), w.as_mut(), Par::Seq);
+        solve_upper_triangular_in_place(self.l.as_ref().transpose(), w.as_mut(), Par::Seq);
         let mut joint = Mat::<f64>::zeros(nf + ns, nf + ns);
         {
             let (mut ff, mut fs, mut sf, mut ss) = joint.as_mut().split_at_mut(nf, nf);
@@ -305,7 +368,7 @@ impl Clique {
                 ff.rb_mut(),
                 Accum::Add,
                 fs.rb(),
-                w.transpose(),
+                w.as_ref().transpose(),
                 -1.0,
                 Par::Seq,
             );

@@ -1,8 +1,9 @@
 //! Gaussian factors in information form, the currency of elimination.
 
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Col, Mat, Par};
+use faer::{Accum, Par};
 
+use super::dense::{column, column_mut, Dense};
 use crate::factors::LinearFactor;
 
 /// `½ δᵀ H δ + gᵀ δ` over some variables (by slot), their blocks laid out in `vars` order.
@@ -13,9 +14,9 @@ pub(crate) struct HessianFactor {
     /// Where each variable's block starts in `information` (one more entry: the size).
     pub offsets: Vec<usize>,
     /// `H`, both triangles.
-    pub information: Mat<f64>,
+    pub information: Dense,
     /// `g`.
-    pub linear: Col<f64>,
+    pub linear: Vec<f64>,
 }
 
 impl HessianFactor {
@@ -23,30 +24,28 @@ impl HessianFactor {
     pub fn from_linear(linear: &LinearFactor, vars: Vec<usize>) -> Self {
         let offsets = offsets(linear.jacobians.iter().map(|j| j.ncols()));
         let (rows, n) = (linear.error.len(), offsets[offsets.len() - 1]);
-        let mut a = Mat::<f64>::zeros(rows, n);
+        let mut a = Dense::zeros(rows, n);
         for (block, jacobian) in linear.jacobians.iter().enumerate() {
             for c in 0..jacobian.ncols() {
-                for r in 0..rows {
-                    a[(r, offsets[block] + c)] = jacobian[(r, c)];
-                }
+                a.col_mut(offsets[block] + c)
+                    .copy_from_slice(jacobian.column(c).as_slice());
             }
         }
-        let b = Col::<f64>::from_fn(rows, |r| linear.error[r]);
-        let mut information = Mat::<f64>::zeros(n, n);
+        let mut information = Dense::zeros(n, n);
         matmul(
             information.as_mut(),
             Accum::Replace,
-            a.transpose(),
+            a.as_ref().transpose(),
             a.as_ref(),
             1.0,
             Par::Seq,
         );
-        let mut g = Col::<f64>::zeros(n);
+        let mut g = vec![0.0; n];
         matmul(
-            g.as_mat_mut(),
+            column_mut(&mut g),
             Accum::Replace,
-            a.transpose(),
-            b.as_mat(),
+            a.as_ref().transpose(),
+            column(linear.error.as_slice()),
             1.0,
             Par::Seq,
         );

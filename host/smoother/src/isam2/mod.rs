@@ -9,6 +9,7 @@
 //! point moved by the current step, as GTSAM's `calculateEstimate`.
 
 mod bayes_tree;
+mod dense;
 mod hessian;
 mod ordering;
 
@@ -128,6 +129,7 @@ pub struct Isam2 {
     keys: Vec<Key>,
     slots: HashMap<Key, usize>,
     dims: Vec<usize>,
+    relinearize_threshold: Vec<f64>,
     delta: Vec<DVector<f64>>,
     var_factors: Vec<Vec<usize>>,
     var_clique: Vec<usize>,
@@ -141,6 +143,17 @@ pub struct Isam2 {
     roots: Vec<usize>,
     updates: usize,
     scratch: Scratch,
+}
+
+/// Which variables an update relinearises.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Relinearize {
+    /// None (between the `relinearize_skip` checks).
+    None,
+    /// Those whose step passed their type's threshold.
+    OverThreshold,
+    /// Every one whose step is not zero.
+    All,
 }
 
 /// What an update must undo if it fails.
@@ -158,6 +171,7 @@ impl Isam2 {
             keys: Vec::new(),
             slots: HashMap::new(),
             dims: Vec::new(),
+            relinearize_threshold: Vec::new(),
             delta: Vec::new(),
             var_factors: Vec::new(),
             var_clique: Vec::new(),
@@ -181,9 +195,12 @@ impl Isam2 {
     ) -> Result<UpdateReport, Isam2Error> {
         self.check(&factors, &values)?;
         let checkpoint = self.add(factors, values);
-        let relinearize = self.updates % self.params.relinearize_skip.max(1) == 0;
-        let threshold = relinearize.then_some(self.params.relinearize_threshold);
-        self.finish_update(checkpoint, threshold)
+        let relinearize = if self.updates % self.params.relinearize_skip.max(1) == 0 {
+            Relinearize::OverThreshold
+        } else {
+            Relinearize::None
+        };
+        self.finish_update(checkpoint, relinearize)
     }
 
     /// Relinearises every variable whose step is not zero and re-eliminates the whole tree:
@@ -191,13 +208,13 @@ impl Isam2 {
     /// of these take the estimate to the batch optimum.
     pub fn relinearize_all(&mut self) -> Result<UpdateReport, Isam2Error> {
         let checkpoint = self.add(FactorGraph::new(), Values::new());
-        self.finish_update(checkpoint, Some(RelinearizationThresholds::all(0.0)))
+        self.finish_update(checkpoint, Relinearize::All)
     }
 
     fn finish_update(
         &mut self,
         checkpoint: Checkpoint,
-        relinearize: Option<RelinearizationThresholds>,
+        relinearize: Relinearize,
     ) -> Result<UpdateReport, Isam2Error> {
         match self.recalculate(&checkpoint, relinearize) {
             Ok(report) => {
@@ -246,6 +263,8 @@ impl Isam2 {
             self.slots.insert(key, self.keys.len());
             self.keys.push(key);
             self.dims.push(value.dim());
+            self.relinearize_threshold
+                .push(self.params.relinearize_threshold.of(value));
             self.delta.push(DVector::zeros(value.dim()));
             self.var_factors.push(Vec::new());
             self.var_clique.push(NONE);
@@ -272,6 +291,7 @@ impl Isam2 {
             self.theta.remove(key);
         }
         self.dims.truncate(checkpoint.variables);
+        self.relinearize_threshold.truncate(checkpoint.variables);
         self.delta.truncate(checkpoint.variables);
         self.var_factors.truncate(checkpoint.variables);
         self.var_clique.truncate(checkpoint.variables);
@@ -289,7 +309,7 @@ impl Isam2 {
     fn recalculate(
         &mut self,
         checkpoint: &Checkpoint,
-        relinearize: Option<RelinearizationThresholds>,
+        relinearize: Relinearize,
     ) -> Result<UpdateReport, Isam2Error> {
         let n = self.keys.len();
         let mut marked = vec![false; n];
@@ -303,19 +323,18 @@ impl Isam2 {
         // Fluid relinearisation: the variables whose step outgrew the threshold, and every
         // variable sharing a factor with one, are re-eliminated.
         let mut relinearized = Vec::new();
-        if let Some(thresholds) = relinearize {
+        if relinearize != Relinearize::None {
             for v in 0..checkpoint.variables {
-                let value = self
-                    .theta
-                    .get(self.keys[v])
-                    .copied()
-                    .expect("slot has a value");
-                let threshold = thresholds.of(&value);
+                let threshold = match relinearize {
+                    Relinearize::All => 0.0,
+                    _ => self.relinearize_threshold[v],
+                };
                 if self.delta[v]
                     .iter()
                     .any(|&x| x != 0.0 && x.abs() >= threshold)
                 {
-                    relinearized.push((v, value));
+                    let value = self.theta.get(self.keys[v]).expect("slot has a value");
+                    relinearized.push((v, *value));
                 }
             }
         }
@@ -416,21 +435,24 @@ impl Isam2 {
             .chain(orphans.iter().map(|&c| &live(&self.cliques, c).marginal))
             .collect();
         // Order the top (new factors' variables last) and eliminate it.
-        let local: HashMap<usize, usize> =
-            affected.iter().enumerate().map(|(i, &v)| (v, i)).collect();
-        let local_vars: Vec<Vec<usize>> = pool
-            .iter()
-            .map(|f| f.vars.iter().map(|v| local[v]).collect())
-            .collect();
+        for (i, &v) in affected.iter().enumerate() {
+            self.scratch.index[v] = i;
+        }
+        let mut local_vars = Vec::new();
+        let mut starts = vec![0];
+        for f in &pool {
+            local_vars.extend(f.vars.iter().map(|&v| self.scratch.index[v]));
+            starts.push(local_vars.len());
+        }
+        for &v in &affected {
+            self.scratch.index[v] = NONE;
+        }
         let last: Vec<bool> = affected.iter().map(|&v| constrained[v]).collect();
-        let order: Vec<usize> = ordering::constrained_minimum_degree(
-            affected.len(),
-            local_vars.iter().map(|v| &v[..]),
-            &last,
-        )
-        .into_iter()
-        .map(|i| affected[i])
-        .collect();
+        let order: Vec<usize> =
+            ordering::constrained_minimum_degree(affected.len(), &local_vars, &starts, &last)
+                .into_iter()
+                .map(|i| affected[i])
+                .collect();
         let eliminated = eliminate(&order, &self.dims, &pool, &mut self.scratch);
         let new_cliques = match eliminated {
             Ok(c) => c,

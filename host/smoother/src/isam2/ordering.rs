@@ -4,18 +4,21 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-/// Orders `n` variables (local indices) connected by `factors` (each a list of local
-/// indices): every variable with `last[v]` comes after all others; within each group the
-/// variable of least degree in the elimination graph goes first, ties to the lower index.
-pub(crate) fn constrained_minimum_degree<'a>(
+/// Orders `n` variables (local indices) connected by factors (factor `k`'s variables are
+/// `vars[starts[k]..starts[k + 1]]`): every variable with `last[v]` comes after all others;
+/// within each group the variable of least degree in the elimination graph goes first,
+/// ties to the lower index.
+pub(crate) fn constrained_minimum_degree(
     n: usize,
-    factors: impl Iterator<Item = &'a [usize]>,
+    vars: &[usize],
+    starts: &[usize],
     last: &[bool],
 ) -> Vec<usize> {
     let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for vars in factors {
-        for &a in vars {
-            adjacency[a].extend(vars.iter().copied().filter(|&b| b != a));
+    for k in 0..starts.len().saturating_sub(1) {
+        let factor = &vars[starts[k]..starts[k + 1]];
+        for &a in factor {
+            adjacency[a].extend(factor.iter().copied().filter(|&b| b != a));
         }
     }
     for list in &mut adjacency {
@@ -26,6 +29,8 @@ pub(crate) fn constrained_minimum_degree<'a>(
         .map(|v| Reverse((last[v], adjacency[v].len(), v)))
         .collect();
     let mut eliminated = vec![false; n];
+    // `seen[w] == stamp`: w is already in the list being extended.
+    let mut seen = vec![usize::MAX; n];
     let mut order = Vec::with_capacity(n);
     while let Some(Reverse((_, degree, v))) = heap.pop() {
         if eliminated[v] || degree != adjacency[v].len() {
@@ -36,36 +41,17 @@ pub(crate) fn constrained_minimum_degree<'a>(
         // Eliminating v joins its neighbours into a clique.
         let neighbours = std::mem::take(&mut adjacency[v]);
         for &u in &neighbours {
-            let mut merged = Vec::with_capacity(adjacency[u].len() + neighbours.len());
-            let (mut i, mut j) = (0, 0);
-            let (a, b) = (&adjacency[u], &neighbours);
-            while i < a.len() || j < b.len() {
-                let next = match (a.get(i), b.get(j)) {
-                    (Some(&x), Some(&y)) if x == y => {
-                        i += 1;
-                        j += 1;
-                        x
-                    }
-                    (Some(&x), Some(&y)) if x < y => {
-                        i += 1;
-                        x
-                    }
-                    (Some(&x), None) => {
-                        i += 1;
-                        x
-                    }
-                    (_, Some(&y)) => {
-                        j += 1;
-                        y
-                    }
-                    (None, None) => unreachable!(),
-                };
-                if next != u && next != v {
-                    merged.push(next);
+            let list = &mut adjacency[u];
+            list.retain(|&w| w != v);
+            for &w in list.iter() {
+                seen[w] = u;
+            }
+            for &w in &neighbours {
+                if w != u && seen[w] != u {
+                    list.push(w);
                 }
             }
-            adjacency[u] = merged;
-            heap.push(Reverse((last[u], adjacency[u].len(), u)));
+            heap.push(Reverse((last[u], list.len(), u)));
         }
     }
     order
@@ -78,9 +64,9 @@ mod tests {
     #[test]
     fn a_chain_is_eliminated_from_its_ends_and_constrained_variables_come_last() {
         // 0 - 1 - 2 - 3 - 4, with 4 and 3 constrained.
-        let edges = [[0, 1], [1, 2], [2, 3], [3, 4]];
+        let edges = [0, 1, 1, 2, 2, 3, 3, 4];
         let last = [false, false, false, true, true];
-        let order = constrained_minimum_degree(5, edges.iter().map(|e| &e[..]), &last);
+        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &last);
         assert_eq!(order.len(), 5);
         assert_eq!(&order[3..].iter().copied().collect::<Vec<_>>(), &[3, 4]);
         assert_eq!(order[0], 0, "the free end has degree 1");
@@ -88,8 +74,8 @@ mod tests {
 
     #[test]
     fn a_star_eliminates_its_leaves_before_its_hub() {
-        let edges = [[0, 1], [0, 2], [0, 3], [0, 4]];
-        let order = constrained_minimum_degree(5, edges.iter().map(|e| &e[..]), &[false; 5]);
+        let edges = [0, 1, 0, 2, 0, 3, 0, 4];
+        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &[false; 5]);
         assert_eq!(order[..3], [1, 2, 3]);
         // Once three leaves are gone the hub and the last leaf tie at degree 1.
         assert_eq!(order[3], 0);
