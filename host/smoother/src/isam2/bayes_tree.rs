@@ -246,8 +246,6 @@ fn eliminate_clique(
     for &v in frontals.iter().chain(&separator) {
         work.local[v] = NONE;
     }
-    let h = MatMut::from_column_major_slice_mut(h, n, n);
-    let (mut hff, mut hfs, _, mut hss) = h.split_at_mut(nf, nf);
     if work.cholesky.is_none() || work.cholesky_dim < nf {
         work.cholesky_dim = 2 * nf;
         work.cholesky = Some(MemBuffer::new(cholesky_in_place_scratch::<f64>(
@@ -257,31 +255,35 @@ fn eliminate_clique(
         )));
     }
     let stack = work.cholesky.as_mut().expect("allocated above");
-    cholesky_in_place(
-        hff.rb_mut(),
-        Default::default(),
-        Par::Seq,
-        MemStack::new(stack),
-        Default::default(),
-    )
-    .map_err(
-        |faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index }| {
-            let k = layout.partition_point(|&o| o <= index) - 1;
-            Indeterminate(frontals[k])
-        },
-    )?;
-    let mut l = Dense::zeros(nf, nf);
-    for j in 0..nf {
-        for i in j..nf {
-            l.col_mut(j)[i] = hff[(i, j)];
-        }
-    }
-    solve_lower_triangular_in_place(l.as_ref(), hfs.rb_mut(), Par::Seq);
     let mut d: Vec<f64> = g[..nf].iter().map(|x| -x).collect();
-    solve_lower_triangular_in_place(l.as_ref(), column_mut(&mut d), Par::Seq);
-    let s = Dense::from_ref(hfs.rb());
+    {
+        // The kernels read only the lower triangle of L.
+        let (mut hff, mut hfs, _, _) =
+            MatMut::from_column_major_slice_mut(&mut h[..], n, n).split_at_mut(nf, nf);
+        cholesky_in_place(
+            hff.rb_mut(),
+            Default::default(),
+            Par::Seq,
+            MemStack::new(stack),
+            Default::default(),
+        )
+        .map_err(
+            |faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index }| {
+                let k = layout.partition_point(|&o| o <= index) - 1;
+                Indeterminate(frontals[k])
+            },
+        )?;
+        solve_lower_triangular_in_place(hff.rb(), hfs.rb_mut(), Par::Seq);
+        solve_lower_triangular_in_place(hff.rb(), column_mut(&mut d), Par::Seq);
+    }
+    let mut l = Dense::block(h, n, 0..nf, 0..nf);
+    for j in 0..nf {
+        l.col_mut(j)[..j].fill(0.0);
+    }
+    let s = Dense::block(h, n, 0..nf, nf..n);
+    let (_, _, _, hss) = MatMut::from_column_major_slice_mut(&mut h[..], n, n).split_at_mut(nf, nf);
     matmul(
-        hss.rb_mut(),
+        hss,
         Accum::Add,
         s.as_ref().transpose(),
         s.as_ref(),
@@ -300,7 +302,7 @@ fn eliminate_clique(
     let marginal = HessianFactor {
         offsets: offsets(separator.iter().map(|&v| dims[v])),
         vars: separator.clone(),
-        information: Dense::from_ref(hss.rb()),
+        information: Dense::block(h, n, nf..n, nf..n),
         linear: gs,
     };
     Ok(Clique {
@@ -316,24 +318,30 @@ fn eliminate_clique(
 }
 
 impl Clique {
-    /// The frontal variables' step given the separator's: `δ_F = L⁻ᵀ (d - S δ_S)`.
-    pub fn solve(&self, delta: &[DVector<f64>]) -> Vec<f64> {
-        let mut rhs = self.d.clone();
+    /// The frontal variables' step given the separator's, `δ_F = L⁻ᵀ (d - S δ_S)`, into
+    /// `step`. (By hand: the blocks are a few rows, too small for a kernel call to pay.)
+    pub fn solve(&self, delta: &[DVector<f64>], step: &mut Vec<f64>) {
+        step.clear();
+        step.extend_from_slice(&self.d);
         let mut k = 0;
         for &v in &self.separator {
             for &x in delta[v].iter() {
-                for (r, s) in rhs.iter_mut().zip(self.s.col(k)) {
+                for (r, s) in step.iter_mut().zip(self.s.col(k)) {
                     *r -= s * x;
                 }
                 k += 1;
             }
         }
-        solve_upper_triangular_in_place(
-            self.l.as_ref().transpose(),
-            column_mut(&mut rhs),
-            Par::Seq,
-        );
-        rhs
+        // Lᵀ x = rhs, from the last row up; column i of L holds row i of Lᵀ.
+        for i in (0..step.len()).rev() {
+            let column = self.l.col(i);
+            let below: f64 = column[i + 1..]
+                .iter()
+                .zip(&step[i + 1..])
+                .map(|(l, x)| l * x)
+                .sum();
+            step[i] = (step[i] - below) / column[i];
+        }
     }
 
     /// The joint covariance of `[frontals, separator]` given the separator's covariance

@@ -2,6 +2,8 @@
 //! (faer's own `Mat` is over-aligned, and an update makes and drops thousands of small
 //! matrices; the system allocator serves plain ones several times faster.)
 
+use std::ops::Range;
+
 use faer::{MatMut, MatRef};
 
 /// A column-major matrix.
@@ -22,14 +24,18 @@ impl Dense {
         }
     }
 
-    /// A copy of a faer view.
-    pub fn from_ref(m: MatRef<'_, f64>) -> Self {
-        let (rows, cols) = (m.nrows(), m.ncols());
-        let mut data = Vec::with_capacity(rows * cols);
-        for j in 0..cols {
-            data.extend((0..rows).map(|i| m[(i, j)]));
+    /// A copy of the block `rows × cols` of the column-major matrix `source` whose columns
+    /// are `stride` apart.
+    pub fn block(source: &[f64], stride: usize, rows: Range<usize>, cols: Range<usize>) -> Self {
+        let mut data = Vec::with_capacity(rows.len() * cols.len());
+        for j in cols.clone() {
+            data.extend_from_slice(&source[j * stride + rows.start..j * stride + rows.end]);
         }
-        Self { rows, cols, data }
+        Self {
+            rows: rows.len(),
+            cols: cols.len(),
+            data,
+        }
     }
 
     /// Rows.

@@ -543,6 +543,7 @@ impl Isam2 {
         let mut changed = vec![false; self.keys.len()];
         let mut stack = self.roots.clone();
         let mut count = 0;
+        let mut step = Vec::new();
         while let Some(c) = stack.pop() {
             let clique = live(&self.cliques, c);
             let is_replaced = replaced.get(c).copied().unwrap_or(false);
@@ -550,7 +551,7 @@ impl Isam2 {
                 continue;
             }
             count += 1;
-            let step = clique.solve(&self.delta);
+            clique.solve(&self.delta, &mut step);
             let mut k = 0;
             let moved = clique.frontals.iter().any(|&v| {
                 let d = &self.delta[v];
@@ -597,9 +598,10 @@ impl Isam2 {
     pub fn calculate_best_estimate(&self) -> Values {
         let mut delta = self.delta.clone();
         let mut stack = self.roots.clone();
+        let mut step = Vec::new();
         while let Some(c) = stack.pop() {
             let clique = self.clique(c);
-            let step = clique.solve(&delta);
+            clique.solve(&delta, &mut step);
             let mut k = 0;
             for &v in &clique.frontals {
                 for x in delta[v].iter_mut() {

@@ -68,7 +68,7 @@ mod tests {
         let last = [false, false, false, true, true];
         let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &last);
         assert_eq!(order.len(), 5);
-        assert_eq!(&order[3..].iter().copied().collect::<Vec<_>>(), &[3, 4]);
+        assert_eq!(order[3..], [3, 4]);
         assert_eq!(order[0], 0, "the free end has degree 1");
     }
 
