@@ -28,8 +28,8 @@ const QEMU_IMAGE: &str =
 /// Debian packages for the firmware cross-build, from bookworm-security (see `setup`).
 const CROSS_PACKAGES: &[&str] = &["rustc-web", "cargo-web", "rust-web-src", "lld"];
 /// Debian packages from the main archive.
-/// (QEMU for the board image; DejaVu for the text in pictures.)
-const PACKAGES: &[&str] = &["qemu-system-arm", "fonts-dejavu-core"];
+/// (QEMU for the board image; DejaVu for the text in pictures; patchelf for libtorch.)
+const PACKAGES: &[&str] = &["qemu-system-arm", "fonts-dejavu-core", "patchelf"];
 
 /// groundenc's project automation.
 #[derive(Parser)]
@@ -173,12 +173,89 @@ fn setup() -> Result<()> {
             did.push(format!("installed {}", other.join(" ")));
         }
     }
+    if install_libtorch()? {
+        did.push(format!("unpacked libtorch {TORCH_VERSION} (CPU) into {LIBTORCH_DIR}"));
+    }
     if did.is_empty() {
         eprintln!("xtask setup: nothing to do, everything is installed");
     } else {
         eprintln!("xtask setup: {}", did.join("; "));
     }
     Ok(())
+}
+
+/// libtorch for `tch`: the version its bindings expect, from the PyPI wheel.
+const TORCH_VERSION: &str = "2.13.0";
+/// The wheels: torch, and the two CUDA libraries its CPU library links against even when
+/// no GPU is used.
+const TORCH_WHEELS: &[&str] = &[
+    "torch==2.13.0",
+    "nvidia-cuda-runtime==13.0.96",
+    "nvidia-cuda-cupti==13.0.85",
+];
+/// Where libtorch is unpacked, relative to the workspace (`.cargo/config.toml` points
+/// `LIBTORCH` here, and the crates that link it add `LIBTORCH/lib` as their rpath).
+const LIBTORCH_DIR: &str = "target/libtorch";
+
+/// Unpacks the CPU part of libtorch from the PyPI wheels, once; true if it did.
+/// (The CUDA libraries `libtorch_cuda*` are left out: `tch` then links its CPU stub. Where
+/// a GPU and the CUDA wheel exist, point `LIBTORCH` at a full libtorch instead.)
+fn install_libtorch() -> Result<bool> {
+    let root = workspace_root()?;
+    let dir = root.join(LIBTORCH_DIR);
+    let stamp = dir.join("groundenc-torch-version");
+    if std::fs::read_to_string(&stamp).is_ok_and(|v| v.trim() == TORCH_VERSION) {
+        return Ok(false);
+    }
+    let wheels = root.join("target/libtorch-wheels");
+    run_command(
+        Command::new("python3")
+            .args(["-m", "pip", "download", "--no-deps", "--quiet", "--dest"])
+            .arg(&wheels)
+            .args(TORCH_WHEELS),
+    )?;
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    // Only the headers and the CPU libraries, flattened into include/ and lib/.
+    let unpack = r#"
+import os, sys, zipfile
+wheels, out = sys.argv[1], sys.argv[2]
+skip = ("libtorch_cuda", "libtorch_python", "libtorch_nvshmem", "libc10_cuda", "libcaffe2_nvrtc")
+for name in sorted(os.listdir(wheels)):
+    with zipfile.ZipFile(os.path.join(wheels, name)) as z:
+        for entry in z.infolist():
+            path = entry.filename
+            if entry.is_dir():
+                continue
+            if path.startswith("torch/include/"):
+                target = os.path.join(out, path[len("torch/"):])
+            elif path.startswith("torch/lib/lib") and ".so" in path and not os.path.basename(path).startswith(skip):
+                target = os.path.join(out, "lib", os.path.basename(path))
+            elif path.startswith("nvidia/cu13/lib/") and os.path.basename(path) in ("libcudart.so.13", "libcupti.so.13"):
+                target = os.path.join(out, "lib", os.path.basename(path))
+            else:
+                continue
+            os.makedirs(os.path.dirname(target), exist_ok=True)
+            with z.open(entry) as src, open(target, "wb") as dst:
+                dst.write(src.read())
+"#;
+    run_command(
+        Command::new("python3")
+            .args(["-c", unpack])
+            .arg(&wheels)
+            .arg(&dir),
+    )?;
+    // libtorch.so only gathers the CPU and CUDA libraries; without the latter it must not
+    // ask for it.
+    run_command(
+        Command::new("patchelf")
+            .args(["--remove-needed", "libtorch_cuda.so"])
+            .arg(dir.join("lib/libtorch.so")),
+    )?;
+    std::fs::write(&stamp, TORCH_VERSION).context("cannot write libtorch's version stamp")?;
+    std::fs::remove_dir_all(&wheels).ok();
+    Ok(true)
 }
 
 fn deb_installed(package: &str) -> bool {
