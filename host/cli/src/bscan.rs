@@ -29,15 +29,8 @@ pub struct Args {
 }
 
 /// A default chain that suits most lines: dewow over a tenth of the window, a gentle gain.
-pub(crate) fn default_config(line: &GprLine) -> Result<ProcessingConfig> {
-    let window = line.time_window_ns;
-    let text = format!(
-        "[dewow]\nwindow_ns = {}\n[sec_gain]\na_per_ns = {}\nb = 1.0\nflatten_ns = {}\n[background]\n",
-        window / 10.0,
-        2.0 / window,
-        0.8 * window
-    );
-    Ok(ProcessingConfig::from_toml(&text, "the default chain")?)
+pub(crate) fn default_config(line: &GprLine) -> ProcessingConfig {
+    ProcessingConfig::default_chain(line.time_window_ns)
 }
 
 /// Runs the chain over the line and draws both B-scans.
@@ -53,7 +46,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let config = match &args.config {
         Some(path) => ProcessingConfig::read(path)?,
-        None => default_config(&line)?,
+        None => default_config(&line),
     };
     let mut processor = Processor::new(config, line.samples_per_trace, line.sample_interval_ns)?;
     let traces = line.traces();

@@ -39,7 +39,7 @@ pub fn run(args: &Args) -> Result<()> {
     }
     let config = match &args.config {
         Some(path) => ProcessingConfig::read(path)?,
-        None => default_config(&line)?,
+        None => default_config(&line),
     };
     let mut processor = Processor::new(config, line.samples_per_trace, line.sample_interval_ns)?;
     let spacing = line.trace_spacing_m.unwrap_or(args.resolution_m);

@@ -195,6 +195,54 @@ pub struct Sequence {
     pub ground_truth: Vec<GroundTruthRecord>,
 }
 
+/// Linear interpolation of `value` over records sorted by `time`, held at the ends; `None`
+/// when there is no record.
+fn interpolate<R>(
+    records: &[R],
+    time_s: f64,
+    time: impl Fn(&R) -> f64,
+    value: impl Fn(&R) -> f64,
+) -> Option<f64> {
+    let after = records.partition_point(|r| time(r) <= time_s);
+    match (
+        after.checked_sub(1).map(|i| &records[i]),
+        records.get(after),
+    ) {
+        (Some(a), Some(b)) if time(b) > time(a) => {
+            let w = (time_s - time(a)) / (time(b) - time(a));
+            Some(value(a) + w * (value(b) - value(a)))
+        }
+        (Some(a), _) => Some(value(a)),
+        (None, Some(b)) => Some(value(b)),
+        (None, None) => None,
+    }
+}
+
+impl Sequence {
+    /// The wheel odometry's distance at `time_s`, interpolated.
+    pub fn wheel_distance_at(&self, time_s: f64) -> Option<f64> {
+        interpolate(&self.odometry, time_s, |o| o.time_s, |o| o.distance_m)
+    }
+
+    /// The ground-truth (prism) position at `time_s`, interpolated.
+    pub fn ground_truth_at(&self, time_s: f64) -> Option<[f64; 3]> {
+        let axis = |k: usize| {
+            interpolate(
+                &self.ground_truth,
+                time_s,
+                |g| g.time_s,
+                |g| g.position_m[k],
+            )
+        };
+        Some([axis(0)?, axis(1)?, axis(2)?])
+    }
+
+    /// The gyroscope's yaw rate (about the body z axis) at `time_s`, interpolated, rad/s.
+    pub fn yaw_rate_at(&self, time_s: f64) -> Option<f64> {
+        interpolate(&self.imu, time_s, |i| i.time_s, |i| i.gyro_radps[2])
+    }
+}
+
 /// Rows of numbers of one CSV file (header skipped), each checked for width and time order.
 fn rows(path: &Path, width: Option<usize>) -> Result<Vec<Vec<f64>>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {

@@ -134,6 +134,23 @@ fn check(field: &'static str, value: f64, ok: bool, why: &'static str) -> Result
 }
 
 impl ProcessingConfig {
+    /// The default chain for traces spanning `time_window_ns`: dewow over a tenth of the
+    /// window, SEC gain rising by e² over it (flat over its last fifth), background removal.
+    pub fn default_chain(time_window_ns: f64) -> Self {
+        Self {
+            dewow: Some(Dewow {
+                window_ns: time_window_ns / 10.0,
+            }),
+            sec_gain: Some(SecGain {
+                a_per_ns: 2.0 / time_window_ns,
+                b: 1.0,
+                flatten_ns: 0.8 * time_window_ns,
+            }),
+            background: Some(Background {}),
+            ..Self::default()
+        }
+    }
+
     /// Parses TOML; `source` names it in errors.
     pub fn from_toml(text: &str, source: &str) -> Result<Self, ConfigError> {
         let config: Self = toml::from_str(text).map_err(|e| ConfigError::Parse {

@@ -174,7 +174,9 @@ fn setup() -> Result<()> {
         }
     }
     if install_libtorch()? {
-        did.push(format!("unpacked libtorch {TORCH_VERSION} (CPU) into {LIBTORCH_DIR}"));
+        did.push(format!(
+            "unpacked libtorch {TORCH_VERSION} (CPU) into {LIBTORCH_DIR}"
+        ));
     }
     if did.is_empty() {
         eprintln!("xtask setup: nothing to do, everything is installed");

@@ -46,7 +46,7 @@ pub fn read(dir: &Path) -> Result<GprLine, ReadError> {
     let positions_m = sequence
         .gpr
         .iter()
-        .map(|g| wheel_distance_at(&sequence, g.time_s))
+        .map(|g| sequence.wheel_distance_at(g.time_s))
         .collect::<Option<Vec<f64>>>()
         .unwrap_or_default();
     Ok(GprLine {
@@ -62,23 +62,4 @@ pub fn read(dir: &Path) -> Result<GprLine, ReadError> {
         samples,
         header_samples: 0,
     })
-}
-
-/// The wheel distance at `time_s`, linearly interpolated (held at the ends); `None`
-/// without odometry.
-fn wheel_distance_at(sequence: &Sequence, time_s: f64) -> Option<f64> {
-    let odometry = &sequence.odometry;
-    let after = odometry.partition_point(|o| o.time_s <= time_s);
-    match (
-        after.checked_sub(1).map(|i| &odometry[i]),
-        odometry.get(after),
-    ) {
-        (Some(a), Some(b)) if b.time_s > a.time_s => {
-            let w = (time_s - a.time_s) / (b.time_s - a.time_s);
-            Some(a.distance_m + w * (b.distance_m - a.distance_m))
-        }
-        (Some(a), _) => Some(a.distance_m),
-        (None, Some(b)) => Some(b.distance_m),
-        (None, None) => None,
-    }
 }

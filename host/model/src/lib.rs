@@ -1,0 +1,18 @@
+//! # groundenc-model: the GPR sensor model
+//!
+//! The paper's learned model and its baselines predict, from the radar data alone, how far
+//! apart along track two submaps of the same ground were recorded. [`pairs`] cuts sequences
+//! into submaps tied to the ground by the total station and pairs the revisits; the
+//! [`engineered`] model is the paper's correlation baseline (Eq. 7–8).
+
+pub mod engineered;
+pub mod pairs;
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn libtorch_links_and_computes() {
+        let t = tch::Tensor::from_slice(&[1.0f32, 2.0, 3.0]);
+        assert_eq!(f64::try_from(t.sum(tch::Kind::Float)).unwrap(), 6.0);
+    }
+}
