@@ -3,6 +3,7 @@
 mod bscan;
 mod inspect;
 mod loopback;
+mod model;
 mod simulate;
 mod solve;
 mod submaps;
@@ -31,8 +32,15 @@ enum Command {
     Inspect(inspect::Args),
     /// The simulated world: the benchmark suite, one sequence, a scene's picture, gprMax.
     Simulate(simulate::Args),
-    /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt) and report it.
+    /// Optimise a g2o pose graph (batch Gauss-Newton or Levenberg-Marquardt, or iSAM2 one
+    /// pose at a time) and report it.
     Solve(solve::Args),
+    /// Train the learned GPR sensor model on the simulated suite (resumable).
+    Train(model::TrainArgs),
+    /// The learned model and the baselines on the validation revisits (the paper's Table I).
+    EvalModel(model::EvalArgs),
+    /// Where GPR line B lies along line A, from the radar data alone.
+    Register(model::RegisterArgs),
 }
 
 fn main() -> Result<()> {
@@ -49,5 +57,8 @@ fn main() -> Result<()> {
         Command::Bscan(args) => bscan::run(&args),
         Command::Submaps(args) => submaps::run(&args),
         Command::Simulate(args) => simulate::run(&args),
+        Command::Train(args) => model::train(&args),
+        Command::EvalModel(args) => model::eval(&args),
+        Command::Register(args) => model::register(&args),
     }
 }

@@ -129,6 +129,12 @@ fn batch(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result<Outco
 
 /// iSAM2, one pose per update; each update's CPU time is measured.
 fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result<Outcome> {
+    if args.relinearize_threshold.is_nan() || args.relinearize_threshold < 0.0 {
+        anyhow::bail!(
+            "--relinearize-threshold {} must be a number ≥ 0",
+            args.relinearize_threshold
+        );
+    }
     let steps = problem.incremental_steps();
     let progress = indicatif::ProgressBar::new(steps.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} poses, {eta} left")?,

@@ -19,7 +19,8 @@
 //! a_per_ns = 0.02          # G(t) = exp(a·t) · t^b, held at its value at flatten_ns
 //! b = 1.0
 //! flatten_ns = 30.0
-//! [background]             # the running mean trace over all prior submaps is removed
+//! [background]             # the mean trace of all prior submaps is removed (in the
+//!                            # first submap, its own running mean)
 //! ```
 
 use serde::Deserialize;
@@ -98,7 +99,8 @@ pub struct SecGain {
     pub flatten_ns: f64,
 }
 
-/// Background removal: the mean trace of every prior submap is subtracted, which removes
+/// Background removal: the mean trace of every prior submap is subtracted (in the first
+/// submap, which has none, its own running mean), which removes
 /// horizontal banding (antenna ringing, direct waves) while keeping what changes along track.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -365,12 +367,14 @@ impl Processor {
                 *s += *v;
             }
             self.submap_count += 1;
-            if self.background_count > 0 {
-                let n = self.background_count as f64;
-                x.iter_mut()
-                    .zip(&self.background_sum)
-                    .for_each(|(v, s)| *v -= s / n);
-            }
+            // Before any submap has ended, the first one's own running mean stands in.
+            let (sum, n) = if self.background_count > 0 {
+                (&self.background_sum, self.background_count)
+            } else {
+                (&self.submap_sum, self.submap_count)
+            };
+            let n = n as f64;
+            x.iter_mut().zip(sum).for_each(|(v, s)| *v -= s / n);
         }
         if self.config.normalize {
             let peak = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -624,7 +628,7 @@ mod tests {
     }
 
     #[test]
-    fn background_removal_uses_prior_submaps_only_and_removes_banding() {
+    fn background_removal_uses_prior_submaps_and_removes_banding() {
         let banding: Vec<f64> = (0..64).map(|i| (i as f64 * 0.3).sin()).collect();
         let mut p = only(
             ProcessingConfig {
@@ -634,17 +638,23 @@ mod tests {
             64,
             0.1,
         );
-        // The first submap has no prior background: it passes unchanged.
-        assert_eq!(p.process(&banding), banding);
+        // The first submap has no prior background: its own running mean stands in, so a
+        // trace that repeats the first is banding only.
+        let mut twice = banding.clone();
+        twice[10] += 1.0;
+        assert!(p.process(&banding).iter().all(|v| v.abs() < 1e-12));
+        let second = p.process(&twice);
+        assert!((second[10] - 0.5).abs() < 1e-12 && second[20].abs() < 1e-12);
         p.end_submap();
-        // Then the banding is gone and a new reflection stays.
+        // Then the banding is gone and a new reflection stays (the first submap's mean
+        // holds half of the bump at sample 10).
         let mut with_target = banding.clone();
         with_target[30] += 2.0;
         let out = p.process(&with_target);
-        assert!(out.iter().enumerate().all(|(i, v)| if i == 30 {
-            (v - 2.0).abs() < 1e-12
-        } else {
-            v.abs() < 1e-12
+        assert!(out.iter().enumerate().all(|(i, v)| match i {
+            30 => (v - 2.0).abs() < 1e-12,
+            10 => (v + 0.5).abs() < 1e-12,
+            _ => v.abs() < 1e-12,
         }));
     }
 

@@ -5,7 +5,11 @@
 //! into submaps tied to the ground by the total station and pairs the revisits; the
 //! [`engineered`] model is the paper's correlation baseline (Eq. 7–8).
 
+pub mod dataset;
 pub mod engineered;
+pub mod evaluation;
+pub mod learned;
+pub mod model;
 pub mod pairs;
 
 #[cfg(test)]

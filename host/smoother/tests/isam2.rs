@@ -139,7 +139,7 @@ fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed
         let report = isam.update(factors, values).unwrap();
         if closure {
             closures.push(report);
-        } else if i % 10 != 0 {
+        } else if (i + 1) % 10 != 0 {
             odometry_only.push(report);
         }
     }
@@ -151,7 +151,8 @@ fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed
         "{:?}",
         typical.iter().map(|r| r.reeliminated).collect::<Vec<_>>()
     );
-    // The update after a loop closure still carries its correction down the tree.
+    // Nearly every odometry update back-substitutes only the newest cliques (the few after a
+    // loop closure still carry its correction down the tree).
     let short = typical.iter().filter(|r| r.back_substituted <= 4).count();
     assert!(
         short * 10 >= typical.len() * 9,
@@ -270,6 +271,26 @@ fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
     ));
     assert!(isam.is_empty());
     for (i, (factors, values)) in steps.into_iter().enumerate() {
+        if i == 29 {
+            // The 30th update relinearises before it fails: all of that is undone too.
+            let (before, covariance) = (
+                isam.calculate_estimate(),
+                isam.marginal_covariance(x(28)).unwrap(),
+            );
+            let mut f = FactorGraph::new();
+            f.add(BetweenFactor::new(
+                x(27),
+                x(28),
+                Pose2::new(f64::NAN, 0.0, 0.0),
+                noise.clone(),
+            ));
+            assert!(matches!(
+                isam.update(f, Values::new()),
+                Err(Isam2Error::NotFinite(_))
+            ));
+            assert_eq!(isam.calculate_estimate(), before);
+            assert_eq!(isam.marginal_covariance(x(28)).unwrap(), covariance);
+        }
         if i == 20 {
             // A factor on a pose that does not exist.
             let mut unknown = FactorGraph::new();

@@ -361,6 +361,14 @@ fn demo() -> Result<()> {
         "302",
         "-o",
         &path(&out.join("factory-02-scene.png")),
+    ])?;
+    // The GPR sensor model (the shipped checkpoint) and its baselines on the suite's
+    // validation revisits; then the iSAM2 smoother on a standard pose graph.
+    groundenc(&["eval-model", "--suite", &path(&suite)])?;
+    groundenc(&[
+        "solve",
+        "--incremental",
+        "../shared/data/posegraphs/M3500.g2o",
     ])
 }
 

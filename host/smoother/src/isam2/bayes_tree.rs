@@ -256,6 +256,14 @@ fn eliminate_clique(
     }
     let stack = work.cholesky.as_mut().expect("allocated above");
     let mut d: Vec<f64> = g[..nf].iter().map(|x| -x).collect();
+    // A pivot this small beside the block's largest diagonal is a direction no factor
+    // constrains, lost to round-off rather than exactly zero.
+    let scale = (0..nf).map(|i| h[i * n + i].abs()).fold(0.0, f64::max);
+    let negligible = f64::EPSILON * n as f64 * scale;
+    let frontal_of = |index: usize| {
+        let k = layout.partition_point(|&o| o <= index) - 1;
+        Indeterminate(frontals[k])
+    };
     {
         // The kernels read only the lower triangle of L.
         let (mut hff, mut hfs, _, _) =
@@ -269,10 +277,16 @@ fn eliminate_clique(
         )
         .map_err(
             |faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index }| {
-                let k = layout.partition_point(|&o| o <= index) - 1;
-                Indeterminate(frontals[k])
+                frontal_of(index)
             },
         )?;
+        let small = |i: usize| {
+            let pivot = hff[(i, i)] * hff[(i, i)];
+            pivot.is_nan() || pivot <= negligible
+        };
+        if let Some(i) = (0..nf).find(|&i| small(i)) {
+            return Err(frontal_of(i));
+        }
         solve_lower_triangular_in_place(hff.rb(), hfs.rb_mut(), Par::Seq);
         solve_lower_triangular_in_place(hff.rb(), column_mut(&mut d), Par::Seq);
     }

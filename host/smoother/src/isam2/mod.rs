@@ -46,6 +46,11 @@ pub enum Isam2Error {
     /// A factor could not be evaluated.
     #[error(transparent)]
     Factor(#[from] FactorError),
+    /// A factor's Jacobians do not match its keys or its error (a factor's own bug).
+    #[error(
+        "a factor on variable {0} gave Jacobians whose shapes do not match its variables and error"
+    )]
+    BadLinearization(Key),
     /// A query names a variable the smoother does not have.
     #[error("variable {0} is not in the smoother")]
     UnknownVariable(Key),
@@ -195,17 +200,21 @@ impl Isam2 {
     ) -> Result<UpdateReport, Isam2Error> {
         self.check(&factors, &values)?;
         let checkpoint = self.add(factors, values);
-        let relinearize = if self.updates % self.params.relinearize_skip.max(1) == 0 {
+        // As GTSAM counts: the 10th, 20th, … update relinearises (with a skip of 10).
+        let relinearize = if (self.updates + 1) % self.params.relinearize_skip.max(1) == 0 {
             Relinearize::OverThreshold
         } else {
             Relinearize::None
         };
-        self.finish_update(checkpoint, relinearize)
+        let report = self.finish_update(checkpoint, relinearize)?;
+        self.updates += 1;
+        Ok(report)
     }
 
-    /// Relinearises every variable whose step is not zero and re-eliminates the whole tree:
-    /// one Gauss-Newton iteration, with a fresh ordering. After the last measurement, a few
-    /// of these take the estimate to the batch optimum.
+    /// Relinearises every variable whose step is not zero and re-eliminates the cliques
+    /// that hold them and their ancestors (after an update, nearly the whole tree): one
+    /// Gauss-Newton iteration. After the last measurement, a few of these take the estimate
+    /// to the batch optimum. It does not count as an update for `relinearize_skip`.
     pub fn relinearize_all(&mut self) -> Result<UpdateReport, Isam2Error> {
         let checkpoint = self.add(FactorGraph::new(), Values::new());
         self.finish_update(checkpoint, Relinearize::All)
@@ -216,16 +225,8 @@ impl Isam2 {
         checkpoint: Checkpoint,
         relinearize: Relinearize,
     ) -> Result<UpdateReport, Isam2Error> {
-        match self.recalculate(&checkpoint, relinearize) {
-            Ok(report) => {
-                self.updates += 1;
-                Ok(report)
-            }
-            Err(e) => {
-                self.rollback(checkpoint);
-                Err(e)
-            }
-        }
+        self.recalculate(&checkpoint, relinearize)
+            .inspect_err(|_| self.rollback(checkpoint))
     }
 
     /// Refuses bad input before anything changes.
@@ -415,6 +416,17 @@ impl Isam2 {
         for &f in &inside {
             if self.linear[f].is_none() {
                 let linear = self.factors[f].linearize(&self.theta)?;
+                let shaped = linear.jacobians.len() == self.factor_vars[f].len()
+                    && linear
+                        .jacobians
+                        .iter()
+                        .zip(&self.factor_vars[f])
+                        .all(|(j, &v)| {
+                            j.nrows() == linear.error.len() && j.ncols() == self.dims[v]
+                        });
+                if !shaped {
+                    return Err(Isam2Error::BadLinearization(linear.keys[0]));
+                }
                 let finite = linear.error.iter().all(|x| x.is_finite())
                     && linear
                         .jacobians

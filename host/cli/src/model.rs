@@ -1,0 +1,386 @@
+//! `groundenc train`, `groundenc eval-model` and `groundenc register`: the GPR sensor model
+//! on the simulated suite, and two GPR lines registered against each other.
+
+use anyhow::{bail, Context, Result};
+use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_gpr::processing::{ProcessingConfig, Processor};
+use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
+use groundenc_model::dataset::{NamedSequence, PairSet, SUBMAP, VALIDATION};
+use groundenc_model::engineered::Engineered;
+use groundenc_model::evaluation::{table, Predictions};
+use groundenc_model::model::{Model, Progress, TrainConfig};
+use groundenc_model::pairs::SubmapImage;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// The checkpoint that ships with the repository.
+pub fn shipped_checkpoint() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors")
+}
+
+/// Where the data come from.
+#[derive(clap::Args)]
+pub struct DataArgs {
+    /// A folder of sequences (as `groundenc simulate suite` writes); by default the suite
+    /// is simulated in memory, which gives the same sequences.
+    #[arg(long)]
+    suite: Option<PathBuf>,
+}
+
+/// Which device libtorch runs on.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DeviceChoice {
+    /// CUDA when a GPU and the CUDA libraries are there, else the CPU.
+    Auto,
+    /// The CPU.
+    Cpu,
+    /// The first GPU (an error without one).
+    Cuda,
+}
+
+impl DeviceChoice {
+    fn device(self) -> Result<tch::Device> {
+        Ok(match self {
+            DeviceChoice::Auto => tch::Device::cuda_if_available(),
+            DeviceChoice::Cpu => tch::Device::Cpu,
+            DeviceChoice::Cuda if tch::Cuda::is_available() => tch::Device::Cuda(0),
+            DeviceChoice::Cuda => bail!("--device cuda, but libtorch sees no CUDA device"),
+        })
+    }
+}
+
+/// Options of `groundenc train`.
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    /// The checkpoint to write (safetensors), after every epoch.
+    #[arg(short, long, default_value = "target/model/corr-feat.safetensors")]
+    output: PathBuf,
+    /// Go on from the checkpoint at `--output` (its epochs count).
+    #[arg(long)]
+    resume: bool,
+    /// Seed of the weights, the shuffling and the crops.
+    #[arg(long, default_value_t = TrainConfig::default().seed)]
+    seed: u64,
+    /// Autoencoder epochs.
+    #[arg(long, default_value_t = TrainConfig::default().epochs)]
+    epochs: usize,
+    /// Where libtorch runs.
+    #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
+    device: DeviceChoice,
+}
+
+/// Options of `groundenc eval-model`.
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    data: DataArgs,
+    /// The learned model's checkpoint (by default the one shipped).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Which model registers.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum ModelChoice {
+    /// Correlation of the processed lines (the paper's baseline).
+    Engineered,
+    /// The learned corr-feat model (linear head).
+    Learned,
+}
+
+/// Options of `groundenc register`.
+#[derive(clap::Args)]
+pub struct RegisterArgs {
+    /// The first GPR line (any readable format with trace positions).
+    a: PathBuf,
+    /// The second, over ground that overlaps the first's.
+    b: PathBuf,
+    /// The model.
+    #[arg(long, value_enum, default_value_t = ModelChoice::Learned)]
+    model: ModelChoice,
+    /// The learned model's checkpoint (by default the one shipped).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The suite's sequences, read or simulated.
+fn sequences(args: &DataArgs) -> Result<Vec<NamedSequence>> {
+    match &args.suite {
+        Some(dir) => {
+            let mut out = Vec::new();
+            let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
+                .with_context(|| format!("cannot read {}", dir.display()))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.join(groundenc_dataset::GPR_FILE).is_file())
+                .collect();
+            entries.sort();
+            for path in entries {
+                let name = path
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let sequence = Sequence::read(&path)?;
+                let radar = RadarSettings::read(&path)?.unwrap_or(RadarSettings::NOGGIN_500);
+                let environment = environment_of(&path, &name);
+                out.push(NamedSequence {
+                    name,
+                    environment,
+                    sequence,
+                    radar,
+                });
+            }
+            if out.is_empty() {
+                bail!("{} holds no sequence folder", dir.display());
+            }
+            Ok(out)
+        }
+        None => Ok(groundenc_sim::sequence::SUITE
+            .iter()
+            .map(|entry| {
+                let sim = groundenc_sim::sequence::simulate(&entry.config());
+                NamedSequence {
+                    name: entry.name.to_owned(),
+                    environment: entry.environment.name().to_owned(),
+                    sequence: sim.sequence,
+                    radar: RadarSettings::NOGGIN_500,
+                }
+            })
+            .collect()),
+    }
+}
+
+/// A sequence folder's environment: from its metadata, else its name's first word.
+fn environment_of(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
+        .ok()
+        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+        .and_then(|v| v["config"]["environment"].as_str().map(str::to_owned))
+        .unwrap_or_else(|| name.split('-').next().unwrap_or(name).to_owned())
+}
+
+fn mine(args: &DataArgs) -> Result<PairSet> {
+    let sequences = sequences(args)?;
+    let set = PairSet::mine(&sequences)?;
+    let (train, val) = (set.split(false).count(), set.split(true).count());
+    tracing::info!(
+        "{} submaps from {} sequences; {train} training and {val} validation pairs",
+        set.submaps.len(),
+        sequences.len()
+    );
+    Ok(set)
+}
+
+/// Trains the model and writes its checkpoint.
+pub fn train(args: &TrainArgs) -> Result<()> {
+    let set = mine(&args.data)?;
+    let device = args.device.device()?;
+    let mut model = if args.resume {
+        Model::load(&args.output, device)
+            .with_context(|| format!("cannot resume from {}", args.output.display()))?
+    } else {
+        Model::new(device, args.seed)
+    };
+    if let Some(dir) = args.output.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let config = TrainConfig {
+        seed: args.seed,
+        epochs: args.epochs,
+        ..TrainConfig::default()
+    };
+    let bar = indicatif::ProgressBar::new(config.epochs as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "autoencoder {bar:40} epoch {pos}/{len}, {msg}, {eta} left",
+        )?,
+    );
+    bar.set_position(model.calibration.epochs_done as u64);
+    let started = Instant::now();
+    model.train(&set, &config, Some(&args.output), |p| match p {
+        Progress::Epoch { done, loss, .. } => {
+            bar.set_position(done as u64);
+            bar.set_message(format!("L1 {loss:.4}"));
+        }
+        Progress::Stage(stage) => {
+            bar.finish_and_clear();
+            tracing::info!("{stage}");
+        }
+    })?;
+    let size = std::fs::metadata(&args.output)
+        .map(|m| m.len())
+        .unwrap_or(0);
+    println!(
+        "trained in {:.0} s on {:?}: {} parameters, checkpoint {} ({:.0} KiB)",
+        started.elapsed().as_secs_f64(),
+        device,
+        model.parameters(),
+        args.output.display(),
+        size as f64 / 1024.0
+    );
+    Ok(())
+}
+
+/// The validation table.
+pub fn eval(args: &EvalArgs) -> Result<()> {
+    let set = mine(&args.data)?;
+    let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
+    let model = Model::load(&path, tch::Device::Cpu).with_context(|| {
+        format!(
+            "cannot load the learned model {} (train one with `groundenc train`)",
+            path.display()
+        )
+    })?;
+    let train_revisits: Vec<f64> = set
+        .split(false)
+        .filter(|p| p.overlap)
+        .map(|p| p.shift_m)
+        .collect();
+    let zeroth = train_revisits.iter().sum::<f64>() / train_revisits.len().max(1) as f64;
+    let engineered = Engineered::default();
+    let validation: Vec<_> = set.split(true).filter(|p| p.overlap).copied().collect();
+    let cache = model.feature_cache(&set);
+    let mut predictions = Vec::new();
+    for pair in &validation {
+        let (a, b) = set.images(pair);
+        let resolution = set.submaps[pair.a].resolution_m;
+        let e = engineered.register(a, &b, resolution).map(|r| r.shift_m);
+        let features = model.correlate_pair(&cache, pair);
+        let saliency = [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency];
+        let p = model.predict(&features, saliency);
+        let row: Predictions = [e, Some(zeroth), Some(p.linear_m), Some(p.nonlinear_m)];
+        predictions.push((*pair, row));
+    }
+    let table = table(&set, &predictions);
+    if args.json {
+        let mut json = serde_json::to_value(&table)?;
+        json["model"] = path.display().to_string().into();
+        json["validation_sequences"] = serde_json::json!(VALIDATION);
+        println!("{json}");
+    } else {
+        println!(
+            "{} ({} validation revisits)",
+            table.metric,
+            validation.len()
+        );
+        println!(
+            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>6}",
+            "", "engineered", "zeroth", "linear", "nonlinear", "pairs"
+        );
+        let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
+        for (name, e) in &table.environments {
+            println!(
+                "  {name:<10} {:>10.2} {:>10.2} {:>10} {:>10} {:>6}",
+                e.engineered,
+                e.zeroth,
+                show(e.linear),
+                show(e.nonlinear),
+                e.pairs
+            );
+        }
+    }
+    Ok(())
+}
+
+/// A whole GPR line as one image on the submap grid, placed by its trace positions.
+fn line_image(path: &Path) -> Result<(SubmapImage, f64)> {
+    let line = groundenc_gpr::read(path)?;
+    if line.positions_m.len() != line.traces() || line.traces() < 2 {
+        bail!(
+            "{} has no trace positions: registering needs the spacing of its traces",
+            path.display()
+        );
+    }
+    let mut processor = Processor::new(
+        ProcessingConfig::default_chain(line.time_window_ns),
+        line.samples_per_trace,
+        line.sample_interval_ns,
+    )?;
+    let first = line.positions_m[0];
+    let length = (line.positions_m[line.traces() - 1] - first).abs();
+    let forward = line.positions_m[line.traces() - 1] >= first;
+    let spacing = length / (line.traces() - 1) as f64;
+    let mut builder = SubmapBuilder::new(SubmapConfig {
+        length_m: f64::INFINITY,
+        resolution_m: SUBMAP.resolution_m,
+        min_length_m: 0.0,
+        max_gap_m: 3.0 * spacing.max(SUBMAP.resolution_m),
+        max_angular_rate_radps: f64::INFINITY,
+        ..SUBMAP
+    });
+    for k in 0..line.traces() {
+        let raw: Vec<f64> = line
+            .trace(0, k)
+            .context("a trace the line says it has")?
+            .iter()
+            .map(|&v| f64::from(v))
+            .collect();
+        let along = (line.positions_m[k] - first) * if forward { 1.0 } else { -1.0 };
+        builder.push(k as f64, along, 0.0, k as u64, &processor.process(&raw));
+    }
+    let submap = builder
+        .flush()
+        .context("an empty line")?
+        .with_context(|| format!("{} cannot be resampled along track", path.display()))?;
+    let image = SubmapImage {
+        rows: submap.rows,
+        columns: submap.columns,
+        data: submap.image.iter().map(|&v| v as f32).collect(),
+    };
+    Ok((image, submap.saliency))
+}
+
+/// Registers line B against line A.
+pub fn register(args: &RegisterArgs) -> Result<()> {
+    let (a, saliency_a) = line_image(&args.a)?;
+    let (b, saliency_b) = line_image(&args.b)?;
+    let started = Instant::now();
+    let (shift_m, overlap, sigma_m) = match args.model {
+        ModelChoice::Engineered => {
+            let r = Engineered::default()
+                .register(&a, &b, SUBMAP.resolution_m)
+                .context("the lines are too short to compare")?;
+            (r.shift_m, r.score, None)
+        }
+        ModelChoice::Learned => {
+            let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
+            let model = Model::load(&path, tch::Device::Cpu)
+                .with_context(|| format!("cannot load the learned model {}", path.display()))?;
+            let features = model.correlate(&model.features(&a), &model.features(&b));
+            let p = model.predict(&features, [saliency_a, saliency_b]);
+            let overlap = if p.salient { p.overlap } else { 0.0 };
+            (p.linear_m, overlap, Some(p.sigma_m))
+        }
+    };
+    let name = match args.model {
+        ModelChoice::Engineered => "engineered",
+        ModelChoice::Learned => "learned",
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "a": args.a.display().to_string(),
+                "b": args.b.display().to_string(),
+                "shift_m": shift_m,
+                "overlap": overlap,
+                "sigma_m": sigma_m,
+                "model": name,
+                "elapsed_ms": 1e3 * started.elapsed().as_secs_f64(),
+            })
+        );
+    } else {
+        println!(
+            "{} lies {shift_m:+.3} m along {} (model {name}, overlap {overlap:.2})",
+            args.b.display(),
+            args.a.display()
+        );
+    }
+    Ok(())
+}

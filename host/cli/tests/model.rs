@@ -1,0 +1,120 @@
+//! `groundenc eval-model --json` and `groundenc register --json`, with the shipped model.
+
+use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_model::dataset::{NamedSequence, PairSet};
+use groundenc_model::engineered::Engineered;
+use groundenc_sim::sequence::{simulate, SUITE};
+use serde_json::Value;
+use std::process::Command;
+
+fn groundenc(args: &[&str]) -> Value {
+    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn eval_model_prints_the_table_of_every_model_per_environment() {
+    let table = groundenc(&["eval-model", "--json"]);
+    assert!(table["metric"].as_str().unwrap().contains("RMSE"));
+    for env in ["basement", "factory", "garage", "combined"] {
+        for model in ["engineered", "zeroth", "linear", "nonlinear"] {
+            let cm = table["environments"][env][model].as_f64();
+            assert!(
+                cm.is_some_and(|v| v > 0.0 && v < 300.0),
+                "{env} {model}: {table}"
+            );
+        }
+    }
+}
+
+/// The records of `sequence` recorded within `[from_s, to_s]`.
+fn window(sequence: &Sequence, from_s: f64, to_s: f64) -> Sequence {
+    let inside = |t: f64| (from_s..=to_s).contains(&t);
+    Sequence {
+        gpr: sequence
+            .gpr
+            .iter()
+            .filter(|r| inside(r.time_s))
+            .cloned()
+            .collect(),
+        imu: sequence
+            .imu
+            .iter()
+            .filter(|r| inside(r.time_s))
+            .cloned()
+            .collect(),
+        odometry: sequence
+            .odometry
+            .iter()
+            .filter(|r| inside(r.time_s))
+            .cloned()
+            .collect(),
+        ground_truth: sequence
+            .ground_truth
+            .iter()
+            .filter(|r| inside(r.time_s))
+            .cloned()
+            .collect(),
+    }
+}
+
+#[test]
+fn register_finds_where_a_second_pass_lies_along_the_first() {
+    // Two passes over one side of a loop, each written as a sequence folder: a GPR line
+    // whose positions come from the wheel.
+    let entry = SUITE.iter().find(|e| e.name == "garage-01-loop").unwrap();
+    let sequence = simulate(&entry.config()).sequence;
+    let set = PairSet::mine(&[NamedSequence {
+        name: entry.name.into(),
+        environment: "garage".into(),
+        sequence: sequence.clone(),
+        radar: RadarSettings::NOGGIN_500,
+    }])
+    .unwrap();
+    // The revisit the correlation is surest of.
+    let best = set
+        .pairs
+        .iter()
+        .filter(|p| p.overlap && !p.reversed)
+        .max_by(|x, y| {
+            let score = |p| {
+                let (a, b) = set.images(p);
+                Engineered::default()
+                    .register(a, &b, 0.02)
+                    .map_or(-1.0, |r| r.score)
+            };
+            score(x).total_cmp(&score(y))
+        })
+        .unwrap();
+    let dir = std::env::temp_dir().join(format!("groundenc-register-{}", std::process::id()));
+    let (a, b) = (dir.join("a"), dir.join("b"));
+    for (path, s) in [(&a, &set.submaps[best.a]), (&b, &set.submaps[best.b])] {
+        std::fs::create_dir_all(path).unwrap();
+        window(&sequence, s.time_s[0], s.time_s[1])
+            .write(path)
+            .unwrap();
+    }
+    let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
+    let engineered = groundenc(&["register", a, b, "--json", "--model", "engineered"]);
+    let shift = engineered["shift_m"].as_f64().unwrap();
+    assert!(
+        (shift - best.shift_m).abs() < 0.05,
+        "{engineered} vs {}",
+        best.shift_m
+    );
+    assert_eq!(engineered["model"], "engineered");
+    let learned = groundenc(&["register", a, b, "--json"]);
+    assert_eq!(learned["model"], "learned");
+    assert!(learned["shift_m"].as_f64().unwrap().is_finite());
+    assert!((0.0..=1.0).contains(&learned["overlap"].as_f64().unwrap()));
+    assert!(learned["sigma_m"].as_f64().unwrap() > 0.0);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,101 @@
+//! The pairs a model is trained and judged on: every revisit and negative of a set of
+//! sequences, split into training and validation by sequence, so that no ground is shared.
+
+use std::borrow::Cow;
+
+use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_gpr::submap::SubmapConfig;
+
+use crate::pairs::{
+    ground_submaps, pairs, GroundSubmap, PairError, PairRules, SubmapImage, SubmapPair,
+};
+
+/// How the model's submaps are cut: 2 m of travel on a 2 cm grid.
+pub const SUBMAP: SubmapConfig = SubmapConfig {
+    length_m: 2.0,
+    resolution_m: 0.02,
+    min_length_m: 1.6,
+    max_gap_m: 0.1,
+    max_angular_rate_radps: 0.5,
+    saliency_pool_rows: 8,
+};
+
+/// Staggered sets of submaps per sequence (a new one every half metre of travel).
+pub const STAGGER: usize = 4;
+
+/// The suite's sequences held out for validation: per environment, at least one, each over
+/// its own ground (every suite sequence has its own scene).
+pub const VALIDATION: &[&str] = &[
+    "garage-04-forward-back",
+    "garage-07-loop",
+    "basement-03-forward-back",
+    "basement-04-loop",
+    "factory-03-loop",
+];
+
+/// One recorded sequence and what it is.
+pub struct NamedSequence {
+    /// Its name (a suite entry's, or its folder's).
+    pub name: String,
+    /// The site's kind.
+    pub environment: String,
+    /// The recording.
+    pub sequence: Sequence,
+    /// The radar's timing.
+    pub radar: RadarSettings,
+}
+
+/// The submaps of some sequences and every pair among them.
+pub struct PairSet {
+    /// The submaps.
+    pub submaps: Vec<GroundSubmap>,
+    /// The revisits and negatives, indexing `submaps`.
+    pub pairs: Vec<SubmapPair>,
+}
+
+impl PairSet {
+    /// Cuts every sequence into submaps and pairs them.
+    pub fn mine(sequences: &[NamedSequence]) -> Result<Self, PairError> {
+        let mut submaps = Vec::new();
+        for s in sequences {
+            submaps.extend(ground_submaps(
+                &s.name,
+                &s.environment,
+                &s.sequence,
+                &s.radar,
+                &SUBMAP,
+                STAGGER,
+            )?);
+        }
+        let pairs = pairs(&submaps, &PairRules::default());
+        Ok(Self { submaps, pairs })
+    }
+
+    /// Whether a pair is held out for validation.
+    pub fn is_validation(&self, pair: &SubmapPair) -> bool {
+        VALIDATION.contains(&self.submaps[pair.a].sequence.as_str())
+    }
+
+    /// The pairs of one side of the split.
+    pub fn split(&self, validation: bool) -> impl Iterator<Item = &SubmapPair> {
+        self.pairs
+            .iter()
+            .filter(move |p| self.is_validation(p) == validation)
+    }
+
+    /// A pair's images, B's in A's direction of travel.
+    pub fn images(&self, pair: &SubmapPair) -> (&SubmapImage, Cow<'_, SubmapImage>) {
+        let b = &self.submaps[pair.b].image;
+        let b = if pair.reversed {
+            Cow::Owned(b.reversed())
+        } else {
+            Cow::Borrowed(b)
+        };
+        (&self.submaps[pair.a].image, b)
+    }
+
+    /// The environment a pair was recorded in.
+    pub fn environment(&self, pair: &SubmapPair) -> &str {
+        &self.submaps[pair.a].environment
+    }
+}

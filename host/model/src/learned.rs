@@ -1,0 +1,308 @@
+//! The learned model (the paper's "corr-feat"): a ResNet-18 autoencoder compresses a submap
+//! into `FEATURES` feature maps; each map of one submap is correlated with the same map of
+//! the other over along-track shifts (the engineered model's Eq. 7, in feature space); the
+//! argmax shift of every map, as a vector, goes through a fully connected head, linear or
+//! nonlinear, that predicts the shift. A saliency gate and an overlap classifier say
+//! whether a pair shares features at all, and the spread of the maps' argmaxes gives the
+//! prediction's standard deviation.
+//!
+//! The network keeps every column (strides are in time only), so that features stay at the
+//! submap's 2 cm grid; it is fully convolutional along track, so lines of any length go in.
+
+use tch::nn::{self, ModuleT, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::engineered::Engineered;
+use crate::pairs::SubmapImage;
+
+/// Time samples of the network's input: a submap's rows are averaged into this many bins.
+pub const INPUT_ROWS: i64 = 48;
+/// Channels of the four ResNet stages: 1/8 of ResNet-18's 64, 128, 256, 512 for the first,
+/// then 16, 24 and 32 (CPU training in minutes).
+pub const WIDTHS: [i64; 4] = [8, 16, 24, 32];
+/// Feature maps per submap.
+pub const FEATURES: i64 = 16;
+/// Hidden units of the nonlinear head.
+pub const HIDDEN: i64 = 32;
+
+/// The network's input for one image: rows averaged into `INPUT_ROWS` bins, z-scored,
+/// shaped `[1, INPUT_ROWS, columns]`.
+pub fn input(image: &SubmapImage) -> Tensor {
+    let (rows, bins) = (image.rows, INPUT_ROWS as usize);
+    let mut data = vec![0f32; bins * image.columns];
+    for c in 0..image.columns {
+        let column = image.column(c);
+        for (k, out) in data[c * bins..(c + 1) * bins].iter_mut().enumerate() {
+            let (from, to) = (
+                k * rows / bins,
+                ((k + 1) * rows / bins).max(k * rows / bins + 1),
+            );
+            let slice = &column[from.min(rows - 1)..to.min(rows)];
+            *out = slice.iter().sum::<f32>() / slice.len().max(1) as f32;
+        }
+    }
+    let n = data.len() as f32;
+    let mean = data.iter().sum::<f32>() / n;
+    let std = (data.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n)
+        .sqrt()
+        .max(1e-6);
+    for v in &mut data {
+        *v = (*v - mean) / std;
+    }
+    Tensor::from_slice(&data)
+        .view([image.columns as i64, INPUT_ROWS])
+        .transpose(0, 1)
+        .contiguous()
+        .unsqueeze(0)
+}
+
+/// 3 × 3 convolution, `stride` in time only, no bias (a batch norm follows).
+fn conv3x3(p: nn::Path, cin: i64, cout: i64, stride: i64) -> nn::Conv<[i64; 2]> {
+    nn::conv(
+        p,
+        cin,
+        cout,
+        [3, 3],
+        nn::ConvConfigND::<[i64; 2]> {
+            stride: [stride, 1],
+            padding: [1, 1],
+            bias: false,
+            ..Default::default()
+        },
+    )
+}
+
+/// ResNet's basic block: two 3 × 3 convolutions with a shortcut.
+#[derive(Debug)]
+struct BasicBlock {
+    conv1: nn::Conv<[i64; 2]>,
+    bn1: nn::BatchNorm,
+    conv2: nn::Conv<[i64; 2]>,
+    bn2: nn::BatchNorm,
+    shortcut: Option<(nn::Conv<[i64; 2]>, nn::BatchNorm)>,
+}
+
+impl BasicBlock {
+    fn new(p: nn::Path, cin: i64, cout: i64, stride: i64) -> Self {
+        let shortcut = (stride != 1 || cin != cout).then(|| {
+            let conv = nn::conv(
+                &p / "down",
+                cin,
+                cout,
+                [1, 1],
+                nn::ConvConfigND::<[i64; 2]> {
+                    stride: [stride, 1],
+                    bias: false,
+                    ..Default::default()
+                },
+            );
+            (
+                conv,
+                nn::batch_norm2d(&p / "down_bn", cout, Default::default()),
+            )
+        });
+        Self {
+            conv1: conv3x3(&p / "conv1", cin, cout, stride),
+            bn1: nn::batch_norm2d(&p / "bn1", cout, Default::default()),
+            conv2: conv3x3(&p / "conv2", cout, cout, 1),
+            bn2: nn::batch_norm2d(&p / "bn2", cout, Default::default()),
+            shortcut,
+        }
+    }
+}
+
+impl ModuleT for BasicBlock {
+    fn forward_t(&self, xs: &Tensor, train: bool) -> Tensor {
+        let ys = xs
+            .apply(&self.conv1)
+            .apply_t(&self.bn1, train)
+            .relu()
+            .apply(&self.conv2)
+            .apply_t(&self.bn2, train);
+        let skip = match &self.shortcut {
+            Some((conv, bn)) => xs.apply(conv).apply_t(bn, train),
+            None => xs.shallow_clone(),
+        };
+        (ys + skip).relu()
+    }
+}
+
+/// The autoencoder: encoder (stem, four stages of two basic blocks, a 1 × 1 projection to
+/// the feature maps: 18 weighted layers) and a decoder that mirrors it with upsampling.
+#[derive(Debug)]
+pub struct Autoencoder {
+    encoder: nn::SequentialT,
+    decoder: nn::SequentialT,
+}
+
+impl Autoencoder {
+    /// The network's layers under `p`.
+    pub fn new(p: &nn::Path) -> Self {
+        let e = p / "encoder";
+        let [w0, w1, w2, w3] = WIDTHS;
+        let mut encoder = nn::seq_t()
+            .add(conv3x3(&e / "stem", 1, w0, 1))
+            .add(nn::batch_norm2d(&e / "stem_bn", w0, Default::default()))
+            .add_fn(|x| x.relu());
+        let stages = [(w0, w0, 1), (w0, w1, 2), (w1, w2, 2), (w2, w3, 2)];
+        for (i, &(cin, cout, stride)) in stages.iter().enumerate() {
+            encoder = encoder
+                .add(BasicBlock::new(&e / format!("s{i}a"), cin, cout, stride))
+                .add(BasicBlock::new(&e / format!("s{i}b"), cout, cout, 1));
+        }
+        let encoder = encoder.add(nn::conv(
+            &e / "features",
+            w3,
+            FEATURES,
+            [1, 1],
+            Default::default(),
+        ));
+        let d = p / "decoder";
+        let mut decoder = nn::seq_t()
+            .add(nn::conv(
+                &d / "in",
+                FEATURES,
+                w3,
+                [1, 1],
+                Default::default(),
+            ))
+            .add_fn(|x| x.relu());
+        let ups = [(w3, w2), (w2, w1), (w1, w0)];
+        for (i, &(cin, cout)) in ups.iter().enumerate() {
+            decoder = decoder
+                .add_fn(|x| {
+                    let (h, w) = (x.size()[2], x.size()[3]);
+                    x.upsample_nearest2d([2 * h, w], None, None)
+                })
+                .add(BasicBlock::new(&d / format!("u{i}"), cin, cout, 1));
+        }
+        let decoder = decoder.add(nn::conv(
+            &d / "out",
+            w0,
+            1,
+            [3, 3],
+            nn::ConvConfigND::<[i64; 2]> {
+                padding: [1, 1],
+                ..Default::default()
+            },
+        ));
+        Self { encoder, decoder }
+    }
+
+    /// Feature maps `[n, FEATURES, INPUT_ROWS / 8, columns]` of inputs `[n, 1, INPUT_ROWS, columns]`.
+    pub fn encode(&self, xs: &Tensor, train: bool) -> Tensor {
+        xs.apply_t(&self.encoder, train)
+    }
+
+    /// The reconstruction of inputs.
+    pub fn reconstruct(&self, xs: &Tensor, train: bool) -> Tensor {
+        self.encode(xs, train).apply_t(&self.decoder, train)
+    }
+}
+
+/// One submap's feature maps, as images (`rows` = the maps' time bins).
+pub fn feature_maps(features: &Tensor) -> Vec<SubmapImage> {
+    let f = features.to_device(Device::Cpu).to_kind(Kind::Float);
+    let (k, rows, columns) = f
+        .size3()
+        .expect("features of one submap are [k, rows, columns]");
+    (0..k)
+        .map(|i| {
+            let map = f.get(i).transpose(0, 1).contiguous().flatten(0, -1);
+            SubmapImage {
+                rows: rows as usize,
+                columns: columns as usize,
+                data: Vec::<f32>::try_from(&map).expect("a float tensor"),
+            }
+        })
+        .collect()
+}
+
+/// What the correlation of two submaps' feature maps gives: per map, the shift of best
+/// correlation (m) and that correlation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CorrelationFeatures {
+    /// Argmax shift per feature map, m.
+    pub shifts_m: Vec<f64>,
+    /// The correlation there.
+    pub peaks: Vec<f64>,
+}
+
+impl CorrelationFeatures {
+    /// Correlates map by map over every shift that leaves `min_shared` of A's columns shared.
+    pub fn new(a: &[SubmapImage], b: &[SubmapImage], resolution_m: f64, min_shared: f64) -> Self {
+        let engineered = Engineered { min_shared };
+        let (mut shifts_m, mut peaks) = (Vec::new(), Vec::new());
+        for (fa, fb) in a.iter().zip(b) {
+            let r = engineered.register(fa, fb, resolution_m);
+            shifts_m.push(r.map_or(0.0, |r| r.shift_m));
+            peaks.push(r.map_or(0.0, |r| r.score));
+        }
+        Self { shifts_m, peaks }
+    }
+
+    /// Standard deviation of the maps' shifts about their median, m: how much they disagree.
+    pub fn spread_m(&self) -> f64 {
+        let mut s = self.shifts_m.clone();
+        s.sort_by(f64::total_cmp);
+        let median = s[s.len() / 2];
+        (s.iter().map(|x| (x - median).powi(2)).sum::<f64>() / s.len() as f64).sqrt()
+    }
+
+    /// The overlap classifier's inputs: mean peak correlation and spread.
+    pub fn overlap_inputs(&self) -> [f32; 2] {
+        let mean_peak = self.peaks.iter().sum::<f64>() / self.peaks.len().max(1) as f64;
+        [mean_peak as f32, self.spread_m() as f32]
+    }
+}
+
+/// The heads on the correlation features.
+#[derive(Debug)]
+pub struct Heads {
+    /// Linear: a weighted sum of the maps' shifts.
+    pub linear: nn::Linear,
+    /// Nonlinear: one hidden ReLU layer.
+    pub nonlinear: nn::Sequential,
+    /// Logistic overlap classifier on (mean peak, spread).
+    pub overlap: nn::Linear,
+}
+
+impl Heads {
+    /// The heads' layers under `p`.
+    pub fn new(p: &nn::Path) -> Self {
+        Self {
+            linear: nn::linear(p / "linear", FEATURES, 1, Default::default()),
+            nonlinear: nn::seq()
+                .add(nn::linear(
+                    p / "nonlinear1",
+                    FEATURES,
+                    HIDDEN,
+                    Default::default(),
+                ))
+                .add_fn(|x| x.relu())
+                .add(nn::linear(p / "nonlinear2", HIDDEN, 1, Default::default())),
+            overlap: nn::linear(p / "overlap", 2, 1, Default::default()),
+        }
+    }
+}
+
+/// Fits the variables of `vs` to minimise `loss()` by full-batch Adam, the learning rate
+/// dropped tenfold for the last quarter; returns the last loss.
+pub fn fit(
+    vs: &nn::VarStore,
+    epochs: usize,
+    lr: f64,
+    loss: impl Fn() -> Tensor,
+) -> Result<f64, tch::TchError> {
+    let mut opt = nn::Adam::default().build(vs, lr)?;
+    let mut last = f64::NAN;
+    for epoch in 0..epochs {
+        if epoch == epochs * 3 / 4 {
+            opt.set_lr(lr / 10.0);
+        }
+        let l = loss();
+        opt.backward_step(&l);
+        last = l.double_value(&[]);
+    }
+    Ok(last)
+}

@@ -1,0 +1,502 @@
+//! The trained sensor model: the autoencoder, the heads and the numbers fitted beside them,
+//! saved together in one safetensors checkpoint; training, resumable; and prediction.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use tch::nn;
+use tch::{Device, Kind, Tensor};
+
+use crate::dataset::{PairSet, SUBMAP};
+use crate::learned::{fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES};
+use crate::pairs::{SubmapImage, SubmapPair};
+
+/// Why a model could not be trained, saved or loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// libtorch refused something.
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+    /// A checkpoint lacks a tensor or has one of the wrong shape.
+    #[error("checkpoint {path}: {what}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// There is nothing to train on.
+    #[error("no training data: {0}")]
+    NoData(&'static str),
+}
+
+/// Numbers fitted beside the networks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Calibration {
+    /// The zeroth model: the mean shift of the training revisits, m.
+    pub zeroth_shift_m: f64,
+    /// The saliency gate: submaps less salient than this are not registered.
+    pub min_saliency: f64,
+    /// Predicted variance `c0 + c1 · spread²` (m², spread in m).
+    pub variance: [f64; 2],
+    /// Autoencoder epochs done (for resuming).
+    pub epochs_done: usize,
+}
+
+/// How to train.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrainConfig {
+    /// Seed of every random choice (weights, shuffling, crops).
+    pub seed: u64,
+    /// Autoencoder epochs.
+    pub epochs: usize,
+    /// Images per autoencoder batch.
+    pub batch: usize,
+    /// Columns of each training crop.
+    pub crop_columns: i64,
+    /// Autoencoder learning rate.
+    pub learning_rate: f64,
+    /// Full-batch epochs of each head.
+    pub head_epochs: usize,
+    /// Huber loss threshold of the heads, m.
+    pub huber_delta_m: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 7,
+            epochs: 30,
+            batch: 16,
+            crop_columns: 96,
+            learning_rate: 2e-3,
+            head_epochs: 3000,
+            huber_delta_m: 0.05,
+        }
+    }
+}
+
+/// What training reports as it goes.
+pub enum Progress {
+    /// An autoencoder epoch ended with this mean L1 loss.
+    Epoch {
+        /// Epochs done.
+        done: usize,
+        /// Of.
+        total: usize,
+        /// Mean reconstruction loss.
+        loss: f64,
+    },
+    /// A later stage began.
+    Stage(&'static str),
+}
+
+/// Feature maps per submap, as driven and reversed.
+pub struct FeatureCache(Vec<[Vec<SubmapImage>; 2]>);
+
+/// The learned model.
+pub struct Model {
+    device: Device,
+    ae_vs: nn::VarStore,
+    ae: Autoencoder,
+    heads_vs: nn::VarStore,
+    heads: Heads,
+    /// The fitted numbers.
+    pub calibration: Calibration,
+}
+
+/// One pair's prediction by the learned model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Prediction {
+    /// Linear head, m.
+    pub linear_m: f64,
+    /// Nonlinear head, m.
+    pub nonlinear_m: f64,
+    /// Probability that the pair shares ground.
+    pub overlap: f64,
+    /// Both submaps pass the saliency gate.
+    pub salient: bool,
+    /// Standard deviation of the prediction, m (the GPR factor's noise).
+    pub sigma_m: f64,
+}
+
+impl Model {
+    /// A new, untrained model on `device`, weights drawn from `seed`.
+    pub fn new(device: Device, seed: u64) -> Self {
+        tch::manual_seed(seed as i64);
+        let ae_vs = nn::VarStore::new(device);
+        let ae = Autoencoder::new(&ae_vs.root());
+        let heads_vs = nn::VarStore::new(device);
+        let heads = Heads::new(&heads_vs.root());
+        Self {
+            device,
+            ae_vs,
+            ae,
+            heads_vs,
+            heads,
+            calibration: Calibration {
+                zeroth_shift_m: 0.0,
+                min_saliency: 0.0,
+                variance: [0.0, 1.0],
+                epochs_done: 0,
+            },
+        }
+    }
+
+    /// The device it runs on.
+    pub fn device(&self) -> Device {
+        self.device
+    }
+
+    /// Parameters in the networks.
+    pub fn parameters(&self) -> i64 {
+        [&self.ae_vs, &self.heads_vs]
+            .iter()
+            .flat_map(|vs| vs.trainable_variables())
+            .map(|t| t.numel() as i64)
+            .sum()
+    }
+
+    /// Every tensor of the checkpoint, by name.
+    fn tensors(&self) -> Vec<(String, Tensor)> {
+        let c = &self.calibration;
+        let mut out: Vec<(String, Tensor)> = Vec::new();
+        for (prefix, vs) in [("ae", &self.ae_vs), ("heads", &self.heads_vs)] {
+            for (name, t) in vs.variables() {
+                out.push((format!("{prefix}.{name}"), t.to_device(Device::Cpu)));
+            }
+        }
+        let meta = [
+            c.zeroth_shift_m,
+            c.min_saliency,
+            c.variance[0],
+            c.variance[1],
+            c.epochs_done as f64,
+        ];
+        out.push(("meta.calibration".into(), Tensor::from_slice(&meta)));
+        out.sort_by(|a, b| a.0.cmp(&b.0));
+        out
+    }
+
+    /// Writes the checkpoint (safetensors).
+    pub fn save(&self, path: &Path) -> Result<(), ModelError> {
+        Ok(Tensor::write_safetensors(&self.tensors(), path)?)
+    }
+
+    /// Reads a checkpoint into a new model on `device`.
+    pub fn load(path: &Path, device: Device) -> Result<Self, ModelError> {
+        let bad = |what: String| ModelError::Checkpoint {
+            path: path.display().to_string(),
+            what,
+        };
+        let stored: HashMap<String, Tensor> = Tensor::read_safetensors(path)
+            .map_err(|e| bad(e.to_string()))?
+            .into_iter()
+            .collect();
+        let mut model = Self::new(device, 0);
+        for (prefix, vs) in [("ae", &model.ae_vs), ("heads", &model.heads_vs)] {
+            for (name, mut t) in vs.variables() {
+                let key = format!("{prefix}.{name}");
+                let src = stored
+                    .get(&key)
+                    .ok_or_else(|| bad(format!("no tensor {key}")))?;
+                if src.size() != t.size() {
+                    return Err(bad(format!(
+                        "{key} is {:?}, the network needs {:?}",
+                        src.size(),
+                        t.size()
+                    )));
+                }
+                tch::no_grad(|| t.copy_(src));
+            }
+        }
+        let meta = stored
+            .get("meta.calibration")
+            .ok_or_else(|| bad("no tensor meta.calibration".into()))?;
+        let meta =
+            Vec::<f64>::try_from(meta.to_kind(Kind::Double)).map_err(|e| bad(e.to_string()))?;
+        let [zeroth, saliency, c0, c1, epochs] = meta[..] else {
+            return Err(bad(format!(
+                "meta.calibration has {} numbers, not 5",
+                meta.len()
+            )));
+        };
+        if meta.iter().any(|v| !v.is_finite()) {
+            return Err(bad("meta.calibration is not finite".into()));
+        }
+        model.calibration = Calibration {
+            zeroth_shift_m: zeroth,
+            min_saliency: saliency,
+            variance: [c0, c1],
+            epochs_done: epochs as usize,
+        };
+        Ok(model)
+    }
+
+    /// The feature maps of one submap image.
+    pub fn features(&self, image: &SubmapImage) -> Vec<SubmapImage> {
+        let x = input(image).unsqueeze(0).to_device(self.device);
+        let f = tch::no_grad(|| self.ae.encode(&x, false));
+        crate::learned::feature_maps(&f.get(0))
+    }
+
+    /// The feature maps of every submap of `set`, as driven and reversed (the network is
+    /// not symmetric along track, so a reversed submap is encoded again).
+    pub fn feature_cache(&self, set: &PairSet) -> FeatureCache {
+        FeatureCache(
+            set.submaps
+                .iter()
+                .map(|s| [self.features(&s.image), self.features(&s.image.reversed())])
+                .collect(),
+        )
+    }
+
+    /// The correlation features of a pair of `set`, from the cache of its feature maps.
+    pub fn correlate_pair(&self, cache: &FeatureCache, pair: &SubmapPair) -> CorrelationFeatures {
+        let b = &cache.0[pair.b][usize::from(pair.reversed)];
+        self.correlate(&cache.0[pair.a][0], b)
+    }
+
+    /// The correlation features of a pair, from their feature maps.
+    pub fn correlate(&self, a: &[SubmapImage], b: &[SubmapImage]) -> CorrelationFeatures {
+        CorrelationFeatures::new(a, b, SUBMAP.resolution_m, 0.5)
+    }
+
+    /// Predicts from a pair's correlation features and their submaps' saliency.
+    pub fn predict(&self, features: &CorrelationFeatures, saliency: [f64; 2]) -> Prediction {
+        let x = Tensor::from_slice(&features.shifts_m)
+            .to_kind(Kind::Float)
+            .view([1, FEATURES])
+            .to_device(self.device);
+        let o = Tensor::from_slice(&features.overlap_inputs())
+            .view([1, 2])
+            .to_device(self.device);
+        let (linear, nonlinear, overlap) = tch::no_grad(|| {
+            (
+                x.apply(&self.heads.linear).double_value(&[0, 0]),
+                x.apply(&self.heads.nonlinear).double_value(&[0, 0]),
+                o.apply(&self.heads.overlap).sigmoid().double_value(&[0, 0]),
+            )
+        });
+        let [c0, c1] = self.calibration.variance;
+        let spread = features.spread_m();
+        Prediction {
+            linear_m: linear,
+            nonlinear_m: nonlinear,
+            overlap,
+            salient: saliency.iter().all(|&s| s >= self.calibration.min_saliency),
+            sigma_m: (c0 + c1 * spread * spread).max(1e-6).sqrt(),
+        }
+    }
+
+    /// One autoencoder epoch over `images` (random crops, shuffled); the mean L1 loss.
+    fn epoch(&self, images: &[Tensor], config: &TrainConfig, opt: &mut nn::Optimizer) -> f64 {
+        let n = images.len() as i64;
+        let order = Tensor::randperm(n, (Kind::Int64, Device::Cpu));
+        let order = Vec::<i64>::try_from(&order).expect("an index tensor");
+        let (mut sum, mut batches) = (0.0, 0);
+        for chunk in order.chunks(config.batch) {
+            let crops: Vec<Tensor> = chunk
+                .iter()
+                .map(|&i| {
+                    let x = &images[i as usize];
+                    let columns = x.size()[2];
+                    let width = config.crop_columns.min(columns);
+                    let start = if columns > width {
+                        Tensor::randint(columns - width + 1, [1], (Kind::Int64, Device::Cpu))
+                            .int64_value(&[0])
+                    } else {
+                        0
+                    };
+                    x.narrow(2, start, width)
+                })
+                .collect();
+            let width = crops.iter().map(|c| c.size()[2]).min().unwrap_or(0);
+            let batch = Tensor::stack(
+                &crops
+                    .iter()
+                    .map(|c| c.narrow(2, 0, width))
+                    .collect::<Vec<_>>(),
+                0,
+            )
+            .to_device(self.device);
+            let loss = self
+                .ae
+                .reconstruct(&batch, true)
+                .l1_loss(&batch, tch::Reduction::Mean);
+            opt.backward_step(&loss);
+            sum += loss.double_value(&[]);
+            batches += 1;
+        }
+        sum / f64::from(batches.max(1))
+    }
+
+    /// Trains on the training side of `set`: the autoencoder (from `epochs_done` on, saving
+    /// `checkpoint` after every epoch when given), then the heads, the overlap classifier,
+    /// the saliency gate, the zeroth model and the variance.
+    pub fn train(
+        &mut self,
+        set: &PairSet,
+        config: &TrainConfig,
+        checkpoint: Option<&Path>,
+        mut progress: impl FnMut(Progress),
+    ) -> Result<(), ModelError> {
+        use tch::nn::OptimizerConfig;
+        let train_pairs: Vec<&SubmapPair> = set.split(false).collect();
+        let revisits: Vec<&SubmapPair> =
+            train_pairs.iter().copied().filter(|p| p.overlap).collect();
+        if revisits.is_empty() {
+            return Err(ModelError::NoData("no training revisit"));
+        }
+        // Autoencoder on every training submap, both ways along track.
+        let mut images = Vec::new();
+        for s in &set.submaps {
+            if !crate::dataset::VALIDATION.contains(&s.sequence.as_str()) {
+                images.push(input(&s.image));
+                images.push(input(&s.image.reversed()));
+            }
+        }
+        let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate)?;
+        tch::manual_seed(config.seed as i64 + self.calibration.epochs_done as i64);
+        while self.calibration.epochs_done < config.epochs {
+            if self.calibration.epochs_done == config.epochs * 2 / 3 {
+                opt.set_lr(config.learning_rate / 10.0);
+            }
+            let loss = self.epoch(&images, config, &mut opt);
+            self.calibration.epochs_done += 1;
+            progress(Progress::Epoch {
+                done: self.calibration.epochs_done,
+                total: config.epochs,
+                loss,
+            });
+            if let Some(path) = checkpoint {
+                self.save(path)?;
+            }
+        }
+        // Correlation features of the training pairs.
+        progress(Progress::Stage("correlating feature maps"));
+        let maps: Vec<Vec<SubmapImage>> = set
+            .submaps
+            .iter()
+            .map(|s| self.features(&s.image))
+            .collect();
+        let pair_features = |p: &SubmapPair| {
+            let b: Vec<SubmapImage> = if p.reversed {
+                maps[p.b].iter().map(SubmapImage::reversed).collect()
+            } else {
+                maps[p.b].clone()
+            };
+            self.correlate(&maps[p.a], &b)
+        };
+        let revisit_features: Vec<CorrelationFeatures> =
+            revisits.iter().map(|p| pair_features(p)).collect();
+        // Every revisit, and as many negatives, evenly spread.
+        let negatives: Vec<&SubmapPair> =
+            train_pairs.iter().copied().filter(|p| !p.overlap).collect();
+        let step = (negatives.len() / revisits.len().max(1)).max(1);
+        let negative_features: Vec<CorrelationFeatures> = negatives
+            .iter()
+            .step_by(step)
+            .map(|p| pair_features(p))
+            .collect();
+        progress(Progress::Stage("fitting the heads"));
+        let rows = |f: &[CorrelationFeatures]| {
+            let flat: Vec<f32> = f
+                .iter()
+                .flat_map(|c| c.shifts_m.iter().map(|&v| v as f32))
+                .collect();
+            Tensor::from_slice(&flat)
+                .view([f.len() as i64, FEATURES])
+                .to_device(self.device)
+        };
+        let x = rows(&revisit_features);
+        let truth: Vec<f32> = revisits.iter().map(|p| p.shift_m as f32).collect();
+        let y = Tensor::from_slice(&truth).to_device(self.device);
+        let delta = config.huber_delta_m;
+        let (linear, nonlinear) = (&self.heads.linear, &self.heads.nonlinear);
+        fit(&self.heads_vs, config.head_epochs, 1e-2, || {
+            x.apply(linear)
+                .squeeze_dim(1)
+                .huber_loss(&y, tch::Reduction::Mean, delta)
+        })?;
+        fit(&self.heads_vs, config.head_epochs, 1e-2, || {
+            x.apply(nonlinear)
+                .squeeze_dim(1)
+                .huber_loss(&y, tch::Reduction::Mean, delta)
+        })?;
+        let overlap_rows: Vec<f32> = revisit_features
+            .iter()
+            .chain(&negative_features)
+            .flat_map(|c| c.overlap_inputs())
+            .collect();
+        let n = (revisit_features.len() + negative_features.len()) as i64;
+        let o = Tensor::from_slice(&overlap_rows)
+            .view([n, 2])
+            .to_device(self.device);
+        let labels: Vec<f32> = (0..n)
+            .map(|i| {
+                if (i as usize) < revisit_features.len() {
+                    1.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let labels = Tensor::from_slice(&labels)
+            .view([n, 1])
+            .to_device(self.device);
+        let overlap = &self.heads.overlap;
+        fit(&self.heads_vs, config.head_epochs, 1e-2, || {
+            o.apply(overlap).binary_cross_entropy_with_logits::<Tensor>(
+                &labels,
+                None,
+                None,
+                tch::Reduction::Mean,
+            )
+        })?;
+        // The numbers beside the networks.
+        let zeroth = truth.iter().map(|&v| f64::from(v)).sum::<f64>() / truth.len() as f64;
+        let mut saliency: Vec<f64> = revisits
+            .iter()
+            .flat_map(|p| [set.submaps[p.a].saliency, set.submaps[p.b].saliency])
+            .collect();
+        saliency.sort_by(f64::total_cmp);
+        let min_saliency = 0.5 * saliency[saliency.len() / 20];
+        // Variance: least squares of the linear head's squared residuals on spread².
+        let predicted = Vec::<f32>::try_from(
+            tch::no_grad(|| x.apply(&self.heads.linear))
+                .to_device(Device::Cpu)
+                .flatten(0, -1),
+        )
+        .map_err(ModelError::Torch)?;
+        let samples: Vec<(f64, f64)> = revisit_features
+            .iter()
+            .zip(predicted.iter().zip(&truth))
+            .map(|(f, (&p, &t))| (f.spread_m().powi(2), f64::from(p - t).powi(2)))
+            .collect();
+        self.calibration = Calibration {
+            zeroth_shift_m: zeroth,
+            min_saliency,
+            variance: fit_variance(&samples),
+            epochs_done: self.calibration.epochs_done,
+        };
+        if let Some(path) = checkpoint {
+            self.save(path)?;
+        }
+        Ok(())
+    }
+}
+
+/// `r² ≈ c0 + c1 · s²` by least squares over `(s², r²)`, both coefficients kept positive.
+fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
+    let n = samples.len().max(1) as f64;
+    let (mx, my) = samples
+        .iter()
+        .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x / n, b + y / n));
+    let (sxx, sxy) = samples.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+        (a + (x - mx) * (x - mx), b + (x - mx) * (y - my))
+    });
+    let c1 = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
+    let c0 = (my - c1 * mx).max(1e-6);
+    [c0, c1]
+}

@@ -1,0 +1,88 @@
+//! The learned model end to end on a little of the simulated suite: training, the
+//! checkpoint, resuming, predicting, and a bad checkpoint refused by name.
+
+use groundenc_dataset::RadarSettings;
+use groundenc_model::dataset::{NamedSequence, PairSet};
+use groundenc_model::model::{Model, ModelError, Progress, TrainConfig};
+use groundenc_sim::sequence::{simulate, SUITE};
+use tch::Device;
+
+/// One training loop and one validation loop.
+fn small_set() -> PairSet {
+    let sequences: Vec<NamedSequence> = ["garage-01-loop", "garage-07-loop"]
+        .iter()
+        .map(|name| {
+            let entry = SUITE.iter().find(|e| e.name == *name).unwrap();
+            NamedSequence {
+                name: entry.name.to_owned(),
+                environment: entry.environment.name().to_owned(),
+                sequence: simulate(&entry.config()).sequence,
+                radar: RadarSettings::NOGGIN_500,
+            }
+        })
+        .collect();
+    PairSet::mine(&sequences).unwrap()
+}
+
+fn quick() -> TrainConfig {
+    TrainConfig {
+        epochs: 1,
+        head_epochs: 200,
+        ..TrainConfig::default()
+    }
+}
+
+#[test]
+fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
+    let set = small_set();
+    assert!(set.split(true).any(|p| p.overlap), "validation revisits");
+    let dir = std::env::temp_dir().join(format!("groundenc-model-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("m.safetensors");
+    let mut model = Model::new(Device::Cpu, 3);
+    let mut epochs = Vec::new();
+    model
+        .train(&set, &quick(), Some(&path), |p| {
+            if let Progress::Epoch { done, loss, .. } = p {
+                epochs.push((done, loss));
+            }
+        })
+        .unwrap();
+    assert_eq!(epochs.len(), 1);
+    assert!(epochs[0].1.is_finite() && epochs[0].1 > 0.0);
+    let pair = *set.split(true).find(|p| p.overlap).unwrap();
+    let predict = |m: &Model| {
+        let (a, b) = set.images(&pair);
+        let f = m.correlate(&m.features(a), &m.features(&b));
+        m.predict(&f, [1.0, 1.0])
+    };
+    let before = predict(&model);
+    assert!(before.linear_m.is_finite() && before.sigma_m > 0.0);
+    assert!((0.0..=1.0).contains(&before.overlap));
+    // The checkpoint gives the same model.
+    let loaded = Model::load(&path, Device::Cpu).unwrap();
+    assert_eq!(loaded.calibration, model.calibration);
+    assert_eq!(predict(&loaded), before);
+    // Resuming goes on from the epochs done.
+    let mut resumed = Model::load(&path, Device::Cpu).unwrap();
+    let mut more = Vec::new();
+    let config = TrainConfig {
+        epochs: 2,
+        ..quick()
+    };
+    resumed
+        .train(&set, &config, None, |p| {
+            if let Progress::Epoch { done, .. } = p {
+                more.push(done);
+            }
+        })
+        .unwrap();
+    assert_eq!(more, vec![2]);
+    // A file that is not a checkpoint is refused with its name.
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, b"not a checkpoint").unwrap();
+    let err = Model::load(&bad, Device::Cpu).err().unwrap();
+    assert!(matches!(err, ModelError::Checkpoint { .. }));
+    assert!(err.to_string().contains("bad.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
