@@ -27,6 +27,27 @@ pub struct DataArgs {
     suite: Option<PathBuf>,
 }
 
+/// Extra simulated drives per training sequence of the suite, each over new ground (the
+/// same site kind and path, another seed): more ground to learn from, none of it shared with
+/// the validation sequences.
+fn extra_drives(count: usize) -> Vec<NamedSequence> {
+    use groundenc_sim::sequence::{simulate, SequenceConfig, SUITE};
+    SUITE
+        .iter()
+        .filter(|e| !VALIDATION.contains(&e.name))
+        .flat_map(|e| (1..=count as u64).map(move |k| (e, k)))
+        .map(|(e, k)| {
+            let config = SequenceConfig::new(e.environment, e.path, e.seed + 1000 * k);
+            NamedSequence {
+                name: format!("{}-extra-{k}", e.name),
+                environment: e.environment.name().to_owned(),
+                sequence: simulate(&config).sequence,
+                radar: RadarSettings::NOGGIN_500,
+            }
+        })
+        .collect()
+}
+
 /// Which device libtorch runs on.
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum DeviceChoice {
@@ -66,6 +87,12 @@ pub struct TrainArgs {
     /// Autoencoder epochs.
     #[arg(long, default_value_t = TrainConfig::default().epochs)]
     epochs: usize,
+    /// Then epochs of the encoder on the revisits' cost curves (an experiment: it overfits).
+    #[arg(long, default_value_t = TrainConfig::default().correlation_epochs)]
+    correlation_epochs: usize,
+    /// Extra simulated drives over new ground per training sequence of the suite.
+    #[arg(long, default_value_t = 0)]
+    extra_drives: usize,
     /// Where libtorch runs.
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
@@ -166,8 +193,9 @@ fn environment_of(dir: &Path, name: &str) -> String {
         .unwrap_or_else(|| name.split('-').next().unwrap_or(name).to_owned())
 }
 
-fn mine(args: &DataArgs) -> Result<PairSet> {
-    let sequences = sequences(args)?;
+fn mine(args: &DataArgs, extra: usize) -> Result<PairSet> {
+    let mut sequences = sequences(args)?;
+    sequences.extend(extra_drives(extra));
     let set = PairSet::mine(&sequences)?;
     let (train, val) = (set.split(false).count(), set.split(true).count());
     tracing::info!(
@@ -180,7 +208,7 @@ fn mine(args: &DataArgs) -> Result<PairSet> {
 
 /// Trains the model and writes its checkpoint.
 pub fn train(args: &TrainArgs) -> Result<()> {
-    let set = mine(&args.data)?;
+    let set = mine(&args.data, args.extra_drives)?;
     let device = args.device.device()?;
     let mut model = if args.resume {
         Model::load(&args.output, device)
@@ -194,11 +222,13 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     let config = TrainConfig {
         seed: args.seed,
         epochs: args.epochs,
+        correlation_epochs: args.correlation_epochs,
         ..TrainConfig::default()
     };
-    let bar = indicatif::ProgressBar::new(config.epochs as u64).with_style(
+    let total = config.epochs + config.correlation_epochs;
+    let bar = indicatif::ProgressBar::new(total as u64).with_style(
         indicatif::ProgressStyle::with_template(
-            "autoencoder {bar:40} epoch {pos}/{len}, {msg}, {eta} left",
+            "training {bar:40} epoch {pos}/{len}, {msg}, {eta} left",
         )?,
     );
     bar.set_position(model.calibration.epochs_done as u64);
@@ -206,7 +236,12 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     model.train(&set, &config, Some(&args.output), |p| match p {
         Progress::Epoch { done, loss, .. } => {
             bar.set_position(done as u64);
-            bar.set_message(format!("L1 {loss:.4}"));
+            let stage = if done <= config.epochs {
+                "autoencoder L1"
+            } else {
+                "correlation cross-entropy"
+            };
+            bar.set_message(format!("{stage} {loss:.4}"));
         }
         Progress::Stage(stage) => {
             bar.finish_and_clear();
@@ -229,7 +264,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 
 /// The validation table.
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let set = mine(&args.data)?;
+    let set = mine(&args.data, 0)?;
     let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
     let model = Model::load(&path, tch::Device::Cpu).with_context(|| {
         format!(

@@ -200,6 +200,69 @@ impl Autoencoder {
     }
 }
 
+/// Differentiable cost curves: for feature maps `a` `[n, k, h, wa]` and `b` `[n, k, h, wb]`
+/// (pair by pair), the correlation of each map of A with the same map of B over every shift
+/// `s` of B's first column along A, from `-(wb - 1)` to `wa - 1`: the mean product of the
+/// maps (each standardised) over their shared columns, `[n, k, wa + wb - 1]`.
+pub fn cost_curves(a: &Tensor, b: &Tensor) -> Tensor {
+    let standardise = |x: &Tensor| {
+        let mean = x.mean_dim(&[2i64, 3][..], true, Kind::Float);
+        let std = x.std_dim(&[2i64, 3][..], false, true) + 1e-5;
+        (x - mean) / std
+    };
+    let (a, b) = (standardise(a), standardise(b));
+    let [n, k, h, wa] = a.size()[..] else {
+        panic!("feature maps are [n, k, h, w]")
+    };
+    let wb = b.size()[3];
+    let groups = n * k * h;
+    // conv1d cross-correlates: out[t] = Σ_j a[t + j - (wb - 1)] · b[j], shift s = t - (wb - 1).
+    let sums = a
+        .reshape([1, groups, wa])
+        .conv1d(
+            &b.reshape([groups, 1, wb]),
+            None::<Tensor>,
+            [1],
+            [wb - 1],
+            [1],
+            groups,
+        )
+        .reshape([n, k, h, wa + wb - 1])
+        .sum_dim_intlist(&[2i64][..], false, Kind::Float);
+    let shifts = Tensor::arange_start(-(wb - 1), wa, (Kind::Float, a.device()));
+    let overlap = (shifts.shallow_clone() + wb as f64).clamp_max(wa as f64) - shifts.clamp_min(0.0);
+    sums / (overlap.clamp_min(1.0) * h as f64)
+}
+
+/// The loss that teaches every feature map to peak where B truly lies: the cross-entropy of
+/// each map's cost curve (times `sharpness`, over the shifts that share at least
+/// `min_shared` of the narrower submap) against the true shift, `true_columns` `[n]`.
+pub fn correlation_loss(
+    a: &Tensor,
+    b: &Tensor,
+    true_columns: &Tensor,
+    sharpness: f64,
+    min_shared: f64,
+) -> Tensor {
+    let curves = cost_curves(a, b);
+    let [n, k, shifts] = curves.size()[..] else {
+        panic!("cost curves are [n, k, s]")
+    };
+    let (wa, wb) = (a.size()[3], b.size()[3]);
+    let s = Tensor::arange_start(-(wb - 1), wa, (Kind::Float, a.device()));
+    let overlap = (s.shallow_clone() + wb as f64).clamp_max(wa as f64) - s.clamp_min(0.0);
+    let allowed = overlap.ge(min_shared * wa.min(wb) as f64);
+    let logits = (curves * sharpness).masked_fill(&allowed.logical_not(), -1e4);
+    let targets = (true_columns + (wb - 1))
+        .clamp(0, shifts - 1)
+        .unsqueeze(1)
+        .expand([n, k], false)
+        .reshape([n * k]);
+    logits
+        .reshape([n * k, shifts])
+        .cross_entropy_for_logits(&targets)
+}
+
 /// One submap's feature maps, as images (`rows` = the maps' time bins).
 pub fn feature_maps(features: &Tensor) -> Vec<SubmapImage> {
     let f = features.to_device(Device::Cpu).to_kind(Kind::Float);
@@ -305,4 +368,33 @@ pub fn fit(
         last = l.double_value(&[]);
     }
     Ok(last)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Maps `[1, k, h, w]` whose columns follow a pattern that changes along track.
+    fn maps(w: i64, offset: i64) -> Tensor {
+        let cols = Tensor::arange_start(offset, offset + w, (Kind::Float, Device::Cpu));
+        let rows = Tensor::arange(3, (Kind::Float, Device::Cpu)).unsqueeze(1);
+        let one = (cols * 0.37).sin() * (rows * 0.5 + 1.0);
+        Tensor::stack(&[one.shallow_clone(), -one], 0).unsqueeze(0)
+    }
+
+    #[test]
+    fn cost_curves_peak_where_b_lies_and_the_loss_prefers_the_truth() {
+        let (a, b) = (maps(40, 0), maps(40, 12));
+        let curves = cost_curves(&a, &b);
+        assert_eq!(curves.size(), [1, 2, 79]);
+        // Shift s is at index s + 39; both maps peak at B's true place, column 12.
+        for k in 0..2 {
+            let best = curves.get(0).get(k).argmax(0, false).int64_value(&[]);
+            assert_eq!(best - 39, 12);
+        }
+        let at = |c: i64| {
+            correlation_loss(&a, &b, &Tensor::from_slice(&[c]), 20.0, 0.5).double_value(&[])
+        };
+        assert!(at(12) < at(5) && at(12) < at(-10));
+    }
 }

@@ -8,7 +8,9 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::dataset::{PairSet, SUBMAP};
-use crate::learned::{fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES};
+use crate::learned::{
+    correlation_loss, fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES,
+};
 use crate::pairs::{SubmapImage, SubmapPair};
 
 /// Why a model could not be trained, saved or loaded.
@@ -39,7 +41,7 @@ pub struct Calibration {
     pub min_saliency: f64,
     /// Predicted variance `c0 + c1 · spread²` (m², spread in m).
     pub variance: [f64; 2],
-    /// Autoencoder epochs done (for resuming).
+    /// Epochs done, of both stages (for resuming).
     pub epochs_done: usize,
 }
 
@@ -48,8 +50,14 @@ pub struct Calibration {
 pub struct TrainConfig {
     /// Seed of every random choice (weights, shuffling, crops).
     pub seed: u64,
-    /// Autoencoder epochs.
+    /// Autoencoder epochs (L1 reconstruction).
     pub epochs: usize,
+    /// Then epochs of the encoder alone on the training revisits, teaching every feature
+    /// map's cost curve to peak at the true shift. Off by default: on the suite it learns
+    /// the training ground by heart (README, *The GPR sensor model*).
+    pub correlation_epochs: usize,
+    /// Scale of the cost curves into logits in that stage.
+    pub sharpness: f64,
     /// Images per autoencoder batch.
     pub batch: usize,
     /// Columns of each training crop.
@@ -67,6 +75,8 @@ impl Default for TrainConfig {
         Self {
             seed: 7,
             epochs: 30,
+            correlation_epochs: 0,
+            sharpness: 20.0,
             batch: 16,
             crop_columns: 96,
             learning_rate: 2e-3,
@@ -78,13 +88,14 @@ impl Default for TrainConfig {
 
 /// What training reports as it goes.
 pub enum Progress {
-    /// An autoencoder epoch ended with this mean L1 loss.
+    /// An epoch ended with this mean loss (L1 in the first stage, cross-entropy in the
+    /// second).
     Epoch {
-        /// Epochs done.
+        /// Epochs done, of both stages.
         done: usize,
         /// Of.
         total: usize,
-        /// Mean reconstruction loss.
+        /// Mean loss.
         loss: f64,
     },
     /// A later stage began.
@@ -331,9 +342,42 @@ impl Model {
         sum / f64::from(batches.max(1))
     }
 
-    /// Trains on the training side of `set`: the autoencoder (from `epochs_done` on, saving
-    /// `checkpoint` after every epoch when given), then the heads, the overlap classifier,
-    /// the saliency gate, the zeroth model and the variance.
+    /// One epoch of the encoder on revisits `(A, B, true shift in columns)`; the mean loss.
+    fn correlation_epoch(
+        &self,
+        examples: &[(Tensor, Tensor, i64)],
+        config: &TrainConfig,
+        opt: &mut nn::Optimizer,
+    ) -> f64 {
+        let order = Tensor::randperm(examples.len() as i64, (Kind::Int64, Device::Cpu));
+        let order = Vec::<i64>::try_from(&order).expect("an index tensor");
+        let (mut sum, mut batches) = (0.0, 0);
+        for chunk in order.chunks(config.batch) {
+            let pick = |f: fn(&(Tensor, Tensor, i64)) -> Tensor| {
+                let parts: Vec<Tensor> = chunk.iter().map(|&i| f(&examples[i as usize])).collect();
+                Tensor::stack(&parts, 0).to_device(self.device)
+            };
+            let (a, b) = (pick(|e| e.0.shallow_clone()), pick(|e| e.1.shallow_clone()));
+            let columns: Vec<i64> = chunk.iter().map(|&i| examples[i as usize].2).collect();
+            let columns = Tensor::from_slice(&columns).to_device(self.device);
+            let loss = correlation_loss(
+                &self.ae.encode(&a, true),
+                &self.ae.encode(&b, true),
+                &columns,
+                config.sharpness,
+                0.5,
+            );
+            opt.backward_step(&loss);
+            sum += loss.double_value(&[]);
+            batches += 1;
+        }
+        sum / f64::from(batches.max(1))
+    }
+
+    /// Trains on the training side of `set`: the autoencoder, then the encoder on the
+    /// revisits' cost curves (from `epochs_done` on, saving `checkpoint` after every epoch
+    /// when given), then the heads, the overlap classifier, the saliency gate, the zeroth
+    /// model and the variance.
     pub fn train(
         &mut self,
         set: &PairSet,
@@ -371,6 +415,43 @@ impl Model {
             });
             if let Some(path) = checkpoint {
                 self.save(path)?;
+            }
+        }
+        // Then the encoder alone, on the revisits: every map's cost curve should peak at the
+        // true shift (both submaps cropped to a common width; B reversed where driven back).
+        let total = config.epochs + config.correlation_epochs;
+        if self.calibration.epochs_done < total {
+            let width = set
+                .submaps
+                .iter()
+                .map(|s| s.image.columns as i64)
+                .min()
+                .unwrap_or(0)
+                .min(config.crop_columns + 4);
+            let examples: Vec<(Tensor, Tensor, i64)> = revisits
+                .iter()
+                .map(|p| {
+                    let (a, b) = set.images(p);
+                    let column = (p.shift_m / SUBMAP.resolution_m).round() as i64;
+                    (
+                        input(a).narrow(2, 0, width),
+                        input(&b).narrow(2, 0, width),
+                        column,
+                    )
+                })
+                .collect();
+            let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate / 2.0)?;
+            while self.calibration.epochs_done < total {
+                let loss = self.correlation_epoch(&examples, config, &mut opt);
+                self.calibration.epochs_done += 1;
+                progress(Progress::Epoch {
+                    done: self.calibration.epochs_done,
+                    total,
+                    loss,
+                });
+                if let Some(path) = checkpoint {
+                    self.save(path)?;
+                }
             }
         }
         // Correlation features of the training pairs.

@@ -27,6 +27,7 @@ fn small_set() -> PairSet {
 fn quick() -> TrainConfig {
     TrainConfig {
         epochs: 1,
+        correlation_epochs: 1,
         head_epochs: 200,
         ..TrainConfig::default()
     }
@@ -48,8 +49,9 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
             }
         })
         .unwrap();
-    assert_eq!(epochs.len(), 1);
-    assert!(epochs[0].1.is_finite() && epochs[0].1 > 0.0);
+    // One epoch of each stage.
+    assert_eq!(epochs.iter().map(|e| e.0).collect::<Vec<_>>(), vec![1, 2]);
+    assert!(epochs.iter().all(|e| e.1.is_finite() && e.1 > 0.0));
     let pair = *set.split(true).find(|p| p.overlap).unwrap();
     let predict = |m: &Model| {
         let (a, b) = set.images(&pair);
@@ -63,7 +65,7 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
     let loaded = Model::load(&path, Device::Cpu).unwrap();
     assert_eq!(loaded.calibration, model.calibration);
     assert_eq!(predict(&loaded), before);
-    // Resuming goes on from the epochs done.
+    // Resuming goes on from the epochs done: one more of the second stage.
     let mut resumed = Model::load(&path, Device::Cpu).unwrap();
     let mut more = Vec::new();
     let config = TrainConfig {
@@ -77,7 +79,7 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
             }
         })
         .unwrap();
-    assert_eq!(more, vec![2]);
+    assert_eq!(more, vec![3]);
     // A file that is not a checkpoint is refused with its name.
     let bad = dir.join("bad.safetensors");
     std::fs::write(&bad, b"not a checkpoint").unwrap();

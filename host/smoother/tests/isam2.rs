@@ -249,24 +249,35 @@ fn marginal_covariances_match_the_inverse_of_the_information_matrix() {
     ));
 }
 
+/// One between factor `a → b` measuring `dx` along x.
+fn between(a: u64, b: u64, dx: f64) -> FactorGraph {
+    let mut f = FactorGraph::new();
+    let noise = NoiseModel::isotropic(3, 0.1).unwrap();
+    f.add(BetweenFactor::new(
+        x(a),
+        x(b),
+        Pose2::new(dx, 0.0, 0.0),
+        noise,
+    ));
+    f
+}
+
+/// Values for poses `keys`, at `x0` along x.
+fn poses(keys: &[u64], x0: f64) -> Values {
+    let mut v = Values::new();
+    for &k in keys {
+        v.insert(x(k), Variable::Pose2(Pose2::new(x0, 0.0, 0.0)));
+    }
+    v
+}
+
 #[test]
 fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
     let steps = square_drive(30);
-    let noise = NoiseModel::isotropic(3, 0.1).unwrap();
     let mut isam = Isam2::new(Isam2Params::default());
     // The first update without a prior: nothing fixes the frame.
-    let mut no_prior = FactorGraph::new();
-    no_prior.add(BetweenFactor::new(
-        x(0),
-        x(1),
-        Pose2::new(1.0, 0.0, 0.0),
-        noise.clone(),
-    ));
-    let mut two = Values::new();
-    two.insert(x(0), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
-    two.insert(x(1), Variable::Pose2(Pose2::new(1.0, 0.0, 0.0)));
     assert!(matches!(
-        isam.update(no_prior, two),
+        isam.update(between(0, 1, 1.0), poses(&[0, 1], 0.0)),
         Err(Isam2Error::Indeterminate(_))
     ));
     assert!(isam.is_empty());
@@ -277,15 +288,8 @@ fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
                 isam.calculate_estimate(),
                 isam.marginal_covariance(x(28)).unwrap(),
             );
-            let mut f = FactorGraph::new();
-            f.add(BetweenFactor::new(
-                x(27),
-                x(28),
-                Pose2::new(f64::NAN, 0.0, 0.0),
-                noise.clone(),
-            ));
             assert!(matches!(
-                isam.update(f, Values::new()),
+                isam.update(between(27, 28, f64::NAN), Values::new()),
                 Err(Isam2Error::NotFinite(_))
             ));
             assert_eq!(isam.calculate_estimate(), before);
@@ -293,76 +297,37 @@ fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
         }
         if i == 20 {
             // A factor on a pose that does not exist.
-            let mut unknown = FactorGraph::new();
-            unknown.add(BetweenFactor::new(
-                x(3),
-                x(999),
-                Pose2::new(1.0, 0.0, 0.0),
-                noise.clone(),
-            ));
-            let err = isam.update(unknown, Values::new()).unwrap_err();
+            let err = isam
+                .update(between(3, 999, 1.0), Values::new())
+                .unwrap_err();
             assert_eq!(err, Isam2Error::MissingValue(x(999)));
             assert_eq!(
                 err.to_string(),
                 "a factor names variable x999, which has no value"
             );
             // A value that is already a variable.
-            let mut dup = Values::new();
-            dup.insert(x(5), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
-            let mut f = FactorGraph::new();
-            f.add(BetweenFactor::new(
-                x(4),
-                x(5),
-                Pose2::new(1.0, 0.0, 0.0),
-                noise.clone(),
-            ));
             assert_eq!(
-                isam.update(f, dup),
+                isam.update(between(4, 5, 1.0), poses(&[5], 0.0)),
                 Err(Isam2Error::DuplicateVariable(x(5)))
             );
             // A NaN initial value.
-            let mut nan = Values::new();
-            nan.insert(x(500), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));
-            let mut f = FactorGraph::new();
-            f.add(BetweenFactor::new(
-                x(19),
-                x(500),
-                Pose2::new(1.0, 0.0, 0.0),
-                noise.clone(),
-            ));
-            assert_eq!(isam.update(f, nan), Err(Isam2Error::NotFinite(x(500))));
+            assert_eq!(
+                isam.update(between(19, 500, 1.0), poses(&[500], f64::NAN)),
+                Err(Isam2Error::NotFinite(x(500)))
+            );
             // A NaN measurement, found when the factor is linearised.
-            let mut f = FactorGraph::new();
-            f.add(BetweenFactor::new(
-                x(18),
-                x(19),
-                Pose2::new(f64::NAN, 0.0, 0.0),
-                noise.clone(),
-            ));
             assert!(matches!(
-                isam.update(f, Values::new()),
+                isam.update(between(18, 19, f64::NAN), Values::new()),
                 Err(Isam2Error::NotFinite(_))
             ));
             // A new pose no factor touches.
-            let mut lonely = Values::new();
-            lonely.insert(x(600), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
             assert_eq!(
-                isam.update(FactorGraph::new(), lonely),
+                isam.update(FactorGraph::new(), poses(&[600], 0.0)),
                 Err(Isam2Error::Unconstrained(x(600)))
             );
             // Two new poses tied to each other but to nothing else.
-            let mut adrift = FactorGraph::new();
-            adrift.add(BetweenFactor::new(
-                x(700),
-                x(701),
-                Pose2::new(1.0, 0.0, 0.0),
-                noise.clone(),
-            ));
-            let mut pair = Values::new();
-            pair.insert(x(700), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
-            pair.insert(x(701), Variable::Pose2(Pose2::new(1.0, 0.0, 0.0)));
             assert!(matches!(
-                isam.update(adrift, pair),
+                isam.update(between(700, 701, 1.0), poses(&[700, 701], 0.0)),
                 Err(Isam2Error::Indeterminate(_))
             ));
             assert_eq!(isam.len(), 20);

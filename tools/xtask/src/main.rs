@@ -68,6 +68,8 @@ enum Bench {
     Smoother,
     /// GPR processing-chain throughput and memory.
     Gpr,
+    /// The learned GPR model's inference time on the CPU.
+    Model,
 }
 
 #[derive(Subcommand)]
@@ -82,7 +84,7 @@ enum Task {
     Firmware,
     /// Run the benchmarks and print their figures (all, or the ones named).
     Bench {
-        /// Which: wire, firmware, smoother, gpr (default: all).
+        /// Which: wire, firmware, smoother, gpr, model (default: all).
         #[arg(value_enum)]
         only: Vec<Bench>,
     },
@@ -437,6 +439,15 @@ fn bench(only: &[Bench]) -> Result<()> {
     }
     if wanted(Bench::Gpr) {
         run_command(cargo().args(["bench", "--package", "groundenc-gpr", "--bench", "chain"]))?;
+    }
+    if wanted(Bench::Model) {
+        run_command(cargo().args([
+            "bench",
+            "--package",
+            "groundenc-model",
+            "--bench",
+            "inference",
+        ]))?;
     }
     Ok(())
 }
