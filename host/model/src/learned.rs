@@ -387,10 +387,12 @@ mod tests {
         let (a, b) = (maps(40, 0), maps(40, 12));
         let curves = cost_curves(&a, &b);
         assert_eq!(curves.size(), [1, 2, 79]);
-        // Shift s is at index s + 39; both maps peak at B's true place, column 12.
+        // Shift s is at index s + 39. Over the shifts that share at least half (the pattern
+        // repeats every 17 columns, so a sliver matches too), both maps peak at B's true
+        // place, column 12.
         for k in 0..2 {
-            let best = curves.get(0).get(k).argmax(0, false).int64_value(&[]);
-            assert_eq!(best - 39, 12);
+            let half = curves.get(0).get(k).narrow(0, 19, 41);
+            assert_eq!(half.argmax(0, false).int64_value(&[]) + 19 - 39, 12);
         }
         let at = |c: i64| {
             correlation_loss(&a, &b, &Tensor::from_slice(&[c]), 20.0, 0.5).double_value(&[])
