@@ -179,13 +179,11 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
         }
     }
     let finish_cpu_s = thread_cpu_s() - cpu;
-    let values = isam.calculate_estimate();
-    let final_error = graph.error(&values)?;
     let ms: Vec<f64> = update_s.iter().map(|s| 1e3 * s).collect();
     Ok(Outcome {
-        values,
+        values: isam.calculate_estimate(),
         initial_error: graph.error(&problem.values)?,
-        final_error,
+        final_error: error,
         fields: serde_json::json!({
             "solve_cpu_s": update_s.iter().sum::<f64>(),
             "solve_wall_s": solve_wall_s,

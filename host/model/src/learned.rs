@@ -229,9 +229,13 @@ pub fn cost_curves(a: &Tensor, b: &Tensor) -> Tensor {
         )
         .reshape([n, k, h, wa + wb - 1])
         .sum_dim_intlist(&[2i64][..], false, Kind::Float);
-    let shifts = Tensor::arange_start(-(wb - 1), wa, (Kind::Float, a.device()));
-    let overlap = (shifts.shallow_clone() + wb as f64).clamp_max(wa as f64) - shifts.clamp_min(0.0);
-    sums / (overlap.clamp_min(1.0) * h as f64)
+    sums / (shared_columns(wa, wb, a.device()).clamp_min(1.0) * h as f64)
+}
+
+/// How many columns A (`wa` wide) and B (`wb`) share at each shift of `cost_curves`.
+fn shared_columns(wa: i64, wb: i64, device: Device) -> Tensor {
+    let shifts = Tensor::arange_start(-(wb - 1), wa, (Kind::Float, device));
+    (shifts.shallow_clone() + wb as f64).clamp_max(wa as f64) - shifts.clamp_min(0.0)
 }
 
 /// The loss that teaches every feature map to peak where B truly lies: the cross-entropy of
@@ -249,9 +253,7 @@ pub fn correlation_loss(
         panic!("cost curves are [n, k, s]")
     };
     let (wa, wb) = (a.size()[3], b.size()[3]);
-    let s = Tensor::arange_start(-(wb - 1), wa, (Kind::Float, a.device()));
-    let overlap = (s.shallow_clone() + wb as f64).clamp_max(wa as f64) - s.clamp_min(0.0);
-    let allowed = overlap.ge(min_shared * wa.min(wb) as f64);
+    let allowed = shared_columns(wa, wb, a.device()).ge(min_shared * wa.min(wb) as f64);
     let logits = (curves * sharpness).masked_fill(&allowed.logical_not(), -1e4);
     let targets = (true_columns + (wb - 1))
         .clamp(0, shifts - 1)

@@ -456,19 +456,9 @@ impl Model {
         }
         // Correlation features of the training pairs.
         progress(Progress::Stage("correlating feature maps"));
-        let maps: Vec<Vec<SubmapImage>> = set
-            .submaps
-            .iter()
-            .map(|s| self.features(&s.image))
-            .collect();
-        let pair_features = |p: &SubmapPair| {
-            let b: Vec<SubmapImage> = if p.reversed {
-                maps[p.b].iter().map(SubmapImage::reversed).collect()
-            } else {
-                maps[p.b].clone()
-            };
-            self.correlate(&maps[p.a], &b)
-        };
+        // The same features `eval-model` uses: a reversed submap is encoded reversed.
+        let cache = self.feature_cache(set);
+        let pair_features = |p: &SubmapPair| self.correlate_pair(&cache, p);
         let revisit_features: Vec<CorrelationFeatures> =
             revisits.iter().map(|p| pair_features(p)).collect();
         // Every revisit, and as many negatives, evenly spread.

@@ -85,12 +85,8 @@ impl FactorGraph {
             .iter()
             .map(|f| f.linearize(values))
             .collect::<Result<Vec<_>, _>>()?;
-        for l in &linear {
-            let finite = l.error.iter().all(|v| v.is_finite())
-                && l.jacobians.iter().all(|j| j.iter().all(|v| v.is_finite()));
-            if !finite {
-                return Err(GraphError::NotFinite(l.keys[0]));
-            }
+        if let Some(l) = linear.iter().find(|l| !l.is_finite()) {
+            return Err(GraphError::NotFinite(l.keys[0]));
         }
         Ok(linear)
     }

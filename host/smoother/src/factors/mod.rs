@@ -46,6 +46,17 @@ pub struct LinearFactor {
     pub jacobians: Vec<DMatrix<f64>>,
 }
 
+impl LinearFactor {
+    /// True when its error and every Jacobian are finite.
+    pub fn is_finite(&self) -> bool {
+        self.error.iter().all(|v| v.is_finite())
+            && self
+                .jacobians
+                .iter()
+                .all(|j| j.iter().all(|v| v.is_finite()))
+    }
+}
+
 /// A factor of the graph.
 pub trait Factor: Send + Sync {
     /// The variables it constrains.

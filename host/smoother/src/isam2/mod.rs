@@ -427,12 +427,7 @@ impl Isam2 {
                 if !shaped {
                     return Err(Isam2Error::BadLinearization(linear.keys[0]));
                 }
-                let finite = linear.error.iter().all(|x| x.is_finite())
-                    && linear
-                        .jacobians
-                        .iter()
-                        .all(|j| j.iter().all(|x| x.is_finite()));
-                if !finite {
+                if !linear.is_finite() {
                     return Err(Isam2Error::NotFinite(linear.keys[0]));
                 }
                 self.linear[f] = Some(HessianFactor::from_linear(
@@ -572,14 +567,10 @@ impl Isam2 {
                 far
             });
             if is_replaced || moved {
-                let mut k = 0;
                 for &v in &clique.frontals {
                     changed[v] = true;
-                    for x in self.delta[v].iter_mut() {
-                        *x = step[k];
-                        k += 1;
-                    }
                 }
+                write_step(&clique.frontals, &step, &mut self.delta);
             }
             stack.extend_from_slice(&clique.children);
         }
@@ -588,9 +579,14 @@ impl Isam2 {
 
     /// The current estimate: the linearisation point moved by the current step.
     pub fn calculate_estimate(&self) -> Values {
+        self.retracted(&self.delta)
+    }
+
+    /// The linearisation point moved by `delta`.
+    fn retracted(&self, delta: &[DVector<f64>]) -> Values {
         let mut out = Values::new();
-        for (v, &key) in self.keys.iter().enumerate() {
-            out.insert(key, self.estimate_of_slot(v));
+        for (key, value) in self.theta.iter() {
+            out.insert(key, value.retract(delta[self.slots[&key]].as_slice()));
         }
         out
     }
@@ -614,21 +610,10 @@ impl Isam2 {
         while let Some(c) = stack.pop() {
             let clique = self.clique(c);
             clique.solve(&delta, &mut step);
-            let mut k = 0;
-            for &v in &clique.frontals {
-                for x in delta[v].iter_mut() {
-                    *x = step[k];
-                    k += 1;
-                }
-            }
+            write_step(&clique.frontals, &step, &mut delta);
             stack.extend_from_slice(&clique.children);
         }
-        let mut out = Values::new();
-        for (v, &key) in self.keys.iter().enumerate() {
-            let value = self.theta.get(key).expect("slot has a value");
-            out.insert(key, value.retract(delta[v].as_slice()));
-        }
-        out
+        self.retracted(&delta)
     }
 
     /// The marginal covariance of one variable in its tangent space at the linearisation
@@ -707,6 +692,16 @@ impl Isam2 {
     /// Number of cliques in the Bayes tree.
     pub fn clique_count(&self) -> usize {
         self.cliques.len() - self.free.len()
+    }
+}
+
+/// Writes a clique's frontal step (stacked in frontal order) into `delta`.
+fn write_step(frontals: &[usize], step: &[f64], delta: &mut [DVector<f64>]) {
+    let mut k = 0;
+    for &v in frontals {
+        let d = delta[v].len();
+        delta[v].copy_from_slice(&step[k..k + d]);
+        k += d;
     }
 }
 
