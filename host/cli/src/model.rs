@@ -7,7 +7,7 @@ use groundenc_gpr::processing::{ProcessingConfig, Processor};
 use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
 use groundenc_model::dataset::{NamedSequence, PairSet, SUBMAP, VALIDATION};
 use groundenc_model::engineered::Engineered;
-use groundenc_model::evaluation::{table, Predictions};
+use groundenc_model::evaluation::{table, Errors, Scored};
 use groundenc_model::model::{Model, Progress, TrainConfig};
 use groundenc_model::pairs::SubmapImage;
 use std::path::{Path, PathBuf};
@@ -281,43 +281,60 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let engineered = Engineered::default();
     let validation: Vec<_> = set.split(true).filter(|p| p.overlap).copied().collect();
     let cache = model.feature_cache(&set);
-    let mut predictions = Vec::new();
-    for pair in &validation {
-        let (a, b) = set.images(pair);
-        let resolution = set.submaps[pair.a].resolution_m;
-        let e = engineered.register(a, &b, resolution).map(|r| r.shift_m);
-        let features = model.correlate_pair(&cache, pair);
-        let saliency = [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency];
-        let p = model.predict(&features, saliency);
-        let row: Predictions = [e, Some(zeroth), Some(p.linear_m), Some(p.nonlinear_m)];
-        predictions.push((*pair, row));
-    }
-    let table = table(&set, &predictions);
+    let scored: Vec<Scored> = validation
+        .iter()
+        .map(|pair| {
+            let (a, b) = set.images(pair);
+            let resolution = set.submaps[pair.a].resolution_m;
+            let e = engineered.register(a, &b, resolution).map(|r| r.shift_m);
+            let features = model.correlate_pair(&cache, pair);
+            let saliency = [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency];
+            let p = model.predict(&features, saliency);
+            Scored {
+                pair: *pair,
+                predictions: [e, Some(zeroth), Some(p.linear_m), Some(p.nonlinear_m)],
+                accepted: p.accepted,
+            }
+        })
+        .collect();
+    let table = table(&set, &scored);
     if args.json {
         let mut json = serde_json::to_value(&table)?;
         json["model"] = path.display().to_string().into();
         json["validation_sequences"] = serde_json::json!(VALIDATION);
         println!("{json}");
-    } else {
+        return Ok(());
+    }
+    println!("{}", table.metric);
+    let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
+    let line = |name: &str, e: &Errors, pairs: String| {
         println!(
-            "{} ({} validation revisits)",
-            table.metric,
-            validation.len()
-        );
+            "  {name:<10} {:>10} {:>10} {:>10} {:>10} {pairs:>9}",
+            show(e.engineered),
+            show(e.zeroth),
+            show(e.linear),
+            show(e.nonlinear),
+        )
+    };
+    for (title, all) in [
+        ("on the revisits the gates accept", false),
+        ("on every revisit", true),
+    ] {
+        println!("{title}:");
         println!(
-            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>6}",
+            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>9}",
             "", "engineered", "zeroth", "linear", "nonlinear", "pairs"
         );
-        let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
-        for (name, e) in &table.environments {
-            println!(
-                "  {name:<10} {:>10.2} {:>10.2} {:>10} {:>10} {:>6}",
-                e.engineered,
-                e.zeroth,
-                show(e.linear),
-                show(e.nonlinear),
-                e.pairs
-            );
+        for (name, row) in &table.environments {
+            if all {
+                line(name, &row.all_revisits, row.pairs.to_string());
+            } else {
+                line(
+                    name,
+                    &row.on_accepted,
+                    format!("{}/{}", row.accepted, row.pairs),
+                );
+            }
         }
     }
     Ok(())
@@ -376,12 +393,12 @@ pub fn register(args: &RegisterArgs) -> Result<()> {
     let (a, saliency_a) = line_image(&args.a)?;
     let (b, saliency_b) = line_image(&args.b)?;
     let started = Instant::now();
-    let (shift_m, overlap, sigma_m) = match args.model {
+    let (shift_m, overlap, sigma_m, accepted) = match args.model {
         ModelChoice::Engineered => {
             let r = Engineered::default()
                 .register(&a, &b, SUBMAP.resolution_m)
                 .context("the lines are too short to compare")?;
-            (r.shift_m, r.score, None)
+            (r.shift_m, r.score, None, None)
         }
         ModelChoice::Learned => {
             let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
@@ -390,7 +407,7 @@ pub fn register(args: &RegisterArgs) -> Result<()> {
             let features = model.correlate(&model.features(&a), &model.features(&b));
             let p = model.predict(&features, [saliency_a, saliency_b]);
             let overlap = if p.salient { p.overlap } else { 0.0 };
-            (p.linear_m, overlap, Some(p.sigma_m))
+            (p.linear_m, overlap, Some(p.sigma_m), Some(p.accepted))
         }
     };
     let name = match args.model {
@@ -406,13 +423,19 @@ pub fn register(args: &RegisterArgs) -> Result<()> {
                 "shift_m": shift_m,
                 "overlap": overlap,
                 "sigma_m": sigma_m,
+                "accepted": accepted,
                 "model": name,
                 "elapsed_ms": 1e3 * started.elapsed().as_secs_f64(),
             })
         );
     } else {
+        let verdict = match accepted {
+            Some(true) => ", accepted",
+            Some(false) => ", rejected by the gates",
+            None => "",
+        };
         println!(
-            "{} lies {shift_m:+.3} m along {} (model {name}, overlap {overlap:.2})",
+            "{} lies {shift_m:+.3} m along {} (model {name}, overlap {overlap:.2}{verdict})",
             args.b.display(),
             args.a.display()
         );

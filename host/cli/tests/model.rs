@@ -24,15 +24,23 @@ fn groundenc(args: &[&str]) -> Value {
 fn eval_model_prints_the_table_of_every_model_per_environment() {
     let table = groundenc(&["eval-model", "--json"]);
     assert!(table["metric"].as_str().unwrap().contains("RMSE"));
+    let models = ["engineered", "zeroth", "linear", "nonlinear"];
     for env in ["basement", "factory", "garage", "combined"] {
-        for model in ["engineered", "zeroth", "linear", "nonlinear"] {
-            let cm = table["environments"][env][model].as_f64();
+        let row = &table["environments"][env];
+        for model in models {
+            let cm = row["all_revisits"][model].as_f64();
             assert!(
                 cm.is_some_and(|v| v > 0.0 && v < 300.0),
                 "{env} {model}: {table}"
             );
         }
+        assert!(row["accepted"].as_u64().unwrap() <= row["pairs"].as_u64().unwrap());
     }
+    // On the revisits its gates accept, the shipped model beats the correlation baseline.
+    let combined = &table["environments"]["combined"];
+    assert!(combined["accepted"].as_u64().unwrap() > 0, "{table}");
+    let cm = |model: &str| combined[model].as_f64().unwrap();
+    assert!(cm("linear") < cm("engineered") / 2.0, "{table}");
 }
 
 /// The records of `sequence` recorded within `[from_s, to_s]`.
@@ -115,6 +123,7 @@ fn register_finds_where_a_second_pass_lies_along_the_first() {
     assert_eq!(learned["model"], "learned");
     assert!(learned["shift_m"].as_f64().unwrap().is_finite());
     assert!((0.0..=1.0).contains(&learned["overlap"].as_f64().unwrap()));
+    assert!(learned["accepted"].is_boolean());
     assert!(learned["sigma_m"].as_f64().unwrap() > 0.0);
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -54,6 +54,16 @@ impl Default for Engineered {
 }
 
 impl Engineered {
+    /// The cost curve: the correlation at every shift (B's first column at A's column `k`)
+    /// that leaves enough columns shared.
+    pub fn curve(&self, a: &SubmapImage, b: &SubmapImage) -> Vec<(isize, f64)> {
+        let min = ((self.min_shared * a.columns as f64).ceil() as isize).max(1);
+        let (first, last) = (min - b.columns as isize, a.columns as isize - min);
+        (first..=last)
+            .filter_map(|k| correlation(a, b, k).map(|r| (k, r)))
+            .collect()
+    }
+
     /// The shift of best correlation; `None` when no shift leaves enough shared columns.
     pub fn register(
         &self,
@@ -61,10 +71,8 @@ impl Engineered {
         b: &SubmapImage,
         resolution_m: f64,
     ) -> Option<Registration> {
-        let min = ((self.min_shared * a.columns as f64).ceil() as isize).max(1);
-        let (first, last) = (min - b.columns as isize, a.columns as isize - min);
-        (first..=last)
-            .filter_map(|k| correlation(a, b, k).map(|r| (k, r)))
+        self.curve(a, b)
+            .into_iter()
             .max_by(|x, y| x.1.total_cmp(&y.1))
             .map(|(k, score)| Registration {
                 shift_m: k as f64 * resolution_m,

@@ -1,4 +1,9 @@
 //! The analogue of the paper's Table I: the validation error of each model per environment.
+//!
+//! The learned model registers only the pairs its gates accept (both submaps salient, and
+//! the overlap classifier sure they share features); the paper's pipeline predicts only
+//! then. So the table compares every model on those pairs, and beside it, on every
+//! validation revisit.
 
 use std::collections::BTreeMap;
 
@@ -7,22 +12,35 @@ use serde::Serialize;
 use crate::dataset::PairSet;
 use crate::pairs::SubmapPair;
 
-/// The error every table entry is: the root mean square of predicted minus true along-track
-/// shift over the validation revisits, in centimetres.
-pub const METRIC: &str = "RMSE of the along-track shift over validation revisits, cm";
+/// The error every table entry is.
+pub const METRIC: &str = "RMSE of the along-track shift, cm, over the validation revisits \
+    the learned model's gates accept (every model on the same pairs); all_revisits: over \
+    every validation revisit";
 
-/// One row of the table: each model's error, cm (`None` for a model not given).
+/// Each model's error on some pairs, cm (`None` for a model not given, or no pair).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Errors {
     /// The correlation baseline.
-    pub engineered: f64,
+    pub engineered: Option<f64>,
     /// The mean training shift.
-    pub zeroth: f64,
+    pub zeroth: Option<f64>,
     /// Correlation features, linear head.
     pub linear: Option<f64>,
     /// Correlation features, nonlinear head.
     pub nonlinear: Option<f64>,
-    /// Revisits it is measured on.
+}
+
+/// One environment's row.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Row {
+    /// On the revisits the gates accept.
+    #[serde(flatten)]
+    pub on_accepted: Errors,
+    /// How many revisits the gates accept.
+    pub accepted: usize,
+    /// On every revisit.
+    pub all_revisits: Errors,
+    /// Validation revisits.
     pub pairs: usize,
 }
 
@@ -32,19 +50,50 @@ pub struct Table {
     /// What the numbers are.
     pub metric: &'static str,
     /// Per environment, and `combined` over all.
-    pub environments: BTreeMap<String, Errors>,
+    pub environments: BTreeMap<String, Row>,
 }
 
-/// Each model's prediction for one pair, m (`None` where a model gives none).
+/// Each model's prediction for one pair, `[engineered, zeroth, linear, nonlinear]`, m
+/// (`None` where a model gives none).
 pub type Predictions = [Option<f64>; 4];
 
-/// Builds the table from per-pair predictions `[engineered, zeroth, linear, nonlinear]` on
-/// the validation revisits.
-pub fn table(set: &PairSet, predictions: &[(SubmapPair, Predictions)]) -> Table {
-    let mut groups: BTreeMap<String, Vec<&(SubmapPair, Predictions)>> = BTreeMap::new();
-    for entry in predictions {
+/// One validation revisit, scored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scored {
+    /// The pair.
+    pub pair: SubmapPair,
+    /// What each model predicts.
+    pub predictions: Predictions,
+    /// Whether the learned model's gates accept it.
+    pub accepted: bool,
+}
+
+/// Each model's RMSE over `entries`, cm.
+fn errors(entries: &[&Scored]) -> Errors {
+    let rmse = |model: usize| -> Option<f64> {
+        if entries.is_empty() {
+            return None;
+        }
+        let squares: Vec<f64> = entries
+            .iter()
+            .map(|s| s.predictions[model].map(|x| (x - s.pair.shift_m).powi(2)))
+            .collect::<Option<_>>()?;
+        Some(100.0 * (squares.iter().sum::<f64>() / squares.len() as f64).sqrt())
+    };
+    Errors {
+        engineered: rmse(0),
+        zeroth: rmse(1),
+        linear: rmse(2),
+        nonlinear: rmse(3),
+    }
+}
+
+/// Builds the table from the scored validation revisits.
+pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
+    let mut groups: BTreeMap<String, Vec<&Scored>> = BTreeMap::new();
+    for entry in scored {
         groups
-            .entry(set.environment(&entry.0).to_owned())
+            .entry(set.environment(&entry.pair).to_owned())
             .or_default()
             .push(entry);
         groups.entry("combined".into()).or_default().push(entry);
@@ -52,22 +101,14 @@ pub fn table(set: &PairSet, predictions: &[(SubmapPair, Predictions)]) -> Table 
     let environments = groups
         .into_iter()
         .map(|(name, entries)| {
-            let rmse = |model: usize| -> Option<f64> {
-                let errors: Vec<f64> = entries
-                    .iter()
-                    .map(|(p, pred)| pred[model].map(|x| x - p.shift_m))
-                    .collect::<Option<_>>()?;
-                let mean = errors.iter().map(|e| e * e).sum::<f64>() / errors.len().max(1) as f64;
-                Some(100.0 * mean.sqrt())
-            };
-            let errors = Errors {
-                engineered: rmse(0).unwrap_or(f64::NAN),
-                zeroth: rmse(1).unwrap_or(f64::NAN),
-                linear: rmse(2),
-                nonlinear: rmse(3),
+            let accepted: Vec<&Scored> = entries.iter().copied().filter(|s| s.accepted).collect();
+            let row = Row {
+                on_accepted: errors(&accepted),
+                accepted: accepted.len(),
+                all_revisits: errors(&entries),
                 pairs: entries.len(),
             };
-            (name, errors)
+            (name, row)
         })
         .collect();
     Table {

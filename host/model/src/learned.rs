@@ -3,7 +3,7 @@
 //! the other over along-track shifts (the engineered model's Eq. 7, in feature space); the
 //! argmax shift of every map, as a vector, goes through a fully connected head, linear or
 //! nonlinear, that predicts the shift. A saliency gate and an overlap classifier say
-//! whether a pair shares features at all, and the spread of the maps' argmaxes gives the
+//! whether a pair shares features the model can register on, and the spread of the maps' argmaxes gives the
 //! prediction's standard deviation.
 //!
 //! The network keeps every column (strides are in time only), so that features stay at the
@@ -15,8 +15,14 @@ use tch::{Device, Kind, Tensor};
 use crate::engineered::Engineered;
 use crate::pairs::SubmapImage;
 
-/// Time samples of the network's input: a submap's rows are averaged into this many bins.
-pub const INPUT_ROWS: i64 = 48;
+/// The part of a trace's time window the network sees, as shares of it (with the Noggin's
+/// 40 ns, 4–20 ns). Above it the direct and ground waves' residue changes from pass to pass
+/// (gain drift, ringing); below it the SEC gain leaves mostly amplified noise: over the
+/// suite's revisits, rows outside it correlate at under 0.2, and at about 0 below 20 ns,
+/// yet they hold most of a processed submap's energy.
+pub const INPUT_WINDOW: (f64, f64) = (0.1, 0.5);
+/// Time samples of the network's input: the window's rows are averaged into this many bins.
+pub const INPUT_ROWS: i64 = 40;
 /// Channels of the four ResNet stages: 1/8 of ResNet-18's 64, 128, 256, 512 for the first,
 /// then 16, 24 and 32 (CPU training in minutes).
 pub const WIDTHS: [i64; 4] = [8, 16, 24, 32];
@@ -25,13 +31,16 @@ pub const FEATURES: i64 = 16;
 /// Hidden units of the nonlinear head.
 pub const HIDDEN: i64 = 32;
 
-/// The network's input for one image: rows averaged into `INPUT_ROWS` bins, z-scored,
-/// shaped `[1, INPUT_ROWS, columns]`.
+/// The network's input for one image: the rows of `INPUT_WINDOW` averaged into `INPUT_ROWS`
+/// bins, z-scored, shaped `[1, INPUT_ROWS, columns]`.
 pub fn input(image: &SubmapImage) -> Tensor {
-    let (rows, bins) = (image.rows, INPUT_ROWS as usize);
+    let first = (INPUT_WINDOW.0 * image.rows as f64).round() as usize;
+    let last =
+        ((INPUT_WINDOW.1 * image.rows as f64).round() as usize).clamp(first + 1, image.rows.max(1));
+    let (rows, bins) = (last - first, INPUT_ROWS as usize);
     let mut data = vec![0f32; bins * image.columns];
     for c in 0..image.columns {
-        let column = image.column(c);
+        let column = &image.column(c)[first.min(image.rows)..last.min(image.rows)];
         for (k, out) in data[c * bins..(c + 1) * bins].iter_mut().enumerate() {
             let (from, to) = (
                 k * rows / bins,
@@ -283,52 +292,96 @@ pub fn feature_maps(features: &Tensor) -> Vec<SubmapImage> {
         .collect()
 }
 
-/// What the correlation of two submaps' feature maps gives: per map, the shift of best
-/// correlation (m) and that correlation.
+/// How far from a cost curve's peak another shift must lie to count as a rival, columns:
+/// beyond the peak's own width (feature maps vary over a few centimetres along track).
+pub const RIVAL_COLUMNS: isize = 5;
+
+/// What the correlation of two submaps' feature maps gives, per map: the shift of best
+/// correlation (m), that correlation, and its margin over the best rival shift.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CorrelationFeatures {
     /// Argmax shift per feature map, m.
     pub shifts_m: Vec<f64>,
     /// The correlation there.
     pub peaks: Vec<f64>,
+    /// The peak minus the best correlation more than `RIVAL_COLUMNS` away: small where the
+    /// ground repeats (a rebar mat's bars) and the peak could be an alias.
+    pub margins: Vec<f64>,
 }
 
 impl CorrelationFeatures {
     /// Correlates map by map over every shift that leaves `min_shared` of A's columns shared.
     pub fn new(a: &[SubmapImage], b: &[SubmapImage], resolution_m: f64, min_shared: f64) -> Self {
         let engineered = Engineered { min_shared };
-        let (mut shifts_m, mut peaks) = (Vec::new(), Vec::new());
+        let mut out = Self {
+            shifts_m: Vec::new(),
+            peaks: Vec::new(),
+            margins: Vec::new(),
+        };
         for (fa, fb) in a.iter().zip(b) {
-            let r = engineered.register(fa, fb, resolution_m);
-            shifts_m.push(r.map_or(0.0, |r| r.shift_m));
-            peaks.push(r.map_or(0.0, |r| r.score));
+            let curve = engineered.curve(fa, fb);
+            let (k, peak) = curve
+                .iter()
+                .copied()
+                .max_by(|x, y| x.1.total_cmp(&y.1))
+                .unwrap_or((0, 0.0));
+            let rival = curve
+                .iter()
+                .filter(|(j, _)| (j - k).abs() > RIVAL_COLUMNS)
+                .map(|c| c.1)
+                .fold(f64::NEG_INFINITY, f64::max);
+            out.shifts_m.push(k as f64 * resolution_m);
+            out.peaks.push(peak);
+            out.margins
+                .push(if rival.is_finite() { peak - rival } else { 0.0 });
         }
-        Self { shifts_m, peaks }
+        out
+    }
+
+    /// The median of the maps' shifts, m.
+    pub fn median_m(&self) -> f64 {
+        let mut s = self.shifts_m.clone();
+        s.sort_by(f64::total_cmp);
+        s.get(s.len() / 2).copied().unwrap_or(0.0)
     }
 
     /// Standard deviation of the maps' shifts about their median, m: how much they disagree.
     pub fn spread_m(&self) -> f64 {
-        let mut s = self.shifts_m.clone();
-        s.sort_by(f64::total_cmp);
-        let median = s[s.len() / 2];
-        (s.iter().map(|x| (x - median).powi(2)).sum::<f64>() / s.len() as f64).sqrt()
+        let median = self.median_m();
+        let n = self.shifts_m.len().max(1) as f64;
+        (self
+            .shifts_m
+            .iter()
+            .map(|x| (x - median).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt()
     }
 
-    /// The overlap classifier's inputs: mean peak correlation and spread.
-    pub fn overlap_inputs(&self) -> [f32; 2] {
-        let mean_peak = self.peaks.iter().sum::<f64>() / self.peaks.len().max(1) as f64;
-        [mean_peak as f32, self.spread_m() as f32]
+    /// The overlap classifier's inputs: mean peak correlation, spread and mean margin.
+    pub fn overlap_inputs(&self) -> [f32; OVERLAP_INPUTS as usize] {
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        [
+            mean(&self.peaks) as f32,
+            self.spread_m() as f32,
+            mean(&self.margins) as f32,
+        ]
     }
 }
+
+/// Inputs of the overlap classifier.
+pub const OVERLAP_INPUTS: i64 = 3;
 
 /// The heads on the correlation features.
 #[derive(Debug)]
 pub struct Heads {
     /// Linear: a weighted sum of the maps' shifts.
     pub linear: nn::Linear,
-    /// Nonlinear: one hidden ReLU layer.
-    pub nonlinear: nn::Sequential,
-    /// Logistic overlap classifier on (mean peak, spread).
+    /// Nonlinear: one hidden ReLU layer on the shifts about their median, which it corrects
+    /// (so it moves with the pair, as the shift does, and can learn to outvote aliases).
+    nonlinear: nn::Sequential,
+    /// Logistic classifier on `CorrelationFeatures::overlap_inputs`: whether the pair
+    /// shares features the maps agree on.
     pub overlap: nn::Linear,
 }
 
@@ -346,8 +399,14 @@ impl Heads {
                 ))
                 .add_fn(|x| x.relu())
                 .add(nn::linear(p / "nonlinear2", HIDDEN, 1, Default::default())),
-            overlap: nn::linear(p / "overlap", 2, 1, Default::default()),
+            overlap: nn::linear(p / "overlap", OVERLAP_INPUTS, 1, Default::default()),
         }
+    }
+
+    /// The nonlinear head's shifts `[n, 1]` for argmax shifts `x` `[n, FEATURES]`.
+    pub fn nonlinear(&self, x: &Tensor) -> Tensor {
+        let (median, _) = x.median_dim(1, true);
+        (x - &median).apply(&self.nonlinear) + median
     }
 }
 
@@ -400,5 +459,29 @@ mod tests {
             correlation_loss(&a, &b, &Tensor::from_slice(&[c]), 20.0, 0.5).double_value(&[])
         };
         assert!(at(12) < at(5) && at(12) < at(-10));
+    }
+
+    /// One map of `columns` columns, `value(c)` at every row of column `c`.
+    fn map(columns: usize, value: impl Fn(usize) -> f32) -> SubmapImage {
+        SubmapImage {
+            rows: 4,
+            columns,
+            data: (0..columns).flat_map(|c| [value(c); 4]).collect(),
+        }
+    }
+
+    #[test]
+    fn repeating_ground_leaves_the_peak_no_margin_over_its_aliases() {
+        // Bars every 10 columns, and the same with one stone among them.
+        let bars = |c: usize| if c % 10 == 0 { 1.0 } else { 0.0 };
+        let stone = |c: usize| bars(c) + if c == 37 { 2.0 } else { 0.0 };
+        let (a, b) = (map(60, bars), map(60, |c| bars(c + 4)));
+        let periodic = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5);
+        let (a, b) = (map(60, stone), map(60, |c| stone(c + 4)));
+        let unique = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5);
+        assert!((unique.shifts_m[0] - 0.08).abs() < 1e-12, "{unique:?}");
+        assert!(periodic.margins[0] < 0.05, "{periodic:?}");
+        assert!(unique.margins[0] > 0.3, "{unique:?}");
+        assert_eq!(unique.overlap_inputs()[2], unique.margins[0] as f32);
     }
 }

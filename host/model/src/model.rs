@@ -9,7 +9,7 @@ use tch::{Device, Kind, Tensor};
 
 use crate::dataset::{PairSet, SUBMAP};
 use crate::learned::{
-    correlation_loss, fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES,
+    correlation_loss, fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES, OVERLAP_INPUTS,
 };
 use crate::pairs::{SubmapImage, SubmapPair};
 
@@ -32,6 +32,10 @@ pub enum ModelError {
     NoData(&'static str),
 }
 
+/// How close to the truth a training revisit's maps must agree to teach the overlap
+/// classifier that the pair shares features, m.
+const REGISTERED_M: f64 = 0.05;
+
 /// Numbers fitted beside the networks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Calibration {
@@ -39,6 +43,8 @@ pub struct Calibration {
     pub zeroth_shift_m: f64,
     /// The saliency gate: submaps less salient than this are not registered.
     pub min_saliency: f64,
+    /// The overlap classifier's operating point: pairs it gives less are not registered.
+    pub min_overlap: f64,
     /// Predicted variance `c0 + c1 · spread²` (m², spread in m).
     pub variance: [f64; 2],
     /// Epochs done, of both stages (for resuming).
@@ -68,6 +74,8 @@ pub struct TrainConfig {
     pub head_epochs: usize,
     /// Huber loss threshold of the heads, m.
     pub huber_delta_m: f64,
+    /// Weight of the nonlinear head's squared weights in its loss.
+    pub head_weight_decay: f64,
 }
 
 impl Default for TrainConfig {
@@ -82,6 +90,7 @@ impl Default for TrainConfig {
             learning_rate: 2e-3,
             head_epochs: 3000,
             huber_delta_m: 0.05,
+            head_weight_decay: 1e-3,
         }
     }
 }
@@ -127,8 +136,32 @@ pub struct Prediction {
     pub overlap: f64,
     /// Both submaps pass the saliency gate.
     pub salient: bool,
+    /// The gates let it through: both submaps salient, and the overlap classifier at or
+    /// above its operating point.
+    pub accepted: bool,
     /// Standard deviation of the prediction, m (the GPR factor's noise).
     pub sigma_m: f64,
+}
+
+/// How many of the training pairs the overlap classifier accepts must be registered right
+/// (revisits whose maps agree on the truth): its operating point.
+pub const TARGET_PRECISION: f64 = 0.95;
+
+/// The lowest probability that keeps the pairs at or above it at least `precision` good:
+/// the operating point accepting the most pairs (`(probability, good)`), or 1 if none.
+pub fn operating_point(scored: &[(f64, bool)], precision: f64) -> f64 {
+    let mut sorted = scored.to_vec();
+    sorted.sort_by(|x, y| y.0.total_cmp(&x.0));
+    let mut good = 0usize;
+    let mut threshold = 1.0;
+    for (i, &(p, ok)) in sorted.iter().enumerate() {
+        good += usize::from(ok);
+        let next_differs = sorted.get(i + 1).is_none_or(|n| n.0 < p);
+        if next_differs && good as f64 >= precision * (i + 1) as f64 {
+            threshold = p;
+        }
+    }
+    threshold
 }
 
 impl Model {
@@ -148,6 +181,7 @@ impl Model {
             calibration: Calibration {
                 zeroth_shift_m: 0.0,
                 min_saliency: 0.0,
+                min_overlap: 0.5,
                 variance: [0.0, 1.0],
                 epochs_done: 0,
             },
@@ -180,6 +214,7 @@ impl Model {
         let meta = [
             c.zeroth_shift_m,
             c.min_saliency,
+            c.min_overlap,
             c.variance[0],
             c.variance[1],
             c.epochs_done as f64,
@@ -226,9 +261,9 @@ impl Model {
             .ok_or_else(|| bad("no tensor meta.calibration".into()))?;
         let meta =
             Vec::<f64>::try_from(meta.to_kind(Kind::Double)).map_err(|e| bad(e.to_string()))?;
-        let [zeroth, saliency, c0, c1, epochs] = meta[..] else {
+        let [zeroth, saliency, min_overlap, c0, c1, epochs] = meta[..] else {
             return Err(bad(format!(
-                "meta.calibration has {} numbers, not 5",
+                "meta.calibration has {} numbers, not 6",
                 meta.len()
             )));
         };
@@ -238,6 +273,7 @@ impl Model {
         model.calibration = Calibration {
             zeroth_shift_m: zeroth,
             min_saliency: saliency,
+            min_overlap,
             variance: [c0, c1],
             epochs_done: epochs as usize,
         };
@@ -280,22 +316,24 @@ impl Model {
             .view([1, FEATURES])
             .to_device(self.device);
         let o = Tensor::from_slice(&features.overlap_inputs())
-            .view([1, 2])
+            .view([1, OVERLAP_INPUTS])
             .to_device(self.device);
         let (linear, nonlinear, overlap) = tch::no_grad(|| {
             (
                 x.apply(&self.heads.linear).double_value(&[0, 0]),
-                x.apply(&self.heads.nonlinear).double_value(&[0, 0]),
+                self.heads.nonlinear(&x).double_value(&[0, 0]),
                 o.apply(&self.heads.overlap).sigmoid().double_value(&[0, 0]),
             )
         });
         let [c0, c1] = self.calibration.variance;
         let spread = features.spread_m();
+        let salient = saliency.iter().all(|&s| s >= self.calibration.min_saliency);
         Prediction {
             linear_m: linear,
             nonlinear_m: nonlinear,
             overlap,
-            salient: saliency.iter().all(|&s| s >= self.calibration.min_saliency),
+            salient,
+            accepted: salient && overlap >= self.calibration.min_overlap,
             sigma_m: (c0 + c1 * spread * spread).max(1e-6).sqrt(),
         }
     }
@@ -461,13 +499,11 @@ impl Model {
         let pair_features = |p: &SubmapPair| self.correlate_pair(&cache, p);
         let revisit_features: Vec<CorrelationFeatures> =
             revisits.iter().map(|p| pair_features(p)).collect();
-        // Every revisit, and as many negatives, evenly spread.
-        let negatives: Vec<&SubmapPair> =
-            train_pairs.iter().copied().filter(|p| !p.overlap).collect();
-        let step = (negatives.len() / revisits.len().max(1)).max(1);
-        let negative_features: Vec<CorrelationFeatures> = negatives
+        // Every negative too, so that the classifier learns how rarely an unrelated pair
+        // matches as well as a revisit: a GPR factor must rather be missed than wrong.
+        let negative_features: Vec<CorrelationFeatures> = train_pairs
             .iter()
-            .step_by(step)
+            .filter(|p| !p.overlap)
             .map(|p| pair_features(p))
             .collect();
         progress(Progress::Stage("fitting the heads"));
@@ -484,16 +520,31 @@ impl Model {
         let truth: Vec<f32> = revisits.iter().map(|p| p.shift_m as f32).collect();
         let y = Tensor::from_slice(&truth).to_device(self.device);
         let delta = config.huber_delta_m;
-        let (linear, nonlinear) = (&self.heads.linear, &self.heads.nonlinear);
+        let heads = &self.heads;
         fit(&self.heads_vs, config.head_epochs, 1e-2, || {
-            x.apply(linear)
+            x.apply(&heads.linear)
                 .squeeze_dim(1)
                 .huber_loss(&y, tch::Reduction::Mean, delta)
         })?;
+        // The nonlinear head's weights are kept small: it corrects the median only where
+        // the training revisits agree on how (with a few hundred, it learns them by heart).
+        let nonlinear_weights: Vec<Tensor> = self
+            .heads_vs
+            .variables()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with("nonlinear"))
+            .map(|(_, t)| t)
+            .collect();
         fit(&self.heads_vs, config.head_epochs, 1e-2, || {
-            x.apply(nonlinear)
+            let penalty: Tensor = nonlinear_weights
+                .iter()
+                .map(|w| w.square().sum(Kind::Float))
+                .sum();
+            heads
+                .nonlinear(&x)
                 .squeeze_dim(1)
                 .huber_loss(&y, tch::Reduction::Mean, delta)
+                + penalty * config.head_weight_decay
         })?;
         let overlap_rows: Vec<f32> = revisit_features
             .iter()
@@ -502,16 +553,15 @@ impl Model {
             .collect();
         let n = (revisit_features.len() + negative_features.len()) as i64;
         let o = Tensor::from_slice(&overlap_rows)
-            .view([n, 2])
+            .view([n, OVERLAP_INPUTS])
             .to_device(self.device);
-        let labels: Vec<f32> = (0..n)
-            .map(|i| {
-                if (i as usize) < revisit_features.len() {
-                    1.0
-                } else {
-                    0.0
-                }
-            })
+        // A revisit counts as shared features where the maps' median lands on the truth; a
+        // revisit over repeating ground whose maps agree on an alias does not.
+        let labels: Vec<f32> = revisit_features
+            .iter()
+            .zip(&revisits)
+            .map(|(f, p)| f32::from(u8::from((f.median_m() - p.shift_m).abs() <= REGISTERED_M)))
+            .chain(negative_features.iter().map(|_| 0.0))
             .collect();
         let labels = Tensor::from_slice(&labels)
             .view([n, 1])
@@ -533,21 +583,45 @@ impl Model {
             .collect();
         saliency.sort_by(f64::total_cmp);
         let min_saliency = 0.5 * saliency[saliency.len() / 20];
-        // Variance: least squares of the linear head's squared residuals on spread².
-        let predicted = Vec::<f32>::try_from(
-            tch::no_grad(|| x.apply(&self.heads.linear))
-                .to_device(Device::Cpu)
-                .flatten(0, -1),
-        )
-        .map_err(ModelError::Torch)?;
-        let samples: Vec<(f64, f64)> = revisit_features
+        // Variance: least squares of the linear head's squared residuals on spread², over
+        // the training revisits the gates accept (all of them if the gates accept none).
+        let to_vec = |t: Tensor| {
+            Vec::<f32>::try_from(t.to_device(Device::Cpu).flatten(0, -1)).map_err(ModelError::Torch)
+        };
+        let predicted = to_vec(tch::no_grad(|| x.apply(&self.heads.linear)))?;
+        let overlap = to_vec(tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid()))?;
+        let good = to_vec(labels)?;
+        let scored: Vec<(f64, bool)> = overlap
             .iter()
-            .zip(predicted.iter().zip(&truth))
-            .map(|(f, (&p, &t))| (f.spread_m().powi(2), f64::from(p - t).powi(2)))
+            .zip(&good)
+            .map(|(&p, &g)| (f64::from(p), g > 0.5))
             .collect();
+        let min_overlap = operating_point(&scored, TARGET_PRECISION);
+        let samples = |gated: bool| -> Vec<(f64, f64)> {
+            revisit_features
+                .iter()
+                .zip(predicted.iter().zip(&truth))
+                .zip(&revisits)
+                .zip(&overlap)
+                .filter(|(((_, _), p), &o)| {
+                    !gated
+                        || (f64::from(o) >= min_overlap
+                            && set.submaps[p.a].saliency >= min_saliency
+                            && set.submaps[p.b].saliency >= min_saliency)
+                })
+                .map(|(((f, (&p, &t)), _), _)| (f.spread_m().powi(2), f64::from(p - t).powi(2)))
+                .collect()
+        };
+        let accepted = samples(true);
+        let samples = if accepted.is_empty() {
+            samples(false)
+        } else {
+            accepted
+        };
         self.calibration = Calibration {
             zeroth_shift_m: zeroth,
             min_saliency,
+            min_overlap,
             variance: fit_variance(&samples),
             epochs_done: self.calibration.epochs_done,
         };
@@ -570,4 +644,28 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
     let c1 = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
     let c0 = (my - c1 * mx).max(1e-6);
     [c0, c1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::operating_point;
+
+    #[test]
+    fn the_operating_point_accepts_the_most_pairs_at_the_precision() {
+        let scored = [
+            (0.9, true),
+            (0.8, true),
+            (0.7, false),
+            (0.6, true),
+            (0.5, true),
+            (0.4, false),
+            (0.3, false),
+        ];
+        // From the top: 1, 1, 2/3, 3/4, 4/5, 4/6, 4/7 good.
+        assert_eq!(operating_point(&scored, 0.8), 0.5);
+        assert_eq!(operating_point(&scored, 0.95), 0.8);
+        assert_eq!(operating_point(&[(0.9, false)], 0.95), 1.0);
+        // Ties are accepted or refused together.
+        assert_eq!(operating_point(&[(0.9, true), (0.9, false)], 0.95), 1.0);
+    }
 }
