@@ -3,20 +3,12 @@
 use serde_json::Value;
 use std::ffi::OsStr;
 use std::path::Path;
-use std::process::Command;
+
+mod common;
 
 /// Runs `groundenc` with `args`, asserts it succeeded, and returns what it printed.
 fn groundenc<I: AsRef<OsStr>>(args: impl IntoIterator<Item = I>) -> Vec<u8> {
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out.stdout
+    common::stdout(common::run(args))
 }
 
 #[test]
@@ -69,11 +61,7 @@ fn a_bad_file_is_a_clear_error_not_a_panic() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("short.DZT");
     std::fs::write(&path, [0u8; 100]).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .arg("inspect")
-        .arg(&path)
-        .output()
-        .unwrap();
+    let out = common::run([OsStr::new("inspect"), path.as_os_str()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("short.DZT: at byte 100"), "{err}");
@@ -104,15 +92,15 @@ fn bscan_draws_a_png_of_a_real_line_and_refuses_a_bad_config() {
         "[sec_gain]\na_per_ns = -1.0\nb = 1.0\nflatten_ns = 10.0\n",
     )
     .unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .arg("bscan")
-        .arg(&line)
-        .arg("-o")
-        .arg(dir.join("never.png"))
-        .arg("--config")
-        .arg(&config)
-        .output()
-        .unwrap();
+    let never = dir.join("never.png");
+    let out = common::run([
+        OsStr::new("bscan"),
+        line.as_os_str(),
+        OsStr::new("-o"),
+        never.as_os_str(),
+        OsStr::new("--config"),
+        config.as_os_str(),
+    ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr)
         .contains("sec_gain.a_per_ns = -1: must be non-negative"));

@@ -5,19 +5,11 @@ use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::engineered::Engineered;
 use groundenc_sim::sequence::{simulate, SUITE};
 use serde_json::Value;
-use std::process::Command;
+
+mod common;
 
 fn groundenc(args: &[&str]) -> Value {
-    let out = Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_slice(&common::stdout(common::run(args))).unwrap()
 }
 
 #[test]

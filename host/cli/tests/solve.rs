@@ -2,27 +2,20 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
+
+mod common;
 
 fn solve(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_groundenc"))
-        .arg("solve")
-        .args(args)
-        .output()
-        .unwrap()
+    common::run(["solve"].iter().chain(args))
 }
 
 fn intel() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/posegraphs/intel.g2o")
 }
 
-fn json(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).unwrap()
+fn json(out: Output) -> Value {
+    serde_json::from_slice(&common::stdout(out)).unwrap()
 }
 
 /// GTSAM 4.3.0's batch optimum on intel.g2o (`cargo xtask bench smoother`).
@@ -31,12 +24,12 @@ const INTEL_OPTIMUM: f64 = 22.502117;
 #[test]
 fn batch_and_incremental_reach_gtsams_optimum_and_report_update_times() {
     let file = intel();
-    let batch = json(&solve(&[file.to_str().unwrap(), "--json"]));
+    let batch = json(solve(&[file.to_str().unwrap(), "--json"]));
     assert_eq!(batch["poses"], 1728);
     assert!((batch["final_error"].as_f64().unwrap() - INTEL_OPTIMUM).abs() < 1e-5);
     assert!(batch["iterations"].as_u64().unwrap() >= 2);
 
-    let inc = json(&solve(&[file.to_str().unwrap(), "--json", "--incremental"]));
+    let inc = json(solve(&[file.to_str().unwrap(), "--json", "--incremental"]));
     let num = |k: &str| {
         inc[k]
             .as_f64()

@@ -358,19 +358,30 @@ impl CorrelationFeatures {
             .sqrt()
     }
 
-    /// The overlap classifier's inputs: mean peak correlation, spread and mean margin.
-    pub fn overlap_inputs(&self) -> [f32; OVERLAP_INPUTS as usize] {
+    /// The overlap classifier's inputs: the mean peak correlation, the spread and the mean
+    /// margin; then per map its margin, and how far its shift is from the median in tenths
+    /// of a metre, at most 1 (so that the classifier can learn which maps lock onto ground
+    /// that does not repeat, as the paper's heads learn which maps to trust).
+    pub fn overlap_inputs(&self) -> Vec<f32> {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        [
+        let median = self.median_m();
+        let mut out = vec![
             mean(&self.peaks) as f32,
             self.spread_m() as f32,
             mean(&self.margins) as f32,
-        ]
+        ];
+        out.extend(self.margins.iter().map(|&m| m as f32));
+        out.extend(
+            self.shifts_m
+                .iter()
+                .map(|&s| ((s - median).abs() * 10.0).min(1.0) as f32),
+        );
+        out
     }
 }
 
-/// Inputs of the overlap classifier.
-pub const OVERLAP_INPUTS: i64 = 3;
+/// Inputs of the overlap classifier: three summaries, two numbers per map.
+pub const OVERLAP_INPUTS: i64 = 3 + 2 * FEATURES;
 
 /// The heads on the correlation features.
 #[derive(Debug)]
