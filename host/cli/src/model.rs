@@ -8,6 +8,7 @@ use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
 use groundenc_model::dataset::{NamedSequence, PairSet, SUBMAP, VALIDATION};
 use groundenc_model::engineered::Engineered;
 use groundenc_model::evaluation::{table, Errors, Scored};
+use groundenc_model::learned::{INPUT_WINDOW, TRAINED_WINDOW_NS};
 use groundenc_model::model::{Model, Progress, TrainConfig};
 use groundenc_model::pairs::SubmapImage;
 use std::path::{Path, PathBuf};
@@ -340,13 +341,28 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// A whole GPR line as one image on the submap grid, placed by its trace positions.
-fn line_image(path: &Path) -> Result<(SubmapImage, f64)> {
+/// A whole GPR line as one image on the submap grid, placed by its trace positions, and
+/// its saliency; `learned` warns where the learned model would see another part of the
+/// traces than it was trained on.
+fn line_image(path: &Path, learned: bool) -> Result<(SubmapImage, f64)> {
     let line = groundenc_gpr::read(path)?;
     if line.positions_m.len() != line.traces() || line.traces() < 2 {
         bail!(
             "{} has no trace positions: registering needs the spacing of its traces",
             path.display()
+        );
+    }
+    if learned && (line.time_window_ns - TRAINED_WINDOW_NS).abs() > 0.05 * TRAINED_WINDOW_NS {
+        let (from, to) = INPUT_WINDOW;
+        tracing::warn!(
+            "{}: a {:.1} ns time window; the learned model was trained on {TRAINED_WINDOW_NS} ns, \
+             and sees {:.1}–{:.1} ns of these traces instead of {:.0}–{:.0} ns",
+            path.display(),
+            line.time_window_ns,
+            from * line.time_window_ns,
+            to * line.time_window_ns,
+            from * TRAINED_WINDOW_NS,
+            to * TRAINED_WINDOW_NS
         );
     }
     let mut processor = Processor::new(
@@ -390,16 +406,22 @@ fn line_image(path: &Path) -> Result<(SubmapImage, f64)> {
 
 /// Registers line B against line A.
 pub fn register(args: &RegisterArgs) -> Result<()> {
-    let (a, saliency_a) = line_image(&args.a)?;
-    let (b, saliency_b) = line_image(&args.b)?;
+    let learned = args.model == ModelChoice::Learned;
+    let (a, saliency_a) = line_image(&args.a, learned)?;
+    let (b, saliency_b) = line_image(&args.b, learned)?;
     let started = Instant::now();
+    let engineered = Engineered::default()
+        .register(&a, &b, SUBMAP.resolution_m)
+        .with_context(|| {
+            format!(
+                "{} and {} cannot be compared: no shift leaves them sharing half of the first \
+                 with any variation in both",
+                args.a.display(),
+                args.b.display()
+            )
+        })?;
     let (shift_m, overlap, sigma_m, accepted) = match args.model {
-        ModelChoice::Engineered => {
-            let r = Engineered::default()
-                .register(&a, &b, SUBMAP.resolution_m)
-                .context("the lines are too short to compare")?;
-            (r.shift_m, r.score, None, None)
-        }
+        ModelChoice::Engineered => (engineered.shift_m, engineered.score, None, None),
         ModelChoice::Learned => {
             let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
             let model = Model::load(&path, tch::Device::Cpu)

@@ -40,6 +40,11 @@ pub fn correlation(a: &SubmapImage, b: &SubmapImage, k: isize) -> Option<f64> {
     (va > 0.0 && vb > 0.0).then(|| cov / (va * vb).sqrt())
 }
 
+/// A cost curve's best shift and its correlation; `None` for an empty curve.
+pub fn peak(curve: &[(isize, f64)]) -> Option<(isize, f64)> {
+    curve.iter().copied().max_by(|x, y| x.1.total_cmp(&y.1))
+}
+
 /// The engineered model's settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Engineered {
@@ -71,13 +76,10 @@ impl Engineered {
         b: &SubmapImage,
         resolution_m: f64,
     ) -> Option<Registration> {
-        self.curve(a, b)
-            .into_iter()
-            .max_by(|x, y| x.1.total_cmp(&y.1))
-            .map(|(k, score)| Registration {
-                shift_m: k as f64 * resolution_m,
-                score,
-            })
+        peak(&self.curve(a, b)).map(|(k, score)| Registration {
+            shift_m: k as f64 * resolution_m,
+            score,
+        })
     }
 }
 

@@ -17,7 +17,8 @@ pub const METRIC: &str = "RMSE of the along-track shift, cm, over the validation
     the learned model's gates accept (every model on the same pairs); all_revisits: over \
     every validation revisit";
 
-/// Each model's error on some pairs, cm (`None` for a model not given, or no pair).
+/// Each model's error on some pairs, cm (`None` where a model gives no prediction for one
+/// of them, or there is no pair).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Errors {
     /// The correlation baseline.
@@ -114,5 +115,74 @@ pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
     Table {
         metric: METRIC,
         environments,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::pairs::{GroundSubmap, SubmapImage};
+
+    fn submap(environment: &str) -> GroundSubmap {
+        GroundSubmap {
+            sequence: format!("{environment}-01"),
+            environment: environment.into(),
+            index: 0,
+            time_s: [0.0, 1.0],
+            image: SubmapImage {
+                rows: 1,
+                columns: 1,
+                data: vec![0.0],
+            },
+            resolution_m: 0.02,
+            saliency: 1.0,
+            start_m: [0.0, 0.0],
+            end_m: [2.0, 0.0],
+        }
+    }
+
+    fn scored(a: usize, shift_m: f64, learned_m: f64, accepted: bool) -> Scored {
+        Scored {
+            pair: SubmapPair {
+                a,
+                b: a,
+                reversed: false,
+                shift_m,
+                lateral_m: 0.0,
+                overlap: true,
+            },
+            predictions: [Some(shift_m + 0.3), Some(0.0), Some(learned_m), None],
+            accepted,
+        }
+    }
+
+    #[test]
+    fn every_model_is_judged_on_the_accepted_revisits_and_on_all() {
+        let set = PairSet {
+            submaps: vec![submap("garage"), submap("factory")],
+            pairs: Vec::new(),
+        };
+        let table = table(
+            &set,
+            &[
+                scored(0, 0.5, 0.52, true),
+                scored(0, 1.0, 0.0, false),
+                scored(1, 0.2, 0.2, false),
+            ],
+        );
+        let garage = table.environments["garage"];
+        assert_eq!((garage.accepted, garage.pairs), (1, 2));
+        let cm = |v: Option<f64>| v.unwrap();
+        assert!((cm(garage.on_accepted.linear) - 2.0).abs() < 1e-9);
+        assert!((cm(garage.on_accepted.engineered) - 30.0).abs() < 1e-9);
+        // Over both: sqrt((0.02² + 1²) / 2).
+        let all = cm(garage.all_revisits.linear);
+        assert!((all - 100.0 * (0.5f64 * (0.0004 + 1.0)).sqrt()).abs() < 1e-9);
+        // A model that gives nothing, and an environment with nothing accepted.
+        assert_eq!(garage.on_accepted.nonlinear, None);
+        let factory = table.environments["factory"];
+        assert_eq!(factory.on_accepted.linear, None);
+        assert_eq!(factory.accepted, 0);
+        assert_eq!(table.environments["combined"].pairs, 3);
     }
 }

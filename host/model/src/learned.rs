@@ -3,8 +3,8 @@
 //! the other over along-track shifts (the engineered model's Eq. 7, in feature space); the
 //! argmax shift of every map, as a vector, goes through a fully connected head, linear or
 //! nonlinear, that predicts the shift. A saliency gate and an overlap classifier say
-//! whether a pair shares features the model can register on, and the spread of the maps' argmaxes gives the
-//! prediction's standard deviation.
+//! whether a pair shares features the model can register on, and the spread of the maps'
+//! argmaxes gives the prediction's standard deviation.
 //!
 //! The network keeps every column (strides are in time only), so that features stay at the
 //! submap's 2 cm grid; it is fully convolutional along track, so lines of any length go in.
@@ -16,11 +16,13 @@ use crate::engineered::Engineered;
 use crate::pairs::SubmapImage;
 
 /// The part of a trace's time window the network sees, as shares of it (with the Noggin's
-/// 40 ns, 4–20 ns). Above it the direct and ground waves' residue changes from pass to pass
+/// 40 ns, 4–20 ns: the window it was trained on; `register` warns on other windows). Above it the direct and ground waves' residue changes from pass to pass
 /// (gain drift, ringing); below it the SEC gain leaves mostly amplified noise: over the
 /// suite's revisits, rows outside it correlate at under 0.2, and at about 0 below 20 ns,
 /// yet they hold most of a processed submap's energy.
 pub const INPUT_WINDOW: (f64, f64) = (0.1, 0.5);
+/// The time window of the traces the network is trained on, ns (the Noggin 500's).
+pub const TRAINED_WINDOW_NS: f64 = 40.0;
 /// Time samples of the network's input: the window's rows are averaged into this many bins.
 pub const INPUT_ROWS: i64 = 40;
 /// Channels of the four ResNet stages: 1/8 of ResNet-18's 64, 128, 256, 512 for the first,
@@ -40,7 +42,7 @@ pub fn input(image: &SubmapImage) -> Tensor {
     let (rows, bins) = (last - first, INPUT_ROWS as usize);
     let mut data = vec![0f32; bins * image.columns];
     for c in 0..image.columns {
-        let column = &image.column(c)[first.min(image.rows)..last.min(image.rows)];
+        let column = &image.column(c)[first..last];
         for (k, out) in data[c * bins..(c + 1) * bins].iter_mut().enumerate() {
             let (from, to) = (
                 k * rows / bins,
@@ -305,7 +307,8 @@ pub struct CorrelationFeatures {
     /// The correlation there.
     pub peaks: Vec<f64>,
     /// The peak minus the best correlation more than `RIVAL_COLUMNS` away: small where the
-    /// ground repeats (a rebar mat's bars) and the peak could be an alias.
+    /// ground repeats (a rebar mat's bars) and the peak could be an alias; 0 where no shift
+    /// is that far (as doubtful as an alias).
     pub margins: Vec<f64>,
 }
 
@@ -320,11 +323,7 @@ impl CorrelationFeatures {
         };
         for (fa, fb) in a.iter().zip(b) {
             let curve = engineered.curve(fa, fb);
-            let (k, peak) = curve
-                .iter()
-                .copied()
-                .max_by(|x, y| x.1.total_cmp(&y.1))
-                .unwrap_or((0, 0.0));
+            let (k, peak) = crate::engineered::peak(&curve).unwrap_or((0, 0.0));
             let rival = curve
                 .iter()
                 .filter(|(j, _)| (j - k).abs() > RIVAL_COLUMNS)
@@ -338,11 +337,12 @@ impl CorrelationFeatures {
         out
     }
 
-    /// The median of the maps' shifts, m.
+    /// The median of the maps' shifts, m: the lower of the middle two for an even count,
+    /// as libtorch's `median` takes it in the nonlinear head.
     pub fn median_m(&self) -> f64 {
         let mut s = self.shifts_m.clone();
         s.sort_by(f64::total_cmp);
-        s.get(s.len() / 2).copied().unwrap_or(0.0)
+        s.get(s.len().saturating_sub(1) / 2).copied().unwrap_or(0.0)
     }
 
     /// Standard deviation of the maps' shifts about their median, m: how much they disagree.

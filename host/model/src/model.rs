@@ -143,17 +143,21 @@ pub struct Prediction {
     pub sigma_m: f64,
 }
 
+/// An operating point above every probability (a sigmoid in f32 can round to 1).
+pub const NONE_ACCEPTED: f64 = 2.0;
+
 /// How many of the training pairs the overlap classifier accepts must be registered right
 /// (revisits whose maps agree on the truth): its operating point.
 pub const TARGET_PRECISION: f64 = 0.95;
 
 /// The lowest probability that keeps the pairs at or above it at least `precision` good:
-/// the operating point accepting the most pairs (`(probability, good)`), or 1 if none.
+/// the operating point accepting the most pairs (`(probability, good)`); `NONE_ACCEPTED`
+/// if none does.
 pub fn operating_point(scored: &[(f64, bool)], precision: f64) -> f64 {
     let mut sorted = scored.to_vec();
     sorted.sort_by(|x, y| y.0.total_cmp(&x.0));
     let mut good = 0usize;
-    let mut threshold = 1.0;
+    let mut threshold = NONE_ACCEPTED;
     for (i, &(p, ok)) in sorted.iter().enumerate() {
         good += usize::from(ok);
         let next_differs = sorted.get(i + 1).is_none_or(|n| n.0 < p);
@@ -501,11 +505,10 @@ impl Model {
             revisits.iter().map(|p| pair_features(p)).collect();
         // Every negative too, so that the classifier learns how rarely an unrelated pair
         // matches as well as a revisit: a GPR factor must rather be missed than wrong.
-        let negative_features: Vec<CorrelationFeatures> = train_pairs
-            .iter()
-            .filter(|p| !p.overlap)
-            .map(|p| pair_features(p))
-            .collect();
+        let negatives: Vec<&SubmapPair> =
+            train_pairs.iter().copied().filter(|p| !p.overlap).collect();
+        let negative_features: Vec<CorrelationFeatures> =
+            negatives.iter().map(|p| pair_features(p)).collect();
         progress(Progress::Stage("fitting the heads"));
         let rows = |f: &[CorrelationFeatures]| {
             let flat: Vec<f32> = f
@@ -532,7 +535,7 @@ impl Model {
             .heads_vs
             .variables()
             .into_iter()
-            .filter(|(name, _)| name.starts_with("nonlinear"))
+            .filter(|(name, _)| name.starts_with("nonlinear") && name.ends_with("weight"))
             .map(|(_, t)| t)
             .collect();
         fit(&self.heads_vs, config.head_epochs, 1e-2, || {
@@ -591,10 +594,16 @@ impl Model {
         let predicted = to_vec(tch::no_grad(|| x.apply(&self.heads.linear)))?;
         let overlap = to_vec(tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid()))?;
         let good = to_vec(labels)?;
-        let scored: Vec<(f64, bool)> = overlap
+        let salient = |p: &SubmapPair| {
+            set.submaps[p.a].saliency >= min_saliency && set.submaps[p.b].saliency >= min_saliency
+        };
+        // The operating point is judged on the pairs the saliency gate lets through.
+        let scored: Vec<(f64, bool)> = revisits
             .iter()
-            .zip(&good)
-            .map(|(&p, &g)| (f64::from(p), g > 0.5))
+            .chain(&negatives)
+            .zip(overlap.iter().zip(&good))
+            .filter(|(p, _)| salient(p))
+            .map(|(_, (&o, &g))| (f64::from(o), g > 0.5))
             .collect();
         let min_overlap = operating_point(&scored, TARGET_PRECISION);
         let samples = |gated: bool| -> Vec<(f64, f64)> {
@@ -603,12 +612,7 @@ impl Model {
                 .zip(predicted.iter().zip(&truth))
                 .zip(&revisits)
                 .zip(&overlap)
-                .filter(|(((_, _), p), &o)| {
-                    !gated
-                        || (f64::from(o) >= min_overlap
-                            && set.submaps[p.a].saliency >= min_saliency
-                            && set.submaps[p.b].saliency >= min_saliency)
-                })
+                .filter(|(((_, _), p), &o)| !gated || (f64::from(o) >= min_overlap && salient(p)))
                 .map(|(((f, (&p, &t)), _), _)| (f.spread_m().powi(2), f64::from(p - t).powi(2)))
                 .collect()
         };
@@ -648,7 +652,7 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
 
 #[cfg(test)]
 mod tests {
-    use super::operating_point;
+    use super::{operating_point, NONE_ACCEPTED};
 
     #[test]
     fn the_operating_point_accepts_the_most_pairs_at_the_precision() {
@@ -664,8 +668,11 @@ mod tests {
         // From the top: 1, 1, 2/3, 3/4, 4/5, 4/6, 4/7 good.
         assert_eq!(operating_point(&scored, 0.8), 0.5);
         assert_eq!(operating_point(&scored, 0.95), 0.8);
-        assert_eq!(operating_point(&[(0.9, false)], 0.95), 1.0);
+        assert_eq!(operating_point(&[(0.9, false)], 0.95), NONE_ACCEPTED);
         // Ties are accepted or refused together.
-        assert_eq!(operating_point(&[(0.9, true), (0.9, false)], 0.95), 1.0);
+        assert_eq!(
+            operating_point(&[(0.9, true), (0.9, false)], 0.95),
+            NONE_ACCEPTED
+        );
     }
 }
