@@ -17,8 +17,8 @@ use crate::pairs::SubmapImage;
 
 /// The part of a trace's time window the network sees, as shares of it (with the Noggin's
 /// 40 ns, 4–20 ns: the window it was trained on; `register` warns on other windows). Above it the direct and ground waves' residue changes from pass to pass
-/// (gain drift, ringing); below it the SEC gain leaves mostly amplified noise: over the
-/// suite's revisits, rows outside it correlate at under 0.2, and at about 0 below 20 ns,
+/// (gain drift, ringing); after it the SEC gain leaves mostly amplified noise: over the
+/// suite's revisits, rows outside it correlate at under 0.2, and at about 0 after 20 ns,
 /// yet they hold most of a processed submap's energy.
 pub const INPUT_WINDOW: (f64, f64) = (0.1, 0.5);
 /// The time window of the traces the network is trained on, ns (the Noggin 500's).
