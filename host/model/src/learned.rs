@@ -16,10 +16,11 @@ use crate::engineered::Engineered;
 use crate::pairs::SubmapImage;
 
 /// The part of a trace's time window the network sees, as shares of it (with the Noggin's
-/// 40 ns, 4–20 ns: the window it was trained on; `register` warns on other windows). Above it the direct and ground waves' residue changes from pass to pass
-/// (gain drift, ringing); after it the SEC gain leaves mostly amplified noise: over the
-/// suite's revisits, rows outside it correlate at under 0.2, and at about 0 after 20 ns,
-/// yet they hold most of a processed submap's energy.
+/// 40 ns, 4–20 ns: the window it was trained on; `register` warns on other windows).
+/// Before it, the direct and ground waves' residue changes from pass to pass (gain drift,
+/// ringing); after it, the SEC gain leaves mostly amplified noise. Over the suite's
+/// revisits, rows outside it correlate at under 0.2, and at about 0 after 20 ns, yet they
+/// hold most of a processed submap's energy.
 pub const INPUT_WINDOW: (f64, f64) = (0.1, 0.5);
 /// The time window of the traces the network is trained on, ns (the Noggin 500's).
 pub const TRAINED_WINDOW_NS: f64 = 40.0;
@@ -200,7 +201,8 @@ impl Autoencoder {
         Self { encoder, decoder }
     }
 
-    /// Feature maps `[n, FEATURES, INPUT_ROWS / 8, columns]` of inputs `[n, 1, INPUT_ROWS, columns]`.
+    /// Feature maps `[n, FEATURES, INPUT_ROWS / 8, columns]` of inputs
+    /// `[n, 1, INPUT_ROWS, columns]`.
     pub fn encode(&self, xs: &Tensor, train: bool) -> Tensor {
         xs.apply_t(&self.encoder, train)
     }
