@@ -37,9 +37,14 @@ pub const HIDDEN: i64 = 32;
 /// The network's input for one image: the rows of `INPUT_WINDOW` averaged into `INPUT_ROWS`
 /// bins, z-scored, shaped `[1, INPUT_ROWS, columns]`.
 pub fn input(image: &SubmapImage) -> Tensor {
-    let first = (INPUT_WINDOW.0 * image.rows as f64).round() as usize;
-    let last =
-        ((INPUT_WINDOW.1 * image.rows as f64).round() as usize).clamp(first + 1, image.rows.max(1));
+    if image.rows == 0 {
+        return Tensor::zeros(
+            [1, INPUT_ROWS, image.columns as i64],
+            (Kind::Float, Device::Cpu),
+        );
+    }
+    let first = ((INPUT_WINDOW.0 * image.rows as f64).round() as usize).min(image.rows - 1);
+    let last = ((INPUT_WINDOW.1 * image.rows as f64).round() as usize).clamp(first + 1, image.rows);
     let (rows, bins) = (last - first, INPUT_ROWS as usize);
     let mut data = vec![0f32; bins * image.columns];
     for c in 0..image.columns {

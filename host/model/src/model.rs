@@ -560,13 +560,13 @@ impl Model {
             .to_device(self.device);
         // A revisit counts as shared features where the maps' median lands on the truth; a
         // revisit over repeating ground whose maps agree on an alias does not.
-        let labels: Vec<f32> = revisit_features
+        let registered: Vec<f32> = revisit_features
             .iter()
             .zip(&revisits)
             .map(|(f, p)| f32::from(u8::from((f.median_m() - p.shift_m).abs() <= REGISTERED_M)))
             .chain(negative_features.iter().map(|_| 0.0))
             .collect();
-        let labels = Tensor::from_slice(&labels)
+        let labels = Tensor::from_slice(&registered)
             .view([n, 1])
             .to_device(self.device);
         let overlap = &self.heads.overlap;
@@ -593,7 +593,6 @@ impl Model {
         };
         let predicted = to_vec(tch::no_grad(|| x.apply(&self.heads.linear)))?;
         let overlap = to_vec(tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid()))?;
-        let good = to_vec(labels)?;
         let salient = |p: &SubmapPair| {
             set.submaps[p.a].saliency >= min_saliency && set.submaps[p.b].saliency >= min_saliency
         };
@@ -601,7 +600,7 @@ impl Model {
         let scored: Vec<(f64, bool)> = revisits
             .iter()
             .chain(&negatives)
-            .zip(overlap.iter().zip(&good))
+            .zip(overlap.iter().zip(&registered))
             .filter(|(p, _)| salient(p))
             .map(|(_, (&o, &g))| (f64::from(o), g > 0.5))
             .collect();

@@ -36,6 +36,18 @@ fn relative(ours: f64, optimum: f64) -> f64 {
     (ours - optimum).abs() / optimum
 }
 
+/// Asserts that iSAM2's estimate is within `tolerance` (relative) of the error of the batch
+/// optimum of `graph` from `initial`.
+fn assert_near_batch_optimum(graph: &FactorGraph, initial: &Values, isam: &Isam2, tolerance: f64) {
+    let batch = optimize(graph, initial, Method::GaussNewton, StoppingRule::default()).unwrap();
+    let error = graph.error(&isam.calculate_estimate()).unwrap();
+    assert!(
+        relative(error, batch.final_error) < tolerance,
+        "{error} vs {}",
+        batch.final_error
+    );
+}
+
 #[test]
 fn m3500_incrementally_reaches_the_batch_optimum() {
     let (problem, graph, mut isam) = replay("M3500.g2o");
@@ -165,19 +177,7 @@ fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed
     // A loop closure re-eliminates the path back to the pose it closes on.
     assert!(closures.iter().any(|r| r.reeliminated >= 10));
     // And the estimate is the batch optimum's, to iSAM2's thresholds.
-    let batch = optimize(
-        &graph,
-        &initial,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap();
-    let error = graph.error(&isam.calculate_estimate()).unwrap();
-    assert!(
-        relative(error, batch.final_error) < 1e-2,
-        "{error} vs {}",
-        batch.final_error
-    );
+    assert_near_batch_optimum(&graph, &initial, &isam, 1e-2);
 }
 
 #[test]
@@ -337,17 +337,5 @@ fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
     // Every refusal left the smoother as it was: it reaches the optimum of the good updates.
     assert_eq!(isam.len(), 30);
     let (graph, initial) = whole(30);
-    let batch = optimize(
-        &graph,
-        &initial,
-        Method::GaussNewton,
-        StoppingRule::default(),
-    )
-    .unwrap();
-    let error = graph.error(&isam.calculate_estimate()).unwrap();
-    assert!(
-        relative(error, batch.final_error) < 1e-2,
-        "{error} vs {}",
-        batch.final_error
-    );
+    assert_near_batch_optimum(&graph, &initial, &isam, 1e-2);
 }
