@@ -2,6 +2,7 @@
 
 mod bscan;
 mod inspect;
+mod localize;
 mod loopback;
 mod model;
 mod simulate;
@@ -21,6 +22,13 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Localize a recorded sequence (GPR, IMU, wheel) and write its trajectory, the
+    /// odometry-only one, a plan view and the error over time.
+    Localize(localize::LocalizeArgs),
+    /// Every method on every sequence of a folder: the ATE table (the paper's Fig. 6).
+    Evaluate(localize::EvaluateArgs),
+    /// The absolute trajectory error of an estimate against the truth (TUM files), as evo.
+    Ate(localize::AteArgs),
     /// Stream the nominal sensor mix through a pseudo-terminal pair with the real framing, and
     /// check that every message arrives intact (or is counted lost where frames were damaged).
     Loopback(loopback::Args),
@@ -51,6 +59,9 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match Cli::parse().command {
+        Command::Localize(args) => localize::localize_command(&args),
+        Command::Evaluate(args) => localize::evaluate_command(&args),
+        Command::Ate(args) => localize::ate_command(&args),
         Command::Loopback(args) => loopback::run(&args),
         Command::Solve(args) => solve::run(&args),
         Command::Inspect(args) => inspect::run(&args),

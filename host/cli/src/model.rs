@@ -2,9 +2,10 @@
 //! on the simulated suite, and two GPR lines registered against each other.
 
 use anyhow::{bail, Context, Result};
-use groundenc_dataset::{RadarSettings, Sequence};
-use groundenc_gpr::processing::{ProcessingConfig, Processor};
-use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
+use groundenc_dataset::RadarSettings;
+use groundenc_gpr::cutter::SubmapCutter;
+use groundenc_gpr::processing::ProcessingConfig;
+use groundenc_gpr::submap::SubmapConfig;
 use groundenc_model::dataset::{NamedSequence, PairSet, SUBMAP, VALIDATION};
 use groundenc_model::engineered::Engineered;
 use groundenc_model::evaluation::{table, Errors, Scored};
@@ -140,58 +141,30 @@ pub struct RegisterArgs {
 }
 
 /// The suite's sequences, read or simulated.
-fn sequences(args: &DataArgs) -> Result<Vec<NamedSequence>> {
+pub fn sequences(args: &DataArgs) -> Result<Vec<NamedSequence>> {
     match &args.suite {
         Some(dir) => {
-            let mut out = Vec::new();
-            let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-                .with_context(|| format!("cannot read {}", dir.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| p.join(groundenc_dataset::GPR_FILE).is_file())
-                .collect();
-            entries.sort();
-            for path in entries {
-                let name = path
-                    .file_name()
-                    .map(|n| n.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                let sequence = Sequence::read(&path)?;
-                let radar = RadarSettings::read(&path)?.unwrap_or(RadarSettings::NOGGIN_500);
-                let environment = environment_of(&path, &name);
-                out.push(NamedSequence {
-                    name,
-                    environment,
-                    sequence,
-                    radar,
-                });
-            }
+            let out = NamedSequence::read_all(dir)?;
             if out.is_empty() {
                 bail!("{} holds no sequence folder", dir.display());
             }
             Ok(out)
         }
-        None => Ok(groundenc_sim::sequence::SUITE
-            .iter()
-            .map(|entry| {
-                let sim = groundenc_sim::sequence::simulate(&entry.config());
-                NamedSequence {
-                    name: entry.name.to_owned(),
-                    environment: entry.environment.name().to_owned(),
-                    sequence: sim.sequence,
-                    radar: RadarSettings::NOGGIN_500,
-                }
-            })
-            .collect()),
+        None => Ok(simulated_suite()),
     }
 }
 
-/// A sequence folder's environment: from its metadata, else its name's first word.
-fn environment_of(dir: &Path, name: &str) -> String {
-    std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
-        .ok()
-        .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-        .and_then(|v| v["config"]["environment"].as_str().map(str::to_owned))
-        .unwrap_or_else(|| name.split('-').next().unwrap_or(name).to_owned())
+/// The suite simulated in memory: the same sequences as `groundenc simulate suite` writes.
+pub fn simulated_suite() -> Vec<NamedSequence> {
+    groundenc_sim::sequence::SUITE
+        .iter()
+        .map(|entry| NamedSequence {
+            name: entry.name.to_owned(),
+            environment: entry.environment.name().to_owned(),
+            sequence: groundenc_sim::sequence::simulate(&entry.config()).sequence,
+            radar: RadarSettings::NOGGIN_500,
+        })
+        .collect()
 }
 
 fn mine(args: &DataArgs, extra: usize) -> Result<PairSet> {
@@ -365,23 +338,25 @@ fn line_image(path: &Path, learned: bool) -> Result<(SubmapImage, f64)> {
             to * TRAINED_WINDOW_NS
         );
     }
-    let mut processor = Processor::new(
-        ProcessingConfig::default_chain(line.time_window_ns),
-        line.samples_per_trace,
-        line.sample_interval_ns,
-    )?;
     let first = line.positions_m[0];
     let length = (line.positions_m[line.traces() - 1] - first).abs();
     let forward = line.positions_m[line.traces() - 1] >= first;
     let spacing = length / (line.traces() - 1) as f64;
-    let mut builder = SubmapBuilder::new(SubmapConfig {
+    let whole_line = SubmapConfig {
         length_m: f64::INFINITY,
         resolution_m: SUBMAP.resolution_m,
         min_length_m: 0.0,
         max_gap_m: 3.0 * spacing.max(SUBMAP.resolution_m),
         max_angular_rate_radps: f64::INFINITY,
         ..SUBMAP
-    });
+    };
+    let mut cutter = SubmapCutter::with_chain(
+        ProcessingConfig::default_chain(line.time_window_ns),
+        line.samples_per_trace,
+        line.sample_interval_ns,
+        whole_line,
+        1,
+    )?;
     for k in 0..line.traces() {
         let raw: Vec<f64> = line
             .trace(0, k)
@@ -390,17 +365,16 @@ fn line_image(path: &Path, learned: bool) -> Result<(SubmapImage, f64)> {
             .map(|&v| f64::from(v))
             .collect();
         let along = (line.positions_m[k] - first) * if forward { 1.0 } else { -1.0 };
-        builder.push(k as f64, along, 0.0, k as u64, &processor.process(&raw));
+        cutter.push(k as f64, along, 0.0, k as u64, &raw);
     }
-    let submap = builder
+    let submap = cutter
         .flush()
+        .into_iter()
+        .next()
         .context("an empty line")?
-        .with_context(|| format!("{} cannot be resampled along track", path.display()))?;
-    let image = SubmapImage {
-        rows: submap.rows,
-        columns: submap.columns,
-        data: submap.image.iter().map(|&v| v as f32).collect(),
-    };
+        .with_context(|| format!("{} cannot be resampled along track", path.display()))?
+        .submap;
+    let image = SubmapImage::from(&submap);
     Ok((image, submap.saliency))
 }
 

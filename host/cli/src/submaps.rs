@@ -2,8 +2,9 @@
 //! each checked and drawn (PNG), for debugging a site's settings.
 
 use anyhow::{bail, Context, Result};
-use groundenc_gpr::processing::{ProcessingConfig, Processor};
-use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
+use groundenc_gpr::cutter::SubmapCutter;
+use groundenc_gpr::processing::ProcessingConfig;
+use groundenc_gpr::submap::SubmapConfig;
 use plotters::prelude::*;
 use std::path::PathBuf;
 
@@ -41,9 +42,8 @@ pub fn run(args: &Args) -> Result<()> {
         Some(path) => ProcessingConfig::read(path)?,
         None => default_config(&line),
     };
-    let mut processor = Processor::new(config, line.samples_per_trace, line.sample_interval_ns)?;
     let spacing = line.trace_spacing_m.unwrap_or(args.resolution_m);
-    let mut builder = SubmapBuilder::new(SubmapConfig {
+    let submap_config = SubmapConfig {
         length_m: args.length_m,
         resolution_m: args.resolution_m,
         min_length_m: 0.8 * args.length_m,
@@ -51,7 +51,14 @@ pub fn run(args: &Args) -> Result<()> {
         max_gap_m: 3.0 * spacing.max(args.resolution_m),
         max_angular_rate_radps: f64::INFINITY,
         ..SubmapConfig::default()
-    });
+    };
+    let mut cutter = SubmapCutter::with_chain(
+        config,
+        line.samples_per_trace,
+        line.sample_interval_ns,
+        submap_config,
+        1,
+    )?;
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     register_font()?;
@@ -61,17 +68,14 @@ pub fn run(args: &Args) -> Result<()> {
         .zip(&line.positions_m)
         .enumerate()
     {
-        let processed = processor.process(raw);
         // The trace index stands in for time: files carry none.
-        if let Some(r) = builder.push(k as f64, d, 0.0, k as u64, &processed) {
-            results.push(r);
-            processor.end_submap();
-        }
+        results.extend(cutter.push(k as f64, d, 0.0, k as u64, raw).submaps);
     }
-    results.extend(builder.flush());
+    results.extend(cutter.flush());
     for (i, result) in results.iter().enumerate() {
         match result {
-            Ok(s) => {
+            Ok(cut) => {
+                let s = &cut.submap;
                 let path = args.output.join(format!("submap-{i:03}.png"));
                 let columns: Vec<Vec<f64>> = (0..s.columns)
                     .map(|c| (0..s.rows).map(|r| s.at(r, c)).collect())

@@ -5,8 +5,10 @@
 //! GSSI DZT files and CMU-GPR sequence folders into it; a bad file is an error naming the file and the byte offset.
 //! [`processing`] is the trace-by-trace chain (time zero, dewow, band-pass, SEC gain,
 //! background removal, normalisation) configured in TOML; [`submap`] cuts processed traces
-//! into submaps on a uniform along-track grid, with validity rules and saliency.
+//! into submaps on a uniform along-track grid, with validity rules and saliency; [`cutter`]
+//! runs both on a stream of raw traces, as the rig drives.
 
+pub mod cutter;
 pub mod formats;
 pub mod processing;
 pub mod submap;

@@ -167,6 +167,12 @@ impl SubmapBuilder {
         (distance_m - start >= self.config.length_m).then(|| self.finish())
     }
 
+    /// Traces held for the submap in progress (1 right after one closed: the trace that
+    /// closed it opens the next).
+    pub fn traces(&self) -> usize {
+        self.traces.len()
+    }
+
     /// Closes the submap in progress (at the end of a stream); `None` when it is empty.
     pub fn flush(&mut self) -> Option<Result<Submap, Rejected>> {
         (!self.traces.is_empty()).then(|| self.finish())

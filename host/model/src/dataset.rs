@@ -3,7 +3,9 @@
 
 use std::borrow::Cow;
 
-use groundenc_dataset::{RadarSettings, Sequence};
+use std::path::{Path, PathBuf};
+
+use groundenc_dataset::{DatasetError, RadarSettings, Sequence};
 use groundenc_gpr::submap::SubmapConfig;
 
 use crate::pairs::{
@@ -43,6 +45,45 @@ pub struct NamedSequence {
     pub sequence: Sequence,
     /// The radar's timing.
     pub radar: RadarSettings,
+}
+
+impl NamedSequence {
+    /// Reads a sequence folder: the site's kind from its `metadata.json`, else the first
+    /// word of its name; the radar's timing from the metadata, else the rig's Noggin 500.
+    pub fn read(dir: &Path) -> Result<Self, DatasetError> {
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let sequence = Sequence::read(dir)?;
+        let radar = RadarSettings::read(dir)?.unwrap_or(RadarSettings::NOGGIN_500);
+        let environment = std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
+            .ok()
+            .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
+            .and_then(|v| v["config"]["environment"].as_str().map(str::to_owned))
+            .unwrap_or_else(|| name.split('-').next().unwrap_or(&name).to_owned());
+        Ok(Self {
+            name,
+            environment,
+            sequence,
+            radar,
+        })
+    }
+
+    /// Every sequence folder in `dir` (a folder holding a GPR file), by name; empty when
+    /// there is none.
+    pub fn read_all(dir: &Path) -> Result<Vec<Self>, DatasetError> {
+        let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
+            .map_err(|e| DatasetError::Io {
+                path: dir.to_path_buf(),
+                message: e.to_string(),
+            })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.join(groundenc_dataset::GPR_FILE).is_file())
+            .collect();
+        folders.sort();
+        folders.iter().map(|f| Self::read(f)).collect()
+    }
 }
 
 /// The submaps of some sequences and every pair among them.

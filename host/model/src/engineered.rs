@@ -62,11 +62,32 @@ impl Engineered {
     /// The cost curve: the correlation at every shift (B's first column at A's column `k`)
     /// that leaves enough columns shared.
     pub fn curve(&self, a: &SubmapImage, b: &SubmapImage) -> Vec<(isize, f64)> {
-        let min = ((self.min_shared * a.columns as f64).ceil() as isize).max(1);
-        let (first, last) = (min - b.columns as isize, a.columns as isize - min);
+        self.curve_within(a, b, None)
+    }
+
+    /// The cost curve over the shifts that leave enough columns shared and lie in `window`
+    /// (columns, both ends included), when one is given: where a localizer's estimate says
+    /// B can be.
+    pub fn curve_within(
+        &self,
+        a: &SubmapImage,
+        b: &SubmapImage,
+        window: Option<(isize, isize)>,
+    ) -> Vec<(isize, f64)> {
+        let (first, last) = self.shifts(a, b);
+        let (first, last) = match window {
+            Some((low, high)) => (first.max(low), last.min(high)),
+            None => (first, last),
+        };
         (first..=last)
             .filter_map(|k| correlation(a, b, k).map(|r| (k, r)))
             .collect()
+    }
+
+    /// The range of shifts (columns) that leave at least `min_shared` of A shared.
+    pub fn shifts(&self, a: &SubmapImage, b: &SubmapImage) -> (isize, isize) {
+        let min = ((self.min_shared * a.columns as f64).ceil() as isize).max(1);
+        (min - b.columns as isize, a.columns as isize - min)
     }
 
     /// The shift of best correlation; `None` when no shift leaves enough shared columns.
@@ -76,7 +97,19 @@ impl Engineered {
         b: &SubmapImage,
         resolution_m: f64,
     ) -> Option<Registration> {
-        peak(&self.curve(a, b)).map(|(k, score)| Registration {
+        self.register_within(a, b, resolution_m, None)
+    }
+
+    /// The shift of best correlation within `window` (columns); `None` when no shift there
+    /// leaves enough shared columns.
+    pub fn register_within(
+        &self,
+        a: &SubmapImage,
+        b: &SubmapImage,
+        resolution_m: f64,
+        window: Option<(isize, isize)>,
+    ) -> Option<Registration> {
+        peak(&self.curve_within(a, b, window)).map(|(k, score)| Registration {
             shift_m: k as f64 * resolution_m,
             score,
         })
@@ -114,5 +147,12 @@ mod tests {
         // And backwards: B starting before A.
         let found = Engineered::default().register(&b, &a, 0.02).unwrap();
         assert!((found.shift_m + 0.24).abs() < 1e-12, "{found:?}");
+        // A window that leaves the truth out finds the best shift inside it.
+        let within = Engineered::default()
+            .register_within(&a, &b, 0.02, Some((-5, 5)))
+            .unwrap();
+        assert!(within.shift_m.abs() <= 0.1 + 1e-12, "{within:?}");
+        let empty = Engineered::default().register_within(&a, &b, 0.02, Some((80, 90)));
+        assert_eq!(empty, None);
     }
 }

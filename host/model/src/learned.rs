@@ -320,8 +320,15 @@ pub struct CorrelationFeatures {
 }
 
 impl CorrelationFeatures {
-    /// Correlates map by map over every shift that leaves `min_shared` of A's columns shared.
-    pub fn new(a: &[SubmapImage], b: &[SubmapImage], resolution_m: f64, min_shared: f64) -> Self {
+    /// Correlates map by map over every shift that leaves `min_shared` of A's columns shared
+    /// and lies in `window` (columns), when one is given.
+    pub fn new(
+        a: &[SubmapImage],
+        b: &[SubmapImage],
+        resolution_m: f64,
+        min_shared: f64,
+        window: Option<(isize, isize)>,
+    ) -> Self {
         let engineered = Engineered { min_shared };
         let mut out = Self {
             shifts_m: Vec::new(),
@@ -329,7 +336,7 @@ impl CorrelationFeatures {
             margins: Vec::new(),
         };
         for (fa, fb) in a.iter().zip(b) {
-            let curve = engineered.curve(fa, fb);
+            let curve = engineered.curve_within(fa, fb, window);
             let (k, peak) = crate::engineered::peak(&curve).unwrap_or((0, 0.0));
             let rival = curve
                 .iter()
@@ -494,9 +501,9 @@ mod tests {
         let bars = |c: usize| if c % 10 == 0 { 1.0 } else { 0.0 };
         let stone = |c: usize| bars(c) + if c == 37 { 2.0 } else { 0.0 };
         let (a, b) = (map(60, bars), map(60, |c| bars(c + 4)));
-        let periodic = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5);
+        let periodic = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5, None);
         let (a, b) = (map(60, stone), map(60, |c| stone(c + 4)));
-        let unique = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5);
+        let unique = CorrelationFeatures::new(&[a], &[b], 0.02, 0.5, None);
         assert!((unique.shifts_m[0] - 0.08).abs() < 1e-12, "{unique:?}");
         assert!(periodic.margins[0] < 0.05, "{periodic:?}");
         assert!(unique.margins[0] > 0.3, "{unique:?}");

@@ -310,7 +310,18 @@ impl Model {
 
     /// The correlation features of a pair, from their feature maps.
     pub fn correlate(&self, a: &[SubmapImage], b: &[SubmapImage]) -> CorrelationFeatures {
-        CorrelationFeatures::new(a, b, SUBMAP.resolution_m, 0.5)
+        self.correlate_within(a, b, None)
+    }
+
+    /// The correlation features of a pair over the shifts in `window` (columns), when one
+    /// is given: where a localizer's estimate says B can be.
+    pub fn correlate_within(
+        &self,
+        a: &[SubmapImage],
+        b: &[SubmapImage],
+        window: Option<(isize, isize)>,
+    ) -> CorrelationFeatures {
+        CorrelationFeatures::new(a, b, SUBMAP.resolution_m, 0.5, window)
     }
 
     /// Predicts from a pair's correlation features and their submaps' saliency.

@@ -7,8 +7,9 @@
 //! along-track shift; two that share no ground make a negative.
 
 use groundenc_dataset::{RadarSettings, Sequence};
-use groundenc_gpr::processing::{ProcessingConfig, Processor};
-use groundenc_gpr::submap::{SubmapBuilder, SubmapConfig};
+use groundenc_gpr::cutter::{CutSubmap, SubmapCutter};
+use groundenc_gpr::processing::ProcessingConfig;
+use groundenc_gpr::submap::{Rejected, Submap, SubmapConfig};
 
 /// Why a sequence gave no submaps.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -35,6 +36,17 @@ pub struct SubmapImage {
     pub columns: usize,
     /// Column after column.
     pub data: Vec<f32>,
+}
+
+impl From<&Submap> for SubmapImage {
+    /// A processed submap's image, in the models' single precision.
+    fn from(submap: &Submap) -> Self {
+        Self {
+            rows: submap.rows,
+            columns: submap.columns,
+            data: submap.image.iter().map(|&v| v as f32).collect(),
+        }
+    }
 }
 
 impl SubmapImage {
@@ -77,18 +89,6 @@ pub struct GroundSubmap {
     pub end_m: [f64; 2],
 }
 
-impl GroundSubmap {
-    /// Unit vector of travel on the ground, and the distance covered.
-    fn direction(&self) -> ([f64; 2], f64) {
-        let (dx, dy) = (
-            self.end_m[0] - self.start_m[0],
-            self.end_m[1] - self.start_m[1],
-        );
-        let length = dx.hypot(dy);
-        ([dx / length, dy / length], length)
-    }
-}
-
 /// Cuts a sequence into submaps over known ground. Traces are placed by the wheel odometry;
 /// where the wheel reverses a new run of submaps begins, its columns in the new direction of
 /// travel. `stagger` sets of submaps are cut, each starting `length_m / stagger` further
@@ -113,30 +113,19 @@ pub fn ground_submaps(
         .amplitudes
         .len();
     let window_ns = radar.sample_interval_ns * samples.saturating_sub(1) as f64;
-    let mut processor = Processor::new(
+    let mut cutter = SubmapCutter::with_chain(
         ProcessingConfig::default_chain(window_ns),
         samples,
         radar.sample_interval_ns,
+        *config,
+        stagger,
     )
     .map_err(|e| PairError::Processing(e.to_string()))?;
     let mut out = Vec::new();
-    let stagger = stagger.max(1);
-    let offsets: Vec<f64> = (0..stagger)
-        .map(|k| k as f64 * config.length_m / stagger as f64)
-        .collect();
-    let new_builders = || -> Vec<SubmapBuilder> {
-        offsets
-            .iter()
-            .map(|_| SubmapBuilder::new(*config))
-            .collect()
-    };
-    let mut builders = new_builders();
-    // The current run: its direction of wheel travel, where it started, how far it got.
-    let (mut sign, mut origin, mut extreme) = (1.0, 0.0, 0.0);
-    let keep = |result: Option<Result<groundenc_gpr::submap::Submap, _>>,
+    let keep = |result: Result<CutSubmap, Rejected>,
                 out: &mut Vec<GroundSubmap>|
      -> Result<(), PairError> {
-        let Some(Ok(submap)) = result else {
+        let Ok(CutSubmap { submap, .. }) = result else {
             return Ok(());
         };
         let at = |t| {
@@ -148,17 +137,12 @@ pub fn ground_submaps(
         let travelled = submap.end_distance_m - submap.start_distance_m;
         let straight = (end[0] - start[0]).hypot(end[1] - start[1]);
         if straight > 0.95 * travelled {
-            let image = SubmapImage {
-                rows: submap.rows,
-                columns: submap.columns,
-                data: submap.image.iter().map(|&v| v as f32).collect(),
-            };
             out.push(GroundSubmap {
                 sequence: name.to_owned(),
                 environment: environment.to_owned(),
                 index: out.len(),
                 time_s: [submap.start_time_s, submap.end_time_s],
-                image,
+                image: SubmapImage::from(&submap),
                 resolution_m: config.resolution_m,
                 saliency: submap.saliency,
                 start_m: [start[0], start[1]],
@@ -171,36 +155,16 @@ pub fn ground_submaps(
         let d = sequence
             .wheel_distance_at(trace.time_s)
             .ok_or_else(|| missing("no wheel odometry"))?;
-        // A reversal of more than 2 cm ends the run (less is the cart rocking at a stop).
-        if sign * (d - extreme) < -0.02 {
-            for builder in &mut builders {
-                keep(builder.flush(), &mut out)?;
-            }
-            processor.end_submap();
-            builders = new_builders();
-            (sign, origin) = (-sign, extreme);
-        }
-        if sign * (d - extreme) > 0.0 {
-            extreme = d;
-        }
         let yaw_rate = sequence.yaw_rate_at(trace.time_s).unwrap_or(0.0);
-        let processed = processor.process(&trace.amplitudes);
-        let travel = sign * (d - origin);
-        let mut ended = false;
-        for (builder, offset) in builders.iter_mut().zip(&offsets) {
-            if travel < *offset {
-                continue;
-            }
-            let result = builder.push(trace.time_s, travel, yaw_rate, k as u64, &processed);
-            ended |= result.is_some();
+        for result in cutter
+            .push(trace.time_s, d, yaw_rate, k as u64, &trace.amplitudes)
+            .submaps
+        {
             keep(result, &mut out)?;
         }
-        if ended {
-            processor.end_submap();
-        }
     }
-    for builder in &mut builders {
-        keep(builder.flush(), &mut out)?;
+    for result in cutter.flush() {
+        keep(result, &mut out)?;
     }
     out.sort_by(|a, b| a.time_s[0].total_cmp(&b.time_s[0]));
     for (i, s) in out.iter_mut().enumerate() {
@@ -254,46 +218,84 @@ impl Default for PairRules {
     }
 }
 
+/// How two straight stretches of ground lie: B's line seen from A's.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relation {
+    /// B runs the other way.
+    pub reversed: bool,
+    /// Where B's first point (in A's direction) lies along A's line from A's first, m.
+    pub shift_m: f64,
+    /// How far B's first point (in A's direction) is from A's line, m.
+    pub lateral_m: f64,
+    /// The cosine of the angle between the lines (sign ignored).
+    pub cos: f64,
+    /// The share of A's length that B covers (negative: they are this far apart).
+    pub shared: f64,
+    /// Signed distances of B's two ends from A's line (left positive), m.
+    pub across_m: [f64; 2],
+}
+
+impl Relation {
+    /// How B (`b_start_m` to `b_end_m`) lies relative to A (`a_start_m` to `a_end_m`).
+    pub fn between(a: [[f64; 2]; 2], b: [[f64; 2]; 2]) -> Self {
+        let [a0, a1] = a;
+        let length = (a1[0] - a0[0]).hypot(a1[1] - a0[1]).max(1e-9);
+        let dir = [(a1[0] - a0[0]) / length, (a1[1] - a0[1]) / length];
+        let [b0, b1] = b;
+        let length_b = (b1[0] - b0[0]).hypot(b1[1] - b0[1]).max(1e-9);
+        let dir_b = [(b1[0] - b0[0]) / length_b, (b1[1] - b0[1]) / length_b];
+        let cos = dir[0] * dir_b[0] + dir[1] * dir_b[1];
+        let reversed = cos < 0.0;
+        let (first, last) = if reversed { (b1, b0) } else { (b0, b1) };
+        // Along and across A's line from A's first point.
+        let along_across = |p: [f64; 2]| {
+            let (dx, dy) = (p[0] - a0[0], p[1] - a0[1]);
+            (dx * dir[0] + dy * dir[1], dx * dir[1] - dy * dir[0])
+        };
+        let ((shift_m, across), (_, across_last)) = (along_across(first), along_across(last));
+        Self {
+            reversed,
+            shift_m,
+            lateral_m: across.abs(),
+            cos: cos.abs(),
+            shared: (length - shift_m.abs()) / length,
+            across_m: [across, across_last],
+        }
+    }
+
+    /// A revisit under `rules` (`Some(true)`), a negative (`Some(false)`), or neither.
+    pub fn classify(&self, rules: &PairRules) -> Option<bool> {
+        let parallel = self.cos > rules.min_cos;
+        let close = parallel && self.lateral_m < rules.max_lateral_m;
+        if close && self.shared >= rules.min_shared {
+            return Some(true);
+        }
+        // Negatives: B wholly to one side of A's line, far from it, or parallel and beyond
+        // its ends.
+        let [across, across_last] = self.across_m;
+        let aside = across.min(across_last) > rules.negative_lateral_m
+            || across.max(across_last) < -rules.negative_lateral_m;
+        (aside || (close && self.shared < 0.0)).then_some(false)
+    }
+}
+
 /// Every revisit and negative among `submaps`: pairs of one sequence, not sequential (B
 /// begins at least `min_gap_s` after A ends: another pass over the ground).
 pub fn pairs(submaps: &[GroundSubmap], rules: &PairRules) -> Vec<SubmapPair> {
     let mut out = Vec::new();
     for (a, sa) in submaps.iter().enumerate() {
-        let (dir, length) = sa.direction();
         for (b, sb) in submaps.iter().enumerate() {
             if sb.sequence != sa.sequence || sb.time_s[0] < sa.time_s[1] + rules.min_gap_s {
                 continue;
             }
-            let (dir_b, _) = sb.direction();
-            let cos = dir[0] * dir_b[0] + dir[1] * dir_b[1];
-            let reversed = cos < 0.0;
-            let (first, last) = if reversed {
-                (sb.end_m, sb.start_m)
-            } else {
-                (sb.start_m, sb.end_m)
-            };
-            // Along and across A's line from A's first column.
-            let along_across = |p: [f64; 2]| {
-                let (dx, dy) = (p[0] - sa.start_m[0], p[1] - sa.start_m[1]);
-                (dx * dir[0] + dy * dir[1], dx * dir[1] - dy * dir[0])
-            };
-            let ((shift_m, across), (_, across_last)) = (along_across(first), along_across(last));
-            let lateral_m = across.abs();
-            let shared = (length - shift_m.abs()) / length;
-            let parallel = cos.abs() > rules.min_cos;
-            let overlap = parallel && lateral_m < rules.max_lateral_m && shared >= rules.min_shared;
-            // Negatives: B wholly to one side of A's line, far from it, or parallel and
-            // beyond its ends.
-            let aside = across.min(across_last) > rules.negative_lateral_m
-                || across.max(across_last) < -rules.negative_lateral_m;
-            let apart = aside || (parallel && lateral_m < rules.max_lateral_m && shared < 0.0);
-            if overlap || apart {
+            let relation = Relation::between([sa.start_m, sa.end_m], [sb.start_m, sb.end_m]);
+            if let Some(overlap) = relation.classify(rules) {
                 out.push(SubmapPair {
                     a,
                     b,
-                    reversed,
-                    shift_m,
-                    lateral_m,
+                    reversed: relation.reversed,
+                    shift_m: relation.shift_m,
+                    lateral_m: relation.lateral_m,
                     overlap,
                 });
             }

@@ -293,6 +293,11 @@ impl PreintegratedCombinedMeasurements {
         Ok(())
     }
 
+    /// The bias estimate the measurements were integrated at.
+    pub fn bias_hat(&self) -> &ImuBias {
+        &self.bias_hat
+    }
+
     /// Jacobians of `ζ` in the accelerometer and gyroscope biases (9×3 each).
     pub fn bias_jacobians(&self) -> (&Matrix93, &Matrix93) {
         (&self.zeta_h_bias_accel, &self.zeta_h_bias_gyro)

@@ -243,6 +243,13 @@ fn marginal_covariances_match_the_inverse_of_the_information_matrix() {
         let worst = (&ours - &expected).abs().max() / expected.abs().max();
         assert!(worst < 1e-6, "x{i}: {worst:e}\n{ours}\n{expected}");
     }
+    // Jointly: the cross-covariance of two poses far apart in the tree, too.
+    let joint = isam.joint_marginal_covariance(&[x(89), x(3)]).unwrap();
+    let ((o89, d), (o3, _)) = (ordering.get(x(89)).unwrap(), ordering.get(x(3)).unwrap());
+    let expected_cross = covariance.view((o89, o3), (d, d)).into_owned();
+    let cross = joint.view((0, d), (d, d)).into_owned();
+    let worst = (&cross - &expected_cross).abs().max() / expected_cross.abs().max();
+    assert!(worst < 1e-6, "x89–x3: {worst:e}\n{cross}\n{expected_cross}");
     assert!(matches!(
         isam.marginal_covariance(x(1000)),
         Err(Isam2Error::UnknownVariable(_))

@@ -132,8 +132,8 @@ impl EncoderModel {
 }
 
 impl ImuModel {
-    /// The IMU's samples over `trajectory`: specific force and angular rate in the body
-    /// frame with white noise, a random-walk bias from a turn-on value, and the true
+    /// The IMU's samples over `trajectory`: specific force (the mean over each sample
+    /// period) and angular rate in the body frame with white noise, a random-walk bias from a turn-on value, and the true
     /// orientation (as the MTi-30's filter reports it).
     pub fn measure(&self, trajectory: &Trajectory, rng: &mut ChaCha8Rng) -> Vec<ImuRecord> {
         let dt = 1.0 / self.rate_hz;
@@ -154,7 +154,13 @@ impl ImuModel {
         times(trajectory.duration_s(), self.rate_hz)
             .map(|t| {
                 let s = trajectory.state(t);
-                let specific_force = s.rot.transpose() * (s.accel_mps2 - g);
+                // The accelerometer reports the mean acceleration over its sample period
+                // (its anti-aliasing filter), not an instant's: a step in speed is an
+                // impulse that an instantaneous sample would miss or blow up.
+                let mean_accel = (trajectory.state(t + dt / 2.0).velocity_mps
+                    - trajectory.state(t - dt / 2.0).velocity_mps)
+                    / dt;
+                let specific_force = s.rot.transpose() * (mean_accel - g);
                 let accel = specific_force + accel_bias + draw3(&accel_white, rng);
                 let gyro = s.gyro_radps + gyro_bias + draw3(&gyro_white, rng);
                 gyro_bias += draw3(&gyro_walk, rng);

@@ -4,9 +4,11 @@
 //! One factor serves two sensors: the rig's wheel encoder, which measures distance along the
 //! body's x axis only, and the GPR model, which predicts the along-track shift between two
 //! submaps of the same ground (the paper's Eq. 8 restricted to x), each with its own (fixed
-//! or per-match) standard deviation.
+//! or per-match) standard deviation. A lever arm `l` (the sensor's position in the body
+//! frame) makes it the distance between the sensors rather than the bodies:
+//! `e = x((X_a T)⁻¹ · X_b T) − z` with `T = (I, l)`.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, Vector3};
 
 use super::{value_of, Factor, FactorError};
 use crate::noise::NoiseModel;
@@ -18,6 +20,7 @@ use crate::variables::Pose3;
 pub struct AlongTrackFactor {
     keys: [Key; 2],
     distance_m: f64,
+    lever_arm_m: Vector3<f64>,
     noise: NoiseModel,
 }
 
@@ -27,8 +30,15 @@ impl AlongTrackFactor {
         Self {
             keys: [from, to],
             distance_m,
+            lever_arm_m: Vector3::zeros(),
             noise,
         }
+    }
+
+    /// The same, between the sensors at `lever_arm_m` in each body's frame.
+    pub fn with_lever_arm(mut self, lever_arm_m: Vector3<f64>) -> Self {
+        self.lever_arm_m = lever_arm_m;
+        self
     }
 
     /// The measured distance, metres.
@@ -49,21 +59,35 @@ impl Factor for AlongTrackFactor {
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let a: Pose3 = value_of(values, self.keys[0])?;
         let b: Pose3 = value_of(values, self.keys[1])?;
-        let relative = a.between(&b);
-        let t = relative.t;
-        let e = DVector::from_element(1, t.x - self.distance_m);
-        // Tangent order (ω, ρ). Perturbing a: t ↦ t − ρ_a − ω_a × t; perturbing b: t ↦ t + R ρ_b.
-        let dt_dw_a = so3::hat(&t);
-        let rotation = relative.rot.to_rotation_matrix().into_inner();
-        let mut ja = DMatrix::zeros(1, 6);
-        let mut jb = DMatrix::zeros(1, 6);
-        for k in 0..3 {
-            ja[(0, k)] = dt_dw_a[(0, k)];
-            ja[(0, 3 + k)] = if k == 0 { -1.0 } else { 0.0 };
-            jb[(0, 3 + k)] = rotation[(0, k)];
-        }
-        Ok((e, vec![ja, jb]))
+        let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
+        let e = DVector::from_element(1, s.x - self.distance_m);
+        Ok((e, vec![ja.rows(0, 1).into_owned(), jb.rows(0, 1).into_owned()]))
     }
+}
+
+/// Where `b`'s sensor lies in `a`'s sensor frame, `s = x((X_a T)⁻¹ · X_b T)`'s translation,
+/// and its Jacobians (3 × 6) in right perturbations of `a` and `b` (tangent order (ω, ρ)).
+pub(super) fn sensor_offset(
+    a: &Pose3,
+    b: &Pose3,
+    lever_arm_m: &Vector3<f64>,
+) -> (Vector3<f64>, DMatrix<f64>, DMatrix<f64>) {
+    let relative = a.between(b);
+    let rotation = relative.rot.to_rotation_matrix().into_inner();
+    let l = *lever_arm_m;
+    let arm_b = rotation * l;
+    let s = relative.t + arm_b - l;
+    // Perturbing a: s ↦ s + (t + R l) × ω_a − ρ_a; perturbing b: s ↦ s + R ρ_b − R (l × ω_b).
+    let mut ja = DMatrix::zeros(3, 6);
+    let mut jb = DMatrix::zeros(3, 6);
+    ja.view_mut((0, 0), (3, 3))
+        .copy_from(&so3::hat(&(relative.t + arm_b)));
+    ja.view_mut((0, 3), (3, 3))
+        .copy_from(&(-nalgebra::Matrix3::identity()));
+    jb.view_mut((0, 0), (3, 3))
+        .copy_from(&(-rotation * so3::hat(&l)));
+    jb.view_mut((0, 3), (3, 3)).copy_from(&rotation);
+    (s, ja, jb)
 }
 
 #[cfg(test)]
@@ -71,7 +95,7 @@ mod tests {
     use super::*;
     use crate::factors::numerical_jacobians;
     use crate::variables::Variable;
-    use nalgebra::Vector6;
+    use nalgebra::{Vector3, Vector6};
 
     #[test]
     fn along_track_jacobians_match_numerical_differentiation() {
@@ -84,16 +108,19 @@ mod tests {
             Key(1),
             Variable::Pose3(Pose3::exp(&Vector6::new(0.2, 0.1, 0.9, 1.8, 2.4, 0.4))),
         );
-        let f = AlongTrackFactor::new(
-            Key(0),
-            Key(1),
-            0.75,
-            NoiseModel::isotropic(1, 0.02).unwrap(),
-        );
-        let analytic = f.evaluate(&values).unwrap().1;
-        let numeric = numerical_jacobians(&f, &values);
-        for (a, n) in analytic.iter().zip(&numeric) {
-            assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+        for lever_arm in [Vector3::zeros(), Vector3::new(0.4, -0.1, 0.3)] {
+            let f = AlongTrackFactor::new(
+                Key(0),
+                Key(1),
+                0.75,
+                NoiseModel::isotropic(1, 0.02).unwrap(),
+            )
+            .with_lever_arm(lever_arm);
+            let analytic = f.evaluate(&values).unwrap().1;
+            let numeric = numerical_jacobians(&f, &values);
+            for (a, n) in analytic.iter().zip(&numeric) {
+                assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+            }
         }
     }
 
@@ -115,5 +142,25 @@ mod tests {
         let f = AlongTrackFactor::new(Key(0), Key(1), 0.8, NoiseModel::unit(1));
         let (e, _) = f.evaluate(&values).unwrap();
         assert!((e[0] - 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn with_a_lever_arm_a_reversed_pose_measures_between_its_sensors() {
+        // Two bodies facing each other 1 m apart, each with its sensor 0.3 m ahead: the
+        // sensors are 0.4 m apart.
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose3(Pose3::identity()));
+        let facing_back = Pose3::new(
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &nalgebra::Vector3::z_axis(),
+                std::f64::consts::PI,
+            ),
+            nalgebra::Vector3::new(1.0, 0.0, 0.0),
+        );
+        values.insert(Key(1), Variable::Pose3(facing_back));
+        let f = AlongTrackFactor::new(Key(0), Key(1), 0.0, NoiseModel::unit(1))
+            .with_lever_arm(Vector3::new(0.3, 0.0, 0.0));
+        let (e, _) = f.evaluate(&values).unwrap();
+        assert!((e[0] - 0.4).abs() < 1e-12, "{}", e[0]);
     }
 }

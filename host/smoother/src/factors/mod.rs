@@ -2,12 +2,16 @@
 
 mod along_track;
 mod between;
+mod body_velocity;
 mod combined_imu;
+mod ground_offset;
 mod prior;
 
 pub use along_track::AlongTrackFactor;
 pub use between::BetweenFactor;
+pub use body_velocity::BodyVelocityFactor;
 pub use combined_imu::CombinedImuFactor;
+pub use ground_offset::GroundOffsetFactor;
 pub use prior::PriorFactor;
 
 use nalgebra::{DMatrix, DVector};

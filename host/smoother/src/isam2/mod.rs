@@ -620,58 +620,110 @@ impl Isam2 {
     /// point, from the Bayes tree: the covariance is propagated from the root down the path
     /// to the variable's clique, so variables near the root (the recent ones) are cheap.
     pub fn marginal_covariance(&self, key: Key) -> Result<DMatrix<f64>, Isam2Error> {
-        let &slot = self
-            .slots
-            .get(&key)
-            .ok_or(Isam2Error::UnknownVariable(key))?;
-        let mut path = Vec::new();
-        let mut c = self.var_clique[slot];
-        while c != NONE {
-            path.push(c);
-            c = self.clique(c).parent;
+        self.joint_marginal_covariance(&[key])
+    }
+
+    /// The joint marginal covariance of `keys`, stacked in their order, each in its tangent
+    /// space at the linearisation point: the covariance is propagated from the roots down
+    /// the paths to the variables' cliques (as GTSAM's `jointMarginalCovariance`), so that
+    /// how two poses move together is known, not only how each moves.
+    pub fn joint_marginal_covariance(&self, keys: &[Key]) -> Result<DMatrix<f64>, Isam2Error> {
+        let targets: Vec<usize> = keys
+            .iter()
+            .map(|k| self.slots.get(k).copied().ok_or(Isam2Error::UnknownVariable(*k)))
+            .collect::<Result<_, _>>()?;
+        // The cliques on the paths from the roots down to the targets' cliques.
+        let mut wanted = std::collections::HashSet::new();
+        for &t in &targets {
+            let mut c = self.var_clique[t];
+            while c != NONE && wanted.insert(c) {
+                c = self.clique(c).parent;
+            }
         }
-        // Joint covariance over the variables of the clique last visited.
-        let mut vars: Vec<usize> = Vec::new();
-        let mut joint = Mat::<f64>::zeros(0, 0);
-        for &c in path.iter().rev() {
-            let clique = self.clique(c);
-            let at = hessian::offsets(vars.iter().map(|&v| self.dims[v]));
-            let sep_offsets = hessian::offsets(clique.separator.iter().map(|&v| self.dims[v]));
-            let ns = sep_offsets[sep_offsets.len() - 1];
-            let mut sigma_ss = Mat::<f64>::zeros(ns, ns);
-            for (a, &va) in clique.separator.iter().enumerate() {
-                let ia = at[vars
-                    .iter()
-                    .position(|&u| u == va)
-                    .expect("running intersection")];
-                for (b, &vb) in clique.separator.iter().enumerate() {
-                    let ib = at[vars
-                        .iter()
-                        .position(|&u| u == vb)
-                        .expect("running intersection")];
-                    for i in 0..self.dims[va] {
-                        for j in 0..self.dims[vb] {
-                            sigma_ss[(sep_offsets[a] + i, sep_offsets[b] + j)] =
-                                joint[(ia + i, ib + j)];
-                        }
+        let mut joint = Joint::default();
+        for &root in &self.roots {
+            if wanted.contains(&root) {
+                self.descend(root, &wanted, &targets, &[], &mut joint);
+            }
+        }
+        let at = hessian::offsets(joint.vars.iter().map(|&v| self.dims[v]));
+        let place = |t: usize| {
+            let k = joint.vars.iter().position(|&u| u == t).expect("a target is kept");
+            (at[k], self.dims[t])
+        };
+        let starts = hessian::offsets(targets.iter().map(|&t| self.dims[t]));
+        let n = starts[starts.len() - 1];
+        let mut out = DMatrix::zeros(n, n);
+        for (a, &ta) in targets.iter().enumerate() {
+            let (ia, da) = place(ta);
+            for (b, &tb) in targets.iter().enumerate() {
+                let (ib, db) = place(tb);
+                for i in 0..da {
+                    for j in 0..db {
+                        out[(starts[a] + i, starts[b] + j)] = joint.covariance[(ia + i, ib + j)];
                     }
                 }
             }
-            joint = clique.joint_covariance(&sigma_ss);
-            vars = clique
-                .frontals
-                .iter()
-                .chain(&clique.separator)
-                .copied()
-                .collect();
         }
-        let at = hessian::offsets(vars.iter().map(|&v| self.dims[v]));
-        let k = vars
+        Ok(out)
+    }
+
+    /// Adds clique `c`'s frontals to `joint` (which holds its separator), goes down the
+    /// wanted children, and keeps only the targets and `keep` (what the caller still
+    /// needs), so that the joint stays the size of a clique or two.
+    fn descend(
+        &self,
+        c: usize,
+        wanted: &std::collections::HashSet<usize>,
+        targets: &[usize],
+        keep: &[usize],
+        joint: &mut Joint,
+    ) {
+        let clique = self.clique(c);
+        let at = hessian::offsets(joint.vars.iter().map(|&v| self.dims[v]));
+        let rows: Vec<usize> = clique
+            .separator
             .iter()
-            .position(|&u| u == slot)
-            .expect("the variable's clique");
-        let d = self.dims[slot];
-        Ok(DMatrix::from_fn(d, d, |i, j| joint[(at[k] + i, at[k] + j)]))
+            .flat_map(|s| {
+                let k = joint
+                    .vars
+                    .iter()
+                    .position(|u| u == s)
+                    .expect("running intersection");
+                at[k]..at[k + 1]
+            })
+            .collect();
+        let n = at[at.len() - 1];
+        let sigma_sv = Mat::<f64>::from_fn(rows.len(), n, |i, j| joint.covariance[(rows[i], j)]);
+        let sigma_ss = Mat::<f64>::from_fn(rows.len(), rows.len(), |i, j| sigma_sv[(i, rows[j])]);
+        let (ff, fv) = clique.frontal_covariance(&sigma_ss, &sigma_sv);
+        let nf = ff.nrows();
+        joint.covariance = Mat::from_fn(nf + n, nf + n, |i, j| match (i < nf, j < nf) {
+            (true, true) => ff[(i, j)],
+            (true, false) => fv[(i, j - nf)],
+            (false, true) => fv[(j, i - nf)],
+            (false, false) => joint.covariance[(i - nf, j - nf)],
+        });
+        joint.vars = clique.frontals.iter().chain(&joint.vars).copied().collect();
+        let children: Vec<usize> = clique
+            .children
+            .iter()
+            .copied()
+            .filter(|ch| wanted.contains(ch))
+            .collect();
+        let needed = |from: usize| -> Vec<usize> {
+            let mut out = keep.to_vec();
+            for &ch in &children[from..] {
+                out.extend(&self.clique(ch).separator);
+            }
+            out
+        };
+        let below = needed(0);
+        joint.retain(|v| targets.contains(&v) || below.contains(&v), &self.dims);
+        for (i, &child) in children.iter().enumerate() {
+            self.descend(child, wanted, targets, &needed(i + 1), joint);
+        }
+        joint.retain(|v| targets.contains(&v) || keep.contains(&v), &self.dims);
     }
 
     /// Number of variables.
@@ -692,6 +744,39 @@ impl Isam2 {
     /// Number of cliques in the Bayes tree.
     pub fn clique_count(&self) -> usize {
         self.cliques.len() - self.free.len()
+    }
+}
+
+/// A joint covariance over some variables (slots), stacked in their order.
+struct Joint {
+    vars: Vec<usize>,
+    covariance: Mat<f64>,
+}
+
+impl Default for Joint {
+    fn default() -> Self {
+        Self {
+            vars: Vec::new(),
+            covariance: Mat::zeros(0, 0),
+        }
+    }
+}
+
+impl Joint {
+    /// Keeps the variables `keep` says to, in their order.
+    fn retain(&mut self, keep: impl Fn(usize) -> bool, dims: &[usize]) {
+        let at = hessian::offsets(self.vars.iter().map(|&v| dims[v]));
+        let (mut vars, mut index) = (Vec::new(), Vec::new());
+        for (k, &v) in self.vars.iter().enumerate() {
+            if keep(v) {
+                vars.push(v);
+                index.extend(at[k]..at[k + 1]);
+            }
+        }
+        self.covariance = Mat::from_fn(index.len(), index.len(), |i, j| {
+            self.covariance[(index[i], index[j])]
+        });
+        self.vars = vars;
     }
 }
 

@@ -1,0 +1,424 @@
+//! `groundenc ate`, `groundenc localize` and `groundenc evaluate`: trajectories estimated
+//! from recorded sequences, and their error against the truth.
+
+use anyhow::{bail, Context, Result};
+use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
+use groundenc_localizer::closures::Detection;
+use groundenc_localizer::evaluate::{
+    evaluate, localize, read_sequence, run_ate, truth_at, EvaluationConfig, NamedSequence, METHODS,
+};
+use groundenc_localizer::{LocalizerConfig, Method, Run};
+use groundenc_model::model::Model;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+
+use crate::bscan::register_font;
+use crate::model::shipped_checkpoint;
+
+/// How the estimate is aligned before comparing.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum AlignChoice {
+    /// Rotation and translation (evo's `-a`).
+    Se3,
+    /// Rotation, translation and scale (evo's `-as`).
+    Sim3,
+    /// None.
+    None,
+}
+
+/// Options of `groundenc ate`.
+#[derive(clap::Args)]
+pub struct AteArgs {
+    /// The estimate (TUM: `t x y z qx qy qz qw`).
+    estimate: PathBuf,
+    /// The truth (TUM).
+    truth: PathBuf,
+    /// How the estimate is aligned to the truth first.
+    #[arg(long, value_enum, default_value_t = AlignChoice::Se3)]
+    align: AlignChoice,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Prints the ATE of one trajectory against another.
+pub fn ate_command(args: &AteArgs) -> Result<()> {
+    let estimate = read_tum(&args.estimate)?;
+    let truth = read_tum(&args.truth)?;
+    let alignment = match args.align {
+        AlignChoice::Se3 => Alignment::Se3,
+        AlignChoice::Sim3 => Alignment::Sim3,
+        AlignChoice::None => Alignment::None,
+    };
+    let result = ate(&truth, &estimate, alignment)?;
+    let s = result.stats;
+    if args.json {
+        let mut json = serde_json::to_value(s)?;
+        json["scale"] = result.alignment.scale.into();
+        println!("{json}");
+    } else {
+        println!(
+            "ATE over {} poses: rmse {:.4} m, mean {:.4} m, median {:.4} m, max {:.4} m",
+            s.poses, s.rmse_m, s.mean_m, s.median_m, s.max_m
+        );
+    }
+    Ok(())
+}
+
+/// Which GPR measurements the localizer uses.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum MethodChoice {
+    /// None: IMU and wheel only.
+    Odometry,
+    /// The engineered correlation model.
+    Engineered,
+    /// The learned model.
+    Learned,
+    /// The true shifts (simulated sequences only).
+    Oracle,
+}
+
+/// Which pairs are proposed.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum DetectionChoice {
+    /// The localizer's own (gated by its estimate and covariance).
+    Own,
+    /// The truly overlapping pairs (simulated sequences only), as the paper's evaluation.
+    Oracle,
+}
+
+impl DetectionChoice {
+    fn config(self) -> LocalizerConfig {
+        LocalizerConfig {
+            detection: match self {
+                DetectionChoice::Own => Detection::Own,
+                DetectionChoice::Oracle => Detection::Oracle,
+            },
+            ..LocalizerConfig::default()
+        }
+    }
+}
+
+/// Options of `groundenc localize`.
+#[derive(clap::Args)]
+pub struct LocalizeArgs {
+    /// A sequence folder (CMU-GPR layout, simulated or real).
+    sequence: PathBuf,
+    /// Where the GPR measurements come from.
+    #[arg(long, value_enum, default_value_t = MethodChoice::Learned)]
+    method: MethodChoice,
+    /// Which pairs are proposed.
+    #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
+    detection: DetectionChoice,
+    /// The learned model's checkpoint (by default the one shipped).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// The folder to write the trajectories and pictures into.
+    #[arg(short, long, default_value = "target/localize")]
+    output: PathBuf,
+    /// Print one JSON object as the summary.
+    #[arg(long)]
+    json: bool,
+}
+
+fn load_model(checkpoint: &Option<PathBuf>) -> Result<Model> {
+    let path = checkpoint.clone().unwrap_or_else(shipped_checkpoint);
+    Model::load(&path, tch::Device::Cpu).with_context(|| {
+        format!(
+            "cannot load the learned model {} (train one with `groundenc train`)",
+            path.display()
+        )
+    })
+}
+
+/// Localizes one sequence, writes the trajectories and pictures, prints a summary.
+pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
+    let sequence = read_sequence(&args.sequence)
+        .with_context(|| format!("cannot read the sequence {}", args.sequence.display()))?;
+    let has_truth = !sequence.sequence.ground_truth.is_empty();
+    if !has_truth && (args.method == MethodChoice::Oracle || matches!(args.detection, DetectionChoice::Oracle)) {
+        bail!(
+            "{} has no ground truth (ts_meas.csv): the oracle needs it",
+            args.sequence.display()
+        );
+    }
+    let model = match args.method {
+        MethodChoice::Learned => Some(load_model(&args.checkpoint)?),
+        _ => None,
+    };
+    let method = match (args.method, &model) {
+        (MethodChoice::Odometry, _) => Method::Odometry,
+        (MethodChoice::Engineered, _) => Method::Engineered,
+        (MethodChoice::Learned, Some(m)) => Method::Learned(m),
+        (MethodChoice::Learned, None) => unreachable!("loaded above"),
+        (MethodChoice::Oracle, _) => Method::Oracle,
+    };
+    let name = method.name();
+    let config = args.detection.config();
+    let run = localize(&sequence, method, &config);
+    let odometry = localize(&sequence, Method::Odometry, &config);
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
+    let out = |file: &str| args.output.join(file);
+    write_tum(&out("estimate.tum"), &run.poses)?;
+    write_tum(&out("odometry.tum"), &odometry.poses)?;
+    let ates = if has_truth {
+        write_tum(&out("truth.tum"), &truth_at(&sequence, &run.poses))?;
+        let (a, o) = (run_ate(&sequence, &run)?, run_ate(&sequence, &odometry)?);
+        register_font()?;
+        draw_plan(&out("plan.png"), &sequence, &run, &a, &o, name)?;
+        draw_ate_over_time(&out("ate.png"), &sequence.name, &a, &o, name)?;
+        Some((a, o))
+    } else {
+        None
+    };
+    let duration = sequence_duration(&sequence);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "sequence": sequence.name,
+                "method": name,
+                "keyframes": run.poses.len(),
+                "ate_rmse_m": ates.as_ref().map(|(a, _)| a.stats.rmse_m),
+                "odometry_ate_rmse_m": ates.as_ref().map(|(_, o)| o.stats.rmse_m),
+                "counts": run.counts,
+                "replay_s": run.total_s,
+                "duration_s": duration,
+                "output": args.output.display().to_string(),
+            })
+        );
+    } else {
+        let ate_text = ates.as_ref().map_or_else(
+            || "no ground truth".to_owned(),
+            |(a, o)| format!("ATE {:.3} m (odometry {:.3} m)", a.stats.rmse_m, o.stats.rmse_m),
+        );
+        println!(
+            "{}: {name}, {} keyframes, {} loop closures ({} proposed, {} false), {ate_text}, \
+             {:.2} s for {:.0} s of data; {}",
+            sequence.name,
+            run.poses.len(),
+            run.counts.accepted,
+            run.counts.proposed,
+            run.counts.accepted_false_matches,
+            run.total_s,
+            duration,
+            args.output.display()
+        );
+    }
+    Ok(())
+}
+
+fn sequence_duration(sequence: &NamedSequence) -> f64 {
+    match (sequence.sequence.imu.first(), sequence.sequence.imu.last()) {
+        (Some(a), Some(b)) => b.time_s - a.time_s,
+        _ => 0.0,
+    }
+}
+
+/// Options of `groundenc evaluate`.
+#[derive(clap::Args)]
+pub struct EvaluateArgs {
+    /// A folder of sequence folders (as `groundenc simulate suite` writes).
+    suite: PathBuf,
+    /// Which pairs are proposed.
+    #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
+    detection: DetectionChoice,
+    /// The learned model's checkpoint (by default the one shipped).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Sequences localized at once (default: the cores).
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs every method on every sequence of a folder and prints the ATE table.
+pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
+    let sequences = NamedSequence::read_all(&args.suite)
+        .with_context(|| format!("cannot read the sequences in {}", args.suite.display()))?;
+    if sequences.is_empty() {
+        bail!("{} holds no sequence folder", args.suite.display());
+    }
+    if let Some(s) = sequences.iter().find(|s| s.sequence.ground_truth.is_empty()) {
+        bail!("{} has no ground truth (ts_meas.csv): ATE needs it", s.name);
+    }
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let config = EvaluationConfig {
+        localizer: args.detection.config(),
+        checkpoint: args.checkpoint.clone().unwrap_or_else(shipped_checkpoint),
+        jobs,
+    };
+    let bar = indicatif::ProgressBar::new(sequences.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "localizing {bar:40} {pos}/{len} sequences, {msg} {elapsed} ({eta} left)",
+        )?,
+    );
+    let evaluation = evaluate(&sequences, &config, &|name| {
+        bar.inc(1);
+        bar.set_message(name.to_owned());
+    })?;
+    bar.finish_and_clear();
+    if args.json {
+        println!("{}", serde_json::to_string(&evaluation)?);
+        return Ok(());
+    }
+    println!(
+        "ATE RMSE (m), {} detection: {} proposed, {} accepted, {} false matches accepted",
+        evaluation.detection,
+        evaluation.proposed,
+        evaluation.accepted,
+        evaluation.accepted_false_matches
+    );
+    println!(
+        "  {:<28} {:>10} {:>10} {:>10} {:>10}",
+        "", METHODS[0], METHODS[1], METHODS[2], METHODS[3]
+    );
+    let cell = |v: &serde_json::Value| {
+        v["ate_rmse_m"]
+            .as_f64()
+            .map_or("—".to_owned(), |x| format!("{x:.3}"))
+    };
+    for s in &evaluation.sequences {
+        let row: Vec<String> = METHODS
+            .iter()
+            .map(|m| {
+                s.methods[*m]
+                    .ate_rmse_m
+                    .map_or("—".to_owned(), |x| format!("{x:.3}"))
+            })
+            .collect();
+        println!(
+            "  {:<28} {:>10} {:>10} {:>10} {:>10}",
+            s.name, row[0], row[1], row[2], row[3]
+        );
+    }
+    let groups = evaluation
+        .environments
+        .iter()
+        .map(|(n, g)| (n.clone(), g))
+        .chain([
+            ("combined".to_owned(), &evaluation.combined),
+            ("held out".to_owned(), &evaluation.held_out),
+        ]);
+    for (name, g) in groups {
+        let row: Vec<String> = METHODS.iter().map(|m| cell(&g.methods[*m])).collect();
+        println!(
+            "  {:<28} {:>10} {:>10} {:>10} {:>10}",
+            format!("{name} ({})", g.sequences),
+            row[0],
+            row[1],
+            row[2],
+            row[3]
+        );
+    }
+    Ok(())
+}
+
+/// The plan view: truth, odometry and the estimate (aligned to the truth), loop closures
+/// drawn as links between the poses they join.
+fn draw_plan(path: &Path, sequence: &NamedSequence, run: &Run, estimate: &Ate, odometry: &Ate, method: &str) -> Result<()> {
+    let truth: Vec<(f64, f64)> = estimate.matched.iter().map(|m| (m.2.x, m.2.y)).collect();
+    let est: Vec<(f64, f64)> = estimate.matched.iter().map(|m| (m.1.x, m.1.y)).collect();
+    let odo: Vec<(f64, f64)> = odometry.matched.iter().map(|m| (m.1.x, m.1.y)).collect();
+    let all: Vec<&(f64, f64)> = truth.iter().chain(&est).chain(&odo).collect();
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &&(x, y) in &all {
+        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+    }
+    let pad = 0.05 * (x1 - x0).max(y1 - y0).max(1.0);
+    let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "{}: {method} {:.3} m, odometry {:.3} m ATE",
+                sequence.name, estimate.stats.rmse_m, odometry.stats.rmse_m
+            ),
+            ("sans-serif", 22),
+        )
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(50)
+        .build_cartesian_2d(x0 - pad..x1 + pad, y0 - pad..y1 + pad)?;
+    chart
+        .configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .draw()?;
+    // Loop closures: the estimate's poses at both ends (matched by time).
+    let at_time = |t: f64| {
+        estimate
+            .matched
+            .iter()
+            .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+            .map(|m| (m.1.x, m.1.y))
+    };
+    for c in run.closures.iter().filter(|c| c.status == groundenc_localizer::ClosureStatus::Accepted) {
+        let ends = c.keyframes.map(|k| run.poses.get(k).and_then(|p| at_time(p.time_s)));
+        if let [Some(a), Some(b)] = ends {
+            let colour = if c.false_match == Some(true) { RED.to_rgba() } else { MAGENTA.mix(0.6) };
+            chart.draw_series(std::iter::once(PathElement::new(vec![a, b], colour.stroke_width(2))))?;
+        }
+    }
+    for (points, colour, label) in [
+        (&truth, BLACK.to_rgba(), "truth (total station)"),
+        (&odo, RGBColor(230, 140, 0).to_rgba(), "odometry (IMU + wheel)"),
+        (&est, BLUE.to_rgba(), method),
+    ] {
+        chart
+            .draw_series(std::iter::once(PathElement::new(points.clone(), colour.stroke_width(2))))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// The position error over time of the estimate and of odometry.
+fn draw_ate_over_time(path: &Path, name: &str, estimate: &Ate, odometry: &Ate, method: &str) -> Result<()> {
+    let series = |a: &Ate| -> Vec<(f64, f64)> { a.matched.iter().map(|m| (m.0, m.3)).collect() };
+    let (e, o) = (series(estimate), series(odometry));
+    let t1 = e.iter().chain(&o).map(|p| p.0).fold(1.0, f64::max);
+    let y1 = e.iter().chain(&o).map(|p| p.1).fold(0.01, f64::max) * 1.1;
+    let root = BitMapBackend::new(path, (900, 400)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{name}: position error over time"), ("sans-serif", 20))
+        .margin(15)
+        .x_label_area_size(40)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..t1, 0.0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("error (m)")
+        .draw()?;
+    for (points, colour, label) in [
+        (&o, RGBColor(230, 140, 0).to_rgba(), "odometry"),
+        (&e, BLUE.to_rgba(), method),
+    ] {
+        chart
+            .draw_series(std::iter::once(PathElement::new(points.clone(), colour.stroke_width(2))))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}

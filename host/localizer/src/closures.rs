@@ -1,0 +1,292 @@
+//! Loop closures found by the localizer itself: which earlier submaps a new one could lie
+//! over (the gate), and which verified matches may enter the graph (the consistency check).
+//!
+//! **The gate.** From the current estimate, B's first column (in A's direction) is
+//! predicted to lie `s` along and `l` across A's line. The uncertainty of that prediction
+//! comes from the joint marginal covariance of the two poses (iSAM2's Bayes tree), through
+//! the GPR factor's own Jacobians: how the two poses move *together*, not each on its own,
+//! which would count the drift both share since the start. A candidate must agree in
+//! heading (same or reversed, within a tolerance widened by the relative yaw's uncertainty),
+//! pass a Mahalanobis test across track, and leave an along-track window (`s ± 3σ`) that
+//! meets the shifts the models can search; the registration then searches that window only,
+//! which keeps rebar aliases out.
+//!
+//! **Consistency** (pairwise, as in PCM, restricted to neighbours): a closure's innovation
+//! `ν = z − h(x̂)` is how far the estimate is from what it measures. Two closures over the
+//! same stretch of two passes see the same drift, so their innovations agree within their
+//! joint uncertainty, while a false match stands alone. A closure enters the graph only
+//! when it agrees with the accepted closures near it, or, where there are none, when at
+//! least `min_support` closures near each other agree (a lone match waits for support and
+//! expires without it). The factor then has a Cauchy kernel besides.
+
+use nalgebra::Matrix2;
+
+/// How closures are found and checked.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClosureConfig {
+    /// A candidate begins at least this long after the earlier submap ends, s (another
+    /// pass, not the next stretch).
+    pub min_gap_s: f64,
+    /// Headings may differ (or differ from reversed) by this much, rad, before the yaw
+    /// uncertainty is added.
+    pub heading_tolerance_rad: f64,
+    /// Squared Mahalanobis distance across track that a candidate must be within.
+    pub gate_chi2: f64,
+    /// Standard deviations of the along-track prediction that the search window spans.
+    pub window_sigmas: f64,
+    /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
+    pub lateral_tolerance_m: f64,
+    /// The learned model's sigma is floored at this, m (the 2 cm grid and the model's
+    /// overconfidence: README, *The localizer*).
+    pub learned_sigma_floor_m: f64,
+    /// The engineered model's fixed sigma, m.
+    pub engineered_sigma_m: f64,
+    /// The engineered model's match needs at least this correlation.
+    pub engineered_min_score: f64,
+    /// The oracle's sigma, m.
+    pub oracle_sigma_m: f64,
+    /// Sigma across track of a GPR factor, m: the models accept revisits within a few
+    /// centimetres of one line.
+    pub lateral_sigma_m: f64,
+    /// Cauchy kernel scale of every GPR factor, in sigmas.
+    pub cauchy_k: f64,
+    /// Closures that must agree before any of a stretch enters the graph.
+    pub min_support: usize,
+    /// Closures are neighbours when both their ends lie within this much wheel travel, m.
+    pub neighbourhood_m: f64,
+    /// Innovations agree within this many joint sigmas.
+    pub consistency_sigmas: f64,
+    /// The relative odometry between neighbours drifts by this share of the travel.
+    pub drift_per_m: f64,
+}
+
+impl Default for ClosureConfig {
+    fn default() -> Self {
+        Self {
+            min_gap_s: 2.0,
+            heading_tolerance_rad: 10f64.to_radians(),
+            gate_chi2: 9.0,
+            window_sigmas: 3.0,
+            lateral_tolerance_m: 0.1,
+            learned_sigma_floor_m: 0.02,
+            engineered_sigma_m: 0.05,
+            engineered_min_score: 0.2,
+            oracle_sigma_m: 0.01,
+            lateral_sigma_m: 0.05,
+            cauchy_k: 2.0,
+            min_support: 2,
+            neighbourhood_m: 4.0,
+            consistency_sigmas: 3.0,
+            drift_per_m: 0.02,
+        }
+    }
+}
+
+/// Which submap pairs are proposed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Detection {
+    /// The localizer's own: gated by the estimate and its covariance.
+    Own,
+    /// The pairs that truly overlap (simulated truth), as the paper's evaluation gave them.
+    Oracle,
+}
+
+/// What the current estimate predicts of a candidate pair: where B's first column (in A's
+/// direction) lies from A's first, and how sure it is of that.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Predicted {
+    /// Along A's direction of travel, m: the shift the models measure.
+    pub shift_m: f64,
+    /// Across it, m.
+    pub across_m: f64,
+    /// Covariance of (along, across), m², from the joint marginal of both poses.
+    pub covariance: Matrix2<f64>,
+    /// Cosine of the angle between the two directions of travel.
+    pub heading_cos: f64,
+    /// Variance of the relative yaw, rad².
+    pub yaw_variance: f64,
+}
+
+/// A candidate that passed the gate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Gate {
+    /// The shifts to search, columns (both ends included).
+    pub window: (isize, isize),
+}
+
+/// Why a pair was not proposed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GateMiss {
+    /// Headings differ.
+    Heading,
+    /// Too far across track.
+    Lateral,
+    /// No overlap along track within the window.
+    Along,
+}
+
+/// The gate: could B lie over A, by the estimate? `searchable` is the range of shifts
+/// (columns) the models can search for the pair.
+pub fn gate(
+    p: &Predicted,
+    resolution_m: f64,
+    searchable: (isize, isize),
+    config: &ClosureConfig,
+) -> Result<Gate, GateMiss> {
+    let tolerance = (config.heading_tolerance_rad + 3.0 * p.yaw_variance.max(0.0).sqrt())
+        .min(std::f64::consts::FRAC_PI_2);
+    if p.heading_cos.abs() < tolerance.cos() {
+        return Err(GateMiss::Heading);
+    }
+    let lateral_var = p.covariance[(1, 1)].max(0.0) + config.lateral_tolerance_m.powi(2);
+    if p.across_m * p.across_m > config.gate_chi2 * lateral_var {
+        return Err(GateMiss::Lateral);
+    }
+    let reach = config.window_sigmas * p.covariance[(0, 0)].max(0.0).sqrt() + config.lateral_tolerance_m;
+    let low = (((p.shift_m - reach) / resolution_m).floor() as isize).max(searchable.0);
+    let high = (((p.shift_m + reach) / resolution_m).ceil() as isize).min(searchable.1);
+    if low > high {
+        return Err(GateMiss::Along);
+    }
+    Ok(Gate { window: (low, high) })
+}
+
+/// A verified closure as the consistency check sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Innovation {
+    /// Which closure (the caller's index).
+    pub id: usize,
+    /// Measured minus predicted by the current estimate, m.
+    pub innovation_m: f64,
+    /// The measurement's sigma, m.
+    pub sigma_m: f64,
+    /// Wheel travel (odometer) at its two ends, m.
+    pub odometer_m: [f64; 2],
+}
+
+impl Innovation {
+    fn near(&self, other: &Innovation, config: &ClosureConfig) -> bool {
+        (self.odometer_m[0] - other.odometer_m[0]).abs() < config.neighbourhood_m
+            && (self.odometer_m[1] - other.odometer_m[1]).abs() < config.neighbourhood_m
+    }
+
+    fn agrees(&self, other: &Innovation, config: &ClosureConfig) -> bool {
+        let travel = (self.odometer_m[0] - other.odometer_m[0]).abs()
+            + (self.odometer_m[1] - other.odometer_m[1]).abs();
+        let sigma = (self.sigma_m.powi(2)
+            + other.sigma_m.powi(2)
+            + (config.drift_per_m * travel).powi(2))
+        .sqrt();
+        (self.innovation_m - other.innovation_m).abs() <= config.consistency_sigmas * sigma
+    }
+}
+
+/// The consistency check's answer for a new closure.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Verdict {
+    /// These closures (the new one and pending ones it agrees with) enter the graph.
+    Accept(Vec<usize>),
+    /// It disagrees with the accepted closures near it.
+    Inconsistent,
+    /// It waits for support.
+    Pending,
+}
+
+/// Judges `new` against the accepted closures (`accepted`, innovations at the current
+/// estimate) and the pending ones.
+pub fn judge(
+    new: &Innovation,
+    accepted: &[Innovation],
+    pending: &[Innovation],
+    config: &ClosureConfig,
+) -> Verdict {
+    let neighbours: Vec<&Innovation> = accepted.iter().filter(|a| a.near(new, config)).collect();
+    if !neighbours.is_empty() {
+        let agreeing = neighbours.iter().filter(|a| a.agrees(new, config)).count();
+        return if 2 * agreeing >= neighbours.len() {
+            Verdict::Accept(vec![new.id])
+        } else {
+            Verdict::Inconsistent
+        };
+    }
+    let support: Vec<usize> = pending
+        .iter()
+        .filter(|p| p.near(new, config) && p.agrees(new, config))
+        .map(|p| p.id)
+        .collect();
+    if support.len() + 1 >= config.min_support {
+        let mut ids = support;
+        ids.push(new.id);
+        Verdict::Accept(ids)
+    } else {
+        Verdict::Pending
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn predicted(shift_m: f64, across_m: f64, heading: f64, variance: f64) -> Predicted {
+        Predicted {
+            shift_m,
+            across_m,
+            covariance: Matrix2::identity() * variance,
+            heading_cos: heading.cos(),
+            yaw_variance: 1e-6,
+        }
+    }
+
+    #[test]
+    fn the_gate_passes_a_revisit_with_a_window_about_the_prediction() {
+        let config = ClosureConfig::default();
+        let g = gate(&predicted(0.4, 0.02, 0.01, 1e-4), 0.02, (-50, 50), &config).unwrap();
+        // ±(3σ + 0.1 m) about 0.4 m: about 14 to 26 columns.
+        assert!(g.window.0 >= 12 && g.window.1 <= 28, "{:?}", g.window);
+        // Reversed passes are proposed as well.
+        assert!(gate(&predicted(0.3, 0.0, 3.1, 1e-4), 0.02, (-50, 50), &config).is_ok());
+    }
+
+    #[test]
+    fn the_gate_refuses_crossing_far_and_disjoint_passes_but_widens_with_uncertainty() {
+        let config = ClosureConfig::default();
+        let check = |p: Predicted| gate(&p, 0.02, (-50, 50), &config);
+        assert_eq!(check(predicted(0.5, 0.0, 1.2, 1e-4)), Err(GateMiss::Heading));
+        assert_eq!(check(predicted(0.5, 1.0, 0.0, 1e-4)), Err(GateMiss::Lateral));
+        assert_eq!(check(predicted(5.0, 0.0, 0.0, 1e-4)), Err(GateMiss::Along));
+        // With a metre of uncertainty both pass.
+        assert!(check(predicted(0.5, 1.0, 0.0, 0.5)).is_ok());
+        assert!(check(predicted(2.5, 0.0, 0.0, 0.5)).is_ok());
+    }
+
+    fn innovation(id: usize, innovation_m: f64, odometer_m: [f64; 2]) -> Innovation {
+        Innovation {
+            id,
+            innovation_m,
+            sigma_m: 0.02,
+            odometer_m,
+        }
+    }
+
+    #[test]
+    fn a_lone_match_waits_and_agreeing_neighbours_enter_together() {
+        let config = ClosureConfig::default();
+        let first = innovation(0, 0.30, [1.0, 20.0]);
+        assert_eq!(judge(&first, &[], &[], &config), Verdict::Pending);
+        // A neighbour that sees the same drift supports it.
+        let second = innovation(1, 0.31, [1.5, 20.5]);
+        assert_eq!(judge(&second, &[], &[first], &config), Verdict::Accept(vec![0, 1]));
+        // One that does not (a false match) waits alone.
+        let wrong = innovation(2, -0.45, [1.5, 20.5]);
+        assert_eq!(judge(&wrong, &[], &[first], &config), Verdict::Pending);
+        // Once closures are accepted (their residuals now near zero), a new one must agree.
+        let accepted = [innovation(0, 0.0, [1.0, 20.0]), innovation(1, 0.01, [1.5, 20.5])];
+        let good = innovation(3, 0.02, [2.0, 21.0]);
+        assert_eq!(judge(&good, &accepted, &[], &config), Verdict::Accept(vec![3]));
+        let bad = innovation(4, 0.4, [2.0, 21.0]);
+        assert_eq!(judge(&bad, &accepted, &[], &config), Verdict::Inconsistent);
+        // Far from every accepted closure, it is judged on its own neighbours again.
+        let elsewhere = innovation(5, 0.4, [30.0, 60.0]);
+        assert_eq!(judge(&elsewhere, &accepted, &[], &config), Verdict::Pending);
+    }
+}

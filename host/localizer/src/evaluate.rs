@@ -1,0 +1,348 @@
+//! The paper's trajectory evaluation: every method on every sequence, ATE against the
+//! total station, per environment and combined, and what the loop closures let through.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use groundenc_dataset::DatasetError;
+pub use groundenc_model::dataset::NamedSequence;
+use groundenc_model::model::{Model, ModelError};
+use nalgebra::UnitQuaternion;
+use serde::Serialize;
+
+use crate::ate::{ate, Alignment, Ate, AteError, StampedPose};
+use crate::closures::Detection;
+use crate::localizer::{
+    Closure, ClosureStatus, Counts, GroundTruth, Localizer, LocalizerConfig, Method, Run,
+};
+use crate::measurement::from_sequence;
+
+/// The methods, in the order reports list them.
+pub const METHODS: [&str; 4] = ["odometry", "engineered", "learned", "oracle"];
+
+/// Reads a sequence folder (simulated, or real CMU-GPR).
+pub fn read_sequence(dir: &Path) -> Result<NamedSequence, DatasetError> {
+    NamedSequence::read(dir)
+}
+
+/// Runs the localizer over a recorded sequence with `method`.
+pub fn localize(sequence: &NamedSequence, method: Method, config: &LocalizerConfig) -> Run {
+    let mut localizer = Localizer::new(*config, method, sequence.radar)
+        .with_truth(GroundTruth::of(&sequence.sequence));
+    for m in from_sequence(&sequence.sequence) {
+        localizer.push(m);
+    }
+    localizer.finish()
+}
+
+/// The truth at the times of `poses` (positions interpolated from the total station; the
+/// orientation is not measured and is written as the identity).
+pub fn truth_at(sequence: &NamedSequence, poses: &[StampedPose]) -> Vec<StampedPose> {
+    poses
+        .iter()
+        .filter_map(|p| {
+            let position = sequence.sequence.ground_truth_at(p.time_s)?;
+            Some(StampedPose {
+                time_s: p.time_s,
+                position_m: position.into(),
+                rotation: UnitQuaternion::identity(),
+            })
+        })
+        .collect()
+}
+
+/// The run's ATE against the sequence's truth (SE(3) alignment, as `evo_ape -a`).
+pub fn run_ate(sequence: &NamedSequence, run: &Run) -> Result<Ate, AteError> {
+    ate(&truth_at(sequence, &run.poses), &run.poses, Alignment::Se3)
+}
+
+/// What one method did on one sequence.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodResult {
+    /// RMSE of the absolute trajectory error, m (`null` when it could not be computed).
+    pub ate_rmse_m: Option<f64>,
+    /// Keyframes estimated.
+    pub keyframes: usize,
+    /// Seconds of sequence.
+    pub duration_s: f64,
+    /// Seconds the localizer took.
+    pub replay_s: f64,
+    /// Of those, in the GPR model.
+    pub model_s: f64,
+    /// What it counted.
+    pub counts: Counts,
+    /// How good the accepted closures were (simulated truth).
+    pub closures: ClosureQuality,
+    /// Per-pose errors (time, error in m), for pooling; not printed.
+    #[serde(skip)]
+    pub errors: Vec<(f64, f64)>,
+}
+
+/// What the accepted closures were worth, against the truth.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct ClosureQuality {
+    /// Accepted closures with a truth to compare.
+    pub accepted: usize,
+    /// RMS of measured minus true, m.
+    pub rmse_m: Option<f64>,
+    /// Share within 5 cm of the truth (the precision).
+    pub within_5cm: Option<f64>,
+    /// Share whose error is within their 1 sigma, and 2 sigma (calibration: a Gaussian
+    /// gives 0.68 and 0.95).
+    pub within_1_sigma: Option<f64>,
+    /// See `within_1_sigma`.
+    pub within_2_sigma: Option<f64>,
+    /// Of those, ran the other way.
+    pub reversed: usize,
+    /// Mean of measured minus true over the reversed ones, m.
+    pub reversed_bias_m: Option<f64>,
+}
+
+impl ClosureQuality {
+    /// The quality of `closures`' accepted ones.
+    pub fn of(closures: &[Closure]) -> Self {
+        let judged: Vec<(f64, f64, bool)> = closures
+            .iter()
+            .filter(|c| c.status == ClosureStatus::Accepted)
+            .filter_map(|c| Some((c.measured_m - c.true_m?, c.sigma_m, c.reversed)))
+            .collect();
+        let n = judged.len();
+        let share = |f: &dyn Fn(&(f64, f64, bool)) -> bool| {
+            (n > 0).then(|| judged.iter().filter(|j| f(j)).count() as f64 / n as f64)
+        };
+        let reversed: Vec<f64> = judged.iter().filter(|j| j.2).map(|j| j.0).collect();
+        Self {
+            accepted: n,
+            rmse_m: (n > 0).then(|| (judged.iter().map(|j| j.0 * j.0).sum::<f64>() / n as f64).sqrt()),
+            within_5cm: share(&|j| j.0.abs() <= 0.05),
+            within_1_sigma: share(&|j| j.0.abs() <= j.1),
+            within_2_sigma: share(&|j| j.0.abs() <= 2.0 * j.1),
+            reversed: reversed.len(),
+            reversed_bias_m: (!reversed.is_empty())
+                .then(|| reversed.iter().sum::<f64>() / reversed.len() as f64),
+        }
+    }
+}
+
+/// Every method on one sequence.
+#[derive(Debug, Clone, Serialize)]
+pub struct SequenceResult {
+    /// The sequence.
+    pub name: String,
+    /// Its site.
+    pub environment: String,
+    /// By method name.
+    #[serde(flatten)]
+    pub methods: BTreeMap<String, MethodResult>,
+}
+
+/// A group's ATE per method.
+#[derive(Debug, Clone, Serialize)]
+pub struct GroupResult {
+    /// Sequences in it.
+    pub sequences: usize,
+    /// By method: `ate_rmse_m` over every pose of the group's sequences, and the mean of
+    /// the sequences' RMSEs.
+    #[serde(flatten)]
+    pub methods: BTreeMap<String, serde_json::Value>,
+}
+
+/// The whole evaluation.
+#[derive(Debug, Clone, Serialize)]
+pub struct Evaluation {
+    /// `own` or `oracle`.
+    pub detection: &'static str,
+    /// Per sequence.
+    pub sequences: Vec<SequenceResult>,
+    /// Per environment.
+    pub environments: BTreeMap<String, GroupResult>,
+    /// Over every sequence.
+    pub combined: GroupResult,
+    /// Over the sequences the learned model was never trained on (its validation split).
+    pub held_out: GroupResult,
+    /// Pairs proposed, summed over sequences and GPR methods.
+    pub proposed: u64,
+    /// Closures accepted, likewise.
+    pub accepted: u64,
+    /// Accepted closures whose submaps share no ground, likewise.
+    pub accepted_false_matches: u64,
+}
+
+/// How to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvaluationConfig {
+    /// The localizer's settings (the detection among them).
+    pub localizer: LocalizerConfig,
+    /// The learned model's checkpoint.
+    pub checkpoint: PathBuf,
+    /// Sequences localized at once (each with its own model).
+    pub jobs: usize,
+}
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvaluationError {
+    /// The learned model could not be loaded.
+    #[error("the learned model {path}: {source}")]
+    Model {
+        /// Its checkpoint.
+        path: PathBuf,
+        /// Why.
+        source: ModelError,
+    },
+    /// There is nothing to evaluate.
+    #[error("no sequence to evaluate")]
+    NoSequences,
+}
+
+/// One method on one sequence.
+fn method_result(sequence: &NamedSequence, method: Method, config: &LocalizerConfig) -> MethodResult {
+    let run = localize(sequence, method, config);
+    let ate = run_ate(sequence, &run);
+    if let Err(e) = &ate {
+        tracing::warn!("{}: no ATE: {e}", sequence.name);
+    }
+    let duration_s = match (sequence.sequence.imu.first(), sequence.sequence.imu.last()) {
+        (Some(a), Some(b)) => b.time_s - a.time_s,
+        _ => 0.0,
+    };
+    MethodResult {
+        ate_rmse_m: ate.as_ref().ok().map(|a| a.stats.rmse_m),
+        keyframes: run.poses.len(),
+        duration_s,
+        replay_s: run.total_s,
+        model_s: run.model_s,
+        closures: ClosureQuality::of(&run.closures),
+        counts: run.counts,
+        errors: ate
+            .map(|a| a.matched.iter().map(|m| (m.0, m.3)).collect())
+            .unwrap_or_default(),
+    }
+}
+
+/// Every method on one sequence.
+fn sequence_result(
+    sequence: &NamedSequence,
+    model: &Model,
+    config: &LocalizerConfig,
+) -> SequenceResult {
+    let methods = [
+        Method::Odometry,
+        Method::Engineered,
+        Method::Learned(model),
+        Method::Oracle,
+    ];
+    SequenceResult {
+        name: sequence.name.clone(),
+        environment: sequence.environment.clone(),
+        methods: methods
+            .into_iter()
+            .map(|m| (m.name().to_owned(), method_result(sequence, m, config)))
+            .collect(),
+    }
+}
+
+/// The ATE of a group of sequences per method.
+fn group(results: &[&SequenceResult]) -> GroupResult {
+    let methods = METHODS
+        .iter()
+        .map(|&name| {
+            let runs: Vec<&MethodResult> = results.iter().filter_map(|r| r.methods.get(name)).collect();
+            let errors: Vec<f64> = runs.iter().flat_map(|r| r.errors.iter().map(|e| e.1)).collect();
+            let pooled = crate::ate::stats(&errors).map(|s| s.rmse_m);
+            let rmses: Vec<f64> = runs.iter().filter_map(|r| r.ate_rmse_m).collect();
+            let mean = (!rmses.is_empty()).then(|| rmses.iter().sum::<f64>() / rmses.len() as f64);
+            (
+                name.to_owned(),
+                serde_json::json!({ "ate_rmse_m": pooled, "mean_sequence_rmse_m": mean }),
+            )
+        })
+        .collect();
+    GroupResult {
+        sequences: results.len(),
+        methods,
+    }
+}
+
+/// Runs every method on every sequence, `config.jobs` sequences at a time; `progress` is
+/// told each sequence's name when it is done.
+pub fn evaluate(
+    sequences: &[NamedSequence],
+    config: &EvaluationConfig,
+    progress: &(dyn Fn(&str) + Sync),
+) -> Result<Evaluation, EvaluationError> {
+    if sequences.is_empty() {
+        return Err(EvaluationError::NoSequences);
+    }
+    let load = || {
+        Model::load(&config.checkpoint, tch::Device::Cpu).map_err(|source| EvaluationError::Model {
+            path: config.checkpoint.clone(),
+            source,
+        })
+    };
+    load()?;
+    // Sequences run in parallel; libtorch then keeps to one thread each.
+    tch::set_num_threads(1);
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let jobs = config.jobs.clamp(1, sequences.len());
+    let mut results: Vec<Option<SequenceResult>> = vec![None; sequences.len()];
+    let done: Vec<Vec<(usize, SequenceResult)>> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..jobs)
+            .map(|_| {
+                scope.spawn(|| -> Result<Vec<(usize, SequenceResult)>, EvaluationError> {
+                    let model = load()?;
+                    let mut out = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(sequence) = sequences.get(i) else {
+                            return Ok(out);
+                        };
+                        out.push((i, sequence_result(sequence, &model, &config.localizer)));
+                        progress(&sequence.name);
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().expect("an evaluation worker panicked"))
+            .collect::<Result<_, _>>()
+    })?;
+    for (i, r) in done.into_iter().flatten() {
+        results[i] = Some(r);
+    }
+    let sequences: Vec<SequenceResult> = results.into_iter().flatten().collect();
+    let mut environments: BTreeMap<String, Vec<&SequenceResult>> = BTreeMap::new();
+    for s in &sequences {
+        environments.entry(s.environment.clone()).or_default().push(s);
+    }
+    let all: Vec<&SequenceResult> = sequences.iter().collect();
+    let held_out: Vec<&SequenceResult> = sequences
+        .iter()
+        .filter(|s| groundenc_model::dataset::VALIDATION.contains(&s.name.as_str()))
+        .collect();
+    let sum = |f: fn(&Counts) -> u64| -> u64 {
+        sequences
+            .iter()
+            .flat_map(|s| s.methods.iter())
+            .filter(|(name, _)| name.as_str() != "odometry")
+            .map(|(_, m)| f(&m.counts))
+            .sum()
+    };
+    Ok(Evaluation {
+        detection: match config.localizer.detection {
+            Detection::Own => "own",
+            Detection::Oracle => "oracle",
+        },
+        environments: environments
+            .iter()
+            .map(|(name, group_of)| (name.clone(), group(group_of)))
+            .collect(),
+        combined: group(&all),
+        held_out: group(&held_out),
+        proposed: sum(|c| c.proposed),
+        accepted: sum(|c| c.accepted),
+        accepted_false_matches: sum(|c| c.accepted_false_matches),
+        sequences,
+    })
+}

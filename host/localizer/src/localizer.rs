@@ -1,0 +1,1275 @@
+//! The streaming core: time-ordered measurements in, a pose per keyframe out, with no I/O
+//! and no clock of its own (a replayed folder, a frame log and a live port run the same
+//! code).
+//!
+//! Per keyframe the state is a `Pose3` (the IMU's), a velocity and an IMU bias. Between
+//! keyframes: a `CombinedImuFactor` (gravity in a Z-up navigation frame); the wheel's travel
+//! as an `AlongTrackFactor` (dead-reckoned along the gyro's heading, so that an arc's chord
+//! is measured, not its length); and at each keyframe a `BodyVelocityFactor` (the wheel's
+//! speed along x, none sideways or up: a cart does not slide). A keyframe is made at every
+//! trace that opens a submap (every `length_m / stagger` of travel), on the wheel every
+//! `keyframe_interval_s` otherwise. Each keyframe is one `Isam2::update`.
+//!
+//! Each submap, once cut, is encoded (both directions) and kept. The loop-closure stage
+//! ([`crate::closures`]) proposes earlier submaps it could lie over, the method registers
+//! them, and a consistent match becomes a GPR factor: a `GroundOffsetFactor` between the
+//! antennas (the lever arm) at the keyframes of the two submaps' first columns (in A's
+//! direction), the model's shift along track with its sigma and no offset across, under a
+//! Cauchy kernel.
+
+use std::collections::{HashMap, VecDeque};
+use std::time::Instant;
+
+use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_gpr::cutter::{CutSubmap, SubmapCutter};
+use groundenc_gpr::processing::ProcessingConfig;
+use groundenc_gpr::submap::{Rejected, SubmapConfig};
+use groundenc_model::engineered::Engineered;
+use groundenc_model::model::Model;
+use groundenc_model::pairs::{PairRules, Relation, SubmapImage};
+use groundenc_smoother::factors::{
+    Factor,
+    AlongTrackFactor, BodyVelocityFactor, CombinedImuFactor, GroundOffsetFactor, PriorFactor,
+};
+use groundenc_smoother::imu::{
+    ImuBias, NavState, PreintegratedCombinedMeasurements, PreintegrationParams,
+};
+use groundenc_smoother::isam2::{Isam2, Isam2Params, RelinearizationThresholds};
+use groundenc_smoother::noise::{NoiseModel, RobustKernel};
+use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
+use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
+
+use crate::ate::StampedPose;
+use crate::closures::{gate, judge, ClosureConfig, Detection, Innovation, Predicted, Verdict};
+use crate::measurement::Measurement;
+
+/// Gravity, m/s².
+pub const GRAVITY_MPS2: f64 = 9.81;
+
+/// The IMU's noise: continuous-time densities and random walks (the MTi-30's Allan
+/// variance by default).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuNoise {
+    /// Accelerometer noise density, m/s²/√Hz.
+    pub accel: f64,
+    /// Gyroscope noise density, rad/s/√Hz.
+    pub gyro: f64,
+    /// Accelerometer bias random walk, m/s³/√Hz.
+    pub accel_random_walk: f64,
+    /// Gyroscope bias random walk, rad/s²/√Hz.
+    pub gyro_random_walk: f64,
+    /// Integration noise, m/√s.
+    pub integration: f64,
+    /// Prior sigma of the accelerometer bias, m/s².
+    pub accel_bias_prior: f64,
+    /// Prior sigma of the gyroscope bias, rad/s.
+    pub gyro_bias_prior: f64,
+}
+
+impl Default for ImuNoise {
+    fn default() -> Self {
+        Self {
+            accel: 8.27e-3,
+            gyro: 2.28e-3,
+            accel_random_walk: 1.33e-4,
+            gyro_random_walk: 5.02e-5,
+            integration: 1e-4,
+            accel_bias_prior: 0.05,
+            gyro_bias_prior: 0.005,
+        }
+    }
+}
+
+/// The localizer's settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalizerConfig {
+    /// How submaps are cut (the learned model's: 2 m on a 2 cm grid).
+    pub submap: SubmapConfig,
+    /// Staggered submaps per length (one opens every `length_m / stagger`).
+    pub stagger: usize,
+    /// Longest time between keyframes, s.
+    pub keyframe_interval_s: f64,
+    /// The antenna's position in the IMU's frame, m.
+    pub lever_arm_m: [f64; 3],
+    /// The IMU.
+    pub imu: ImuNoise,
+    /// Wheel travel's sigma: this, m …
+    pub wheel_sigma_m: f64,
+    /// … plus this share of the travel.
+    pub wheel_sigma_per_m: f64,
+    /// Sigmas of the body velocity (along, across, up), m/s.
+    pub body_velocity_sigmas_mps: [f64; 3],
+    /// An IMU stream silent for longer than this is a gap, s (bridged by the last sample).
+    pub imu_gap_s: f64,
+    /// A trace waits for a wheel reading after it for at most this long, s.
+    pub wheel_wait_s: f64,
+    /// Loop closures.
+    pub closures: ClosureConfig,
+    /// Which pairs are proposed.
+    pub detection: Detection,
+}
+
+impl Default for LocalizerConfig {
+    fn default() -> Self {
+        Self {
+            submap: groundenc_model::dataset::SUBMAP,
+            stagger: groundenc_model::dataset::STAGGER,
+            keyframe_interval_s: 1.0,
+            lever_arm_m: [0.0; 3],
+            imu: ImuNoise::default(),
+            wheel_sigma_m: 0.002,
+            wheel_sigma_per_m: 0.01,
+            body_velocity_sigmas_mps: [0.05, 0.1, 0.05],
+            imu_gap_s: 0.05,
+            wheel_wait_s: 0.5,
+            closures: ClosureConfig::default(),
+            detection: Detection::Own,
+        }
+    }
+}
+
+/// Where the GPR measurements come from.
+pub enum Method<'m> {
+    /// None: IMU and wheel only.
+    Odometry,
+    /// The engineered correlation model (the paper's rule: of a submap's candidates, the
+    /// best correlation).
+    Engineered,
+    /// The learned model, its gates deciding.
+    Learned(&'m Model),
+    /// The true shift (simulated truth) as the measurement.
+    Oracle,
+}
+
+impl Method<'_> {
+    /// Its name in reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Method::Odometry => "odometry",
+            Method::Engineered => "engineered",
+            Method::Learned(_) => "learned",
+            Method::Oracle => "oracle",
+        }
+    }
+}
+
+/// What the localizer counted: inputs it refused or bridged, submaps, closures.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Counts {
+    /// Measurements taken.
+    pub measurements: u64,
+    /// Refused: a time or value that is not finite.
+    pub not_finite: u64,
+    /// Refused: earlier than the last of its stream.
+    pub time_backwards: u64,
+    /// IMU gaps bridged.
+    pub imu_gaps: u64,
+    /// Traces placed without a wheel reading after them (the wheel silent).
+    pub traces_without_wheel: u64,
+    /// Keyframes.
+    pub keyframes: u64,
+    /// Keyframe updates the smoother refused (each named in the log).
+    pub update_failures: u64,
+    /// Submaps kept.
+    pub submaps: u64,
+    /// Stretches rejected by the submap rules, by reason.
+    pub submaps_rejected: std::collections::BTreeMap<String, u64>,
+    /// Pairs proposed to the method.
+    pub proposed: u64,
+    /// Proposals the model refused (gates, low correlation, or truth for the oracle).
+    pub refused_by_model: u64,
+    /// Accepted by the model but a better candidate of the same submap was taken.
+    pub superseded: u64,
+    /// Closures that entered the graph.
+    pub accepted: u64,
+    /// Closures that disagreed with accepted ones near them.
+    pub inconsistent: u64,
+    /// Closures that found no support and expired.
+    pub unsupported: u64,
+    /// Accepted closures whose submaps share no ground (simulated truth).
+    pub accepted_false_matches: u64,
+    /// Accepted closures whose measurement is within 5 cm of the truth.
+    pub accepted_within_5cm: u64,
+}
+
+/// What became of a proposed closure.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ClosureStatus {
+    /// It is in the graph.
+    Accepted,
+    /// It waits for support.
+    Pending,
+    /// It disagreed with accepted closures near it.
+    Inconsistent,
+    /// It expired without support.
+    Unsupported,
+}
+
+/// A verified match between two submaps, and what became of it.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Closure {
+    /// The earlier submap.
+    pub a: usize,
+    /// The later one.
+    pub b: usize,
+    /// B ran the other way.
+    pub reversed: bool,
+    /// The model's shift, m.
+    pub shift_m: f64,
+    /// Its sigma, m.
+    pub sigma_m: f64,
+    /// The factor's keyframes.
+    pub keyframes: [usize; 2],
+    /// The factor's measurement (along the first keyframe's x, between the antennas), m.
+    pub measured_m: f64,
+    /// What the truth says the factor should measure, m (simulated sequences).
+    pub true_m: Option<f64>,
+    /// The submaps share no ground (simulated truth).
+    pub false_match: Option<bool>,
+    /// Its fate.
+    pub status: ClosureStatus,
+    /// Wheel travel at its two keyframes, m.
+    pub odometer_m: [f64; 2],
+}
+
+/// One output of the core.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// A keyframe was estimated.
+    Keyframe {
+        /// Its index.
+        index: usize,
+        /// Its pose as estimated when it was made.
+        pose: StampedPose,
+    },
+    /// A closure entered the graph.
+    Closure(Closure),
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct Run {
+    /// The smoothed pose of every keyframe (the IMU's frame).
+    pub poses: Vec<StampedPose>,
+    /// Every verified closure with its fate.
+    pub closures: Vec<Closure>,
+    /// What was counted.
+    pub counts: Counts,
+    /// Seconds each keyframe-making measurement took to process.
+    pub keyframe_latencies_s: Vec<f64>,
+    /// Seconds spent in the GPR model (encoding and registering).
+    pub model_s: f64,
+    /// Seconds spent in all.
+    pub total_s: f64,
+}
+
+/// The simulated (or surveyed) truth: total-station positions by time.
+pub struct GroundTruth(Sequence);
+
+impl GroundTruth {
+    /// The truth of a sequence (only its total-station records are kept).
+    pub fn of(sequence: &Sequence) -> Option<Self> {
+        (!sequence.ground_truth.is_empty()).then(|| {
+            Self(Sequence {
+                ground_truth: sequence.ground_truth.clone(),
+                ..Sequence::default()
+            })
+        })
+    }
+
+    /// The true position at `time_s`.
+    pub fn at(&self, time_s: f64) -> Option<Vector3<f64>> {
+        self.0.ground_truth_at(time_s).map(Vector3::from)
+    }
+}
+
+struct Keyframe {
+    time_s: f64,
+    distance_m: f64,
+    odometer_m: f64,
+}
+
+struct KeptSubmap {
+    start_key: usize,
+    end_key: Option<usize>,
+    time_s: [f64; 2],
+    wheel_direction: f64,
+    length_m: f64,
+    images: [SubmapImage; 2],
+    features: Option<[Vec<SubmapImage>; 2]>,
+    saliency: f64,
+}
+
+/// A registered candidate.
+struct Match {
+    a: usize,
+    reversed: bool,
+    shift_m: f64,
+    sigma_m: f64,
+    score: f64,
+}
+
+fn pose_key(k: usize) -> Key {
+    Key::symbol('x', k as u64)
+}
+fn velocity_key(k: usize) -> Key {
+    Key::symbol('v', k as u64)
+}
+fn bias_key(k: usize) -> Key {
+    Key::symbol('b', k as u64)
+}
+
+/// The localizer.
+pub struct Localizer<'m> {
+    config: LocalizerConfig,
+    method: Method<'m>,
+    radar: RadarSettings,
+    truth: Option<GroundTruth>,
+    isam: Isam2,
+    params: PreintegrationParams,
+    // Input ordering: everything waits for a wheel reading at or after its time.
+    held: VecDeque<Measurement>,
+    last_time_s: [f64; 3],
+    latest_time_s: f64,
+    // The wheel.
+    wheel: Option<(f64, f64)>,
+    wheel_history: VecDeque<(f64, f64)>,
+    odometer_m: f64,
+    // The IMU and dead reckoning since the last keyframe.
+    last_imu: Option<(Vector3<f64>, Vector3<f64>)>,
+    last_imu_time_s: f64,
+    integrated_until_s: f64,
+    gravity_sum: Vector3<f64>,
+    pim: Option<PreintegratedCombinedMeasurements>,
+    heading_since_keyframe: Rotation3<f64>,
+    travel_since_keyframe: Vector3<f64>,
+    dead_reckoned_to_m: f64,
+    // Keyframes, submaps, closures.
+    keyframes: Vec<Keyframe>,
+    trace_keyframe: HashMap<u64, usize>,
+    traces: u64,
+    cutter: Option<SubmapCutter>,
+    submaps: Vec<KeptSubmap>,
+    closures: Vec<Closure>,
+    pending_factors: FactorGraph,
+    counts: Counts,
+    model_s: f64,
+    keyframe_latencies_s: Vec<f64>,
+    started: Instant,
+}
+
+impl<'m> Localizer<'m> {
+    /// A localizer with `config`, its GPR measurements from `method`, for traces of `radar`.
+    pub fn new(config: LocalizerConfig, method: Method<'m>, radar: RadarSettings) -> Self {
+        let n = config.imu;
+        let params = PreintegrationParams::z_up(GRAVITY_MPS2).with_sigmas(
+            n.accel,
+            n.gyro,
+            n.integration,
+            n.accel_random_walk,
+            n.gyro_random_walk,
+        );
+        Self {
+            config,
+            method,
+            radar,
+            truth: None,
+            isam: Isam2::new(Isam2Params {
+                relinearize_skip: 1,
+                relinearize_threshold: RelinearizationThresholds {
+                    pose2: 0.01,
+                    pose3: 0.01,
+                    velocity: 0.01,
+                    imu_bias: 0.001,
+                },
+                ..Isam2Params::default()
+            }),
+            params,
+            held: VecDeque::new(),
+            last_time_s: [f64::NEG_INFINITY; 3],
+            latest_time_s: f64::NEG_INFINITY,
+            wheel: None,
+            wheel_history: VecDeque::new(),
+            odometer_m: 0.0,
+            last_imu: None,
+            last_imu_time_s: f64::NAN,
+            integrated_until_s: f64::NAN,
+            gravity_sum: Vector3::zeros(),
+            pim: None,
+            heading_since_keyframe: Rotation3::identity(),
+            travel_since_keyframe: Vector3::zeros(),
+            dead_reckoned_to_m: 0.0,
+            keyframes: Vec::new(),
+            trace_keyframe: HashMap::new(),
+            traces: 0,
+            cutter: None,
+            submaps: Vec::new(),
+            closures: Vec::new(),
+            pending_factors: FactorGraph::new(),
+            counts: Counts::default(),
+            model_s: 0.0,
+            keyframe_latencies_s: Vec::new(),
+            started: Instant::now(),
+        }
+    }
+
+    /// Gives the localizer the truth: for the oracle, oracle detection and counting false
+    /// matches. It never reaches the estimate otherwise.
+    pub fn with_truth(mut self, truth: Option<GroundTruth>) -> Self {
+        self.truth = truth;
+        self
+    }
+
+    /// What was counted so far.
+    pub fn counts(&self) -> &Counts {
+        &self.counts
+    }
+
+    /// Takes one measurement; returns what it produced.
+    pub fn push(&mut self, m: Measurement) -> Vec<Event> {
+        let started = Instant::now();
+        let keyframes = self.keyframes.len();
+        let mut events = Vec::new();
+        self.counts.measurements += 1;
+        if let Some(m) = self.admit(m) {
+            self.latest_time_s = self.latest_time_s.max(m.time_s());
+            match m {
+                Measurement::Wheel { time_s, distance_m } => {
+                    self.release(Some((time_s, distance_m)), &mut events);
+                    self.wheel_reading(time_s, distance_m, &mut events);
+                }
+                other => {
+                    self.held.push_back(other);
+                    self.release(None, &mut events);
+                }
+            }
+        }
+        if self.keyframes.len() > keyframes {
+            self.keyframe_latencies_s
+                .push(started.elapsed().as_secs_f64());
+        }
+        events
+    }
+
+    /// Refuses what is not finite or goes back in time (counted), passes the rest.
+    fn admit(&mut self, m: Measurement) -> Option<Measurement> {
+        let (stream, finite) = match &m {
+            Measurement::Wheel { distance_m, .. } => (0, distance_m.is_finite()),
+            Measurement::Imu {
+                accel_mps2,
+                gyro_radps,
+                ..
+            } => (1, accel_mps2.iter().chain(gyro_radps).all(|v| v.is_finite())),
+            Measurement::Trace { samples, .. } => (2, samples.iter().all(|v| v.is_finite())),
+        };
+        let t = m.time_s();
+        if !(finite && t.is_finite()) {
+            self.counts.not_finite += 1;
+            tracing::warn!("refused a measurement at {t} s: a value is not finite");
+            return None;
+        }
+        if t < self.last_time_s[stream] {
+            self.counts.time_backwards += 1;
+            tracing::warn!(
+                "refused a measurement at {t:.4} s: its stream was already at {:.4} s",
+                self.last_time_s[stream]
+            );
+            return None;
+        }
+        self.last_time_s[stream] = t;
+        Some(m)
+    }
+
+    /// Processes held measurements up to the wheel reading `next` (or those the wheel kept
+    /// waiting too long).
+    fn release(&mut self, next: Option<(f64, f64)>, events: &mut Vec<Event>) {
+        while let Some(front) = self.held.front() {
+            let t = front.time_s();
+            let ready = next.is_some_and(|(tw, _)| t <= tw);
+            let stale = t < self.latest_time_s - self.config.wheel_wait_s;
+            if !(ready || stale) {
+                break;
+            }
+            let m = self.held.pop_front().expect("a front");
+            match m {
+                Measurement::Imu {
+                    time_s,
+                    accel_mps2,
+                    gyro_radps,
+                } => self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into()),
+                Measurement::Trace { time_s, samples } => {
+                    if !ready {
+                        self.counts.traces_without_wheel += 1;
+                    }
+                    let distance = self.wheel_distance_at(time_s, next.filter(|_| ready));
+                    self.trace(time_s, distance, &samples, events);
+                }
+                Measurement::Wheel { .. } => unreachable!("wheel readings are never held"),
+            }
+        }
+    }
+
+    /// The wheel's distance at `time_s`, between the last reading and `next`.
+    fn wheel_distance_at(&self, time_s: f64, next: Option<(f64, f64)>) -> f64 {
+        match (self.wheel, next) {
+            (Some((t0, d0)), Some((t1, d1))) if t1 > t0 => {
+                d0 + (d1 - d0) * ((time_s - t0) / (t1 - t0)).clamp(0.0, 1.0)
+            }
+            (_, Some((_, d1))) => d1,
+            (Some((_, d0)), None) => d0,
+            (None, None) => 0.0,
+        }
+    }
+
+    fn imu_sample(&mut self, time_s: f64, accel: Vector3<f64>, gyro: Vector3<f64>) {
+        if time_s - self.last_imu_time_s > self.config.imu_gap_s {
+            self.counts.imu_gaps += 1;
+            tracing::warn!(
+                "IMU gap of {:.3} s before {time_s:.3} s: bridged by the last sample",
+                time_s - self.last_imu_time_s
+            );
+        }
+        if self.last_imu.is_none() {
+            self.integrated_until_s = time_s;
+        }
+        self.integrate_to(time_s);
+        if self.keyframes.is_empty() {
+            self.gravity_sum += accel;
+        }
+        self.last_imu = Some((accel, gyro));
+        self.last_imu_time_s = time_s;
+    }
+
+    /// Integrates the last IMU sample, held, up to `time_s`.
+    fn integrate_to(&mut self, time_s: f64) {
+        let Some((accel, gyro)) = self.last_imu else {
+            return;
+        };
+        let dt = time_s - self.integrated_until_s;
+        if dt <= 0.0 {
+            return;
+        }
+        if let Some(pim) = &mut self.pim {
+            let bias = *pim.bias_hat();
+            // Refused samples were already kept out; a failure here leaves the step out.
+            if let Err(e) = pim.integrate(accel, gyro, dt) {
+                tracing::warn!("IMU sample not integrated: {e}");
+            }
+            self.heading_since_keyframe *= Rotation3::new((gyro - bias.gyro) * dt);
+        }
+        self.integrated_until_s = time_s;
+    }
+
+    /// Dead-reckons the wheel's travel up to `distance_m` along the gyro's heading.
+    fn dead_reckon_to(&mut self, distance_m: f64) {
+        let step = distance_m - self.dead_reckoned_to_m;
+        self.travel_since_keyframe += self.heading_since_keyframe * Vector3::new(step, 0.0, 0.0);
+        self.dead_reckoned_to_m = distance_m;
+    }
+
+    fn wheel_reading(&mut self, time_s: f64, distance_m: f64, events: &mut Vec<Event>) {
+        self.integrate_to(time_s);
+        self.dead_reckon_to(distance_m);
+        if let Some((_, d)) = self.wheel {
+            self.odometer_m += (distance_m - d).abs();
+        }
+        self.wheel = Some((time_s, distance_m));
+        self.wheel_history.push_back((time_s, distance_m));
+        while self
+            .wheel_history
+            .front()
+            .is_some_and(|&(t, _)| t < time_s - 0.25)
+        {
+            self.wheel_history.pop_front();
+        }
+        let due = self
+            .keyframes
+            .last()
+            .is_none_or(|k| time_s - k.time_s >= self.config.keyframe_interval_s);
+        if due {
+            self.keyframe(time_s, distance_m, events);
+        }
+    }
+
+    fn trace(&mut self, time_s: f64, distance_m: f64, samples: &[f64], events: &mut Vec<Event>) {
+        self.integrate_to(time_s);
+        self.dead_reckon_to(distance_m);
+        if self.cutter.is_none() {
+            match SubmapCutter::with_chain(
+                ProcessingConfig::default_chain(
+                    self.radar.sample_interval_ns * samples.len().saturating_sub(1) as f64,
+                ),
+                samples.len(),
+                self.radar.sample_interval_ns,
+                self.config.submap,
+                self.config.stagger,
+            ) {
+                Ok(c) => self.cutter = Some(c),
+                Err(e) => {
+                    tracing::error!("no submaps: the processing chain refused the radar: {e}");
+                    return;
+                }
+            }
+        }
+        let yaw_rate = self.last_imu.map_or(0.0, |(_, g)| g.z);
+        let id = self.traces;
+        self.traces += 1;
+        let cut = self
+            .cutter
+            .as_mut()
+            .expect("made above")
+            .push(time_s, distance_m, yaw_rate, id, samples);
+        if cut.opens_submap {
+            if let Some(k) = self.keyframe(time_s, distance_m, events) {
+                self.trace_keyframe.insert(id, k);
+            }
+        }
+        for result in cut.submaps {
+            self.submap(result, events);
+        }
+    }
+
+    /// Makes a keyframe at `time_s` (the wheel at `distance_m`), or finds the one there;
+    /// `None` when the smoother refused it.
+    fn keyframe(&mut self, time_s: f64, distance_m: f64, events: &mut Vec<Event>) -> Option<usize> {
+        if let Some(last) = self.keyframes.last() {
+            if time_s - last.time_s < 1e-9 {
+                return Some(self.keyframes.len() - 1);
+            }
+        }
+        let k = self.keyframes.len();
+        let closures = std::mem::take(&mut self.pending_factors);
+        let had_closures = !closures.is_empty();
+        let (mut graph, values) = self.keyframe_factors(k, time_s, distance_m);
+        graph.extend(closures);
+        let mut result = self.isam.update(graph, values);
+        if let (Err(e), true) = (&result, had_closures) {
+            self.counts.update_failures += 1;
+            tracing::warn!("keyframe {k}: the smoother refused its loop closures ({e}); they are dropped");
+            let (graph, values) = self.keyframe_factors(k, time_s, distance_m);
+            result = self.isam.update(graph, values);
+        }
+        if let Err(e) = result {
+            self.counts.update_failures += 1;
+            tracing::warn!("keyframe at {time_s:.3} s refused by the smoother: {e}");
+            return None;
+        }
+        let odometer_m = self.odometer_m
+            + self
+                .wheel
+                .map_or(0.0, |(_, d)| (distance_m - d).abs());
+        self.keyframes.push(Keyframe {
+            time_s,
+            distance_m,
+            odometer_m,
+        });
+        self.counts.keyframes += 1;
+        let bias = self.bias(k).unwrap_or(ImuBias {
+            accel: Vector3::zeros(),
+            gyro: Vector3::zeros(),
+        });
+        self.pim = Some(PreintegratedCombinedMeasurements::new(
+            self.params.clone(),
+            bias,
+        ));
+        self.heading_since_keyframe = Rotation3::identity();
+        self.travel_since_keyframe = Vector3::zeros();
+        if let Some(pose) = self.pose(k) {
+            events.push(Event::Keyframe {
+                index: k,
+                pose: stamped(time_s, &pose),
+            });
+        }
+        Some(k)
+    }
+
+    /// The factors and initial values a keyframe brings (closures apart).
+    fn keyframe_factors(&self, k: usize, time_s: f64, distance_m: f64) -> (FactorGraph, Values) {
+        let (mut graph, mut values) = (FactorGraph::new(), Values::new());
+        let (x, v, b) = (pose_key(k), velocity_key(k), bias_key(k));
+        let speed = self.wheel_speed(time_s, distance_m);
+        let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
+        if k == 0 {
+            let pose = Pose3::new(self.initial_attitude(), Vector3::zeros());
+            let velocity = pose.rot * Vector3::new(speed, 0.0, 0.0);
+            let bias = ImuBias {
+                accel: Vector3::zeros(),
+                gyro: Vector3::zeros(),
+            };
+            // Yaw and position are the gauge; roll and pitch come from gravity.
+            graph.add(PriorFactor::new(
+                x,
+                pose,
+                sigmas(&[0.02, 0.02, 1e-4, 1e-4, 1e-4, 1e-4]),
+            ));
+            graph.add(PriorFactor::new(v, velocity, sigmas(&[0.1; 3])));
+            let n = self.config.imu;
+            graph.add(PriorFactor::new(
+                b,
+                bias,
+                sigmas(&[
+                    n.accel_bias_prior,
+                    n.accel_bias_prior,
+                    n.accel_bias_prior,
+                    n.gyro_bias_prior,
+                    n.gyro_bias_prior,
+                    n.gyro_bias_prior,
+                ]),
+            ));
+            values.insert(x, Variable::Pose3(pose));
+            values.insert(v, Variable::Velocity(velocity));
+            values.insert(b, Variable::ImuBias(bias));
+        } else {
+            let previous = &self.keyframes[k - 1];
+            let pim = self.pim.clone().unwrap_or_else(|| {
+                PreintegratedCombinedMeasurements::new(self.params.clone(), zero_bias())
+            });
+            let (pose_i, vel_i, bias_i) = (
+                self.pose(k - 1).unwrap_or_else(Pose3::identity),
+                self.velocity(k - 1).unwrap_or_else(Vector3::zeros),
+                self.bias(k - 1).unwrap_or_else(zero_bias),
+            );
+            let travel = (distance_m - previous.distance_m).abs();
+            let predicted = if pim.delta_t() > 0.0 {
+                let nav = NavState {
+                    rot: pose_i.rot.to_rotation_matrix(),
+                    p: pose_i.t,
+                    v: vel_i,
+                };
+                let p = pim.predict(&nav, &bias_i);
+                (
+                    Pose3::new(UnitQuaternion::from_rotation_matrix(&p.rot), p.p),
+                    p.v,
+                )
+            } else {
+                (pose_i, vel_i)
+            };
+            if pim.delta_t() > 0.0 {
+                match CombinedImuFactor::new(
+                    [
+                        pose_key(k - 1),
+                        velocity_key(k - 1),
+                        x,
+                        v,
+                        bias_key(k - 1),
+                        b,
+                    ],
+                    pim,
+                ) {
+                    Ok(f) => graph.add(f),
+                    Err(e) => tracing::warn!("keyframe {k}: no IMU factor: {e}"),
+                }
+            }
+            let wheel_sigma = self.config.wheel_sigma_m + self.config.wheel_sigma_per_m * travel;
+            graph.add(AlongTrackFactor::new(
+                pose_key(k - 1),
+                x,
+                self.travel_since_keyframe.x,
+                sigmas(&[wheel_sigma]),
+            ));
+            values.insert(x, Variable::Pose3(predicted.0));
+            values.insert(v, Variable::Velocity(predicted.1));
+            values.insert(b, Variable::ImuBias(bias_i));
+        }
+        graph.add(BodyVelocityFactor::new(
+            x,
+            v,
+            Vector3::new(speed, 0.0, 0.0),
+            sigmas(&self.config.body_velocity_sigmas_mps),
+        ));
+        (graph, values)
+    }
+
+    /// Roll and pitch from the mean specific force before the first keyframe (at rest it
+    /// is gravity); yaw zero.
+    fn initial_attitude(&self) -> UnitQuaternion<f64> {
+        let f = self.gravity_sum;
+        if f.norm() < 1e6 {
+            return UnitQuaternion::identity();
+        }
+        let roll = f.y.atan2(f.z);
+        let pitch = (-f.x).atan2(f.y.hypot(f.z));
+        UnitQuaternion::from_euler_angles(roll, pitch, 0.0)
+    }
+
+    /// The wheel's speed about `time_s`, m/s (over the last quarter second of readings).
+    fn wheel_speed(&self, time_s: f64, distance_m: f64) -> f64 {
+        match self.wheel_history.front() {
+            Some(&(t0, d0)) if time_s - t0 > 0.02 => (distance_m - d0) / (time_s - t0),
+            _ => 0.0,
+        }
+    }
+
+    fn pose(&self, k: usize) -> Option<Pose3> {
+        match self.isam.estimate(pose_key(k))? {
+            Variable::Pose3(p) => Some(p),
+            _ => None,
+        }
+    }
+
+    fn velocity(&self, k: usize) -> Option<Vector3<f64>> {
+        match self.isam.estimate(velocity_key(k))? {
+            Variable::Velocity(v) => Some(v),
+            _ => None,
+        }
+    }
+
+    fn bias(&self, k: usize) -> Option<ImuBias> {
+        match self.isam.estimate(bias_key(k))? {
+            Variable::ImuBias(b) => Some(b),
+            _ => None,
+        }
+    }
+
+    fn lever_arm(&self) -> Vector3<f64> {
+        Vector3::from(self.config.lever_arm_m)
+    }
+
+    /// A cut submap: kept, encoded, and matched against earlier ones.
+    fn submap(&mut self, result: Result<CutSubmap, Rejected>, events: &mut Vec<Event>) {
+        let cut = match result {
+            Ok(cut) => cut,
+            Err(why) => {
+                let reason = match why {
+                    Rejected::NotMonotonic { .. } => "wheel went backwards",
+                    Rejected::Gap { .. } => "gap between traces",
+                    Rejected::Turning { .. } => "turning",
+                    Rejected::TooShort { .. } => "too short",
+                };
+                *self
+                    .counts
+                    .submaps_rejected
+                    .entry(reason.to_owned())
+                    .or_default() += 1;
+                tracing::debug!("submap rejected: {why}");
+                return;
+            }
+        };
+        let s = &cut.submap;
+        let key_of = |id: Option<&u64>| id.and_then(|id| self.trace_keyframe.get(id)).copied();
+        let Some(start_key) = key_of(s.keyframes.first()) else {
+            *self
+                .counts
+                .submaps_rejected
+                .entry("no keyframe at its start".to_owned())
+                .or_default() += 1;
+            return;
+        };
+        let image = SubmapImage::from(s);
+        let reversed = image.reversed();
+        let images = [image, reversed];
+        let started = Instant::now();
+        let features = match self.method {
+            Method::Learned(model) => Some([model.features(&images[0]), model.features(&images[1])]),
+            _ => None,
+        };
+        self.model_s += started.elapsed().as_secs_f64();
+        self.submaps.push(KeptSubmap {
+            start_key,
+            end_key: key_of(s.keyframes.last()),
+            time_s: [s.start_time_s, s.end_time_s],
+            wheel_direction: cut.wheel_direction,
+            length_m: s.end_distance_m - s.start_distance_m,
+            images,
+            features,
+            saliency: s.saliency,
+        });
+        self.counts.submaps += 1;
+        if !matches!(self.method, Method::Odometry) {
+            self.close_loops(self.submaps.len() - 1, events);
+        }
+    }
+
+    /// Submap `i`'s direction of travel on the ground by the estimate (unit, x-y).
+    fn travel_direction(&self, i: usize) -> Option<Vector2<f64>> {
+        let s = &self.submaps[i];
+        let heading = self.pose(s.start_key)?.rot * Vector3::new(s.wheel_direction, 0.0, 0.0);
+        let direction = Vector2::new(heading.x, heading.y);
+        (direction.norm() > 1e-6).then(|| direction.normalize())
+    }
+
+    /// The keyframe of B's first column in A's direction (its end when reversed, where
+    /// there is one), and what to add to the along-track offset to it to get the shift.
+    fn first_in_direction_of_a(&self, b: usize, reversed: bool) -> (usize, f64) {
+        let sb = &self.submaps[b];
+        match (reversed, sb.end_key) {
+            (false, _) => (sb.start_key, 0.0),
+            (true, Some(end)) => (end, 0.0),
+            (true, None) => (sb.start_key, -sb.length_m),
+        }
+    }
+
+    /// What the estimate predicts of the pair (A, B), with the joint marginal covariance
+    /// of the two poses carried through the GPR factor's Jacobians.
+    fn predict_pair(&self, a: usize, b: usize) -> Option<Predicted> {
+        let (ua, ub) = (self.travel_direction(a)?, self.travel_direction(b)?);
+        let heading_cos = ua.dot(&ub);
+        let (from, to) = (self.submaps[a].start_key, self.first_in_direction_of_a(b, heading_cos < 0.0));
+        let keys = [pose_key(from), pose_key(to.0)];
+        let mut values = Values::new();
+        for (k, key) in [from, to.0].into_iter().zip(keys) {
+            values.insert(key, Variable::Pose3(self.pose(k)?));
+        }
+        let offset = GroundOffsetFactor::new(keys[0], keys[1], [0.0, 0.0], self.lever_arm(), NoiseModel::unit(2));
+        let (s, jacobians) = offset.evaluate(&values).ok()?;
+        let joint = self.isam.joint_marginal_covariance(&keys).ok()?;
+        let mut j = nalgebra::DMatrix::zeros(2, 12);
+        j.view_mut((0, 0), (2, 6)).copy_from(&jacobians[0]);
+        j.view_mut((0, 6), (2, 6)).copy_from(&jacobians[1]);
+        let c = &j * &joint * j.transpose();
+        let direction = self.submaps[a].wheel_direction;
+        Some(Predicted {
+            shift_m: direction * s[0] + to.1,
+            across_m: s[1],
+            covariance: Matrix2::new(c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]),
+            heading_cos,
+            yaw_variance: joint[(2, 2)] + joint[(8, 8)] - 2.0 * joint[(2, 8)],
+        })
+    }
+
+    /// The true ground line of submap `i` (antenna at its first and last trace).
+    fn true_line(&self, i: usize) -> Option<[[f64; 2]; 2]> {
+        let truth = self.truth.as_ref()?;
+        let s = &self.submaps[i];
+        let (p0, p1) = (truth.at(s.time_s[0])?, truth.at(s.time_s[1])?);
+        Some([[p0.x, p0.y], [p1.x, p1.y]])
+    }
+
+    /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
+    /// search window.
+    fn candidates(&self, b: usize) -> Vec<(usize, bool, Option<(isize, isize)>)> {
+        let config = &self.config.closures;
+        let sb = &self.submaps[b];
+        let earlier = (0..b).filter(|&a| self.submaps[a].time_s[1] + config.min_gap_s <= sb.time_s[0]);
+        match self.config.detection {
+            Detection::Oracle => {
+                let Some(line_b) = self.true_line(b) else {
+                    return Vec::new();
+                };
+                earlier
+                    .filter_map(|a| {
+                        let relation = Relation::between(self.true_line(a)?, line_b);
+                        (relation.classify(&PairRules::default()) == Some(true))
+                            .then_some((a, relation.reversed, None))
+                    })
+                    .collect()
+            }
+            Detection::Own => earlier
+                .filter(|&a| {
+                    // Cheap before the joint marginal: roughly parallel or antiparallel.
+                    let (Some(ua), Some(ub)) = (self.travel_direction(a), self.travel_direction(b)) else {
+                        return false;
+                    };
+                    ua.dot(&ub).abs() > 45f64.to_radians().cos()
+                })
+                .filter_map(|a| {
+                    let predicted = self.predict_pair(a, b)?;
+                    let searchable =
+                        Engineered::default().shifts(&self.submaps[a].images[0], &sb.images[0]);
+                    let g = gate(&predicted, self.config.submap.resolution_m, searchable, config)
+                        .ok()?;
+                    Some((a, predicted.heading_cos < 0.0, Some(g.window)))
+                })
+                .collect(),
+        }
+    }
+
+    /// Registers one candidate with the method; `None` when the model refuses it.
+    fn register(
+        &mut self,
+        a: usize,
+        b: usize,
+        reversed: bool,
+        window: Option<(isize, isize)>,
+    ) -> Option<Match> {
+        let config = self.config.closures;
+        let (sa, sb) = (&self.submaps[a], &self.submaps[b]);
+        let resolution = self.config.submap.resolution_m;
+        let started = Instant::now();
+        let found = match self.method {
+            Method::Odometry => None,
+            Method::Engineered => Engineered::default()
+                .register_within(&sa.images[0], &sb.images[usize::from(reversed)], resolution, window)
+                .filter(|r| r.score >= config.engineered_min_score)
+                .map(|r| Match {
+                    a,
+                    reversed,
+                    shift_m: r.shift_m,
+                    sigma_m: config.engineered_sigma_m,
+                    score: r.score,
+                }),
+            Method::Learned(model) => {
+                let (fa, fb) = (sa.features.as_ref()?, sb.features.as_ref()?);
+                let features = model.correlate_within(&fa[0], &fb[usize::from(reversed)], window);
+                let p = model.predict(&features, [sa.saliency, sb.saliency]);
+                tracing::debug!(
+                    "submaps {a} and {b}: overlap {:.2}, salient {}, shift {:+.3} m",
+                    p.overlap,
+                    p.salient,
+                    p.linear_m
+                );
+                p.accepted.then(|| Match {
+                    a,
+                    reversed,
+                    shift_m: p.linear_m,
+                    sigma_m: p.sigma_m.max(config.learned_sigma_floor_m),
+                    score: p.overlap,
+                })
+            }
+            Method::Oracle => {
+                let relation = Relation::between(self.true_line(a)?, self.true_line(b)?);
+                (relation.classify(&PairRules::default()) == Some(true)).then(|| Match {
+                    a,
+                    reversed,
+                    shift_m: relation.shift_m,
+                    sigma_m: config.oracle_sigma_m,
+                    score: relation.shared,
+                })
+            }
+        };
+        self.model_s += started.elapsed().as_secs_f64();
+        found
+    }
+
+    /// Proposes, registers and checks closures for the new submap `b`.
+    fn close_loops(&mut self, b: usize, events: &mut Vec<Event>) {
+        self.expire_pending(b);
+        let candidates = self.candidates(b);
+        self.counts.proposed += candidates.len() as u64;
+        let mut matches: Vec<Match> = Vec::new();
+        for (a, reversed, window) in candidates {
+            match self.register(a, b, reversed, window) {
+                Some(m) => matches.push(m),
+                None => {
+                    self.counts.refused_by_model += 1;
+                    tracing::debug!("closure {a} → {b}: refused by the {} model", self.method.name());
+                }
+            }
+        }
+        // Of a submap's matches, the best (the paper's rule for the engineered model).
+        matches.sort_by(|x, y| y.score.total_cmp(&x.score));
+        self.counts.superseded += matches.len().saturating_sub(1) as u64;
+        let Some(best) = matches.into_iter().next() else {
+            return;
+        };
+        let closure = self.closure(&best, b);
+        self.closures.push(closure);
+        let id = self.closures.len() - 1;
+        let innovations = |status: ClosureStatus, this: &Self| -> Vec<Innovation> {
+            this.closures
+                .iter()
+                .enumerate()
+                .filter(|&(i, c)| c.status == status && i != id)
+                .filter_map(|(i, c)| this.innovation(i, c))
+                .collect()
+        };
+        let (accepted, pending) = (
+            innovations(ClosureStatus::Accepted, self),
+            innovations(ClosureStatus::Pending, self),
+        );
+        let Some(new) = self.innovation(id, &self.closures[id]) else {
+            return;
+        };
+        match judge(&new, &accepted, &pending, &self.config.closures) {
+            Verdict::Accept(ids) => {
+                for i in ids {
+                    self.accept(i, events);
+                }
+            }
+            Verdict::Inconsistent => {
+                self.counts.inconsistent += 1;
+                self.closures[id].status = ClosureStatus::Inconsistent;
+                tracing::info!(
+                    "closure {} → {b}: inconsistent with accepted closures (innovation {:+.3} m)",
+                    best.a,
+                    new.innovation_m
+                );
+            }
+            Verdict::Pending => {
+                tracing::debug!("closure {} → {b}: waits for support", best.a);
+            }
+        }
+    }
+
+    /// The factor a match makes: its keyframes and measurement.
+    fn closure(&self, m: &Match, b: usize) -> Closure {
+        let sa = &self.submaps[m.a];
+        let from = sa.start_key;
+        let (to, correction) = self.first_in_direction_of_a(b, m.reversed);
+        let along_a = m.shift_m - correction;
+        let measured_m = sa.wheel_direction * along_a;
+        let truth = self.truth.as_ref().and_then(|truth| {
+            let (p0, p1) = (truth.at(sa.time_s[0])?, truth.at(sa.time_s[1])?);
+            let direction = (p1 - p0).normalize();
+            let (q0, q1) = (
+                truth.at(self.keyframes[from].time_s)?,
+                truth.at(self.keyframes[to].time_s)?,
+            );
+            let relation = Relation::between(self.true_line(m.a)?, self.true_line(b)?);
+            let shares_ground =
+                relation.lateral_m < 0.25 && relation.cos > 20f64.to_radians().cos() && relation.shared > 0.0;
+            Some((sa.wheel_direction * direction.dot(&(q1 - q0)), !shares_ground))
+        });
+        Closure {
+            a: m.a,
+            b,
+            reversed: m.reversed,
+            shift_m: m.shift_m,
+            sigma_m: m.sigma_m,
+            keyframes: [from, to],
+            measured_m,
+            true_m: truth.map(|t| t.0),
+            false_match: truth.map(|t| t.1),
+            status: ClosureStatus::Pending,
+            odometer_m: [self.keyframes[from].odometer_m, self.keyframes[to].odometer_m],
+        }
+    }
+
+    /// What the current estimate predicts a closure's factor measures, m.
+    fn predicted(&self, c: &Closure) -> Option<f64> {
+        let (a, b) = (self.pose(c.keyframes[0])?, self.pose(c.keyframes[1])?);
+        let l = self.lever_arm();
+        let (qa, qb) = (a.t + a.rot * l, b.t + b.rot * l);
+        Some((a.rot.inverse() * (qb - qa)).x)
+    }
+
+    fn innovation(&self, id: usize, c: &Closure) -> Option<Innovation> {
+        Some(Innovation {
+            id,
+            innovation_m: c.measured_m - self.predicted(c)?,
+            sigma_m: c.sigma_m,
+            odometer_m: c.odometer_m,
+        })
+    }
+
+    /// Pending closures that no later submap can support any more.
+    fn expire_pending(&mut self, b: usize) {
+        let odometer = self.keyframes[self.submaps[b].start_key].odometer_m;
+        let reach = self.config.closures.neighbourhood_m;
+        for c in &mut self.closures {
+            if c.status == ClosureStatus::Pending && c.odometer_m[1] + reach < odometer {
+                c.status = ClosureStatus::Unsupported;
+                self.counts.unsupported += 1;
+                tracing::debug!("closure {} → {}: expired without support", c.a, c.b);
+            }
+        }
+    }
+
+    /// Puts closure `i` into the graph (with the next keyframe's update).
+    fn accept(&mut self, i: usize, events: &mut Vec<Event>) {
+        let c = &mut self.closures[i];
+        c.status = ClosureStatus::Accepted;
+        self.counts.accepted += 1;
+        if c.false_match == Some(true) {
+            self.counts.accepted_false_matches += 1;
+        }
+        if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
+            self.counts.accepted_within_5cm += 1;
+        }
+        let closures = &self.config.closures;
+        let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
+            .and_then(|n| n.robust(RobustKernel::Cauchy { k: closures.cauchy_k }))
+            .expect("positive sigmas and kernel");
+        // On one line: no offset across (the revisits the models accept are within a few
+        // centimetres).
+        self.pending_factors.add(GroundOffsetFactor::new(
+            pose_key(c.keyframes[0]),
+            pose_key(c.keyframes[1]),
+            [c.measured_m, 0.0],
+            Vector3::from(self.config.lever_arm_m),
+            noise,
+        ));
+        tracing::info!(
+            "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
+            c.a,
+            c.b,
+            if c.reversed { "reversed" } else { "same way" },
+            c.measured_m,
+            c.sigma_m,
+            c.keyframes[0],
+            c.keyframes[1],
+            c.true_m
+                .map(|t| format!(", truth {t:+.3} m"))
+                .unwrap_or_default()
+        );
+        events.push(Event::Closure(c.clone()));
+    }
+
+    /// Ends the stream: the last submaps and closures, a last keyframe, and the smoother
+    /// run to convergence. Returns the smoothed trajectory.
+    pub fn finish(mut self) -> Run {
+        let mut events = Vec::new();
+        let last_wheel = self.wheel;
+        self.latest_time_s = f64::INFINITY;
+        self.release(last_wheel, &mut events);
+        if let Some(cutter) = &mut self.cutter {
+            for result in cutter.flush() {
+                self.submap(result, &mut events);
+            }
+        }
+        let end = last_wheel.or_else(|| {
+            self.keyframes
+                .last()
+                .map(|k| (self.integrated_until_s.max(k.time_s), k.distance_m))
+        });
+        if let Some((t, d)) = end {
+            self.integrate_to(t);
+            if self.keyframes.last().is_some_and(|k| t - k.time_s > 0.01) {
+                self.dead_reckon_to(d);
+                self.keyframe(t, d, &mut events);
+            }
+        }
+        if !self.pending_factors.is_empty() {
+            let closures = std::mem::take(&mut self.pending_factors);
+            if let Err(e) = self.isam.update(closures, Values::new()) {
+                self.counts.update_failures += 1;
+                tracing::warn!("the last loop closures were refused: {e}");
+            }
+        }
+        for _ in 0..3 {
+            if self.isam.is_empty() || self.isam.relinearize_all().is_err() {
+                break;
+            }
+        }
+        for c in &mut self.closures {
+            if c.status == ClosureStatus::Pending {
+                c.status = ClosureStatus::Unsupported;
+                self.counts.unsupported += 1;
+            }
+        }
+        let estimate = self.isam.calculate_estimate();
+        let poses = self
+            .keyframes
+            .iter()
+            .enumerate()
+            .filter_map(|(k, kf)| match estimate.get(pose_key(k)) {
+                Some(Variable::Pose3(p)) => Some(stamped(kf.time_s, p)),
+                _ => None,
+            })
+            .collect();
+        Run {
+            poses,
+            closures: self.closures,
+            counts: self.counts,
+            keyframe_latencies_s: self.keyframe_latencies_s,
+            model_s: self.model_s,
+            total_s: self.started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+fn zero_bias() -> ImuBias {
+    ImuBias {
+        accel: Vector3::zeros(),
+        gyro: Vector3::zeros(),
+    }
+}
+
+fn stamped(time_s: f64, pose: &Pose3) -> StampedPose {
+    StampedPose {
+        time_s,
+        position_m: pose.t,
+        rotation: pose.rot,
+    }
+}

@@ -1,0 +1,213 @@
+//! What the localizer takes: one time-ordered stream of wheel, IMU and GPR measurements,
+//! from any source. A sequence folder and a board's frame log give the same stream; the
+//! live serial port gives it too.
+
+use groundenc_dataset::Sequence;
+use groundenc_protocol::{BoardMessage, Envelope};
+
+/// One measurement with its time on the host's clock.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Measurement {
+    /// The wheel encoder's signed distance since the start.
+    Wheel {
+        /// When, s.
+        time_s: f64,
+        /// Distance, m.
+        distance_m: f64,
+    },
+    /// One IMU sample in the IMU's frame.
+    Imu {
+        /// When, s.
+        time_s: f64,
+        /// Specific force, m/s².
+        accel_mps2: [f64; 3],
+        /// Angular rate, rad/s.
+        gyro_radps: [f64; 3],
+    },
+    /// One GPR trace as the radar sent it (the Noggin's raw values).
+    Trace {
+        /// When it was triggered, s.
+        time_s: f64,
+        /// Its samples.
+        samples: Vec<f64>,
+    },
+}
+
+impl Measurement {
+    /// Its time, s.
+    pub fn time_s(&self) -> f64 {
+        match self {
+            Measurement::Wheel { time_s, .. }
+            | Measurement::Imu { time_s, .. }
+            | Measurement::Trace { time_s, .. } => *time_s,
+        }
+    }
+}
+
+/// A sequence folder's records as one stream, in time order (at equal times: wheel, IMU,
+/// then the trace, so that a trace finds the wheel reading of its instant).
+pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
+    let mut out: Vec<(u8, Measurement)> = Vec::with_capacity(
+        sequence.odometry.len() + sequence.imu.len() + sequence.gpr.len(),
+    );
+    out.extend(sequence.odometry.iter().map(|o| {
+        (
+            0,
+            Measurement::Wheel {
+                time_s: o.time_s,
+                distance_m: o.distance_m,
+            },
+        )
+    }));
+    out.extend(sequence.imu.iter().map(|i| {
+        (
+            1,
+            Measurement::Imu {
+                time_s: i.time_s,
+                accel_mps2: i.accel_mps2,
+                gyro_radps: i.gyro_radps,
+            },
+        )
+    }));
+    out.extend(sequence.gpr.iter().map(|g| {
+        (
+            2,
+            Measurement::Trace {
+                time_s: g.time_s,
+                samples: g.amplitudes.clone(),
+            },
+        )
+    }));
+    // A stable sort keeps each file's own order where times tie or go backwards: the
+    // localizer names and survives those.
+    out.sort_by(|a, b| a.1.time_s().total_cmp(&b.1.time_s()).then(a.0.cmp(&b.0)));
+    out.into_iter().map(|(_, m)| m).collect()
+}
+
+/// How a board's counts become metres and seconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoardUnits {
+    /// Board clock ticks per second (from `Hello`; until one arrives, this).
+    pub clock_hz: f64,
+    /// Encoder counts (×4) per metre of wheel travel, from the `Configure` the host sent.
+    pub counts_per_m: f64,
+}
+
+impl BoardUnits {
+    /// From the `Configure` the host sent and the board's clock rate.
+    pub fn new(configure: &groundenc_protocol::Configure, clock_hz: f64) -> Self {
+        Self {
+            clock_hz,
+            counts_per_m: 4.0 * f64::from(configure.encoder_ppr)
+                / f64::from(configure.wheel_circumference_m),
+        }
+    }
+}
+
+/// Board messages (a frame log, or a live link) as measurements: ticks to seconds by the
+/// board's clock rate (a `Hello` in the stream sets it), encoder counts to metres; other
+/// messages give none. Times are the board's clock: a host-side offset is the live link's
+/// business.
+pub struct BoardDecoder {
+    units: BoardUnits,
+}
+
+impl BoardDecoder {
+    /// A decoder with these units.
+    pub fn new(units: BoardUnits) -> Self {
+        Self { units }
+    }
+
+    /// The measurement one message gives, if any.
+    pub fn decode(&mut self, envelope: &Envelope<BoardMessage>) -> Option<Measurement> {
+        let seconds = |tick: u64, units: &BoardUnits| tick as f64 / units.clock_hz;
+        match &envelope.message {
+            BoardMessage::Hello(hello) => {
+                if hello.clock_hz > 0 {
+                    self.units.clock_hz = f64::from(hello.clock_hz);
+                }
+                None
+            }
+            BoardMessage::EncoderSample(e) => Some(Measurement::Wheel {
+                time_s: seconds(e.tick, &self.units),
+                distance_m: e.count as f64 / self.units.counts_per_m,
+            }),
+            BoardMessage::ImuSample(i) => Some(Measurement::Imu {
+                time_s: seconds(i.tick, &self.units),
+                accel_mps2: i.accel_mps2.map(f64::from),
+                gyro_radps: i.gyro_radps.map(f64::from),
+            }),
+            // A trace sent without samples (a trigger pulse's record) has nothing to map.
+            BoardMessage::GprTrace(t) if !t.samples.is_empty() => Some(Measurement::Trace {
+                time_s: seconds(t.trigger_tick, &self.units),
+                samples: t.samples.iter().map(f64::from).collect(),
+            }),
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use groundenc_dataset::{GprRecord, ImuRecord, OdometryRecord};
+
+    #[test]
+    fn a_sequence_becomes_one_stream_in_time_order_wheel_first_at_a_tie() {
+        let sequence = Sequence {
+            gpr: vec![GprRecord {
+                time_s: 0.01,
+                amplitudes: vec![1.0, 2.0],
+            }],
+            imu: vec![ImuRecord {
+                time_s: 0.005,
+                accel_mps2: [0.0, 0.0, 9.81],
+                gyro_radps: [0.0; 3],
+                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+            }],
+            odometry: [0.0, 0.01]
+                .iter()
+                .map(|&t| OdometryRecord {
+                    time_s: t,
+                    distance_m: t,
+                })
+                .collect(),
+            ground_truth: Vec::new(),
+        };
+        let stream = from_sequence(&sequence);
+        let kinds: Vec<_> = stream
+            .iter()
+            .map(|m| match m {
+                Measurement::Wheel { .. } => 'w',
+                Measurement::Imu { .. } => 'i',
+                Measurement::Trace { .. } => 't',
+            })
+            .collect();
+        assert_eq!(kinds, ['w', 'i', 'w', 't']);
+    }
+
+    #[test]
+    fn board_ticks_and_counts_become_seconds_and_metres() {
+        use groundenc_protocol::{Configure, EncoderSample};
+        let units = BoardUnits::new(&Configure::default(), 1e6);
+        // 1024 lines ×4 on a 0.5 m wheel: 8192 counts per metre.
+        assert_eq!(units.counts_per_m, 8192.0);
+        let mut decoder = BoardDecoder::new(units);
+        let m = decoder.decode(&Envelope {
+            seq: 0,
+            message: BoardMessage::EncoderSample(EncoderSample {
+                tick: 2_500_000,
+                count: 4096,
+                last_edge_tick: 0,
+                illegal_transitions: 0,
+            }),
+        });
+        assert_eq!(
+            m,
+            Some(Measurement::Wheel {
+                time_s: 2.5,
+                distance_m: 0.5
+            })
+        );
+    }
+}

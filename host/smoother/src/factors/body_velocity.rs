@@ -1,0 +1,95 @@
+//! Body velocity: `e = R⁻¹ v − z`, the velocity seen in the body frame.
+//!
+//! A ground vehicle rolls along its body x axis: its wheel gives the speed along x, and it
+//! neither slides sideways nor lifts off (the non-holonomic constraint), so `z = (speed, 0,
+//! 0)` with a sigma per axis. Without it an IMU's lateral drift is bounded by nothing.
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use super::{value_of, Factor, FactorError};
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+use crate::variables::{so3, Pose3};
+
+/// A measured velocity in the body frame of a pose.
+pub struct BodyVelocityFactor {
+    // pose, velocity (navigation frame)
+    keys: [Key; 2],
+    velocity_body_mps: Vector3<f64>,
+    noise: NoiseModel,
+}
+
+impl BodyVelocityFactor {
+    /// The velocity `velocity` (navigation frame) seen from `pose` is `velocity_body_mps`,
+    /// with `noise` (3-D).
+    pub fn new(pose: Key, velocity: Key, velocity_body_mps: Vector3<f64>, noise: NoiseModel) -> Self {
+        Self {
+            keys: [pose, velocity],
+            velocity_body_mps,
+            noise,
+        }
+    }
+}
+
+impl Factor for BodyVelocityFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+
+    fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let pose: Pose3 = value_of(values, self.keys[0])?;
+        let v: Vector3<f64> = value_of(values, self.keys[1])?;
+        let rt = pose.rot.to_rotation_matrix().into_inner().transpose();
+        let body = rt * v;
+        let e = body - self.velocity_body_mps;
+        // Perturbing the rotation by ω: R⁻¹v ↦ exp(−ω) R⁻¹v ≈ R⁻¹v + (R⁻¹v) × ω.
+        let mut jp = DMatrix::zeros(3, 6);
+        jp.view_mut((0, 0), (3, 3)).copy_from(&so3::hat(&body));
+        let jv = DMatrix::from_column_slice(3, 3, rt.as_slice());
+        Ok((DVector::from_column_slice(e.as_slice()), vec![jp, jv]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factors::numerical_jacobians;
+    use crate::variables::Variable;
+    use nalgebra::Vector6;
+
+    #[test]
+    fn body_velocity_jacobians_match_numerical_differentiation() {
+        let mut values = Values::new();
+        values.insert(
+            Key(0),
+            Variable::Pose3(Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5))),
+        );
+        values.insert(Key(1), Variable::Velocity(Vector3::new(0.4, -0.2, 0.05)));
+        let f = BodyVelocityFactor::new(
+            Key(0),
+            Key(1),
+            Vector3::new(0.5, 0.0, 0.0),
+            NoiseModel::diagonal(&[0.05, 0.1, 0.05]).unwrap(),
+        );
+        let analytic = f.evaluate(&values).unwrap().1;
+        let numeric = numerical_jacobians(&f, &values);
+        for (a, n) in analytic.iter().zip(&numeric) {
+            assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+        }
+    }
+
+    #[test]
+    fn a_vehicle_facing_its_velocity_has_no_sideways_error() {
+        let mut values = Values::new();
+        let facing_y = Pose3::exp(&Vector6::new(0.0, 0.0, std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0));
+        values.insert(Key(0), Variable::Pose3(facing_y));
+        values.insert(Key(1), Variable::Velocity(Vector3::new(0.0, 0.8, 0.0)));
+        let f = BodyVelocityFactor::new(Key(0), Key(1), Vector3::new(0.8, 0.0, 0.0), NoiseModel::unit(3));
+        let (e, _) = f.evaluate(&values).unwrap();
+        assert!(e.norm() < 1e-12, "{e}");
+    }
+}

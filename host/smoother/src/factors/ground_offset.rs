@@ -1,0 +1,103 @@
+//! Ground offset: `e = (x, y)((X_a T)⁻¹ · X_b T) − (z_along, z_across)`, where `b`'s sensor
+//! lies on the ground, along and across `a`'s sensor frame (`T = (I, l)`, the lever arm).
+//!
+//! The GPR factor: the sensor model predicts how far along track two submaps of the same
+//! ground lie, and the overlap it accepts means they lie on one line, a few centimetres
+//! across at most (the paper's relative transformation, on the ground plane).
+
+use nalgebra::{DMatrix, DVector, Vector3};
+
+use super::along_track::sensor_offset;
+use super::{value_of, Factor, FactorError};
+use crate::noise::NoiseModel;
+use crate::values::{Key, Values};
+use crate::variables::Pose3;
+
+/// A measured offset on the ground between two poses' sensors.
+pub struct GroundOffsetFactor {
+    keys: [Key; 2],
+    offset_m: [f64; 2],
+    lever_arm_m: Vector3<f64>,
+    noise: NoiseModel,
+}
+
+impl GroundOffsetFactor {
+    /// `to`'s sensor lies `offset_m` (along, across) from `from`'s in `from`'s frame, with
+    /// `noise` (2-D) and the sensor at `lever_arm_m` in each body frame.
+    pub fn new(
+        from: Key,
+        to: Key,
+        offset_m: [f64; 2],
+        lever_arm_m: Vector3<f64>,
+        noise: NoiseModel,
+    ) -> Self {
+        Self {
+            keys: [from, to],
+            offset_m,
+            lever_arm_m,
+            noise,
+        }
+    }
+}
+
+impl Factor for GroundOffsetFactor {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+
+    fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let a: Pose3 = value_of(values, self.keys[0])?;
+        let b: Pose3 = value_of(values, self.keys[1])?;
+        let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
+        let e = DVector::from_column_slice(&[s.x - self.offset_m[0], s.y - self.offset_m[1]]);
+        Ok((e, vec![ja.rows(0, 2).into_owned(), jb.rows(0, 2).into_owned()]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factors::numerical_jacobians;
+    use crate::variables::Variable;
+    use nalgebra::Vector6;
+
+    #[test]
+    fn ground_offset_jacobians_match_numerical_differentiation() {
+        let mut values = Values::new();
+        values.insert(
+            Key(0),
+            Variable::Pose3(Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5))),
+        );
+        values.insert(
+            Key(1),
+            Variable::Pose3(Pose3::exp(&Vector6::new(0.2, 0.1, 2.9, 1.8, 2.4, 0.4))),
+        );
+        let f = GroundOffsetFactor::new(
+            Key(0),
+            Key(1),
+            [0.75, 0.0],
+            Vector3::new(0.3, -0.1, 0.2),
+            NoiseModel::diagonal(&[0.02, 0.05]).unwrap(),
+        );
+        let analytic = f.evaluate(&values).unwrap().1;
+        let numeric = numerical_jacobians(&f, &values);
+        for (a, n) in analytic.iter().zip(&numeric) {
+            assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+        }
+    }
+
+    #[test]
+    fn a_pose_ahead_and_to_the_left_has_that_offset() {
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose3(Pose3::identity()));
+        let b = Pose3::new(nalgebra::UnitQuaternion::identity(), Vector3::new(0.5, 0.2, 0.0));
+        values.insert(Key(1), Variable::Pose3(b));
+        let f = GroundOffsetFactor::new(Key(0), Key(1), [0.5, 0.0], Vector3::zeros(), NoiseModel::unit(2));
+        let (e, _) = f.evaluate(&values).unwrap();
+        assert!((e[0]).abs() < 1e-12 && (e[1] - 0.2).abs() < 1e-12, "{e}");
+    }
+}
