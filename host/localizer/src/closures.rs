@@ -30,8 +30,13 @@ pub struct ClosureConfig {
     /// Headings may differ (or differ from reversed) by this much, rad, before the yaw
     /// uncertainty is added.
     pub heading_tolerance_rad: f64,
-    /// Squared Mahalanobis distance across track that a candidate must be within.
+    /// Squared Mahalanobis distance across track that a candidate must be within (99 % of
+    /// a 1-D Gaussian).
     pub gate_chi2: f64,
+    /// Only earlier submaps that the estimate puts at most this far along track are
+    /// proposed, m (staggered submaps leave one within a quarter length of any revisit;
+    /// farther ones share too little for their true shift to be searched at all).
+    pub max_predicted_shift_m: f64,
     /// Standard deviations of the along-track prediction that the search window spans.
     pub window_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
@@ -45,9 +50,6 @@ pub struct ClosureConfig {
     pub engineered_min_score: f64,
     /// The oracle's sigma, m.
     pub oracle_sigma_m: f64,
-    /// Sigma across track of a GPR factor, m: the models accept revisits within a few
-    /// centimetres of one line.
-    pub lateral_sigma_m: f64,
     /// Cauchy kernel scale of every GPR factor, in sigmas.
     pub cauchy_k: f64,
     /// Closures that must agree before any of a stretch enters the graph.
@@ -65,14 +67,14 @@ impl Default for ClosureConfig {
         Self {
             min_gap_s: 2.0,
             heading_tolerance_rad: 10f64.to_radians(),
-            gate_chi2: 9.0,
+            gate_chi2: 6.63,
+            max_predicted_shift_m: 0.5,
             window_sigmas: 3.0,
             lateral_tolerance_m: 0.1,
             learned_sigma_floor_m: 0.02,
             engineered_sigma_m: 0.05,
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,
-            lateral_sigma_m: 0.05,
             cauchy_k: 2.0,
             min_support: 2,
             neighbourhood_m: 4.0,
@@ -141,6 +143,9 @@ pub fn gate(
     let lateral_var = p.covariance[(1, 1)].max(0.0) + config.lateral_tolerance_m.powi(2);
     if p.across_m * p.across_m > config.gate_chi2 * lateral_var {
         return Err(GateMiss::Lateral);
+    }
+    if p.shift_m.abs() > config.max_predicted_shift_m {
+        return Err(GateMiss::Along);
     }
     let reach = config.window_sigmas * p.covariance[(0, 0)].max(0.0).sqrt() + config.lateral_tolerance_m;
     let low = (((p.shift_m - reach) / resolution_m).floor() as isize).max(searchable.0);
@@ -254,9 +259,11 @@ mod tests {
         assert_eq!(check(predicted(0.5, 0.0, 1.2, 1e-4)), Err(GateMiss::Heading));
         assert_eq!(check(predicted(0.5, 1.0, 0.0, 1e-4)), Err(GateMiss::Lateral));
         assert_eq!(check(predicted(5.0, 0.0, 0.0, 1e-4)), Err(GateMiss::Along));
-        // With a metre of uncertainty both pass.
-        assert!(check(predicted(0.5, 1.0, 0.0, 0.5)).is_ok());
-        assert!(check(predicted(2.5, 0.0, 0.0, 0.5)).is_ok());
+        // With a metre of uncertainty across, it passes, and its window is wide.
+        let unsure = check(predicted(0.3, 1.0, 0.0, 0.5)).unwrap();
+        assert_eq!(unsure.window, (-50, 50));
+        // A pair predicted to share too little is not proposed, however unsure.
+        assert_eq!(check(predicted(0.8, 0.0, 0.0, 0.5)), Err(GateMiss::Along));
     }
 
     fn innovation(id: usize, innovation_m: f64, odometer_m: [f64; 2]) -> Innovation {

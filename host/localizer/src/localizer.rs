@@ -12,10 +12,9 @@
 //!
 //! Each submap, once cut, is encoded (both directions) and kept. The loop-closure stage
 //! ([`crate::closures`]) proposes earlier submaps it could lie over, the method registers
-//! them, and a consistent match becomes a GPR factor: a `GroundOffsetFactor` between the
+//! them, and a consistent match becomes a GPR factor: an `AlongTrackFactor` between the
 //! antennas (the lever arm) at the keyframes of the two submaps' first columns (in A's
-//! direction), the model's shift along track with its sigma and no offset across, under a
-//! Cauchy kernel.
+//! direction), with the model's shift and sigma, under a Cauchy kernel.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::Instant;
@@ -29,7 +28,7 @@ use groundenc_model::model::Model;
 use groundenc_model::pairs::{PairRules, Relation, SubmapImage};
 use groundenc_smoother::factors::{
     Factor,
-    AlongTrackFactor, BodyVelocityFactor, CombinedImuFactor, GroundOffsetFactor, PriorFactor,
+    AlongTrackFactor, BetweenFactor, BodyVelocityFactor, CombinedImuFactor, GroundOffsetFactor, PriorFactor,
 };
 use groundenc_smoother::imu::{
     ImuBias, NavState, PreintegratedCombinedMeasurements, PreintegrationParams,
@@ -99,7 +98,8 @@ pub struct LocalizerConfig {
     pub wheel_sigma_per_m: f64,
     /// Sigmas of the body velocity (along, across, up), m/s.
     pub body_velocity_sigmas_mps: [f64; 3],
-    /// An IMU stream silent for longer than this is a gap, s (bridged by the last sample).
+    /// An IMU stream silent for longer than this is a gap, s: the last sample is held no
+    /// longer, and the keyframe interval is bridged.
     pub imu_gap_s: f64,
     /// A trace waits for a wheel reading after it for at most this long, s.
     pub wheel_wait_s: f64,
@@ -119,7 +119,7 @@ impl Default for LocalizerConfig {
             imu: ImuNoise::default(),
             wheel_sigma_m: 0.002,
             wheel_sigma_per_m: 0.01,
-            body_velocity_sigmas_mps: [0.05, 0.1, 0.05],
+            body_velocity_sigmas_mps: [0.05, 0.1, 0.01],
             imu_gap_s: 0.05,
             wheel_wait_s: 0.5,
             closures: ClosureConfig::default(),
@@ -162,8 +162,10 @@ pub struct Counts {
     pub not_finite: u64,
     /// Refused: earlier than the last of its stream.
     pub time_backwards: u64,
-    /// IMU gaps bridged.
+    /// IMU gaps (the stream silent for longer than `imu_gap_s`).
     pub imu_gaps: u64,
+    /// Keyframe intervals the IMU did not cover, bridged by loose factors.
+    pub imu_bridged_intervals: u64,
     /// Traces placed without a wheel reading after them (the wheel silent).
     pub traces_without_wheel: u64,
     /// Keyframes.
@@ -526,7 +528,7 @@ impl<'m> Localizer<'m> {
         if time_s - self.last_imu_time_s > self.config.imu_gap_s {
             self.counts.imu_gaps += 1;
             tracing::warn!(
-                "IMU gap of {:.3} s before {time_s:.3} s: bridged by the last sample",
+                "IMU gap of {:.3} s before {time_s:.3} s",
                 time_s - self.last_imu_time_s
             );
         }
@@ -541,24 +543,31 @@ impl<'m> Localizer<'m> {
         self.last_imu_time_s = time_s;
     }
 
-    /// Integrates the last IMU sample, held, up to `time_s`.
+    /// Integrates the last IMU sample, held, up to `time_s`, but for no longer than
+    /// `imu_gap_s` past its own time: across a gap nothing is made up, and the keyframe
+    /// interval it falls in is bridged instead.
     fn integrate_to(&mut self, time_s: f64) {
         let Some((accel, gyro)) = self.last_imu else {
             return;
         };
-        let dt = time_s - self.integrated_until_s;
-        if dt <= 0.0 {
-            return;
-        }
+        let until = time_s.min(self.last_imu_time_s + self.config.imu_gap_s);
         if let Some(pim) = &mut self.pim {
             let bias = *pim.bias_hat();
+            let dt = until - self.integrated_until_s;
             // Refused samples were already kept out; a failure here leaves the step out.
-            if let Err(e) = pim.integrate(accel, gyro, dt) {
-                tracing::warn!("IMU sample not integrated: {e}");
+            if dt > 0.0 {
+                if let Err(e) = pim.integrate(accel, gyro, dt) {
+                    tracing::warn!("IMU sample not integrated: {e}");
+                }
             }
-            self.heading_since_keyframe *= Rotation3::new((gyro - bias.gyro) * dt);
+            // The wheel's dead reckoning holds the last rate through a gap (the bridge's
+            // best guess of the turn).
+            let dt = time_s - self.integrated_until_s;
+            if dt > 0.0 {
+                self.heading_since_keyframe *= Rotation3::new((gyro - bias.gyro) * dt);
+            }
         }
-        self.integrated_until_s = time_s;
+        self.integrated_until_s = self.integrated_until_s.max(time_s);
     }
 
     /// Dead-reckons the wheel's travel up to `distance_m` along the gyro's heading.
@@ -655,6 +664,11 @@ impl<'m> Localizer<'m> {
             tracing::warn!("keyframe at {time_s:.3} s refused by the smoother: {e}");
             return None;
         }
+        if let (Some(previous), Some(pim)) = (self.keyframes.last(), &self.pim) {
+            if pim.delta_t() < time_s - previous.time_s - 1e-6 {
+                self.counts.imu_bridged_intervals += 1;
+            }
+        }
         let odometer_m = self.odometer_m
             + self
                 .wheel
@@ -731,7 +745,7 @@ impl<'m> Localizer<'m> {
                 self.bias(k - 1).unwrap_or_else(zero_bias),
             );
             let travel = (distance_m - previous.distance_m).abs();
-            let predicted = if pim.delta_t() > 0.0 {
+            let predicted = if pim.delta_t() > 0.0 && pim.delta_t() >= time_s - previous.time_s - 1e-6 {
                 let nav = NavState {
                     rot: pose_i.rot.to_rotation_matrix(),
                     p: pose_i.t,
@@ -743,9 +757,19 @@ impl<'m> Localizer<'m> {
                     p.v,
                 )
             } else {
-                (pose_i, vel_i)
+                let dead_reckoned = Pose3::new(
+                    UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
+                    self.travel_since_keyframe,
+                );
+                (pose_i.compose(&dead_reckoned), vel_i)
             };
-            if pim.delta_t() > 0.0 {
+            let interval_s = time_s - previous.time_s;
+            if pim.delta_t() < interval_s - 1e-6 {
+                // The IMU was silent for part of this interval: tie the two states loosely
+                // (the wheel's travel straight ahead, any turn, biases by their random
+                // walk) instead of inventing the samples.
+                graph.extend(self.bridge(k, interval_s));
+            } else if pim.delta_t() > 0.0 {
                 match CombinedImuFactor::new(
                     [
                         pose_key(k - 1),
@@ -779,6 +803,37 @@ impl<'m> Localizer<'m> {
             sigmas(&self.config.body_velocity_sigmas_mps),
         ));
         (graph, values)
+    }
+
+    /// The factors that stand in for the IMU over an interval it was silent in: the wheel's
+    /// dead reckoning (the last turn rate held), loosely, and the biases by their random
+    /// walk.
+    fn bridge(&self, k: usize, interval_s: f64) -> FactorGraph {
+        let mut graph = FactorGraph::new();
+        let n = self.config.imu;
+        let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
+        let d = self.travel_since_keyframe.norm();
+        let turn = 0.02 + 0.1 * interval_s;
+        let dead_reckoned = Pose3::new(
+            UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
+            self.travel_since_keyframe,
+        );
+        graph.add(BetweenFactor::new(
+            pose_key(k - 1),
+            pose_key(k),
+            dead_reckoned,
+            sigmas(&[turn, turn, turn, 0.01 + 0.02 * d, 0.01 + turn * d, 0.01 + turn * d]),
+        ));
+        let walk = |density: f64| density * interval_s.sqrt() + 1e-6;
+        let (a, g) = (walk(n.accel_random_walk), walk(n.gyro_random_walk));
+        graph.add(BetweenFactor::new(
+            bias_key(k - 1),
+            bias_key(k),
+            zero_bias(),
+            sigmas(&[a, a, a, g, g, g]),
+        ));
+        tracing::warn!("keyframe {k}: no IMU over part of its {interval_s:.2} s: bridged");
+        graph
     }
 
     /// Roll and pitch from the mean specific force before the first keyframe (at rest it
@@ -969,6 +1024,13 @@ impl<'m> Localizer<'m> {
                         Engineered::default().shifts(&self.submaps[a].images[0], &sb.images[0]);
                     let g = gate(&predicted, self.config.submap.resolution_m, searchable, config)
                         .ok()?;
+                    tracing::debug!(
+                        "proposed {a} → {b}: shift {:+.3} ± {:.3} m, across {:+.3} ± {:.3} m",
+                        predicted.shift_m,
+                        predicted.covariance[(0, 0)].sqrt(),
+                        predicted.across_m,
+                        predicted.covariance[(1, 1)].sqrt()
+                    );
                     Some((a, predicted.heading_cos < 0.0, Some(g.window)))
                 })
                 .collect(),
@@ -1167,19 +1229,25 @@ impl<'m> Localizer<'m> {
         if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
             self.counts.accepted_within_5cm += 1;
         }
-        let closures = &self.config.closures;
-        let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
-            .and_then(|n| n.robust(RobustKernel::Cauchy { k: closures.cauchy_k }))
-            .expect("positive sigmas and kernel");
-        // On one line: no offset across (the revisits the models accept are within a few
-        // centimetres).
-        self.pending_factors.add(GroundOffsetFactor::new(
-            pose_key(c.keyframes[0]),
-            pose_key(c.keyframes[1]),
-            [c.measured_m, 0.0],
-            Vector3::from(self.config.lever_arm_m),
-            noise,
-        ));
+        let noise = NoiseModel::isotropic(1, c.sigma_m)
+            .and_then(|n| {
+                n.robust(RobustKernel::Cauchy {
+                    k: self.config.closures.cauchy_k,
+                })
+            })
+            .expect("a positive sigma and kernel");
+        // Along track only: the models measure nothing across, and a match on ground that
+        // runs across both passes (a pipe, a row of bars) is right along track even where
+        // the passes lie apart.
+        self.pending_factors.add(
+            AlongTrackFactor::new(
+                pose_key(c.keyframes[0]),
+                pose_key(c.keyframes[1]),
+                c.measured_m,
+                noise,
+            )
+            .with_lever_arm(Vector3::from(self.config.lever_arm_m)),
+        );
         tracing::info!(
             "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
             c.a,

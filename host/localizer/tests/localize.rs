@@ -1,9 +1,13 @@
-//! The localizer end to end on simulated sequences: it must beat odometry with its own
-//! loop closures, and survive bad input.
+//! The localizer end to end on simulated sequences that no model or setting was chosen on:
+//! its own loop closures must beat odometry, and bad input must be survived and counted.
+
+use std::path::Path;
 
 use groundenc_dataset::RadarSettings;
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
-use groundenc_localizer::{LocalizerConfig, Method};
+use groundenc_localizer::measurement::from_sequence;
+use groundenc_localizer::{Localizer, LocalizerConfig, Measurement, Method};
+use groundenc_model::model::Model;
 use groundenc_sim::scene::Environment;
 use groundenc_sim::sequence::{simulate, SequenceConfig};
 use groundenc_sim::trajectory::PathKind;
@@ -18,63 +22,87 @@ fn simulated(environment: Environment, path: PathKind, seed: u64) -> NamedSequen
     }
 }
 
+fn shipped_model() -> Model {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors");
+    Model::load(&path, tch::Device::Cpu).unwrap()
+}
+
 #[test]
-fn the_oracle_and_the_engineered_model_beat_odometry_on_a_factory_loop() {
-    let sequence = simulated(Environment::Factory, PathKind::Loop, 9303);
+fn learned_loop_closures_found_by_the_localizer_beat_odometry() {
+    // A seed outside the suite: no model, threshold or setting was chosen on this ground.
+    let sequence = simulated(Environment::Factory, PathKind::LShape, 7301);
     let config = LocalizerConfig::default();
-    for method in [Method::Odometry, Method::Engineered, Method::Oracle] {
-        let name = method.name();
-        let run = localize(&sequence, method, &config);
-        let ate = run_ate(&sequence, &run).unwrap();
-        eprintln!(
-            "{name}: ATE {:.3} m over {} keyframes; {:?}",
-            ate.stats.rmse_m,
-            run.poses.len(),
-            run.counts
-        );
-    }
+    let model = shipped_model();
+    let odometry = localize(&sequence, Method::Odometry, &config);
+    let learned = localize(&sequence, Method::Learned(&model), &config);
+    let oracle = localize(&sequence, Method::Oracle, &config);
+    let ate = |run| run_ate(&sequence, run).unwrap().stats.rmse_m;
+    let (o, l, t) = (ate(&odometry), ate(&learned), ate(&oracle));
+    assert_eq!(odometry.counts.accepted, 0);
+    assert!(learned.counts.accepted >= 5, "{:?}", learned.counts);
+    assert_eq!(learned.counts.accepted_false_matches, 0, "{:?}", learned.counts);
+    assert!(l < 0.9 * o, "learned {l:.3} m, odometry {o:.3} m");
+    assert!(t < o, "oracle {t:.3} m, odometry {o:.3} m");
+    // One keyframe per half metre of travel or second, all of them finite.
+    assert!(learned.poses.len() > 40);
+    assert!(learned.poses.iter().all(|p| p.position_m.iter().all(|v| v.is_finite())));
 }
 
-#[test]
-fn debug_odometry_drift() {
-    let mut c = SequenceConfig::new(Environment::Factory, PathKind::Loop, 9303);
-    if std::env::var("CLEAN").is_ok() {
-        c.imu.gyro_noise = 0.0; c.imu.accel_noise = 0.0; c.imu.gyro_random_walk = 0.0; c.imu.accel_random_walk = 0.0; c.imu.gyro_turn_on = 0.0; c.imu.accel_turn_on = 0.0;
-        c.encoder.slip_sigma = 0.0; c.encoder.radius_error = 0.0;
-    }
-    let sequence = NamedSequence { name: "x".into(), environment: "factory".into(), sequence: simulate(&c).sequence, radar: RadarSettings::NOGGIN_500 };
-    let mut config = LocalizerConfig::default();
-    if let Ok(v) = std::env::var("BV") { let s: f64 = v.parse().unwrap(); config.body_velocity_sigmas_mps = [s, s, s]; }
-    let run = localize(&sequence, Method::Odometry, &config);
-    let truth = groundenc_localizer::evaluate::truth_at(&sequence, &run.poses);
-    eprintln!("ATE {:?}", groundenc_localizer::evaluate::run_ate(&sequence, &run).unwrap().stats);
-    for (k, (e, t)) in run.poses.iter().zip(&truth).enumerate().step_by(5) {
-        let yaw = e.rotation.euler_angles().2;
-        let _ = k;
-        eprintln!("{k:3} t {:6.2} est ({:6.2},{:6.2}) truth ({:6.2},{:6.2}) yaw {:6.3}", e.time_s, e.position_m.x, e.position_m.y, t.position_m.x, t.position_m.y, yaw);
-    }
-}
-
-#[test]
-fn debug_pure_imu() {
-    use groundenc_smoother::imu::*;
-    use nalgebra::{Rotation3, Vector3};
-    let mut c = SequenceConfig::new(Environment::Factory, PathKind::Loop, 9303);
-    c.imu.gyro_noise = 0.0; c.imu.accel_noise = 0.0; c.imu.gyro_random_walk = 0.0; c.imu.accel_random_walk = 0.0; c.imu.gyro_turn_on = 0.0; c.imu.accel_turn_on = 0.0;
-    let sim = simulate(&c);
-    let s0 = sim.trajectory.state(0.0);
-    let params = PreintegrationParams::z_up(9.81);
-    let mut pim = PreintegratedCombinedMeasurements::new(params, ImuBias { accel: Vector3::zeros(), gyro: Vector3::zeros() });
-    let imu = &sim.sequence.imu;
-    for w in imu.windows(2).take(1600) {
-        pim.integrate(Vector3::from(w[0].accel_mps2), Vector3::from(w[0].gyro_radps), w[1].time_s - w[0].time_s).unwrap();
-        let n = ((w[1].time_s * 200.0).round() as usize) % 200;
-        if n == 0 {
-            let nav = NavState { rot: s0.rot, p: s0.position_m, v: s0.velocity_mps };
-            let p = pim.predict(&nav, &ImuBias { accel: Vector3::zeros(), gyro: Vector3::zeros() });
-            let st = sim.trajectory.state(w[1].time_s);
-            let yaw = |r: &Rotation3<f64>| r.matrix()[(1, 0)].atan2(r.matrix()[(0, 0)]);
-            eprintln!("t {:.2}: imu ({:.3},{:.3}) truth ({:.3},{:.3}) yaw {:.3} vs {:.3}", w[1].time_s, p.p.x, p.p.y, st.position_m.x, st.position_m.y, yaw(&p.rot), yaw(&st.rot));
+/// The stream with a NaN, a sample from the past, a second of IMU lost and three seconds
+/// without GPR.
+fn damaged(stream: Vec<Measurement>) -> Vec<Measurement> {
+    let mut out = Vec::with_capacity(stream.len());
+    let mut poisoned = false;
+    for m in stream {
+        let t = m.time_s();
+        match &m {
+            Measurement::Imu { .. } if (10.0..11.0).contains(&t) => continue,
+            Measurement::Trace { .. } if (20.0..23.0).contains(&t) => continue,
+            Measurement::Imu { time_s, gyro_radps, .. } if t > 5.0 && !poisoned => {
+                poisoned = true;
+                out.push(Measurement::Imu {
+                    time_s: *time_s,
+                    accel_mps2: [f64::NAN, 0.0, 9.81],
+                    gyro_radps: *gyro_radps,
+                });
+                out.push(Measurement::Wheel {
+                    time_s: time_s - 3.0,
+                    distance_m: 0.0,
+                });
+                continue;
+            }
+            _ => {}
         }
+        out.push(m);
     }
+    out
+}
+
+#[test]
+fn a_damaged_stream_is_survived_every_fault_counted() {
+    let sequence = simulated(Environment::Garage, PathKind::ForwardBack, 7302);
+    let config = LocalizerConfig::default();
+    let clean = localize(&sequence, Method::Engineered, &config);
+    let mut localizer = Localizer::new(config, Method::Engineered, sequence.radar);
+    for m in damaged(from_sequence(&sequence.sequence)) {
+        localizer.push(m);
+    }
+    let run = localizer.finish();
+    let c = &run.counts;
+    assert_eq!(c.not_finite, 1, "{c:?}");
+    assert_eq!(c.time_backwards, 1, "{c:?}");
+    assert!(c.imu_gaps >= 1, "{c:?}");
+    assert!(c.imu_bridged_intervals >= 1, "{c:?}");
+    assert!(c.submaps_rejected.contains_key("gap between traces"), "{c:?}");
+    assert_eq!(c.update_failures, 0, "{c:?}");
+    // It went on: as many keyframes as the clean run, within a few, every one finite, and
+    // a trajectory as good as odometry's within centimetres.
+    assert!(run.poses.len() + 5 >= clean.poses.len(), "{} vs {}", run.poses.len(), clean.poses.len());
+    assert!(run.poses.iter().all(|p| p.position_m.iter().all(|v| v.is_finite())));
+    let ate = run_ate(&sequence, &run).unwrap().stats.rmse_m;
+    let odometry = run_ate(&sequence, &localize(&sequence, Method::Odometry, &config))
+        .unwrap()
+        .stats
+        .rmse_m;
+    assert!(ate < odometry + 0.05, "damaged {ate:.3} m, odometry {odometry:.3} m");
 }

@@ -1,9 +1,8 @@
 //! Ground offset: `e = (x, y)((X_a T)⁻¹ · X_b T) − (z_along, z_across)`, where `b`'s sensor
 //! lies on the ground, along and across `a`'s sensor frame (`T = (I, l)`, the lever arm).
 //!
-//! The GPR factor: the sensor model predicts how far along track two submaps of the same
-//! ground lie, and the overlap it accepts means they lie on one line, a few centimetres
-//! across at most (the paper's relative transformation, on the ground plane).
+//! The localizer predicts with it where one submap lies from another (and, through its
+//! Jacobians and the joint marginal, how sure it is of that) before it asks a GPR model.
 
 use nalgebra::{DMatrix, DVector, Vector3};
 
