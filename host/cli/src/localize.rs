@@ -5,8 +5,11 @@ use anyhow::{bail, Context, Result};
 use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
-    evaluate, localize, read_sequence, run_ate, truth_at, EvaluationConfig, NamedSequence, METHODS,
+    evaluate, localize, localize_frame_log, read_sequence, run_ate, truth_at, EvaluationConfig,
+    NamedSequence, METHODS,
 };
+use groundenc_localizer::measurement::BoardUnits;
+use groundenc_dataset::RadarSettings;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
 use groundenc_model::model::Model;
 use plotters::prelude::*;
@@ -102,7 +105,8 @@ impl DetectionChoice {
 /// Options of `groundenc localize`.
 #[derive(clap::Args)]
 pub struct LocalizeArgs {
-    /// A sequence folder (CMU-GPR layout, simulated or real).
+    /// A sequence folder (CMU-GPR layout, simulated or real), or a board's frame log (as
+    /// `groundenc loopback --record` writes one).
     sequence: PathBuf,
     /// Where the GPR measurements come from.
     #[arg(long, value_enum, default_value_t = MethodChoice::Learned)]
@@ -131,8 +135,46 @@ fn load_model(checkpoint: &Option<PathBuf>) -> Result<Model> {
     })
 }
 
-/// Localizes one sequence, writes the trajectories and pictures, prints a summary.
+/// Localizes a board's frame log: writes the estimate, prints a summary.
+fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
+    let log = groundenc_link::FrameLog::read(&args.sequence)
+        .with_context(|| format!("cannot read the frame log {}", args.sequence.display()))?;
+    let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6);
+    let name = method.name();
+    let run = localize_frame_log(&log, units, RadarSettings::NOGGIN_500, method, &args.detection.config());
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
+    write_tum(&args.output.join("estimate.tum"), &run.poses)?;
+    println!(
+        "{}: {name}, {} messages ({} damaged frames), {} keyframes, {} loop closures; {}",
+        args.sequence.display(),
+        log.messages.len(),
+        log.damaged.len(),
+        run.poses.len(),
+        run.counts.accepted,
+        args.output.display()
+    );
+    Ok(())
+}
+
+/// Localizes one sequence (or a frame log), writes the trajectories and pictures, prints a
+/// summary.
 pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
+    if args.sequence.is_file() {
+        if matches!(args.method, MethodChoice::Oracle) || matches!(args.detection, DetectionChoice::Oracle) {
+            bail!("a frame log has no ground truth: the oracle needs it");
+        }
+        let model = match args.method {
+            MethodChoice::Learned => Some(load_model(&args.checkpoint)?),
+            _ => None,
+        };
+        let method = match (&model, args.method) {
+            (Some(m), _) => Method::Learned(m),
+            (None, MethodChoice::Engineered) => Method::Engineered,
+            (None, _) => Method::Odometry,
+        };
+        return localize_frames(args, method);
+    }
     let sequence = read_sequence(&args.sequence)
         .with_context(|| format!("cannot read the sequence {}", args.sequence.display()))?;
     let has_truth = !sequence.sequence.ground_truth.is_empty();

@@ -71,7 +71,7 @@ impl Default for ClosureConfig {
             max_predicted_shift_m: 0.5,
             window_sigmas: 3.0,
             lateral_tolerance_m: 0.1,
-            learned_sigma_floor_m: 0.02,
+            learned_sigma_floor_m: 0.05,
             engineered_sigma_m: 0.05,
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,

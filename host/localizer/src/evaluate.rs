@@ -15,7 +15,7 @@ use crate::closures::Detection;
 use crate::localizer::{
     Closure, ClosureStatus, Counts, GroundTruth, Localizer, LocalizerConfig, Method, Run,
 };
-use crate::measurement::from_sequence;
+use crate::measurement::{from_sequence, BoardDecoder, BoardUnits};
 
 /// The methods, in the order reports list them.
 pub const METHODS: [&str; 4] = ["odometry", "engineered", "learned", "oracle"];
@@ -30,6 +30,24 @@ pub fn localize(sequence: &NamedSequence, method: Method, config: &LocalizerConf
     let mut localizer = Localizer::new(*config, method, sequence.radar)
         .with_truth(GroundTruth::of(&sequence.sequence));
     for m in from_sequence(&sequence.sequence) {
+        localizer.push(m);
+    }
+    localizer.finish()
+}
+
+/// Runs the localizer over a board's frame log (as `groundenc loopback --record` or a
+/// recording writes it), the units from the `Configure` the host sent. No truth: the
+/// methods that need it are refused.
+pub fn localize_frame_log(
+    log: &groundenc_link::FrameLog,
+    units: BoardUnits,
+    radar: groundenc_dataset::RadarSettings,
+    method: Method,
+    config: &LocalizerConfig,
+) -> Run {
+    let mut decoder = BoardDecoder::new(units);
+    let mut localizer = Localizer::new(*config, method, radar);
+    for m in log.messages.iter().filter_map(|e| decoder.decode(e)) {
         localizer.push(m);
     }
     localizer.finish()
@@ -69,6 +87,9 @@ pub struct MethodResult {
     pub replay_s: f64,
     /// Of those, in the GPR model.
     pub model_s: f64,
+    /// Per keyframe: how long the measurement that made it took to process, ms (median,
+    /// 99th percentile, largest).
+    pub keyframe_latency_ms: Option<Latency>,
     /// What it counted.
     pub counts: Counts,
     /// How good the accepted closures were (simulated truth).
@@ -76,6 +97,35 @@ pub struct MethodResult {
     /// Per-pose errors (time, error in m), for pooling; not printed.
     #[serde(skip)]
     pub errors: Vec<(f64, f64)>,
+}
+
+/// A latency's distribution, ms.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Latency {
+    /// Median.
+    pub median_ms: f64,
+    /// 99th percentile (numpy's linear interpolation).
+    pub p99_ms: f64,
+    /// Largest.
+    pub max_ms: f64,
+}
+
+impl Latency {
+    /// Of `seconds`; `None` when empty.
+    pub fn of(seconds: &[f64]) -> Option<Self> {
+        let mut ms: Vec<f64> = seconds.iter().map(|s| s * 1e3).collect();
+        ms.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            let x = q * (ms.len() - 1) as f64;
+            let (i, w) = (x.floor() as usize, x - x.floor());
+            ms[i] + w * (ms[(i + 1).min(ms.len() - 1)] - ms[i])
+        };
+        (!ms.is_empty()).then(|| Self {
+            median_ms: at(0.5),
+            p99_ms: at(0.99),
+            max_ms: ms[ms.len() - 1],
+        })
+    }
 }
 
 /// What the accepted closures were worth, against the truth.
@@ -212,6 +262,7 @@ fn method_result(sequence: &NamedSequence, method: Method, config: &LocalizerCon
         duration_s,
         replay_s: run.total_s,
         model_s: run.model_s,
+        keyframe_latency_ms: Latency::of(&run.keyframe_latencies_s),
         closures: ClosureQuality::of(&run.closures),
         counts: run.counts,
         errors: ate
@@ -345,4 +396,19 @@ pub fn evaluate(
         accepted_false_matches: sum(|c| c.accepted_false_matches),
         sequences,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latencies_take_numpys_percentiles() {
+        let seconds: Vec<f64> = (1..=100).map(|k| k as f64 * 1e-3).collect();
+        let l = Latency::of(&seconds).unwrap();
+        assert!((l.median_ms - 50.5).abs() < 1e-9);
+        assert!((l.p99_ms - 99.01).abs() < 1e-9);
+        assert_eq!(l.max_ms, 100.0);
+        assert_eq!(Latency::of(&[]), None);
+    }
 }

@@ -70,6 +70,9 @@ enum Bench {
     Gpr,
     /// The learned GPR model's inference time on the CPU.
     Model,
+    /// The localizer replaying the simulated suite: speed against real time, per-keyframe
+    /// latency and the model's share.
+    Localizer,
 }
 
 #[derive(Subcommand)]
@@ -321,6 +324,13 @@ fn test() -> Result<()> {
     Ok(())
 }
 
+/// The demo's sequences: one per site, seeds outside the suite (new ground).
+const DEMO_SEQUENCES: [(&str, &str, &str); 3] = [
+    ("garage", "loop", "8101"),
+    ("basement", "l-shape", "8201"),
+    ("factory", "forward-back", "8301"),
+];
+
 fn demo() -> Result<()> {
     setup()?;
     let groundenc = |args: &[&str]| {
@@ -337,13 +347,25 @@ fn demo() -> Result<()> {
                 .args(args),
         )
     };
-    // The board's link, then the simulated world: the benchmark suite and a look at one
-    // of its sequences, as the localizer will read them.
-    groundenc(&["loopback"])?;
     let out = Path::new("target/demo");
+    let path = |p: &Path| p.to_string_lossy().into_owned();
+    // The product: one sequence per site over ground no model was trained or tuned on,
+    // localized end to end with the shipped model and the localizer's own loop closures.
+    let sequences = out.join("sequences");
+    for (env, kind, seed) in DEMO_SEQUENCES {
+        let dir = sequences.join(format!("{env}-{kind}-{seed}"));
+        groundenc(&["simulate", "sequence", "--env", env, "--path", kind, "--seed", seed, &path(&dir)])?;
+    }
+    groundenc(&["evaluate", &path(&sequences)])?;
+    for (env, kind, seed) in DEMO_SEQUENCES {
+        let name = format!("{env}-{kind}-{seed}");
+        groundenc(&["localize", &path(&sequences.join(&name)), "-o", &path(&out.join(&name))])?;
+    }
+    // The parts after: the board's link, the simulated suite and a look at one of its
+    // sequences, the GPR sensor model on the validation revisits, iSAM2 on a pose graph.
+    groundenc(&["loopback"])?;
     let suite = out.join("suite");
     let sequence = suite.join("factory-02-l-shape");
-    let path = |p: &Path| p.to_string_lossy().into_owned();
     groundenc(&["simulate", "suite", &path(&suite)])?;
     groundenc(&["inspect", &path(&sequence)])?;
     groundenc(&[
@@ -364,8 +386,6 @@ fn demo() -> Result<()> {
         "-o",
         &path(&out.join("factory-02-scene.png")),
     ])?;
-    // The GPR sensor model (the shipped checkpoint) and its baselines on the suite's
-    // validation revisits; then the iSAM2 smoother on a standard pose graph.
     groundenc(&["eval-model", "--suite", &path(&suite)])?;
     groundenc(&[
         "solve",
@@ -448,6 +468,62 @@ fn bench(only: &[Bench]) -> Result<()> {
             "--bench",
             "inference",
         ]))?;
+    }
+    if wanted(Bench::Localizer) {
+        localizer_figures()?;
+    }
+    Ok(())
+}
+
+/// Replays the suite through the localizer twice: all cores (the replay speed), then one
+/// sequence at a time (each keyframe's latency, undisturbed), and prints both per method.
+fn localizer_figures() -> Result<()> {
+    let suite = Path::new("target/bench/suite");
+    let groundenc = |args: &[&str]| -> Result<Vec<serde_json::Value>> {
+        json_lines(
+            cargo()
+                .args(["run", "--quiet", "--release", "--package", "groundenc-cli", "--"])
+                .args(args),
+        )
+    };
+    let suite_arg = suite.to_string_lossy().into_owned();
+    run_command(
+        cargo()
+            .args(["run", "--quiet", "--release", "--package", "groundenc-cli", "--"])
+            .args(["simulate", "suite", &suite_arg]),
+    )?;
+    for jobs in ["2", "1"] {
+        let started = std::time::Instant::now();
+        let e = groundenc(&["evaluate", &suite_arg, "--json", "--jobs", jobs])?;
+        let wall_s = started.elapsed().as_secs_f64();
+        let e = e.first().context("evaluate printed nothing")?;
+        let sequences = e["sequences"].as_array().context("no sequences")?;
+        println!("localizer over the suite ({} sequences), --jobs {jobs}: {wall_s:.1} s wall for all four methods", sequences.len());
+        for method in ["odometry", "engineered", "learned", "oracle"] {
+            let runs: Vec<&serde_json::Value> = sequences.iter().map(|s| &s[method]).collect();
+            let sum = |key: &str| runs.iter().filter_map(|r| r[key].as_f64()).sum::<f64>();
+            let (data, replay, model) = (sum("duration_s"), sum("replay_s"), sum("model_s"));
+            let worst = |key: &str| {
+                runs.iter()
+                    .filter_map(|r| r["keyframe_latency_ms"][key].as_f64())
+                    .fold(0.0, f64::max)
+            };
+            let median = {
+                let mut m: Vec<f64> = runs
+                    .iter()
+                    .filter_map(|r| r["keyframe_latency_ms"]["median_ms"].as_f64())
+                    .collect();
+                m.sort_by(f64::total_cmp);
+                m.get(m.len() / 2).copied().unwrap_or(0.0)
+            };
+            println!(
+                "  {method:<10} {data:6.0} s of data in {replay:6.2} s: {:7.0}x real time; keyframe latency median {median:.2} ms (median over sequences), p99 up to {:.2} ms, max {:.2} ms; model {:.0} % of the time",
+                data / replay.max(1e-9),
+                worst("p99_ms"),
+                worst("max_ms"),
+                100.0 * model / replay.max(1e-9)
+            );
+        }
     }
     Ok(())
 }

@@ -1,0 +1,129 @@
+//! `groundenc ate`, `localize` and `evaluate` on simulated sequences.
+
+mod common;
+
+use common::{run, stdout};
+use std::path::{Path, PathBuf};
+
+fn temp(name: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("groundenc-{name}-{}", std::process::id()))
+}
+
+fn simulate(dir: &Path, env: &str, path: &str, seed: &str) -> PathBuf {
+    let out = dir.join(format!("{env}-{path}-{seed}"));
+    stdout(run([
+        "simulate",
+        "sequence",
+        "--env",
+        env,
+        "--path",
+        path,
+        "--seed",
+        seed,
+        out.to_str().unwrap(),
+    ]));
+    out
+}
+
+#[test]
+fn localize_writes_trajectories_and_pictures_and_ate_reads_them_back() {
+    let dir = temp("localize");
+    let sequence = simulate(&dir, "factory", "forward-back", "7303");
+    let out = dir.join("out");
+    let json = stdout(run([
+        "localize",
+        sequence.to_str().unwrap(),
+        "--method",
+        "engineered",
+        "-o",
+        out.to_str().unwrap(),
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    assert_eq!(summary["method"], "engineered");
+    for file in ["estimate.tum", "odometry.tum", "truth.tum", "plan.png", "ate.png"] {
+        assert!(out.join(file).is_file(), "{file}");
+    }
+    // `ate` on what `localize` wrote gives what `localize` printed.
+    let ate: serde_json::Value = serde_json::from_slice(&stdout(run([
+        "ate",
+        out.join("estimate.tum").to_str().unwrap(),
+        out.join("truth.tum").to_str().unwrap(),
+        "--json",
+    ])))
+    .unwrap();
+    let (a, b) = (ate["rmse_m"].as_f64().unwrap(), summary["ate_rmse_m"].as_f64().unwrap());
+    assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    let none: serde_json::Value = serde_json::from_slice(&stdout(run([
+        "ate",
+        out.join("estimate.tum").to_str().unwrap(),
+        out.join("truth.tum").to_str().unwrap(),
+        "--align",
+        "none",
+        "--json",
+    ])))
+    .unwrap();
+    assert!(none["rmse_m"].as_f64().unwrap() >= a);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
+    let dir = temp("evaluate");
+    simulate(&dir, "garage", "forward-back", "7104");
+    simulate(&dir, "basement", "l-shape", "7202");
+    let json = stdout(run(["evaluate", dir.to_str().unwrap(), "--json"]));
+    let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    assert_eq!(e["detection"], "own");
+    assert_eq!(e["sequences"].as_array().unwrap().len(), 2);
+    for method in ["odometry", "engineered", "learned", "oracle"] {
+        assert!(e["sequences"][0][method]["ate_rmse_m"].as_f64().is_some(), "{method}");
+        assert!(e["combined"][method]["ate_rmse_m"].as_f64().is_some(), "{method}");
+        assert!(e["environments"]["garage"][method]["ate_rmse_m"].is_number());
+    }
+    for key in ["proposed", "accepted", "accepted_false_matches"] {
+        assert!(e[key].is_u64(), "{key}");
+    }
+    let oracle = stdout(run(["evaluate", dir.to_str().unwrap(), "--json", "--detection", "oracle"]));
+    let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
+    assert_eq!(o["detection"], "oracle");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_folder_without_sequences_and_a_bad_trajectory_are_clear_errors() {
+    let dir = temp("empty");
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = run(["evaluate", dir.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("holds no sequence folder"));
+    let bad = dir.join("bad.tum");
+    std::fs::write(&bad, "0 0 0 0 0 0 0 1\n1 nan 0 0 0 0 0 1\n").unwrap();
+    let out = run(["ate", bad.to_str().unwrap(), bad.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.tum:2: \"nan\" is not a finite number"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_frame_log_from_the_board_localizes_through_the_same_core() {
+    let dir = temp("frames");
+    std::fs::create_dir_all(&dir).unwrap();
+    let log = dir.join("run.frames");
+    stdout(run(["loopback", "--record", log.to_str().unwrap()]));
+    let out = dir.join("out");
+    let text = String::from_utf8(stdout(run([
+        "localize",
+        log.to_str().unwrap(),
+        "--method",
+        "odometry",
+        "-o",
+        out.to_str().unwrap(),
+    ])))
+    .unwrap();
+    assert!(text.contains("6211 messages (0 damaged frames)"), "{text}");
+    let poses = std::fs::read_to_string(out.join("estimate.tum")).unwrap();
+    assert!(poses.lines().count() > 5, "{poses}");
+    std::fs::remove_dir_all(&dir).ok();
+}
