@@ -2,14 +2,14 @@
 //! from recorded sequences, and their error against the truth.
 
 use anyhow::{bail, Context, Result};
+use groundenc_dataset::RadarSettings;
 use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
-    evaluate, localize, localize_frame_log, read_sequence, run_ate, truth_at, EvaluationConfig,
-    NamedSequence, METHODS,
+    evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate, truth_at,
+    EvaluationConfig, NamedSequence, METHODS,
 };
 use groundenc_localizer::measurement::BoardUnits;
-use groundenc_dataset::RadarSettings;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
 use groundenc_model::model::Model;
 use plotters::prelude::*;
@@ -141,7 +141,13 @@ fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
         .with_context(|| format!("cannot read the frame log {}", args.sequence.display()))?;
     let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6);
     let name = method.name();
-    let run = localize_frame_log(&log, units, RadarSettings::NOGGIN_500, method, &args.detection.config());
+    let run = localize_frame_log(
+        &log,
+        units,
+        RadarSettings::NOGGIN_500,
+        method,
+        &args.detection.config(),
+    );
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     write_tum(&args.output.join("estimate.tum"), &run.poses)?;
@@ -161,7 +167,9 @@ fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
 /// summary.
 pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
     if args.sequence.is_file() {
-        if matches!(args.method, MethodChoice::Oracle) || matches!(args.detection, DetectionChoice::Oracle) {
+        if matches!(args.method, MethodChoice::Oracle)
+            || matches!(args.detection, DetectionChoice::Oracle)
+        {
             bail!("a frame log has no ground truth: the oracle needs it");
         }
         let model = match args.method {
@@ -175,10 +183,13 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
         };
         return localize_frames(args, method);
     }
-    let sequence = read_sequence(&args.sequence)
+    let (sequence, skipped_rows) = read_sequence(&args.sequence)
         .with_context(|| format!("cannot read the sequence {}", args.sequence.display()))?;
     let has_truth = !sequence.sequence.ground_truth.is_empty();
-    if !has_truth && (args.method == MethodChoice::Oracle || matches!(args.detection, DetectionChoice::Oracle)) {
+    if !has_truth
+        && (args.method == MethodChoice::Oracle
+            || matches!(args.detection, DetectionChoice::Oracle))
+    {
         bail!(
             "{} has no ground truth (ts_meas.csv): the oracle needs it",
             args.sequence.display()
@@ -222,6 +233,7 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
                 "sequence": sequence.name,
                 "method": name,
                 "keyframes": run.poses.len(),
+                "skipped_rows": skipped_rows,
                 "ate_rmse_m": ates.as_ref().map(|(a, _)| a.stats.rmse_m),
                 "odometry_ate_rmse_m": ates.as_ref().map(|(_, o)| o.stats.rmse_m),
                 "counts": run.counts,
@@ -233,11 +245,20 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
     } else {
         let ate_text = ates.as_ref().map_or_else(
             || "no ground truth".to_owned(),
-            |(a, o)| format!("ATE {:.3} m (odometry {:.3} m)", a.stats.rmse_m, o.stats.rmse_m),
+            |(a, o)| {
+                format!(
+                    "ATE {:.3} m (odometry {:.3} m)",
+                    a.stats.rmse_m, o.stats.rmse_m
+                )
+            },
         );
+        let left_out = match skipped_rows {
+            0 => String::new(),
+            n => format!(" ({n} bad rows left out)"),
+        };
         println!(
-            "{}: {name}, {} keyframes, {} loop closures ({} proposed, {} false), {ate_text}, \
-             {:.2} s for {:.0} s of data; {}",
+            "{}{left_out}: {name}, {} keyframes, {} loop closures ({} proposed, {} false), \
+             {ate_text}, {:.2} s for {:.0} s of data; {}",
             sequence.name,
             run.poses.len(),
             run.counts.accepted,
@@ -279,12 +300,15 @@ pub struct EvaluateArgs {
 
 /// Runs every method on every sequence of a folder and prints the ATE table.
 pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
-    let sequences = NamedSequence::read_all(&args.suite)
+    let sequences = read_sequences(&args.suite)
         .with_context(|| format!("cannot read the sequences in {}", args.suite.display()))?;
     if sequences.is_empty() {
         bail!("{} holds no sequence folder", args.suite.display());
     }
-    if let Some(s) = sequences.iter().find(|s| s.sequence.ground_truth.is_empty()) {
+    if let Some(s) = sequences
+        .iter()
+        .find(|s| s.sequence.ground_truth.is_empty())
+    {
         bail!("{} has no ground truth (ts_meas.csv): ATE needs it", s.name);
     }
     let jobs = args
@@ -363,7 +387,14 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
 
 /// The plan view: truth, odometry and the estimate (aligned to the truth), loop closures
 /// drawn as links between the poses they join.
-fn draw_plan(path: &Path, sequence: &NamedSequence, run: &Run, estimate: &Ate, odometry: &Ate, method: &str) -> Result<()> {
+fn draw_plan(
+    path: &Path,
+    sequence: &NamedSequence,
+    run: &Run,
+    estimate: &Ate,
+    odometry: &Ate,
+    method: &str,
+) -> Result<()> {
     let truth: Vec<(f64, f64)> = estimate.matched.iter().map(|m| (m.2.x, m.2.y)).collect();
     let est: Vec<(f64, f64)> = estimate.matched.iter().map(|m| (m.1.x, m.1.y)).collect();
     let odo: Vec<(f64, f64)> = odometry.matched.iter().map(|m| (m.1.x, m.1.y)).collect();
@@ -400,20 +431,40 @@ fn draw_plan(path: &Path, sequence: &NamedSequence, run: &Run, estimate: &Ate, o
             .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
             .map(|m| (m.1.x, m.1.y))
     };
-    for c in run.closures.iter().filter(|c| c.status == groundenc_localizer::ClosureStatus::Accepted) {
-        let ends = c.keyframes.map(|k| run.poses.get(k).and_then(|p| at_time(p.time_s)));
+    for c in run
+        .closures
+        .iter()
+        .filter(|c| c.status == groundenc_localizer::ClosureStatus::Accepted)
+    {
+        let ends = c
+            .keyframes
+            .map(|k| run.poses.get(k).and_then(|p| at_time(p.time_s)));
         if let [Some(a), Some(b)] = ends {
-            let colour = if c.false_match == Some(true) { RED.to_rgba() } else { MAGENTA.mix(0.6) };
-            chart.draw_series(std::iter::once(PathElement::new(vec![a, b], colour.stroke_width(2))))?;
+            let colour = if c.false_match == Some(true) {
+                RED.to_rgba()
+            } else {
+                MAGENTA.mix(0.6)
+            };
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![a, b],
+                colour.stroke_width(2),
+            )))?;
         }
     }
     for (points, colour, label) in [
         (&truth, BLACK.to_rgba(), "truth (total station)"),
-        (&odo, RGBColor(230, 140, 0).to_rgba(), "odometry (IMU + wheel)"),
+        (
+            &odo,
+            RGBColor(230, 140, 0).to_rgba(),
+            "odometry (IMU + wheel)",
+        ),
         (&est, BLUE.to_rgba(), method),
     ] {
         chart
-            .draw_series(std::iter::once(PathElement::new(points.clone(), colour.stroke_width(2))))?
+            .draw_series(std::iter::once(PathElement::new(
+                points.clone(),
+                colour.stroke_width(2),
+            )))?
             .label(label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }
@@ -428,7 +479,13 @@ fn draw_plan(path: &Path, sequence: &NamedSequence, run: &Run, estimate: &Ate, o
 }
 
 /// The position error over time of the estimate and of odometry.
-fn draw_ate_over_time(path: &Path, name: &str, estimate: &Ate, odometry: &Ate, method: &str) -> Result<()> {
+fn draw_ate_over_time(
+    path: &Path,
+    name: &str,
+    estimate: &Ate,
+    odometry: &Ate,
+    method: &str,
+) -> Result<()> {
     let series = |a: &Ate| -> Vec<(f64, f64)> { a.matched.iter().map(|m| (m.0, m.3)).collect() };
     let (e, o) = (series(estimate), series(odometry));
     let t1 = e.iter().chain(&o).map(|p| p.0).fold(1.0, f64::max);
@@ -436,7 +493,10 @@ fn draw_ate_over_time(path: &Path, name: &str, estimate: &Ate, odometry: &Ate, m
     let root = BitMapBackend::new(path, (900, 400)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{name}: position error over time"), ("sans-serif", 20))
+        .caption(
+            format!("{name}: position error over time"),
+            ("sans-serif", 20),
+        )
         .margin(15)
         .x_label_area_size(40)
         .y_label_area_size(55)
@@ -451,7 +511,10 @@ fn draw_ate_over_time(path: &Path, name: &str, estimate: &Ate, odometry: &Ate, m
         (&e, BLUE.to_rgba(), method),
     ] {
         chart
-            .draw_series(std::iter::once(PathElement::new(points.clone(), colour.stroke_width(2))))?
+            .draw_series(std::iter::once(PathElement::new(
+                points.clone(),
+                colour.stroke_width(2),
+            )))?
             .label(label)
             .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
     }

@@ -41,7 +41,13 @@ fn localize_writes_trajectories_and_pictures_and_ate_reads_them_back() {
     ]));
     let summary: serde_json::Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(summary["method"], "engineered");
-    for file in ["estimate.tum", "odometry.tum", "truth.tum", "plan.png", "ate.png"] {
+    for file in [
+        "estimate.tum",
+        "odometry.tum",
+        "truth.tum",
+        "plan.png",
+        "ate.png",
+    ] {
         assert!(out.join(file).is_file(), "{file}");
     }
     // `ate` on what `localize` wrote gives what `localize` printed.
@@ -52,7 +58,10 @@ fn localize_writes_trajectories_and_pictures_and_ate_reads_them_back() {
         "--json",
     ])))
     .unwrap();
-    let (a, b) = (ate["rmse_m"].as_f64().unwrap(), summary["ate_rmse_m"].as_f64().unwrap());
+    let (a, b) = (
+        ate["rmse_m"].as_f64().unwrap(),
+        summary["ate_rmse_m"].as_f64().unwrap(),
+    );
     assert!((a - b).abs() < 1e-5, "{a} vs {b}");
     let none: serde_json::Value = serde_json::from_slice(&stdout(run([
         "ate",
@@ -77,14 +86,26 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     assert_eq!(e["detection"], "own");
     assert_eq!(e["sequences"].as_array().unwrap().len(), 2);
     for method in ["odometry", "engineered", "learned", "oracle"] {
-        assert!(e["sequences"][0][method]["ate_rmse_m"].as_f64().is_some(), "{method}");
-        assert!(e["combined"][method]["ate_rmse_m"].as_f64().is_some(), "{method}");
+        assert!(
+            e["sequences"][0][method]["ate_rmse_m"].as_f64().is_some(),
+            "{method}"
+        );
+        assert!(
+            e["combined"][method]["ate_rmse_m"].as_f64().is_some(),
+            "{method}"
+        );
         assert!(e["environments"]["garage"][method]["ate_rmse_m"].is_number());
     }
     for key in ["proposed", "accepted", "accepted_false_matches"] {
         assert!(e[key].is_u64(), "{key}");
     }
-    let oracle = stdout(run(["evaluate", dir.to_str().unwrap(), "--json", "--detection", "oracle"]));
+    let oracle = stdout(run([
+        "evaluate",
+        dir.to_str().unwrap(),
+        "--json",
+        "--detection",
+        "oracle",
+    ]));
     let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
     assert_eq!(o["detection"], "oracle");
     std::fs::remove_dir_all(&dir).ok();
@@ -102,7 +123,10 @@ fn a_folder_without_sequences_and_a_bad_trajectory_are_clear_errors() {
     let out = run(["ate", bad.to_str().unwrap(), bad.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.tum:2: \"nan\" is not a finite number"), "{err}");
+    assert!(
+        err.contains("bad.tum:2: \"nan\" is not a finite number"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -125,5 +149,69 @@ fn a_frame_log_from_the_board_localizes_through_the_same_core() {
     assert!(text.contains("6211 messages (0 damaged frames)"), "{text}");
     let poses = std::fs::read_to_string(out.join("estimate.tum")).unwrap();
     assert!(poses.lines().count() > 5, "{poses}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_sequence_with_bad_rows_is_localized_with_what_it_has() {
+    let dir = temp("bad-rows");
+    let sequence = simulate(&dir, "garage", "l-shape", "7105");
+    let edit = |file: &str, f: &dyn Fn(usize, &str) -> Option<String>| {
+        let path = sequence.join(file);
+        let text = std::fs::read_to_string(&path).unwrap();
+        let lines: Vec<String> = text
+            .lines()
+            .enumerate()
+            .filter_map(|(i, l)| f(i, l))
+            .collect();
+        std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    };
+    // A NaN in the IMU, a wheel reading from the past, and two seconds of GPR lost.
+    edit("imu_meas.csv", &|i, l| {
+        Some(if i == 600 {
+            let mut f: Vec<&str> = l.split(',').collect();
+            f[1] = "nan";
+            f.join(",")
+        } else {
+            l.to_owned()
+        })
+    });
+    edit("we_odom_meas.csv", &|i, l| {
+        Some(if i == 900 {
+            "0.5,0.0".to_owned()
+        } else {
+            l.to_owned()
+        })
+    });
+    edit("gpr_meas.csv", &|i, l| {
+        (!(200..240).contains(&i)).then(|| l.to_owned())
+    });
+    let out = run([
+        "localize",
+        sequence.to_str().unwrap(),
+        "--method",
+        "engineered",
+        "-o",
+        dir.join("out").to_str().unwrap(),
+        "--json",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let summary: serde_json::Value = serde_json::from_slice(&stdout(out)).unwrap();
+    assert_eq!(summary["skipped_rows"], 2, "{stderr}");
+    assert!(
+        stderr.contains("imu_meas.csv:601: column 2 (\"nan\") is not a finite number"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("we_odom_meas.csv:901: time 0.5 s comes before"),
+        "{stderr}"
+    );
+    assert!(summary["ate_rmse_m"].as_f64().unwrap() < 1.0);
+    assert!(
+        summary["counts"]["submaps_rejected"]["gap between traces"]
+            .as_u64()
+            .unwrap()
+            >= 1
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -243,8 +243,23 @@ impl Sequence {
     }
 }
 
-/// Rows of numbers of one CSV file (header skipped), each checked for width and time order.
-fn rows(path: &Path, width: Option<usize>) -> Result<Vec<Vec<f64>>, DatasetError> {
+/// What a reader does with a row it cannot take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BadRows {
+    /// The file is refused at its first bad row.
+    Refuse,
+    /// The row is left out and reported; the rows around it are kept.
+    Skip,
+}
+
+/// Rows of numbers of one CSV file (header skipped), each checked for width and time order;
+/// bad rows are refused or, skipped, pushed to `skipped`.
+fn rows(
+    path: &Path,
+    width: Option<usize>,
+    bad_rows: BadRows,
+    skipped: &mut Vec<DatasetError>,
+) -> Result<Vec<Vec<f64>>, DatasetError> {
     let text = std::fs::read_to_string(path).map_err(|e| DatasetError::Io {
         path: path.to_path_buf(),
         message: e.to_string(),
@@ -258,36 +273,48 @@ fn rows(path: &Path, width: Option<usize>) -> Result<Vec<Vec<f64>>, DatasetError
         let line_no = n + 1;
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         let want = *expected.get_or_insert(fields.len());
+        let mut bad = |e: DatasetError| match bad_rows {
+            BadRows::Refuse => Err(e),
+            BadRows::Skip => {
+                skipped.push(e);
+                Ok(())
+            }
+        };
         if fields.len() != want {
-            return Err(DatasetError::Columns {
+            bad(DatasetError::Columns {
                 path: path.to_path_buf(),
                 line: line_no,
                 found: fields.len(),
                 expected: want,
-            });
+            })?;
+            continue;
         }
-        let mut values = Vec::with_capacity(fields.len());
-        for (c, f) in fields.iter().enumerate() {
-            match f.parse::<f64>() {
-                Ok(v) if v.is_finite() => values.push(v),
-                _ => {
-                    return Err(DatasetError::NotANumber {
-                        path: path.to_path_buf(),
-                        line: line_no,
-                        column: c + 1,
-                        text: (*f).to_owned(),
-                    })
-                }
+        let parsed: Result<Vec<f64>, usize> = fields
+            .iter()
+            .enumerate()
+            .map(|(c, f)| f.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or(c))
+            .collect();
+        let values = match parsed {
+            Ok(values) => values,
+            Err(c) => {
+                bad(DatasetError::NotANumber {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    column: c + 1,
+                    text: fields[c].to_owned(),
+                })?;
+                continue;
             }
-        }
+        };
         if let Some(previous) = out.last() {
             if values[0] < previous[0] {
-                return Err(DatasetError::TimeBackwards {
+                bad(DatasetError::TimeBackwards {
                     path: path.to_path_buf(),
                     line: line_no,
                     time_s: values[0],
                     previous_s: previous[0],
-                });
+                })?;
+                continue;
             }
         }
         out.push(values);
@@ -309,16 +336,27 @@ fn write_file(path: &Path, text: &str) -> Result<(), DatasetError> {
 }
 
 impl Sequence {
-    /// Reads a sequence folder.
+    /// Reads a sequence folder; a bad row is an error naming its file and line.
     pub fn read(dir: &Path) -> Result<Self, DatasetError> {
-        let gpr = rows(&dir.join(GPR_FILE), None)?
+        Ok(Self::read_with(dir, BadRows::Refuse)?.0)
+    }
+
+    /// Reads a sequence folder, doing `bad_rows` with rows it cannot take; returns the rows
+    /// it skipped. A file that cannot be read at all is still an error.
+    pub fn read_with(
+        dir: &Path,
+        bad_rows: BadRows,
+    ) -> Result<(Self, Vec<DatasetError>), DatasetError> {
+        let mut skipped = Vec::new();
+        let mut rows = |file: &str, width| rows(&dir.join(file), width, bad_rows, &mut skipped);
+        let gpr = rows(GPR_FILE, None)?
             .into_iter()
             .map(|r| GprRecord {
                 time_s: r[0],
                 amplitudes: r[1..].to_vec(),
             })
             .collect();
-        let imu = rows(&dir.join(IMU_FILE), Some(11))?
+        let imu = rows(IMU_FILE, Some(11))?
             .into_iter()
             .map(|r| ImuRecord {
                 time_s: r[0],
@@ -327,26 +365,27 @@ impl Sequence {
                 orientation_wxyz: array(&r[7..11]),
             })
             .collect();
-        let odometry = rows(&dir.join(ODOMETRY_FILE), Some(2))?
+        let odometry = rows(ODOMETRY_FILE, Some(2))?
             .into_iter()
             .map(|r| OdometryRecord {
                 time_s: r[0],
                 distance_m: r[1],
             })
             .collect();
-        let ground_truth = rows(&dir.join(GROUND_TRUTH_FILE), Some(4))?
+        let ground_truth = rows(GROUND_TRUTH_FILE, Some(4))?
             .into_iter()
             .map(|r| GroundTruthRecord {
                 time_s: r[0],
                 position_m: array(&r[1..4]),
             })
             .collect();
-        Ok(Self {
+        let sequence = Self {
             gpr,
             imu,
             odometry,
             ground_truth,
-        })
+        };
+        Ok((sequence, skipped))
     }
 
     /// Writes the sequence into `dir` (created if missing), full precision.

@@ -166,7 +166,11 @@ pub fn umeyama(
     let n = from.len().min(to.len());
     let mean = |v: &[Vector3<f64>]| v.iter().sum::<Vector3<f64>>() / n as f64;
     let (mx, my) = (mean(&from[..n]), mean(&to[..n]));
-    let sigma_x = from[..n].iter().map(|x| (x - mx).norm_squared()).sum::<f64>() / n as f64;
+    let sigma_x = from[..n]
+        .iter()
+        .map(|x| (x - mx).norm_squared())
+        .sum::<f64>()
+        / n as f64;
     let cov = from[..n]
         .iter()
         .zip(&to[..n])
@@ -174,7 +178,10 @@ pub fn umeyama(
         .sum::<Matrix3<f64>>()
         / n as f64;
     let svd = cov.svd(true, true);
-    let (u, v_t) = (svd.u.ok_or(AteError::Degenerate)?, svd.v_t.ok_or(AteError::Degenerate)?);
+    let (u, v_t) = (
+        svd.u.ok_or(AteError::Degenerate)?,
+        svd.v_t.ok_or(AteError::Degenerate)?,
+    );
     let d = svd.singular_values;
     // Rank below 2 (evo's test): the points lie on a line.
     let tolerance = d.max() * 1e-12;
@@ -367,7 +374,11 @@ mod tests {
     #[test]
     fn poses_match_the_nearest_within_ten_milliseconds() {
         let truth: Vec<_> = (0..10).map(|k| pose(k as f64, 0.0, 0.0)).collect();
-        let estimate = vec![pose(0.004, 0.0, 0.0), pose(2.02, 0.0, 0.0), pose(5.0, 0.0, 0.0)];
+        let estimate = vec![
+            pose(0.004, 0.0, 0.0),
+            pose(2.02, 0.0, 0.0),
+            pose(5.0, 0.0, 0.0),
+        ];
         assert_eq!(associate(&truth, &estimate, 0.01), [(0, 0), (5, 2)]);
     }
 
@@ -384,7 +395,10 @@ mod tests {
         let path = std::env::temp_dir().join(format!("ate-bad-{}.tum", std::process::id()));
         std::fs::write(&path, "# header\n0 0 0 0 0 0 0 1\n1 2 3\n").unwrap();
         let e = read_tum(&path).unwrap_err().to_string();
-        assert!(e.ends_with(":3: 3 fields, a TUM line has 8 (t x y z qx qy qz qw)"), "{e}");
+        assert!(
+            e.ends_with(":3: 3 fields, a TUM line has 8 (t x y z qx qy qz qw)"),
+            "{e}"
+        );
         std::fs::remove_file(&path).ok();
     }
 }

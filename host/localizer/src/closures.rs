@@ -147,13 +147,16 @@ pub fn gate(
     if p.shift_m.abs() > config.max_predicted_shift_m {
         return Err(GateMiss::Along);
     }
-    let reach = config.window_sigmas * p.covariance[(0, 0)].max(0.0).sqrt() + config.lateral_tolerance_m;
+    let reach =
+        config.window_sigmas * p.covariance[(0, 0)].max(0.0).sqrt() + config.lateral_tolerance_m;
     let low = (((p.shift_m - reach) / resolution_m).floor() as isize).max(searchable.0);
     let high = (((p.shift_m + reach) / resolution_m).ceil() as isize).min(searchable.1);
     if low > high {
         return Err(GateMiss::Along);
     }
-    Ok(Gate { window: (low, high) })
+    Ok(Gate {
+        window: (low, high),
+    })
 }
 
 /// A verified closure as the consistency check sees it.
@@ -178,10 +181,9 @@ impl Innovation {
     fn agrees(&self, other: &Innovation, config: &ClosureConfig) -> bool {
         let travel = (self.odometer_m[0] - other.odometer_m[0]).abs()
             + (self.odometer_m[1] - other.odometer_m[1]).abs();
-        let sigma = (self.sigma_m.powi(2)
-            + other.sigma_m.powi(2)
-            + (config.drift_per_m * travel).powi(2))
-        .sqrt();
+        let sigma =
+            (self.sigma_m.powi(2) + other.sigma_m.powi(2) + (config.drift_per_m * travel).powi(2))
+                .sqrt();
         (self.innovation_m - other.innovation_m).abs() <= config.consistency_sigmas * sigma
     }
 }
@@ -256,8 +258,14 @@ mod tests {
     fn the_gate_refuses_crossing_far_and_disjoint_passes_but_widens_with_uncertainty() {
         let config = ClosureConfig::default();
         let check = |p: Predicted| gate(&p, 0.02, (-50, 50), &config);
-        assert_eq!(check(predicted(0.5, 0.0, 1.2, 1e-4)), Err(GateMiss::Heading));
-        assert_eq!(check(predicted(0.5, 1.0, 0.0, 1e-4)), Err(GateMiss::Lateral));
+        assert_eq!(
+            check(predicted(0.5, 0.0, 1.2, 1e-4)),
+            Err(GateMiss::Heading)
+        );
+        assert_eq!(
+            check(predicted(0.5, 1.0, 0.0, 1e-4)),
+            Err(GateMiss::Lateral)
+        );
         assert_eq!(check(predicted(5.0, 0.0, 0.0, 1e-4)), Err(GateMiss::Along));
         // With a metre of uncertainty across, it passes, and its window is wide.
         let unsure = check(predicted(0.3, 1.0, 0.0, 0.5)).unwrap();
@@ -282,14 +290,23 @@ mod tests {
         assert_eq!(judge(&first, &[], &[], &config), Verdict::Pending);
         // A neighbour that sees the same drift supports it.
         let second = innovation(1, 0.31, [1.5, 20.5]);
-        assert_eq!(judge(&second, &[], &[first], &config), Verdict::Accept(vec![0, 1]));
+        assert_eq!(
+            judge(&second, &[], &[first], &config),
+            Verdict::Accept(vec![0, 1])
+        );
         // One that does not (a false match) waits alone.
         let wrong = innovation(2, -0.45, [1.5, 20.5]);
         assert_eq!(judge(&wrong, &[], &[first], &config), Verdict::Pending);
         // Once closures are accepted (their residuals now near zero), a new one must agree.
-        let accepted = [innovation(0, 0.0, [1.0, 20.0]), innovation(1, 0.01, [1.5, 20.5])];
+        let accepted = [
+            innovation(0, 0.0, [1.0, 20.0]),
+            innovation(1, 0.01, [1.5, 20.5]),
+        ];
         let good = innovation(3, 0.02, [2.0, 21.0]);
-        assert_eq!(judge(&good, &accepted, &[], &config), Verdict::Accept(vec![3]));
+        assert_eq!(
+            judge(&good, &accepted, &[], &config),
+            Verdict::Accept(vec![3])
+        );
         let bad = innovation(4, 0.4, [2.0, 21.0]);
         assert_eq!(judge(&bad, &accepted, &[], &config), Verdict::Inconsistent);
         // Far from every accepted closure, it is judged on its own neighbours again.

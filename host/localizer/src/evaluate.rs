@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use groundenc_dataset::DatasetError;
+use groundenc_dataset::{BadRows, DatasetError};
 pub use groundenc_model::dataset::NamedSequence;
 use groundenc_model::model::{Model, ModelError};
 use nalgebra::UnitQuaternion;
@@ -20,9 +20,24 @@ use crate::measurement::{from_sequence, BoardDecoder, BoardUnits};
 /// The methods, in the order reports list them.
 pub const METHODS: [&str; 4] = ["odometry", "engineered", "learned", "oracle"];
 
-/// Reads a sequence folder (simulated, or real CMU-GPR).
-pub fn read_sequence(dir: &Path) -> Result<NamedSequence, DatasetError> {
-    NamedSequence::read(dir)
+/// Reads a sequence folder (simulated, or real CMU-GPR) for localizing: a row that cannot
+/// be taken (a NaN, a short row, time going back) is left out and named in the log, and
+/// the localizer goes on with the rest. Returns the sequence and how many rows were left
+/// out.
+pub fn read_sequence(dir: &Path) -> Result<(NamedSequence, usize), DatasetError> {
+    let (sequence, skipped) = NamedSequence::read_with(dir, BadRows::Skip)?;
+    for e in &skipped {
+        tracing::warn!("left out: {e}");
+    }
+    Ok((sequence, skipped.len()))
+}
+
+/// Reads every sequence folder in `dir` as `read_sequence` does.
+pub fn read_sequences(dir: &Path) -> Result<Vec<NamedSequence>, DatasetError> {
+    NamedSequence::folders(dir)?
+        .iter()
+        .map(|f| read_sequence(f).map(|(s, _)| s))
+        .collect()
 }
 
 /// Runs the localizer over a recorded sequence with `method`.
@@ -163,7 +178,8 @@ impl ClosureQuality {
         let reversed: Vec<f64> = judged.iter().filter(|j| j.2).map(|j| j.0).collect();
         Self {
             accepted: n,
-            rmse_m: (n > 0).then(|| (judged.iter().map(|j| j.0 * j.0).sum::<f64>() / n as f64).sqrt()),
+            rmse_m: (n > 0)
+                .then(|| (judged.iter().map(|j| j.0 * j.0).sum::<f64>() / n as f64).sqrt()),
             within_5cm: share(&|j| j.0.abs() <= 0.05),
             within_1_sigma: share(&|j| j.0.abs() <= j.1),
             within_2_sigma: share(&|j| j.0.abs() <= 2.0 * j.1),
@@ -246,7 +262,11 @@ pub enum EvaluationError {
 }
 
 /// One method on one sequence.
-fn method_result(sequence: &NamedSequence, method: Method, config: &LocalizerConfig) -> MethodResult {
+fn method_result(
+    sequence: &NamedSequence,
+    method: Method,
+    config: &LocalizerConfig,
+) -> MethodResult {
     let run = localize(sequence, method, config);
     let ate = run_ate(sequence, &run);
     if let Err(e) = &ate {
@@ -298,8 +318,12 @@ fn group(results: &[&SequenceResult]) -> GroupResult {
     let methods = METHODS
         .iter()
         .map(|&name| {
-            let runs: Vec<&MethodResult> = results.iter().filter_map(|r| r.methods.get(name)).collect();
-            let errors: Vec<f64> = runs.iter().flat_map(|r| r.errors.iter().map(|e| e.1)).collect();
+            let runs: Vec<&MethodResult> =
+                results.iter().filter_map(|r| r.methods.get(name)).collect();
+            let errors: Vec<f64> = runs
+                .iter()
+                .flat_map(|r| r.errors.iter().map(|e| e.1))
+                .collect();
             let pooled = crate::ate::stats(&errors).map(|s| s.rmse_m);
             let rmses: Vec<f64> = runs.iter().filter_map(|r| r.ate_rmse_m).collect();
             let mean = (!rmses.is_empty()).then(|| rmses.iter().sum::<f64>() / rmses.len() as f64);
@@ -340,18 +364,20 @@ pub fn evaluate(
     let done: Vec<Vec<(usize, SequenceResult)>> = std::thread::scope(|scope| {
         let workers: Vec<_> = (0..jobs)
             .map(|_| {
-                scope.spawn(|| -> Result<Vec<(usize, SequenceResult)>, EvaluationError> {
-                    let model = load()?;
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let Some(sequence) = sequences.get(i) else {
-                            return Ok(out);
-                        };
-                        out.push((i, sequence_result(sequence, &model, &config.localizer)));
-                        progress(&sequence.name);
-                    }
-                })
+                scope.spawn(
+                    || -> Result<Vec<(usize, SequenceResult)>, EvaluationError> {
+                        let model = load()?;
+                        let mut out = Vec::new();
+                        loop {
+                            let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(sequence) = sequences.get(i) else {
+                                return Ok(out);
+                            };
+                            out.push((i, sequence_result(sequence, &model, &config.localizer)));
+                            progress(&sequence.name);
+                        }
+                    },
+                )
             })
             .collect();
         workers
@@ -365,7 +391,10 @@ pub fn evaluate(
     let sequences: Vec<SequenceResult> = results.into_iter().flatten().collect();
     let mut environments: BTreeMap<String, Vec<&SequenceResult>> = BTreeMap::new();
     for s in &sequences {
-        environments.entry(s.environment.clone()).or_default().push(s);
+        environments
+            .entry(s.environment.clone())
+            .or_default()
+            .push(s);
     }
     let all: Vec<&SequenceResult> = sequences.iter().collect();
     let held_out: Vec<&SequenceResult> = sequences

@@ -22,5 +22,7 @@ pub mod evaluate;
 pub mod localizer;
 pub mod measurement;
 
-pub use localizer::{Closure, ClosureStatus, Counts, Event, GroundTruth, Localizer, LocalizerConfig, Method, Run};
+pub use localizer::{
+    Closure, ClosureStatus, Counts, Event, GroundTruth, Localizer, LocalizerConfig, Method, Run,
+};
 pub use measurement::Measurement;

@@ -27,8 +27,8 @@ use groundenc_model::engineered::Engineered;
 use groundenc_model::model::Model;
 use groundenc_model::pairs::{PairRules, Relation, SubmapImage};
 use groundenc_smoother::factors::{
-    Factor,
-    AlongTrackFactor, BetweenFactor, BodyVelocityFactor, CombinedImuFactor, GroundOffsetFactor, PriorFactor,
+    AlongTrackFactor, BetweenFactor, BodyVelocityFactor, CombinedImuFactor, Factor,
+    GroundOffsetFactor, PriorFactor,
 };
 use groundenc_smoother::imu::{
     ImuBias, NavState, PreintegratedCombinedMeasurements, PreintegrationParams,
@@ -41,6 +41,8 @@ use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
 use crate::ate::StampedPose;
 use crate::closures::{gate, judge, ClosureConfig, Detection, Innovation, Predicted, Verdict};
 use crate::measurement::Measurement;
+
+mod loop_closures;
 
 /// Gravity, m/s².
 pub const GRAVITY_MPS2: f64 = 9.81;
@@ -96,8 +98,11 @@ pub struct LocalizerConfig {
     pub wheel_sigma_m: f64,
     /// … plus this share of the travel.
     pub wheel_sigma_per_m: f64,
-    /// Sigmas of the body velocity (along, across, up), m/s.
+    /// Sigmas of the body velocity (along, across, up), m/s, standing still …
     pub body_velocity_sigmas_mps: [f64; 3],
+    /// … and across grows by this share of the speed (a swaying cart's body is not
+    /// quite aligned with its path).
+    pub body_velocity_across_per_speed: f64,
     /// An IMU stream silent for longer than this is a gap, s: the last sample is held no
     /// longer, and the keyframe interval is bridged.
     pub imu_gap_s: f64,
@@ -119,7 +124,8 @@ impl Default for LocalizerConfig {
             imu: ImuNoise::default(),
             wheel_sigma_m: 0.002,
             wheel_sigma_per_m: 0.01,
-            body_velocity_sigmas_mps: [0.05, 0.1, 0.01],
+            body_velocity_sigmas_mps: [0.05, 0.04, 0.01],
+            body_velocity_across_per_speed: 0.06,
             imu_gap_s: 0.05,
             wheel_wait_s: 0.5,
             closures: ClosureConfig::default(),
@@ -303,6 +309,14 @@ struct KeptSubmap {
     saliency: f64,
 }
 
+/// A proposed pair: the earlier submap, whether the later ran the other way, and the
+/// shifts to search (columns; all when `None`).
+struct Candidate {
+    a: usize,
+    reversed: bool,
+    window: Option<(isize, isize)>,
+}
+
 /// A registered candidate.
 struct Match {
     a: usize,
@@ -462,7 +476,10 @@ impl<'m> Localizer<'m> {
                 accel_mps2,
                 gyro_radps,
                 ..
-            } => (1, accel_mps2.iter().chain(gyro_radps).all(|v| v.is_finite())),
+            } => (
+                1,
+                accel_mps2.iter().chain(gyro_radps).all(|v| v.is_finite()),
+            ),
             Measurement::Trace { samples, .. } => (2, samples.iter().all(|v| v.is_finite())),
         };
         let t = m.time_s();
@@ -655,7 +672,9 @@ impl<'m> Localizer<'m> {
         let mut result = self.isam.update(graph, values);
         if let (Err(e), true) = (&result, had_closures) {
             self.counts.update_failures += 1;
-            tracing::warn!("keyframe {k}: the smoother refused its loop closures ({e}); they are dropped");
+            tracing::warn!(
+                "keyframe {k}: the smoother refused its loop closures ({e}); they are dropped"
+            );
             let (graph, values) = self.keyframe_factors(k, time_s, distance_m);
             result = self.isam.update(graph, values);
         }
@@ -669,10 +688,7 @@ impl<'m> Localizer<'m> {
                 self.counts.imu_bridged_intervals += 1;
             }
         }
-        let odometer_m = self.odometer_m
-            + self
-                .wheel
-                .map_or(0.0, |(_, d)| (distance_m - d).abs());
+        let odometer_m = self.odometer_m + self.wheel.map_or(0.0, |(_, d)| (distance_m - d).abs());
         self.keyframes.push(Keyframe {
             time_s,
             distance_m,
@@ -745,24 +761,25 @@ impl<'m> Localizer<'m> {
                 self.bias(k - 1).unwrap_or_else(zero_bias),
             );
             let travel = (distance_m - previous.distance_m).abs();
-            let predicted = if pim.delta_t() > 0.0 && pim.delta_t() >= time_s - previous.time_s - 1e-6 {
-                let nav = NavState {
-                    rot: pose_i.rot.to_rotation_matrix(),
-                    p: pose_i.t,
-                    v: vel_i,
+            let predicted =
+                if pim.delta_t() > 0.0 && pim.delta_t() >= time_s - previous.time_s - 1e-6 {
+                    let nav = NavState {
+                        rot: pose_i.rot.to_rotation_matrix(),
+                        p: pose_i.t,
+                        v: vel_i,
+                    };
+                    let p = pim.predict(&nav, &bias_i);
+                    (
+                        Pose3::new(UnitQuaternion::from_rotation_matrix(&p.rot), p.p),
+                        p.v,
+                    )
+                } else {
+                    let dead_reckoned = Pose3::new(
+                        UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
+                        self.travel_since_keyframe,
+                    );
+                    (pose_i.compose(&dead_reckoned), vel_i)
                 };
-                let p = pim.predict(&nav, &bias_i);
-                (
-                    Pose3::new(UnitQuaternion::from_rotation_matrix(&p.rot), p.p),
-                    p.v,
-                )
-            } else {
-                let dead_reckoned = Pose3::new(
-                    UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
-                    self.travel_since_keyframe,
-                );
-                (pose_i.compose(&dead_reckoned), vel_i)
-            };
             let interval_s = time_s - previous.time_s;
             if pim.delta_t() < interval_s - 1e-6 {
                 // The IMU was silent for part of this interval: tie the two states loosely
@@ -800,7 +817,11 @@ impl<'m> Localizer<'m> {
             x,
             v,
             Vector3::new(speed, 0.0, 0.0),
-            sigmas(&self.config.body_velocity_sigmas_mps),
+            sigmas(&{
+                let mut s = self.config.body_velocity_sigmas_mps;
+                s[1] += self.config.body_velocity_across_per_speed * speed.abs();
+                s
+            }),
         ));
         (graph, values)
     }
@@ -822,7 +843,14 @@ impl<'m> Localizer<'m> {
             pose_key(k - 1),
             pose_key(k),
             dead_reckoned,
-            sigmas(&[turn, turn, turn, 0.01 + 0.02 * d, 0.01 + turn * d, 0.01 + turn * d]),
+            sigmas(&[
+                turn,
+                turn,
+                turn,
+                0.01 + 0.02 * d,
+                0.01 + turn * d,
+                0.01 + turn * d,
+            ]),
         ));
         let walk = |density: f64| density * interval_s.sqrt() + 1e-6;
         let (a, g) = (walk(n.accel_random_walk), walk(n.gyro_random_walk));
@@ -916,7 +944,9 @@ impl<'m> Localizer<'m> {
         let images = [image, reversed];
         let started = Instant::now();
         let features = match self.method {
-            Method::Learned(model) => Some([model.features(&images[0]), model.features(&images[1])]),
+            Method::Learned(model) => {
+                Some([model.features(&images[0]), model.features(&images[1])])
+            }
             _ => None,
         };
         self.model_s += started.elapsed().as_secs_f64();
@@ -934,334 +964,6 @@ impl<'m> Localizer<'m> {
         if !matches!(self.method, Method::Odometry) {
             self.close_loops(self.submaps.len() - 1, events);
         }
-    }
-
-    /// Submap `i`'s direction of travel on the ground by the estimate (unit, x-y).
-    fn travel_direction(&self, i: usize) -> Option<Vector2<f64>> {
-        let s = &self.submaps[i];
-        let heading = self.pose(s.start_key)?.rot * Vector3::new(s.wheel_direction, 0.0, 0.0);
-        let direction = Vector2::new(heading.x, heading.y);
-        (direction.norm() > 1e-6).then(|| direction.normalize())
-    }
-
-    /// The keyframe of B's first column in A's direction (its end when reversed, where
-    /// there is one), and what to add to the along-track offset to it to get the shift.
-    fn first_in_direction_of_a(&self, b: usize, reversed: bool) -> (usize, f64) {
-        let sb = &self.submaps[b];
-        match (reversed, sb.end_key) {
-            (false, _) => (sb.start_key, 0.0),
-            (true, Some(end)) => (end, 0.0),
-            (true, None) => (sb.start_key, -sb.length_m),
-        }
-    }
-
-    /// What the estimate predicts of the pair (A, B), with the joint marginal covariance
-    /// of the two poses carried through the GPR factor's Jacobians.
-    fn predict_pair(&self, a: usize, b: usize) -> Option<Predicted> {
-        let (ua, ub) = (self.travel_direction(a)?, self.travel_direction(b)?);
-        let heading_cos = ua.dot(&ub);
-        let (from, to) = (self.submaps[a].start_key, self.first_in_direction_of_a(b, heading_cos < 0.0));
-        let keys = [pose_key(from), pose_key(to.0)];
-        let mut values = Values::new();
-        for (k, key) in [from, to.0].into_iter().zip(keys) {
-            values.insert(key, Variable::Pose3(self.pose(k)?));
-        }
-        let offset = GroundOffsetFactor::new(keys[0], keys[1], [0.0, 0.0], self.lever_arm(), NoiseModel::unit(2));
-        let (s, jacobians) = offset.evaluate(&values).ok()?;
-        let joint = self.isam.joint_marginal_covariance(&keys).ok()?;
-        let mut j = nalgebra::DMatrix::zeros(2, 12);
-        j.view_mut((0, 0), (2, 6)).copy_from(&jacobians[0]);
-        j.view_mut((0, 6), (2, 6)).copy_from(&jacobians[1]);
-        let c = &j * &joint * j.transpose();
-        let direction = self.submaps[a].wheel_direction;
-        Some(Predicted {
-            shift_m: direction * s[0] + to.1,
-            across_m: s[1],
-            covariance: Matrix2::new(c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]),
-            heading_cos,
-            yaw_variance: joint[(2, 2)] + joint[(8, 8)] - 2.0 * joint[(2, 8)],
-        })
-    }
-
-    /// The true ground line of submap `i` (antenna at its first and last trace).
-    fn true_line(&self, i: usize) -> Option<[[f64; 2]; 2]> {
-        let truth = self.truth.as_ref()?;
-        let s = &self.submaps[i];
-        let (p0, p1) = (truth.at(s.time_s[0])?, truth.at(s.time_s[1])?);
-        Some([[p0.x, p0.y], [p1.x, p1.y]])
-    }
-
-    /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
-    /// search window.
-    fn candidates(&self, b: usize) -> Vec<(usize, bool, Option<(isize, isize)>)> {
-        let config = &self.config.closures;
-        let sb = &self.submaps[b];
-        let earlier = (0..b).filter(|&a| self.submaps[a].time_s[1] + config.min_gap_s <= sb.time_s[0]);
-        match self.config.detection {
-            Detection::Oracle => {
-                let Some(line_b) = self.true_line(b) else {
-                    return Vec::new();
-                };
-                earlier
-                    .filter_map(|a| {
-                        let relation = Relation::between(self.true_line(a)?, line_b);
-                        (relation.classify(&PairRules::default()) == Some(true))
-                            .then_some((a, relation.reversed, None))
-                    })
-                    .collect()
-            }
-            Detection::Own => earlier
-                .filter(|&a| {
-                    // Cheap before the joint marginal: roughly parallel or antiparallel.
-                    let (Some(ua), Some(ub)) = (self.travel_direction(a), self.travel_direction(b)) else {
-                        return false;
-                    };
-                    ua.dot(&ub).abs() > 45f64.to_radians().cos()
-                })
-                .filter_map(|a| {
-                    let predicted = self.predict_pair(a, b)?;
-                    let searchable =
-                        Engineered::default().shifts(&self.submaps[a].images[0], &sb.images[0]);
-                    let g = gate(&predicted, self.config.submap.resolution_m, searchable, config)
-                        .ok()?;
-                    tracing::debug!(
-                        "proposed {a} → {b}: shift {:+.3} ± {:.3} m, across {:+.3} ± {:.3} m",
-                        predicted.shift_m,
-                        predicted.covariance[(0, 0)].sqrt(),
-                        predicted.across_m,
-                        predicted.covariance[(1, 1)].sqrt()
-                    );
-                    Some((a, predicted.heading_cos < 0.0, Some(g.window)))
-                })
-                .collect(),
-        }
-    }
-
-    /// Registers one candidate with the method; `None` when the model refuses it.
-    fn register(
-        &mut self,
-        a: usize,
-        b: usize,
-        reversed: bool,
-        window: Option<(isize, isize)>,
-    ) -> Option<Match> {
-        let config = self.config.closures;
-        let (sa, sb) = (&self.submaps[a], &self.submaps[b]);
-        let resolution = self.config.submap.resolution_m;
-        let started = Instant::now();
-        let found = match self.method {
-            Method::Odometry => None,
-            Method::Engineered => Engineered::default()
-                .register_within(&sa.images[0], &sb.images[usize::from(reversed)], resolution, window)
-                .filter(|r| r.score >= config.engineered_min_score)
-                .map(|r| Match {
-                    a,
-                    reversed,
-                    shift_m: r.shift_m,
-                    sigma_m: config.engineered_sigma_m,
-                    score: r.score,
-                }),
-            Method::Learned(model) => {
-                let (fa, fb) = (sa.features.as_ref()?, sb.features.as_ref()?);
-                let features = model.correlate_within(&fa[0], &fb[usize::from(reversed)], window);
-                let p = model.predict(&features, [sa.saliency, sb.saliency]);
-                tracing::debug!(
-                    "submaps {a} and {b}: overlap {:.2}, salient {}, shift {:+.3} m",
-                    p.overlap,
-                    p.salient,
-                    p.linear_m
-                );
-                p.accepted.then(|| Match {
-                    a,
-                    reversed,
-                    shift_m: p.linear_m,
-                    sigma_m: p.sigma_m.max(config.learned_sigma_floor_m),
-                    score: p.overlap,
-                })
-            }
-            Method::Oracle => {
-                let relation = Relation::between(self.true_line(a)?, self.true_line(b)?);
-                (relation.classify(&PairRules::default()) == Some(true)).then(|| Match {
-                    a,
-                    reversed,
-                    shift_m: relation.shift_m,
-                    sigma_m: config.oracle_sigma_m,
-                    score: relation.shared,
-                })
-            }
-        };
-        self.model_s += started.elapsed().as_secs_f64();
-        found
-    }
-
-    /// Proposes, registers and checks closures for the new submap `b`.
-    fn close_loops(&mut self, b: usize, events: &mut Vec<Event>) {
-        self.expire_pending(b);
-        let candidates = self.candidates(b);
-        self.counts.proposed += candidates.len() as u64;
-        let mut matches: Vec<Match> = Vec::new();
-        for (a, reversed, window) in candidates {
-            match self.register(a, b, reversed, window) {
-                Some(m) => matches.push(m),
-                None => {
-                    self.counts.refused_by_model += 1;
-                    tracing::debug!("closure {a} → {b}: refused by the {} model", self.method.name());
-                }
-            }
-        }
-        // Of a submap's matches, the best (the paper's rule for the engineered model).
-        matches.sort_by(|x, y| y.score.total_cmp(&x.score));
-        self.counts.superseded += matches.len().saturating_sub(1) as u64;
-        let Some(best) = matches.into_iter().next() else {
-            return;
-        };
-        let closure = self.closure(&best, b);
-        self.closures.push(closure);
-        let id = self.closures.len() - 1;
-        let innovations = |status: ClosureStatus, this: &Self| -> Vec<Innovation> {
-            this.closures
-                .iter()
-                .enumerate()
-                .filter(|&(i, c)| c.status == status && i != id)
-                .filter_map(|(i, c)| this.innovation(i, c))
-                .collect()
-        };
-        let (accepted, pending) = (
-            innovations(ClosureStatus::Accepted, self),
-            innovations(ClosureStatus::Pending, self),
-        );
-        let Some(new) = self.innovation(id, &self.closures[id]) else {
-            return;
-        };
-        match judge(&new, &accepted, &pending, &self.config.closures) {
-            Verdict::Accept(ids) => {
-                for i in ids {
-                    self.accept(i, events);
-                }
-            }
-            Verdict::Inconsistent => {
-                self.counts.inconsistent += 1;
-                self.closures[id].status = ClosureStatus::Inconsistent;
-                tracing::info!(
-                    "closure {} → {b}: inconsistent with accepted closures (innovation {:+.3} m)",
-                    best.a,
-                    new.innovation_m
-                );
-            }
-            Verdict::Pending => {
-                tracing::debug!("closure {} → {b}: waits for support", best.a);
-            }
-        }
-    }
-
-    /// The factor a match makes: its keyframes and measurement.
-    fn closure(&self, m: &Match, b: usize) -> Closure {
-        let sa = &self.submaps[m.a];
-        let from = sa.start_key;
-        let (to, correction) = self.first_in_direction_of_a(b, m.reversed);
-        let along_a = m.shift_m - correction;
-        let measured_m = sa.wheel_direction * along_a;
-        let truth = self.truth.as_ref().and_then(|truth| {
-            let (p0, p1) = (truth.at(sa.time_s[0])?, truth.at(sa.time_s[1])?);
-            let direction = (p1 - p0).normalize();
-            let (q0, q1) = (
-                truth.at(self.keyframes[from].time_s)?,
-                truth.at(self.keyframes[to].time_s)?,
-            );
-            let relation = Relation::between(self.true_line(m.a)?, self.true_line(b)?);
-            let shares_ground =
-                relation.lateral_m < 0.25 && relation.cos > 20f64.to_radians().cos() && relation.shared > 0.0;
-            Some((sa.wheel_direction * direction.dot(&(q1 - q0)), !shares_ground))
-        });
-        Closure {
-            a: m.a,
-            b,
-            reversed: m.reversed,
-            shift_m: m.shift_m,
-            sigma_m: m.sigma_m,
-            keyframes: [from, to],
-            measured_m,
-            true_m: truth.map(|t| t.0),
-            false_match: truth.map(|t| t.1),
-            status: ClosureStatus::Pending,
-            odometer_m: [self.keyframes[from].odometer_m, self.keyframes[to].odometer_m],
-        }
-    }
-
-    /// What the current estimate predicts a closure's factor measures, m.
-    fn predicted(&self, c: &Closure) -> Option<f64> {
-        let (a, b) = (self.pose(c.keyframes[0])?, self.pose(c.keyframes[1])?);
-        let l = self.lever_arm();
-        let (qa, qb) = (a.t + a.rot * l, b.t + b.rot * l);
-        Some((a.rot.inverse() * (qb - qa)).x)
-    }
-
-    fn innovation(&self, id: usize, c: &Closure) -> Option<Innovation> {
-        Some(Innovation {
-            id,
-            innovation_m: c.measured_m - self.predicted(c)?,
-            sigma_m: c.sigma_m,
-            odometer_m: c.odometer_m,
-        })
-    }
-
-    /// Pending closures that no later submap can support any more.
-    fn expire_pending(&mut self, b: usize) {
-        let odometer = self.keyframes[self.submaps[b].start_key].odometer_m;
-        let reach = self.config.closures.neighbourhood_m;
-        for c in &mut self.closures {
-            if c.status == ClosureStatus::Pending && c.odometer_m[1] + reach < odometer {
-                c.status = ClosureStatus::Unsupported;
-                self.counts.unsupported += 1;
-                tracing::debug!("closure {} → {}: expired without support", c.a, c.b);
-            }
-        }
-    }
-
-    /// Puts closure `i` into the graph (with the next keyframe's update).
-    fn accept(&mut self, i: usize, events: &mut Vec<Event>) {
-        let c = &mut self.closures[i];
-        c.status = ClosureStatus::Accepted;
-        self.counts.accepted += 1;
-        if c.false_match == Some(true) {
-            self.counts.accepted_false_matches += 1;
-        }
-        if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
-            self.counts.accepted_within_5cm += 1;
-        }
-        let noise = NoiseModel::isotropic(1, c.sigma_m)
-            .and_then(|n| {
-                n.robust(RobustKernel::Cauchy {
-                    k: self.config.closures.cauchy_k,
-                })
-            })
-            .expect("a positive sigma and kernel");
-        // Along track only: the models measure nothing across, and a match on ground that
-        // runs across both passes (a pipe, a row of bars) is right along track even where
-        // the passes lie apart.
-        self.pending_factors.add(
-            AlongTrackFactor::new(
-                pose_key(c.keyframes[0]),
-                pose_key(c.keyframes[1]),
-                c.measured_m,
-                noise,
-            )
-            .with_lever_arm(Vector3::from(self.config.lever_arm_m)),
-        );
-        tracing::info!(
-            "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
-            c.a,
-            c.b,
-            if c.reversed { "reversed" } else { "same way" },
-            c.measured_m,
-            c.sigma_m,
-            c.keyframes[0],
-            c.keyframes[1],
-            c.true_m
-                .map(|t| format!(", truth {t:+.3} m"))
-                .unwrap_or_default()
-        );
-        events.push(Event::Closure(c.clone()));
     }
 
     /// Ends the stream: the last submaps and closures, a last keyframe, and the smoother
@@ -1295,7 +997,7 @@ impl<'m> Localizer<'m> {
                 tracing::warn!("the last loop closures were refused: {e}");
             }
         }
-        for _ in 0..3 {
+        for _ in 0..10 {
             if self.isam.is_empty() || self.isam.relinearize_all().is_err() {
                 break;
             }

@@ -47,9 +47,8 @@ impl Measurement {
 /// A sequence folder's records as one stream, in time order (at equal times: wheel, IMU,
 /// then the trace, so that a trace finds the wheel reading of its instant).
 pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
-    let mut out: Vec<(u8, Measurement)> = Vec::with_capacity(
-        sequence.odometry.len() + sequence.imu.len() + sequence.gpr.len(),
-    );
+    let mut out: Vec<(u8, Measurement)> =
+        Vec::with_capacity(sequence.odometry.len() + sequence.imu.len() + sequence.gpr.len());
     out.extend(sequence.odometry.iter().map(|o| {
         (
             0,

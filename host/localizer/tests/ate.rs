@@ -19,7 +19,10 @@ fn evo(name: &str) -> serde_json::Value {
 fn ate_agrees_with_evo_to_a_micrometre_with_se3_and_sim3_alignment() {
     let truth = read_tum(&fixture("truth.tum")).unwrap();
     let estimate = read_tum(&fixture("estimate.tum")).unwrap();
-    for (alignment, file) in [(Alignment::Se3, "evo-se3.json"), (Alignment::Sim3, "evo-sim3.json")] {
+    for (alignment, file) in [
+        (Alignment::Se3, "evo-se3.json"),
+        (Alignment::Sim3, "evo-sim3.json"),
+    ] {
         let ours = ate(&truth, &estimate, alignment).unwrap().stats;
         let theirs = evo(file);
         for (name, value) in [
@@ -45,6 +48,10 @@ fn only_poses_within_ten_milliseconds_are_compared() {
     let estimate = read_tum(&fixture("estimate.tum")).unwrap();
     let result = ate(&truth, &estimate, Alignment::Se3).unwrap();
     // The estimate's keyframes fall on the 10 Hz truth only now and then.
-    assert!(result.stats.poses < estimate.len(), "{}", result.stats.poses);
+    assert!(
+        result.stats.poses < estimate.len(),
+        "{}",
+        result.stats.poses
+    );
     assert!(result.stats.poses > 10);
 }

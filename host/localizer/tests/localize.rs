@@ -23,7 +23,8 @@ fn simulated(environment: Environment, path: PathKind, seed: u64) -> NamedSequen
 }
 
 fn shipped_model() -> Model {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors");
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors");
     Model::load(&path, tch::Device::Cpu).unwrap()
 }
 
@@ -40,12 +41,19 @@ fn learned_loop_closures_found_by_the_localizer_beat_odometry() {
     let (o, l, t) = (ate(&odometry), ate(&learned), ate(&oracle));
     assert_eq!(odometry.counts.accepted, 0);
     assert!(learned.counts.accepted >= 5, "{:?}", learned.counts);
-    assert_eq!(learned.counts.accepted_false_matches, 0, "{:?}", learned.counts);
+    assert_eq!(
+        learned.counts.accepted_false_matches, 0,
+        "{:?}",
+        learned.counts
+    );
     assert!(l < 0.9 * o, "learned {l:.3} m, odometry {o:.3} m");
     assert!(t < o, "oracle {t:.3} m, odometry {o:.3} m");
     // One keyframe per half metre of travel or second, all of them finite.
     assert!(learned.poses.len() > 40);
-    assert!(learned.poses.iter().all(|p| p.position_m.iter().all(|v| v.is_finite())));
+    assert!(learned
+        .poses
+        .iter()
+        .all(|p| p.position_m.iter().all(|v| v.is_finite())));
 }
 
 /// The stream with a NaN, a sample from the past, a second of IMU lost and three seconds
@@ -58,7 +66,9 @@ fn damaged(stream: Vec<Measurement>) -> Vec<Measurement> {
         match &m {
             Measurement::Imu { .. } if (10.0..11.0).contains(&t) => continue,
             Measurement::Trace { .. } if (20.0..23.0).contains(&t) => continue,
-            Measurement::Imu { time_s, gyro_radps, .. } if t > 5.0 && !poisoned => {
+            Measurement::Imu {
+                time_s, gyro_radps, ..
+            } if t > 5.0 && !poisoned => {
                 poisoned = true;
                 out.push(Measurement::Imu {
                     time_s: *time_s,
@@ -93,16 +103,30 @@ fn a_damaged_stream_is_survived_every_fault_counted() {
     assert_eq!(c.time_backwards, 1, "{c:?}");
     assert!(c.imu_gaps >= 1, "{c:?}");
     assert!(c.imu_bridged_intervals >= 1, "{c:?}");
-    assert!(c.submaps_rejected.contains_key("gap between traces"), "{c:?}");
+    assert!(
+        c.submaps_rejected.contains_key("gap between traces"),
+        "{c:?}"
+    );
     assert_eq!(c.update_failures, 0, "{c:?}");
     // It went on: as many keyframes as the clean run, within a few, every one finite, and
     // a trajectory as good as odometry's within centimetres.
-    assert!(run.poses.len() + 5 >= clean.poses.len(), "{} vs {}", run.poses.len(), clean.poses.len());
-    assert!(run.poses.iter().all(|p| p.position_m.iter().all(|v| v.is_finite())));
+    assert!(
+        run.poses.len() + 5 >= clean.poses.len(),
+        "{} vs {}",
+        run.poses.len(),
+        clean.poses.len()
+    );
+    assert!(run
+        .poses
+        .iter()
+        .all(|p| p.position_m.iter().all(|v| v.is_finite())));
     let ate = run_ate(&sequence, &run).unwrap().stats.rmse_m;
     let odometry = run_ate(&sequence, &localize(&sequence, Method::Odometry, &config))
         .unwrap()
         .stats
         .rmse_m;
-    assert!(ate < odometry + 0.05, "damaged {ate:.3} m, odometry {odometry:.3} m");
+    assert!(
+        ate < odometry + 0.05,
+        "damaged {ate:.3} m, odometry {odometry:.3} m"
+    );
 }

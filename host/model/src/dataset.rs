@@ -5,7 +5,7 @@ use std::borrow::Cow;
 
 use std::path::{Path, PathBuf};
 
-use groundenc_dataset::{DatasetError, RadarSettings, Sequence};
+use groundenc_dataset::{BadRows, DatasetError, RadarSettings, Sequence};
 use groundenc_gpr::submap::SubmapConfig;
 
 use crate::pairs::{
@@ -50,29 +50,44 @@ pub struct NamedSequence {
 impl NamedSequence {
     /// Reads a sequence folder: the site's kind from its `metadata.json`, else the first
     /// word of its name; the radar's timing from the metadata, else the rig's Noggin 500.
+    /// A bad row is an error.
     pub fn read(dir: &Path) -> Result<Self, DatasetError> {
+        Ok(Self::read_with(dir, BadRows::Refuse)?.0)
+    }
+
+    /// The same, doing `bad_rows` with rows it cannot take; returns the rows it skipped.
+    pub fn read_with(
+        dir: &Path,
+        bad_rows: BadRows,
+    ) -> Result<(Self, Vec<DatasetError>), DatasetError> {
         let name = dir
             .file_name()
             .map(|n| n.to_string_lossy().into_owned())
             .unwrap_or_default();
-        let sequence = Sequence::read(dir)?;
+        let (sequence, skipped) = Sequence::read_with(dir, bad_rows)?;
         let radar = RadarSettings::read(dir)?.unwrap_or(RadarSettings::NOGGIN_500);
         let environment = std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
             .ok()
             .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
             .and_then(|v| v["config"]["environment"].as_str().map(str::to_owned))
             .unwrap_or_else(|| name.split('-').next().unwrap_or(&name).to_owned());
-        Ok(Self {
+        let named = Self {
             name,
             environment,
             sequence,
             radar,
-        })
+        };
+        Ok((named, skipped))
     }
 
     /// Every sequence folder in `dir` (a folder holding a GPR file), by name; empty when
-    /// there is none.
+    /// there is none. A bad row is an error.
     pub fn read_all(dir: &Path) -> Result<Vec<Self>, DatasetError> {
+        Self::folders(dir)?.iter().map(|f| Self::read(f)).collect()
+    }
+
+    /// The sequence folders in `dir`, by name.
+    pub fn folders(dir: &Path) -> Result<Vec<PathBuf>, DatasetError> {
         let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
             .map_err(|e| DatasetError::Io {
                 path: dir.to_path_buf(),
@@ -82,7 +97,7 @@ impl NamedSequence {
             .filter(|p| p.join(groundenc_dataset::GPR_FILE).is_file())
             .collect();
         folders.sort();
-        folders.iter().map(|f| Self::read(f)).collect()
+        Ok(folders)
     }
 }
 

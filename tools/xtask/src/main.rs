@@ -354,12 +354,27 @@ fn demo() -> Result<()> {
     let sequences = out.join("sequences");
     for (env, kind, seed) in DEMO_SEQUENCES {
         let dir = sequences.join(format!("{env}-{kind}-{seed}"));
-        groundenc(&["simulate", "sequence", "--env", env, "--path", kind, "--seed", seed, &path(&dir)])?;
+        groundenc(&[
+            "simulate",
+            "sequence",
+            "--env",
+            env,
+            "--path",
+            kind,
+            "--seed",
+            seed,
+            &path(&dir),
+        ])?;
     }
     groundenc(&["evaluate", &path(&sequences)])?;
     for (env, kind, seed) in DEMO_SEQUENCES {
         let name = format!("{env}-{kind}-{seed}");
-        groundenc(&["localize", &path(&sequences.join(&name)), "-o", &path(&out.join(&name))])?;
+        groundenc(&[
+            "localize",
+            &path(&sequences.join(&name)),
+            "-o",
+            &path(&out.join(&name)),
+        ])?;
     }
     // The parts after: the board's link, the simulated suite and a look at one of its
     // sequences, the GPR sensor model on the validation revisits, iSAM2 on a pose graph.
@@ -482,14 +497,28 @@ fn localizer_figures() -> Result<()> {
     let groundenc = |args: &[&str]| -> Result<Vec<serde_json::Value>> {
         json_lines(
             cargo()
-                .args(["run", "--quiet", "--release", "--package", "groundenc-cli", "--"])
+                .args([
+                    "run",
+                    "--quiet",
+                    "--release",
+                    "--package",
+                    "groundenc-cli",
+                    "--",
+                ])
                 .args(args),
         )
     };
     let suite_arg = suite.to_string_lossy().into_owned();
     run_command(
         cargo()
-            .args(["run", "--quiet", "--release", "--package", "groundenc-cli", "--"])
+            .args([
+                "run",
+                "--quiet",
+                "--release",
+                "--package",
+                "groundenc-cli",
+                "--",
+            ])
             .args(["simulate", "suite", &suite_arg]),
     )?;
     for jobs in ["2", "1"] {

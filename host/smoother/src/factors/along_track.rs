@@ -61,7 +61,10 @@ impl Factor for AlongTrackFactor {
         let b: Pose3 = value_of(values, self.keys[1])?;
         let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
         let e = DVector::from_element(1, s.x - self.distance_m);
-        Ok((e, vec![ja.rows(0, 1).into_owned(), jb.rows(0, 1).into_owned()]))
+        Ok((
+            e,
+            vec![ja.rows(0, 1).into_owned(), jb.rows(0, 1).into_owned()],
+        ))
     }
 }
 

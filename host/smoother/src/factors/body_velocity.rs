@@ -22,7 +22,12 @@ pub struct BodyVelocityFactor {
 impl BodyVelocityFactor {
     /// The velocity `velocity` (navigation frame) seen from `pose` is `velocity_body_mps`,
     /// with `noise` (3-D).
-    pub fn new(pose: Key, velocity: Key, velocity_body_mps: Vector3<f64>, noise: NoiseModel) -> Self {
+    pub fn new(
+        pose: Key,
+        velocity: Key,
+        velocity_body_mps: Vector3<f64>,
+        noise: NoiseModel,
+    ) -> Self {
         Self {
             keys: [pose, velocity],
             velocity_body_mps,
@@ -85,10 +90,22 @@ mod tests {
     #[test]
     fn a_vehicle_facing_its_velocity_has_no_sideways_error() {
         let mut values = Values::new();
-        let facing_y = Pose3::exp(&Vector6::new(0.0, 0.0, std::f64::consts::FRAC_PI_2, 0.0, 0.0, 0.0));
+        let facing_y = Pose3::exp(&Vector6::new(
+            0.0,
+            0.0,
+            std::f64::consts::FRAC_PI_2,
+            0.0,
+            0.0,
+            0.0,
+        ));
         values.insert(Key(0), Variable::Pose3(facing_y));
         values.insert(Key(1), Variable::Velocity(Vector3::new(0.0, 0.8, 0.0)));
-        let f = BodyVelocityFactor::new(Key(0), Key(1), Vector3::new(0.8, 0.0, 0.0), NoiseModel::unit(3));
+        let f = BodyVelocityFactor::new(
+            Key(0),
+            Key(1),
+            Vector3::new(0.8, 0.0, 0.0),
+            NoiseModel::unit(3),
+        );
         let (e, _) = f.evaluate(&values).unwrap();
         assert!(e.norm() < 1e-12, "{e}");
     }

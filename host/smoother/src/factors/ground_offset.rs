@@ -53,7 +53,10 @@ impl Factor for GroundOffsetFactor {
         let b: Pose3 = value_of(values, self.keys[1])?;
         let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
         let e = DVector::from_column_slice(&[s.x - self.offset_m[0], s.y - self.offset_m[1]]);
-        Ok((e, vec![ja.rows(0, 2).into_owned(), jb.rows(0, 2).into_owned()]))
+        Ok((
+            e,
+            vec![ja.rows(0, 2).into_owned(), jb.rows(0, 2).into_owned()],
+        ))
     }
 }
 
@@ -93,9 +96,18 @@ mod tests {
     fn a_pose_ahead_and_to_the_left_has_that_offset() {
         let mut values = Values::new();
         values.insert(Key(0), Variable::Pose3(Pose3::identity()));
-        let b = Pose3::new(nalgebra::UnitQuaternion::identity(), Vector3::new(0.5, 0.2, 0.0));
+        let b = Pose3::new(
+            nalgebra::UnitQuaternion::identity(),
+            Vector3::new(0.5, 0.2, 0.0),
+        );
         values.insert(Key(1), Variable::Pose3(b));
-        let f = GroundOffsetFactor::new(Key(0), Key(1), [0.5, 0.0], Vector3::zeros(), NoiseModel::unit(2));
+        let f = GroundOffsetFactor::new(
+            Key(0),
+            Key(1),
+            [0.5, 0.0],
+            Vector3::zeros(),
+            NoiseModel::unit(2),
+        );
         let (e, _) = f.evaluate(&values).unwrap();
         assert!((e[0]).abs() < 1e-12 && (e[1] - 0.2).abs() < 1e-12, "{e}");
     }

@@ -361,19 +361,51 @@ impl Clique {
     /// The covariance of the frontals, and between them and other variables `V`, given
     /// the separator's covariance `sigma_ss` and its covariance with `V`, `sigma_sv`:
     /// `Σ_FF = L⁻ᵀL⁻¹ + W Σ_SS Wᵀ`, `Σ_FV = −W Σ_SV`, with `W = L⁻ᵀ S`.
-    pub fn frontal_covariance(&self, sigma_ss: &Mat<f64>, sigma_sv: &Mat<f64>) -> (Mat<f64>, Mat<f64>) {
+    pub fn frontal_covariance(
+        &self,
+        sigma_ss: &Mat<f64>,
+        sigma_sv: &Mat<f64>,
+    ) -> (Mat<f64>, Mat<f64>) {
         let nf = self.l.nrows();
         let mut l_inv = Mat::<f64>::identity(nf, nf);
         solve_lower_triangular_in_place(self.l.as_ref(), l_inv.as_mut(), Par::Seq);
         let mut w = self.s.clone();
         solve_upper_triangular_in_place(self.l.as_ref().transpose(), w.as_mut(), Par::Seq);
         let mut ff = Mat::<f64>::zeros(nf, nf);
-        matmul(ff.as_mut(), Accum::Replace, l_inv.transpose(), l_inv.as_ref(), 1.0, Par::Seq);
+        matmul(
+            ff.as_mut(),
+            Accum::Replace,
+            l_inv.transpose(),
+            l_inv.as_ref(),
+            1.0,
+            Par::Seq,
+        );
         let mut fs = Mat::<f64>::zeros(nf, sigma_ss.ncols());
-        matmul(fs.as_mut(), Accum::Replace, w.as_ref(), sigma_ss.as_ref(), 1.0, Par::Seq);
-        matmul(ff.as_mut(), Accum::Add, fs.as_ref(), w.as_ref().transpose(), 1.0, Par::Seq);
+        matmul(
+            fs.as_mut(),
+            Accum::Replace,
+            w.as_ref(),
+            sigma_ss.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            ff.as_mut(),
+            Accum::Add,
+            fs.as_ref(),
+            w.as_ref().transpose(),
+            1.0,
+            Par::Seq,
+        );
         let mut fv = Mat::<f64>::zeros(nf, sigma_sv.ncols());
-        matmul(fv.as_mut(), Accum::Replace, w.as_ref(), sigma_sv.as_ref(), -1.0, Par::Seq);
+        matmul(
+            fv.as_mut(),
+            Accum::Replace,
+            w.as_ref(),
+            sigma_sv.as_ref(),
+            -1.0,
+            Par::Seq,
+        );
         (ff, fv)
     }
 }

@@ -630,7 +630,12 @@ impl Isam2 {
     pub fn joint_marginal_covariance(&self, keys: &[Key]) -> Result<DMatrix<f64>, Isam2Error> {
         let targets: Vec<usize> = keys
             .iter()
-            .map(|k| self.slots.get(k).copied().ok_or(Isam2Error::UnknownVariable(*k)))
+            .map(|k| {
+                self.slots
+                    .get(k)
+                    .copied()
+                    .ok_or(Isam2Error::UnknownVariable(*k))
+            })
             .collect::<Result<_, _>>()?;
         // The cliques on the paths from the roots down to the targets' cliques.
         let mut wanted = std::collections::HashSet::new();
@@ -648,7 +653,11 @@ impl Isam2 {
         }
         let at = hessian::offsets(joint.vars.iter().map(|&v| self.dims[v]));
         let place = |t: usize| {
-            let k = joint.vars.iter().position(|&u| u == t).expect("a target is kept");
+            let k = joint
+                .vars
+                .iter()
+                .position(|&u| u == t)
+                .expect("a target is kept");
             (at[k], self.dims[t])
         };
         let starts = hessian::offsets(targets.iter().map(|&t| self.dims[t]));

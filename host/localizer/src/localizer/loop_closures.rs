@@ -1,0 +1,380 @@
+//! The localizer's loop closures: which earlier submaps a new one is proposed against,
+//! registering them with the method, and the consistency check before a GPR factor enters
+//! the graph ([`crate::closures`] holds the gate's and the check's rules).
+
+use super::*;
+
+impl Localizer<'_> {
+    /// Submap `i`'s direction of travel on the ground by the estimate (unit, x-y).
+    fn travel_direction(&self, i: usize) -> Option<Vector2<f64>> {
+        let s = &self.submaps[i];
+        let heading = self.pose(s.start_key)?.rot * Vector3::new(s.wheel_direction, 0.0, 0.0);
+        let direction = Vector2::new(heading.x, heading.y);
+        (direction.norm() > 1e-6).then(|| direction.normalize())
+    }
+
+    /// The keyframe of B's first column in A's direction (its end when reversed, where
+    /// there is one), and what to add to the along-track offset to it to get the shift.
+    fn first_in_direction_of_a(&self, b: usize, reversed: bool) -> (usize, f64) {
+        let sb = &self.submaps[b];
+        match (reversed, sb.end_key) {
+            (false, _) => (sb.start_key, 0.0),
+            (true, Some(end)) => (end, 0.0),
+            (true, None) => (sb.start_key, -sb.length_m),
+        }
+    }
+
+    /// What the estimate predicts of the pair (A, B), with the joint marginal covariance
+    /// of the two poses carried through the GPR factor's Jacobians.
+    fn predict_pair(&self, a: usize, b: usize) -> Option<Predicted> {
+        let (ua, ub) = (self.travel_direction(a)?, self.travel_direction(b)?);
+        let heading_cos = ua.dot(&ub);
+        let (from, to) = (
+            self.submaps[a].start_key,
+            self.first_in_direction_of_a(b, heading_cos < 0.0),
+        );
+        let keys = [pose_key(from), pose_key(to.0)];
+        let mut values = Values::new();
+        for (k, key) in [from, to.0].into_iter().zip(keys) {
+            values.insert(key, Variable::Pose3(self.pose(k)?));
+        }
+        let offset = GroundOffsetFactor::new(
+            keys[0],
+            keys[1],
+            [0.0, 0.0],
+            self.lever_arm(),
+            NoiseModel::unit(2),
+        );
+        let (s, jacobians) = offset.evaluate(&values).ok()?;
+        let joint = self.isam.joint_marginal_covariance(&keys).ok()?;
+        let mut j = nalgebra::DMatrix::zeros(2, 12);
+        j.view_mut((0, 0), (2, 6)).copy_from(&jacobians[0]);
+        j.view_mut((0, 6), (2, 6)).copy_from(&jacobians[1]);
+        let c = &j * &joint * j.transpose();
+        let direction = self.submaps[a].wheel_direction;
+        Some(Predicted {
+            shift_m: direction * s[0] + to.1,
+            across_m: s[1],
+            covariance: Matrix2::new(c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]),
+            heading_cos,
+            yaw_variance: joint[(2, 2)] + joint[(8, 8)] - 2.0 * joint[(2, 8)],
+        })
+    }
+
+    /// The true ground line of submap `i` (antenna at its first and last trace).
+    fn true_line(&self, i: usize) -> Option<[[f64; 2]; 2]> {
+        let truth = self.truth.as_ref()?;
+        let s = &self.submaps[i];
+        let (p0, p1) = (truth.at(s.time_s[0])?, truth.at(s.time_s[1])?);
+        Some([[p0.x, p0.y], [p1.x, p1.y]])
+    }
+
+    /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
+    /// search window.
+    fn candidates(&self, b: usize) -> Vec<Candidate> {
+        let config = &self.config.closures;
+        let sb = &self.submaps[b];
+        let earlier =
+            (0..b).filter(|&a| self.submaps[a].time_s[1] + config.min_gap_s <= sb.time_s[0]);
+        match self.config.detection {
+            Detection::Oracle => {
+                let Some(line_b) = self.true_line(b) else {
+                    return Vec::new();
+                };
+                earlier
+                    .filter_map(|a| {
+                        let relation = Relation::between(self.true_line(a)?, line_b);
+                        (relation.classify(&PairRules::default()) == Some(true)).then_some(
+                            Candidate {
+                                a,
+                                reversed: relation.reversed,
+                                window: None,
+                            },
+                        )
+                    })
+                    .collect()
+            }
+            Detection::Own => earlier
+                .filter(|&a| {
+                    // Cheap before the joint marginal: roughly parallel or antiparallel.
+                    let (Some(ua), Some(ub)) = (self.travel_direction(a), self.travel_direction(b))
+                    else {
+                        return false;
+                    };
+                    ua.dot(&ub).abs() > 45f64.to_radians().cos()
+                })
+                .filter_map(|a| {
+                    let predicted = self.predict_pair(a, b)?;
+                    let searchable =
+                        Engineered::default().shifts(&self.submaps[a].images[0], &sb.images[0]);
+                    let g = gate(
+                        &predicted,
+                        self.config.submap.resolution_m,
+                        searchable,
+                        config,
+                    )
+                    .ok()?;
+                    tracing::debug!(
+                        "proposed {a} → {b}: shift {:+.3} ± {:.3} m, across {:+.3} ± {:.3} m",
+                        predicted.shift_m,
+                        predicted.covariance[(0, 0)].sqrt(),
+                        predicted.across_m,
+                        predicted.covariance[(1, 1)].sqrt()
+                    );
+                    Some(Candidate {
+                        a,
+                        reversed: predicted.heading_cos < 0.0,
+                        window: Some(g.window),
+                    })
+                })
+                .collect(),
+        }
+    }
+
+    /// Registers one candidate with the method; `None` when the model refuses it.
+    fn register(
+        &mut self,
+        a: usize,
+        b: usize,
+        reversed: bool,
+        window: Option<(isize, isize)>,
+    ) -> Option<Match> {
+        let config = self.config.closures;
+        let (sa, sb) = (&self.submaps[a], &self.submaps[b]);
+        let resolution = self.config.submap.resolution_m;
+        let started = Instant::now();
+        let found = match self.method {
+            Method::Odometry => None,
+            Method::Engineered => Engineered::default()
+                .register_within(
+                    &sa.images[0],
+                    &sb.images[usize::from(reversed)],
+                    resolution,
+                    window,
+                )
+                .filter(|r| r.score >= config.engineered_min_score)
+                .map(|r| Match {
+                    a,
+                    reversed,
+                    shift_m: r.shift_m,
+                    sigma_m: config.engineered_sigma_m,
+                    score: r.score,
+                }),
+            Method::Learned(model) => {
+                let (fa, fb) = (sa.features.as_ref()?, sb.features.as_ref()?);
+                let features = model.correlate_within(&fa[0], &fb[usize::from(reversed)], window);
+                let p = model.predict(&features, [sa.saliency, sb.saliency]);
+                tracing::debug!(
+                    "submaps {a} and {b}: overlap {:.2}, salient {}, shift {:+.3} m",
+                    p.overlap,
+                    p.salient,
+                    p.linear_m
+                );
+                p.accepted.then(|| Match {
+                    a,
+                    reversed,
+                    shift_m: p.linear_m,
+                    sigma_m: p.sigma_m.max(config.learned_sigma_floor_m),
+                    score: p.overlap,
+                })
+            }
+            Method::Oracle => {
+                let relation = Relation::between(self.true_line(a)?, self.true_line(b)?);
+                (relation.classify(&PairRules::default()) == Some(true)).then_some(Match {
+                    a,
+                    reversed,
+                    shift_m: relation.shift_m,
+                    sigma_m: config.oracle_sigma_m,
+                    score: relation.shared,
+                })
+            }
+        };
+        self.model_s += started.elapsed().as_secs_f64();
+        found
+    }
+
+    /// Proposes, registers and checks closures for the new submap `b`.
+    pub(super) fn close_loops(&mut self, b: usize, events: &mut Vec<Event>) {
+        self.expire_pending(b);
+        let candidates = self.candidates(b);
+        self.counts.proposed += candidates.len() as u64;
+        let mut matches: Vec<Match> = Vec::new();
+        for Candidate {
+            a,
+            reversed,
+            window,
+        } in candidates
+        {
+            match self.register(a, b, reversed, window) {
+                Some(m) => matches.push(m),
+                None => {
+                    self.counts.refused_by_model += 1;
+                    tracing::debug!(
+                        "closure {a} → {b}: refused by the {} model",
+                        self.method.name()
+                    );
+                }
+            }
+        }
+        // Of a submap's matches, the best (the paper's rule for the engineered model).
+        matches.sort_by(|x, y| y.score.total_cmp(&x.score));
+        self.counts.superseded += matches.len().saturating_sub(1) as u64;
+        let Some(best) = matches.into_iter().next() else {
+            return;
+        };
+        let closure = self.closure(&best, b);
+        self.closures.push(closure);
+        let id = self.closures.len() - 1;
+        let innovations = |status: ClosureStatus, this: &Self| -> Vec<Innovation> {
+            this.closures
+                .iter()
+                .enumerate()
+                .filter(|&(i, c)| c.status == status && i != id)
+                .filter_map(|(i, c)| this.innovation(i, c))
+                .collect()
+        };
+        let (accepted, pending) = (
+            innovations(ClosureStatus::Accepted, self),
+            innovations(ClosureStatus::Pending, self),
+        );
+        let Some(new) = self.innovation(id, &self.closures[id]) else {
+            return;
+        };
+        match judge(&new, &accepted, &pending, &self.config.closures) {
+            Verdict::Accept(ids) => {
+                for i in ids {
+                    self.accept(i, events);
+                }
+            }
+            Verdict::Inconsistent => {
+                self.counts.inconsistent += 1;
+                self.closures[id].status = ClosureStatus::Inconsistent;
+                tracing::info!(
+                    "closure {} → {b}: inconsistent with accepted closures (innovation {:+.3} m)",
+                    best.a,
+                    new.innovation_m
+                );
+            }
+            Verdict::Pending => {
+                tracing::debug!("closure {} → {b}: waits for support", best.a);
+            }
+        }
+    }
+
+    /// The factor a match makes: its keyframes and measurement.
+    fn closure(&self, m: &Match, b: usize) -> Closure {
+        let sa = &self.submaps[m.a];
+        let from = sa.start_key;
+        let (to, correction) = self.first_in_direction_of_a(b, m.reversed);
+        let along_a = m.shift_m - correction;
+        let measured_m = sa.wheel_direction * along_a;
+        let truth = self.truth.as_ref().and_then(|truth| {
+            let (p0, p1) = (truth.at(sa.time_s[0])?, truth.at(sa.time_s[1])?);
+            let direction = (p1 - p0).normalize();
+            let (q0, q1) = (
+                truth.at(self.keyframes[from].time_s)?,
+                truth.at(self.keyframes[to].time_s)?,
+            );
+            let relation = Relation::between(self.true_line(m.a)?, self.true_line(b)?);
+            let shares_ground = relation.lateral_m < 0.25
+                && relation.cos > 20f64.to_radians().cos()
+                && relation.shared > 0.0;
+            Some((
+                sa.wheel_direction * direction.dot(&(q1 - q0)),
+                !shares_ground,
+            ))
+        });
+        Closure {
+            a: m.a,
+            b,
+            reversed: m.reversed,
+            shift_m: m.shift_m,
+            sigma_m: m.sigma_m,
+            keyframes: [from, to],
+            measured_m,
+            true_m: truth.map(|t| t.0),
+            false_match: truth.map(|t| t.1),
+            status: ClosureStatus::Pending,
+            odometer_m: [
+                self.keyframes[from].odometer_m,
+                self.keyframes[to].odometer_m,
+            ],
+        }
+    }
+
+    /// What the current estimate predicts a closure's factor measures, m.
+    fn predicted(&self, c: &Closure) -> Option<f64> {
+        let (a, b) = (self.pose(c.keyframes[0])?, self.pose(c.keyframes[1])?);
+        let l = self.lever_arm();
+        let (qa, qb) = (a.t + a.rot * l, b.t + b.rot * l);
+        Some((a.rot.inverse() * (qb - qa)).x)
+    }
+
+    fn innovation(&self, id: usize, c: &Closure) -> Option<Innovation> {
+        Some(Innovation {
+            id,
+            innovation_m: c.measured_m - self.predicted(c)?,
+            sigma_m: c.sigma_m,
+            odometer_m: c.odometer_m,
+        })
+    }
+
+    /// Pending closures that no later submap can support any more.
+    fn expire_pending(&mut self, b: usize) {
+        let odometer = self.keyframes[self.submaps[b].start_key].odometer_m;
+        let reach = self.config.closures.neighbourhood_m;
+        for c in &mut self.closures {
+            if c.status == ClosureStatus::Pending && c.odometer_m[1] + reach < odometer {
+                c.status = ClosureStatus::Unsupported;
+                self.counts.unsupported += 1;
+                tracing::debug!("closure {} → {}: expired without support", c.a, c.b);
+            }
+        }
+    }
+
+    /// Puts closure `i` into the graph (with the next keyframe's update).
+    fn accept(&mut self, i: usize, events: &mut Vec<Event>) {
+        let c = &mut self.closures[i];
+        c.status = ClosureStatus::Accepted;
+        self.counts.accepted += 1;
+        if c.false_match == Some(true) {
+            self.counts.accepted_false_matches += 1;
+        }
+        if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
+            self.counts.accepted_within_5cm += 1;
+        }
+        let noise = NoiseModel::isotropic(1, c.sigma_m)
+            .and_then(|n| {
+                n.robust(RobustKernel::Cauchy {
+                    k: self.config.closures.cauchy_k,
+                })
+            })
+            .expect("a positive sigma and kernel");
+        // Along track only: the models measure nothing across, and a match on ground that
+        // runs across both passes (a pipe, a row of bars) is right along track even where
+        // the passes lie apart.
+        self.pending_factors.add(
+            AlongTrackFactor::new(
+                pose_key(c.keyframes[0]),
+                pose_key(c.keyframes[1]),
+                c.measured_m,
+                noise,
+            )
+            .with_lever_arm(Vector3::from(self.config.lever_arm_m)),
+        );
+        tracing::info!(
+            "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
+            c.a,
+            c.b,
+            if c.reversed { "reversed" } else { "same way" },
+            c.measured_m,
+            c.sigma_m,
+            c.keyframes[0],
+            c.keyframes[1],
+            c.true_m
+                .map(|t| format!(", truth {t:+.3} m"))
+                .unwrap_or_default()
+        );
+        events.push(Event::Closure(c.clone()));
+    }
+}
