@@ -371,7 +371,7 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
             ("combined".to_owned(), &evaluation.combined),
             ("held out".to_owned(), &evaluation.held_out),
         ]);
-    for (name, g) in groups {
+    for (name, g) in groups.filter(|(_, g)| g.sequences > 0) {
         let row: Vec<String> = METHODS.iter().map(|m| cell(&g.methods[*m])).collect();
         println!(
             "  {:<28} {:>10} {:>10} {:>10} {:>10}",
@@ -380,6 +380,32 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
             row[1],
             row[2],
             row[3]
+        );
+    }
+    println!(
+        "loop closures, every sequence: proposed / refused by the model / accepted / \
+         inconsistent / unsupported / false matches accepted; of the accepted: within 5 cm, \
+         RMS error, within 1 σ / 2 σ; ATE against engineered: better / equal / worse"
+    );
+    let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.0} %", 100.0 * x));
+    for (name, m) in &evaluation.methods {
+        let q = &m.closures;
+        println!(
+            "  {name:<10} {} / {} / {} / {} / {} / {}; {}, {}, {} / {}; {} / {} / {}",
+            m.proposed,
+            m.refused_by_model,
+            m.accepted,
+            m.inconsistent,
+            m.unsupported,
+            m.accepted_false_matches,
+            share(q.within_5cm),
+            q.rmse_m
+                .map_or("—".to_owned(), |x| format!("{:.1} cm", 100.0 * x)),
+            share(q.within_1_sigma),
+            share(q.within_2_sigma),
+            m.against_engineered[0],
+            m.against_engineered[1],
+            m.against_engineered[2],
         );
     }
     Ok(())

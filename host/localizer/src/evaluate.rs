@@ -109,6 +109,9 @@ pub struct MethodResult {
     pub counts: Counts,
     /// How good the accepted closures were (simulated truth).
     pub closures: ClosureQuality,
+    /// The accepted closures against the truth, for pooling; not printed.
+    #[serde(skip)]
+    pub judged: Vec<Judged>,
     /// Per-pose errors (time, error in m), for pooling; not printed.
     #[serde(skip)]
     pub errors: Vec<(f64, f64)>,
@@ -163,29 +166,115 @@ pub struct ClosureQuality {
     pub reversed_bias_m: Option<f64>,
 }
 
-impl ClosureQuality {
-    /// The quality of `closures`' accepted ones.
-    pub fn of(closures: &[Closure]) -> Self {
-        let judged: Vec<(f64, f64, bool)> = closures
+/// An accepted closure against the truth: its error (m), sigma (m), and whether it ran
+/// the other way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Judged {
+    /// Measured minus true, m.
+    pub error_m: f64,
+    /// Its sigma, m.
+    pub sigma_m: f64,
+    /// B ran the other way.
+    pub reversed: bool,
+}
+
+impl Judged {
+    /// The accepted closures of a run that have a truth.
+    pub fn of(closures: &[Closure]) -> Vec<Judged> {
+        closures
             .iter()
             .filter(|c| c.status == ClosureStatus::Accepted)
-            .filter_map(|c| Some((c.measured_m - c.true_m?, c.sigma_m, c.reversed)))
-            .collect();
+            .filter_map(|c| {
+                Some(Judged {
+                    error_m: c.measured_m - c.true_m?,
+                    sigma_m: c.sigma_m,
+                    reversed: c.reversed,
+                })
+            })
+            .collect()
+    }
+}
+
+impl ClosureQuality {
+    /// The quality of `judged` closures.
+    pub fn of(judged: &[Judged]) -> Self {
         let n = judged.len();
-        let share = |f: &dyn Fn(&(f64, f64, bool)) -> bool| {
+        let share = |f: &dyn Fn(&Judged) -> bool| {
             (n > 0).then(|| judged.iter().filter(|j| f(j)).count() as f64 / n as f64)
         };
-        let reversed: Vec<f64> = judged.iter().filter(|j| j.2).map(|j| j.0).collect();
+        let reversed: Vec<f64> = judged
+            .iter()
+            .filter(|j| j.reversed)
+            .map(|j| j.error_m)
+            .collect();
         Self {
             accepted: n,
-            rmse_m: (n > 0)
-                .then(|| (judged.iter().map(|j| j.0 * j.0).sum::<f64>() / n as f64).sqrt()),
-            within_5cm: share(&|j| j.0.abs() <= 0.05),
-            within_1_sigma: share(&|j| j.0.abs() <= j.1),
-            within_2_sigma: share(&|j| j.0.abs() <= 2.0 * j.1),
+            rmse_m: (n > 0).then(|| {
+                (judged.iter().map(|j| j.error_m * j.error_m).sum::<f64>() / n as f64).sqrt()
+            }),
+            within_5cm: share(&|j| j.error_m.abs() <= 0.05),
+            within_1_sigma: share(&|j| j.error_m.abs() <= j.sigma_m),
+            within_2_sigma: share(&|j| j.error_m.abs() <= 2.0 * j.sigma_m),
             reversed: reversed.len(),
             reversed_bias_m: (!reversed.is_empty())
                 .then(|| reversed.iter().sum::<f64>() / reversed.len() as f64),
+        }
+    }
+}
+
+/// One method over every sequence: what its closures let through.
+#[derive(Debug, Clone, Serialize)]
+pub struct MethodSummary {
+    /// Pairs proposed.
+    pub proposed: u64,
+    /// Refused by the model.
+    pub refused_by_model: u64,
+    /// Accepted into the graph.
+    pub accepted: u64,
+    /// Refused by the consistency check.
+    pub inconsistent: u64,
+    /// Expired without support.
+    pub unsupported: u64,
+    /// Accepted although their submaps share no ground.
+    pub accepted_false_matches: u64,
+    /// The accepted closures against the truth.
+    pub closures: ClosureQuality,
+    /// Sequences where its ATE is below the engineered model's, equal (within 0.5 mm: most
+    /// often neither closed a loop), above.
+    pub against_engineered: [usize; 3],
+}
+
+impl MethodSummary {
+    fn of(name: &str, sequences: &[SequenceResult]) -> Self {
+        let runs: Vec<&MethodResult> = sequences
+            .iter()
+            .filter_map(|s| s.methods.get(name))
+            .collect();
+        let sum = |f: fn(&Counts) -> u64| runs.iter().map(|r| f(&r.counts)).sum();
+        let judged: Vec<Judged> = runs.iter().flat_map(|r| r.judged.iter().copied()).collect();
+        let mut against_engineered = [0; 3];
+        for s in sequences {
+            let ate = |m: &str| s.methods.get(m).and_then(|r| r.ate_rmse_m);
+            if let (Some(this), Some(engineered)) = (ate(name), ate("engineered")) {
+                let k = if (this - engineered).abs() < 5e-4 {
+                    1
+                } else if this < engineered {
+                    0
+                } else {
+                    2
+                };
+                against_engineered[k] += 1;
+            }
+        }
+        Self {
+            proposed: sum(|c| c.proposed),
+            refused_by_model: sum(|c| c.refused_by_model),
+            accepted: sum(|c| c.accepted),
+            inconsistent: sum(|c| c.inconsistent),
+            unsupported: sum(|c| c.unsupported),
+            accepted_false_matches: sum(|c| c.accepted_false_matches),
+            closures: ClosureQuality::of(&judged),
+            against_engineered,
         }
     }
 }
@@ -232,6 +321,8 @@ pub struct Evaluation {
     pub accepted: u64,
     /// Accepted closures whose submaps share no ground, likewise.
     pub accepted_false_matches: u64,
+    /// Per GPR method over every sequence: what the closures let through.
+    pub methods: BTreeMap<String, MethodSummary>,
 }
 
 /// How to evaluate.
@@ -283,7 +374,8 @@ fn method_result(
         replay_s: run.total_s,
         model_s: run.model_s,
         keyframe_latency_ms: Latency::of(&run.keyframe_latencies_s),
-        closures: ClosureQuality::of(&run.closures),
+        closures: ClosureQuality::of(&Judged::of(&run.closures)),
+        judged: Judged::of(&run.closures),
         counts: run.counts,
         errors: ate
             .map(|a| a.matched.iter().map(|m| (m.0, m.3)).collect())
@@ -423,6 +515,10 @@ pub fn evaluate(
         proposed: sum(|c| c.proposed),
         accepted: sum(|c| c.accepted),
         accepted_false_matches: sum(|c| c.accepted_false_matches),
+        methods: METHODS[1..]
+            .iter()
+            .map(|&m| (m.to_owned(), MethodSummary::of(m, &sequences)))
+            .collect(),
         sequences,
     })
 }

@@ -527,7 +527,15 @@ fn localizer_figures() -> Result<()> {
         let wall_s = started.elapsed().as_secs_f64();
         let e = e.first().context("evaluate printed nothing")?;
         let sequences = e["sequences"].as_array().context("no sequences")?;
-        println!("localizer over the suite ({} sequences), --jobs {jobs}: {wall_s:.1} s wall for all four methods", sequences.len());
+        let data_s: f64 = sequences
+            .iter()
+            .filter_map(|s| s["odometry"]["duration_s"].as_f64())
+            .sum();
+        println!(
+            "localizer over the suite ({} sequences, {data_s:.0} s of data), --jobs {jobs}: all four methods in {wall_s:.1} s wall, {:.0}x real time for each method's replay",
+            sequences.len(),
+            4.0 * data_s / wall_s
+        );
         for method in ["odometry", "engineered", "learned", "oracle"] {
             let runs: Vec<&serde_json::Value> = sequences.iter().map(|s| &s[method]).collect();
             let sum = |key: &str| runs.iter().filter_map(|r| r[key].as_f64()).sum::<f64>();
@@ -546,7 +554,7 @@ fn localizer_figures() -> Result<()> {
                 m.get(m.len() / 2).copied().unwrap_or(0.0)
             };
             println!(
-                "  {method:<10} {data:6.0} s of data in {replay:6.2} s: {:7.0}x real time; keyframe latency median {median:.2} ms (median over sequences), p99 up to {:.2} ms, max {:.2} ms; model {:.0} % of the time",
+                "  {method:<10} {data:6.0} s of data in {replay:6.2} s of one core: {:5.0}x real time; keyframe latency median {median:.2} ms (median over sequences), p99 up to {:.2} ms, max {:.2} ms; model {:.0} % of the time",
                 data / replay.max(1e-9),
                 worst("p99_ms"),
                 worst("max_ms"),
