@@ -10,7 +10,7 @@
 //! ```no_run
 //! use groundenc_localizer::{evaluate, Method};
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
-//! let sequence = evaluate::read_sequence(std::path::Path::new("suite/factory-03-loop"))?;
+//! let (sequence, _bad_rows) = evaluate::read_sequence(std::path::Path::new("suite/factory-03-loop"))?;
 //! let run = evaluate::localize(&sequence, Method::Engineered, &Default::default());
 //! println!("{} keyframes, {} loop closures", run.poses.len(), run.counts.accepted);
 //! # Ok(()) }
