@@ -30,8 +30,8 @@ pub struct ClosureConfig {
     /// Headings may differ (or differ from reversed) by this much, rad, before the yaw
     /// uncertainty is added.
     pub heading_tolerance_rad: f64,
-    /// Squared Mahalanobis distance across track that a candidate must be within (99 % of
-    /// a 1-D Gaussian).
+    /// Squared Mahalanobis distance across track that a candidate must be within (2 σ: a
+    /// pass the estimate puts farther aside is more likely a neighbouring one than drift).
     pub gate_chi2: f64,
     /// Only earlier submaps that the estimate puts at most this far along track are
     /// proposed, m (staggered submaps leave one within a quarter length of any revisit;
@@ -50,6 +50,9 @@ pub struct ClosureConfig {
     pub engineered_min_score: f64,
     /// The oracle's sigma, m.
     pub oracle_sigma_m: f64,
+    /// Sigma across track of a GPR factor, m: the pairs the models accept share ground, so
+    /// they lie on one line within the antennas' footprint and the cart's sway.
+    pub lateral_sigma_m: f64,
     /// Cauchy kernel scale of every GPR factor, in sigmas.
     pub cauchy_k: f64,
     /// Closures that must agree before any of a stretch enters the graph.
@@ -67,7 +70,7 @@ impl Default for ClosureConfig {
         Self {
             min_gap_s: 2.0,
             heading_tolerance_rad: 10f64.to_radians(),
-            gate_chi2: 6.63,
+            gate_chi2: 4.0,
             max_predicted_shift_m: 0.5,
             window_sigmas: 3.0,
             lateral_tolerance_m: 0.1,
@@ -75,6 +78,7 @@ impl Default for ClosureConfig {
             engineered_sigma_m: 0.05,
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,
+            lateral_sigma_m: 0.1,
             cauchy_k: 2.0,
             min_support: 2,
             neighbourhood_m: 4.0,

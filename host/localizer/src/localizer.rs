@@ -12,9 +12,10 @@
 //!
 //! Each submap, once cut, is encoded (both directions) and kept. The loop-closure stage
 //! ([`crate::closures`]) proposes earlier submaps it could lie over, the method registers
-//! them, and a consistent match becomes a GPR factor: an `AlongTrackFactor` between the
+//! them, and a consistent match becomes a GPR factor: a `GroundOffsetFactor` between the
 //! antennas (the lever arm) at the keyframes of the two submaps' first columns (in A's
-//! direction), with the model's shift and sigma, under a Cauchy kernel.
+//! direction): the model's shift and sigma along track, and no offset across (the pairs the
+//! models accept share ground), under a Cauchy kernel.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::Instant;

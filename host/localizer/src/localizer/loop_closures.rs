@@ -343,25 +343,23 @@ impl Localizer<'_> {
         if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
             self.counts.accepted_within_5cm += 1;
         }
-        let noise = NoiseModel::isotropic(1, c.sigma_m)
+        let closures = &self.config.closures;
+        let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
             .and_then(|n| {
                 n.robust(RobustKernel::Cauchy {
-                    k: self.config.closures.cauchy_k,
+                    k: closures.cauchy_k,
                 })
             })
-            .expect("a positive sigma and kernel");
-        // Along track only: the models measure nothing across, and a match on ground that
-        // runs across both passes (a pipe, a row of bars) is right along track even where
-        // the passes lie apart.
-        self.pending_factors.add(
-            AlongTrackFactor::new(
-                pose_key(c.keyframes[0]),
-                pose_key(c.keyframes[1]),
-                c.measured_m,
-                noise,
-            )
-            .with_lever_arm(Vector3::from(self.config.lever_arm_m)),
-        );
+            .expect("positive sigmas and kernel");
+        // On one line: the models accept pairs that share ground, so B's first column lies
+        // on A's line, within the antennas' footprint and the cart's sway.
+        self.pending_factors.add(GroundOffsetFactor::new(
+            pose_key(c.keyframes[0]),
+            pose_key(c.keyframes[1]),
+            [c.measured_m, 0.0],
+            Vector3::from(self.config.lever_arm_m),
+            noise,
+        ));
         tracing::info!(
             "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
             c.a,
