@@ -53,6 +53,9 @@ pub struct ClosureConfig {
     /// Sigma across track of a GPR factor, m: the pairs the models accept share ground, so
     /// they lie on one line within the antennas' footprint and the cart's sway.
     pub lateral_sigma_m: f64,
+    /// The GPR factor says the pair lies on one line only where the estimate knows their
+    /// offset across to this (1 σ), m; elsewhere it measures along track alone.
+    pub lateral_check_m: f64,
     /// Cauchy kernel scale of every GPR factor, in sigmas.
     pub cauchy_k: f64,
     /// Closures that must agree before any of a stretch enters the graph.
@@ -79,6 +82,7 @@ impl Default for ClosureConfig {
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,
             lateral_sigma_m: 0.1,
+            lateral_check_m: 0.3,
             cauchy_k: 2.0,
             min_support: 2,
             neighbourhood_m: 4.0,

@@ -232,6 +232,8 @@ pub struct Closure {
     pub keyframes: [usize; 2],
     /// The factor's measurement (along the first keyframe's x, between the antennas), m.
     pub measured_m: f64,
+    /// The factor also says B lies on A's line (where the estimate can check it).
+    pub on_one_line: bool,
     /// What the truth says the factor should measure, m (simulated sequences).
     pub true_m: Option<f64>,
     /// The submaps share no ground (simulated truth).
@@ -316,6 +318,9 @@ struct Candidate {
     a: usize,
     reversed: bool,
     window: Option<(isize, isize)>,
+    /// How sure the estimate is of the pair's offset across track, m (`None`: the truth
+    /// proposed it).
+    across_sigma_m: Option<f64>,
 }
 
 /// A registered candidate.
@@ -325,6 +330,8 @@ struct Match {
     shift_m: f64,
     sigma_m: f64,
     score: f64,
+    /// The factor also says the pair lies on one line.
+    on_one_line: bool,
 }
 
 fn pose_key(k: usize) -> Key {

@@ -89,6 +89,7 @@ impl Localizer<'_> {
                                 a,
                                 reversed: relation.reversed,
                                 window: None,
+                                across_sigma_m: None,
                             },
                         )
                     })
@@ -125,6 +126,7 @@ impl Localizer<'_> {
                         a,
                         reversed: predicted.heading_cos < 0.0,
                         window: Some(g.window),
+                        across_sigma_m: Some(predicted.covariance[(1, 1)].max(0.0).sqrt()),
                     })
                 })
                 .collect(),
@@ -159,6 +161,7 @@ impl Localizer<'_> {
                     shift_m: r.shift_m,
                     sigma_m: config.engineered_sigma_m,
                     score: r.score,
+                    on_one_line: true,
                 }),
             Method::Learned(model) => {
                 let (fa, fb) = (sa.features.as_ref()?, sb.features.as_ref()?);
@@ -176,6 +179,7 @@ impl Localizer<'_> {
                     shift_m: p.linear_m,
                     sigma_m: p.sigma_m.max(config.learned_sigma_floor_m),
                     score: p.overlap,
+                    on_one_line: true,
                 })
             }
             Method::Oracle => {
@@ -186,6 +190,7 @@ impl Localizer<'_> {
                     shift_m: relation.shift_m,
                     sigma_m: config.oracle_sigma_m,
                     score: relation.shared,
+                    on_one_line: true,
                 })
             }
         };
@@ -203,10 +208,18 @@ impl Localizer<'_> {
             a,
             reversed,
             window,
+            across_sigma_m,
         } in candidates
         {
             match self.register(a, b, reversed, window) {
-                Some(m) => matches.push(m),
+                Some(mut m) => {
+                    // Across track, only where the estimate itself knows where the passes
+                    // lie: farther, a match between neighbouring passes cannot be told
+                    // from drift, and asserting one line would bend the trajectory.
+                    m.on_one_line =
+                        across_sigma_m.is_none_or(|s| s <= self.config.closures.lateral_check_m);
+                    matches.push(m);
+                }
                 None => {
                     self.counts.refused_by_model += 1;
                     tracing::debug!(
@@ -292,6 +305,7 @@ impl Localizer<'_> {
             sigma_m: m.sigma_m,
             keyframes: [from, to],
             measured_m,
+            on_one_line: m.on_one_line,
             true_m: truth.map(|t| t.0),
             false_match: truth.map(|t| t.1),
             status: ClosureStatus::Pending,
@@ -344,22 +358,34 @@ impl Localizer<'_> {
             self.counts.accepted_within_5cm += 1;
         }
         let closures = &self.config.closures;
-        let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
-            .and_then(|n| {
-                n.robust(RobustKernel::Cauchy {
-                    k: closures.cauchy_k,
-                })
+        let (from, to) = (pose_key(c.keyframes[0]), pose_key(c.keyframes[1]));
+        let lever_arm = Vector3::from(self.config.lever_arm_m);
+        let robust = |n: NoiseModel| {
+            n.robust(RobustKernel::Cauchy {
+                k: closures.cauchy_k,
             })
-            .expect("positive sigmas and kernel");
-        // On one line: the models accept pairs that share ground, so B's first column lies
-        // on A's line, within the antennas' footprint and the cart's sway.
-        self.pending_factors.add(GroundOffsetFactor::new(
-            pose_key(c.keyframes[0]),
-            pose_key(c.keyframes[1]),
-            [c.measured_m, 0.0],
-            Vector3::from(self.config.lever_arm_m),
-            noise,
-        ));
+        };
+        if c.on_one_line {
+            // The models accept pairs that share ground: B's first column lies on A's
+            // line, within the antennas' footprint and the cart's sway.
+            let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
+                .and_then(robust)
+                .expect("positive sigmas and kernel");
+            self.pending_factors.add(GroundOffsetFactor::new(
+                from,
+                to,
+                [c.measured_m, 0.0],
+                lever_arm,
+                noise,
+            ));
+        } else {
+            let noise = NoiseModel::isotropic(1, c.sigma_m)
+                .and_then(robust)
+                .expect("a positive sigma and kernel");
+            self.pending_factors.add(
+                AlongTrackFactor::new(from, to, c.measured_m, noise).with_lever_arm(lever_arm),
+            );
+        }
         tracing::info!(
             "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
             c.a,
