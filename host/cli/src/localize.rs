@@ -12,6 +12,7 @@ use groundenc_localizer::evaluate::{
 use groundenc_localizer::measurement::BoardUnits;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
 use groundenc_model::model::Model;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -477,15 +478,25 @@ fn draw_plan(
             )))?;
         }
     }
-    for (points, colour, label) in [
+    let lines = [
         (&truth, BLACK.to_rgba(), "truth (total station)"),
-        (
-            &odo,
-            RGBColor(230, 140, 0).to_rgba(),
-            "odometry (IMU + wheel)",
-        ),
+        (&odo, ODOMETRY_COLOUR.to_rgba(), "odometry (IMU + wheel)"),
         (&est, BLUE.to_rgba(), method),
-    ] {
+    ];
+    draw_lines(&mut chart, &lines)?;
+    root.present()
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The colour odometry is drawn in.
+const ODOMETRY_COLOUR: RGBColor = RGBColor(230, 140, 0);
+
+/// Draws each `(points, colour, label)` as a line with a legend entry, and the legend.
+fn draw_lines<'a>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    lines: &[(&Vec<(f64, f64)>, RGBAColor, &str)],
+) -> Result<()> {
+    for &(points, colour, label) in lines {
         chart
             .draw_series(std::iter::once(PathElement::new(
                 points.clone(),
@@ -499,8 +510,6 @@ fn draw_plan(
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()?;
-    root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
 }
 
@@ -532,24 +541,11 @@ fn draw_ate_over_time(
         .x_desc("time (s)")
         .y_desc("error (m)")
         .draw()?;
-    for (points, colour, label) in [
-        (&o, RGBColor(230, 140, 0).to_rgba(), "odometry"),
+    let lines = [
+        (&o, ODOMETRY_COLOUR.to_rgba(), "odometry"),
         (&e, BLUE.to_rgba(), method),
-    ] {
-        chart
-            .draw_series(std::iter::once(PathElement::new(
-                points.clone(),
-                colour.stroke_width(2),
-            )))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], colour.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
+    ];
+    draw_lines(&mut chart, &lines)?;
     root.present()
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+        .with_context(|| format!("cannot write {}", path.display()))
 }

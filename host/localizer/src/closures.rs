@@ -58,8 +58,12 @@ pub struct ClosureConfig {
     pub lateral_check_m: f64,
     /// Cauchy kernel scale of every GPR factor, in sigmas.
     pub cauchy_k: f64,
-    /// Closures that must agree before any of a stretch enters the graph.
+    /// Closures that must agree before any of a stretch enters the graph …
     pub min_support: usize,
+    /// … and where the estimate cannot check the pair across track (the factor then
+    /// measures along track alone, and neighbouring passes over a regular mat can agree on
+    /// a false match).
+    pub min_support_unchecked: usize,
     /// Closures are neighbours when both their ends lie within this much wheel travel, m.
     pub neighbourhood_m: f64,
     /// Innovations agree within this many joint sigmas.
@@ -85,6 +89,7 @@ impl Default for ClosureConfig {
             lateral_check_m: 0.3,
             cauchy_k: 2.0,
             min_support: 2,
+            min_support_unchecked: 3,
             neighbourhood_m: 4.0,
             consistency_sigmas: 3.0,
             drift_per_m: 0.02,
@@ -178,6 +183,9 @@ pub struct Innovation {
     pub sigma_m: f64,
     /// Wheel travel (odometer) at its two ends, m.
     pub odometer_m: [f64; 2],
+    /// Closures (itself included) that must agree before it enters without accepted
+    /// neighbours.
+    pub support_needed: usize,
 }
 
 impl Innovation {
@@ -229,7 +237,7 @@ pub fn judge(
         .filter(|p| p.near(new, config) && p.agrees(new, config))
         .map(|p| p.id)
         .collect();
-    if support.len() + 1 >= config.min_support {
+    if support.len() + 1 >= new.support_needed {
         let mut ids = support;
         ids.push(new.id);
         Verdict::Accept(ids)
@@ -288,6 +296,7 @@ mod tests {
             innovation_m,
             sigma_m: 0.02,
             odometer_m,
+            support_needed: 2,
         }
     }
 

@@ -145,6 +145,22 @@ fn cargo() -> Command {
     Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
 }
 
+/// `groundenc ARGS`, built in release.
+fn groundenc(args: &[&str]) -> Command {
+    let mut command = cargo();
+    command
+        .args([
+            "run",
+            "--quiet",
+            "--release",
+            "--package",
+            "groundenc-cli",
+            "--",
+        ])
+        .args(args);
+    command
+}
+
 fn setup() -> Result<()> {
     let mut did = Vec::new();
     let missing = |pkgs: &[&'static str]| -> Vec<&'static str> {
@@ -333,28 +349,15 @@ const DEMO_SEQUENCES: [(&str, &str, &str); 3] = [
 
 fn demo() -> Result<()> {
     setup()?;
-    let groundenc = |args: &[&str]| {
-        run_command(
-            cargo()
-                .args([
-                    "run",
-                    "--quiet",
-                    "--release",
-                    "--package",
-                    "groundenc-cli",
-                    "--",
-                ])
-                .args(args),
-        )
-    };
+    let run = |args: &[&str]| run_command(&mut groundenc(args));
     let out = Path::new("target/demo");
     let path = |p: &Path| p.to_string_lossy().into_owned();
-    // The product: one sequence per site over ground no model was trained or tuned on,
+    // The product: one sequence per site over ground no model was trained on,
     // localized end to end with the shipped model and the localizer's own loop closures.
     let sequences = out.join("sequences");
     for (env, kind, seed) in DEMO_SEQUENCES {
         let dir = sequences.join(format!("{env}-{kind}-{seed}"));
-        groundenc(&[
+        run(&[
             "simulate",
             "sequence",
             "--env",
@@ -366,10 +369,10 @@ fn demo() -> Result<()> {
             &path(&dir),
         ])?;
     }
-    groundenc(&["evaluate", &path(&sequences)])?;
+    run(&["evaluate", &path(&sequences)])?;
     for (env, kind, seed) in DEMO_SEQUENCES {
         let name = format!("{env}-{kind}-{seed}");
-        groundenc(&[
+        run(&[
             "localize",
             &path(&sequences.join(&name)),
             "-o",
@@ -378,18 +381,18 @@ fn demo() -> Result<()> {
     }
     // The parts after: the board's link, the simulated suite and a look at one of its
     // sequences, the GPR sensor model on the validation revisits, iSAM2 on a pose graph.
-    groundenc(&["loopback"])?;
+    run(&["loopback"])?;
     let suite = out.join("suite");
     let sequence = suite.join("factory-02-l-shape");
-    groundenc(&["simulate", "suite", &path(&suite)])?;
-    groundenc(&["inspect", &path(&sequence)])?;
-    groundenc(&[
+    run(&["simulate", "suite", &path(&suite)])?;
+    run(&["inspect", &path(&sequence)])?;
+    run(&[
         "bscan",
         &path(&sequence),
         "-o",
         &path(&out.join("factory-02-bscan.png")),
     ])?;
-    groundenc(&[
+    run(&[
         "simulate",
         "scene",
         "--env",
@@ -401,8 +404,8 @@ fn demo() -> Result<()> {
         "-o",
         &path(&out.join("factory-02-scene.png")),
     ])?;
-    groundenc(&["eval-model", "--suite", &path(&suite)])?;
-    groundenc(&[
+    run(&["eval-model", "--suite", &path(&suite)])?;
+    run(&[
         "solve",
         "--incremental",
         "../shared/data/posegraphs/M3500.g2o",
@@ -494,36 +497,13 @@ fn bench(only: &[Bench]) -> Result<()> {
 /// sequence at a time (each keyframe's latency, undisturbed), and prints both per method.
 fn localizer_figures() -> Result<()> {
     let suite = Path::new("target/bench/suite");
-    let groundenc = |args: &[&str]| -> Result<Vec<serde_json::Value>> {
-        json_lines(
-            cargo()
-                .args([
-                    "run",
-                    "--quiet",
-                    "--release",
-                    "--package",
-                    "groundenc-cli",
-                    "--",
-                ])
-                .args(args),
-        )
-    };
     let suite_arg = suite.to_string_lossy().into_owned();
-    run_command(
-        cargo()
-            .args([
-                "run",
-                "--quiet",
-                "--release",
-                "--package",
-                "groundenc-cli",
-                "--",
-            ])
-            .args(["simulate", "suite", &suite_arg]),
-    )?;
+    run_command(&mut groundenc(&["simulate", "suite", &suite_arg]))?;
     for jobs in ["2", "1"] {
         let started = std::time::Instant::now();
-        let e = groundenc(&["evaluate", &suite_arg, "--json", "--jobs", jobs])?;
+        let e = json_lines(&mut groundenc(&[
+            "evaluate", &suite_arg, "--json", "--jobs", jobs,
+        ]))?;
         let wall_s = started.elapsed().as_secs_f64();
         let e = e.first().context("evaluate printed nothing")?;
         let sequences = e["sequences"].as_array().context("no sequences")?;

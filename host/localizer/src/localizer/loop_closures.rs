@@ -325,11 +325,17 @@ impl Localizer<'_> {
     }
 
     fn innovation(&self, id: usize, c: &Closure) -> Option<Innovation> {
+        let config = &self.config.closures;
         Some(Innovation {
             id,
             innovation_m: c.measured_m - self.predicted(c)?,
             sigma_m: c.sigma_m,
             odometer_m: c.odometer_m,
+            support_needed: if c.on_one_line {
+                config.min_support
+            } else {
+                config.min_support_unchecked
+            },
         })
     }
 
