@@ -491,10 +491,13 @@ fn draw_plan(
 /// The colour odometry is drawn in.
 const ODOMETRY_COLOUR: RGBColor = RGBColor(230, 140, 0);
 
+/// A line to draw: its points, colour and legend label.
+type Line<'a> = (&'a Vec<(f64, f64)>, RGBAColor, &'a str);
+
 /// Draws each `(points, colour, label)` as a line with a legend entry, and the legend.
 fn draw_lines<'a>(
     chart: &mut ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
-    lines: &[(&Vec<(f64, f64)>, RGBAColor, &str)],
+    lines: &[Line<'_>],
 ) -> Result<()> {
     for &(points, colour, label) in lines {
         chart
