@@ -262,7 +262,7 @@ impl Localizer<'_> {
             Verdict::Inconsistent => {
                 self.counts.inconsistent += 1;
                 self.closures[id].status = ClosureStatus::Inconsistent;
-                tracing::info!(
+                tracing::debug!(
                     "closure {} → {b}: inconsistent with accepted closures (innovation {:+.3} m)",
                     best.a,
                     new.innovation_m
@@ -392,7 +392,7 @@ impl Localizer<'_> {
                 AlongTrackFactor::new(from, to, c.measured_m, noise).with_lever_arm(lever_arm),
             );
         }
-        tracing::info!(
+        tracing::debug!(
             "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
             c.a,
             c.b,

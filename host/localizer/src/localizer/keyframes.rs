@@ -1,0 +1,181 @@
+//! The factors a keyframe brings: the first one's priors, then the IMU (or, across a
+//! gap, the bridge that stands in for it), the wheel and the body velocity.
+
+use super::*;
+
+impl Localizer<'_> {
+    /// The factors and initial values a keyframe brings (closures apart).
+    pub(super) fn keyframe_factors(
+        &self,
+        k: usize,
+        time_s: f64,
+        distance_m: f64,
+    ) -> (FactorGraph, Values) {
+        let (mut graph, mut values) = (FactorGraph::new(), Values::new());
+        let (x, v, b) = (pose_key(k), velocity_key(k), bias_key(k));
+        let speed = self.wheel_speed(time_s, distance_m);
+        let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
+        if k == 0 {
+            let pose = Pose3::new(self.initial_attitude(), Vector3::zeros());
+            let velocity = pose.rot * Vector3::new(speed, 0.0, 0.0);
+            let bias = ImuBias {
+                accel: Vector3::zeros(),
+                gyro: Vector3::zeros(),
+            };
+            // Yaw and position are the gauge; roll and pitch come from gravity.
+            graph.add(PriorFactor::new(
+                x,
+                pose,
+                sigmas(&[0.02, 0.02, 1e-4, 1e-4, 1e-4, 1e-4]),
+            ));
+            graph.add(PriorFactor::new(v, velocity, sigmas(&[0.1; 3])));
+            let n = self.config.imu;
+            graph.add(PriorFactor::new(
+                b,
+                bias,
+                sigmas(&[
+                    n.accel_bias_prior,
+                    n.accel_bias_prior,
+                    n.accel_bias_prior,
+                    n.gyro_bias_prior,
+                    n.gyro_bias_prior,
+                    n.gyro_bias_prior,
+                ]),
+            ));
+            values.insert(x, Variable::Pose3(pose));
+            values.insert(v, Variable::Velocity(velocity));
+            values.insert(b, Variable::ImuBias(bias));
+        } else {
+            let previous = &self.keyframes[k - 1];
+            let pim = self.pim.clone().unwrap_or_else(|| {
+                PreintegratedCombinedMeasurements::new(self.params.clone(), zero_bias())
+            });
+            let (pose_i, vel_i, bias_i) = (
+                self.pose(k - 1).unwrap_or_else(Pose3::identity),
+                self.velocity(k - 1).unwrap_or_else(Vector3::zeros),
+                self.bias(k - 1).unwrap_or_else(zero_bias),
+            );
+            let travel = (distance_m - previous.distance_m).abs();
+            let predicted =
+                if pim.delta_t() > 0.0 && pim.delta_t() >= time_s - previous.time_s - 1e-6 {
+                    let nav = NavState {
+                        rot: pose_i.rot.to_rotation_matrix(),
+                        p: pose_i.t,
+                        v: vel_i,
+                    };
+                    let p = pim.predict(&nav, &bias_i);
+                    (
+                        Pose3::new(UnitQuaternion::from_rotation_matrix(&p.rot), p.p),
+                        p.v,
+                    )
+                } else {
+                    let dead_reckoned = Pose3::new(
+                        UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
+                        self.travel_since_keyframe,
+                    );
+                    (pose_i.compose(&dead_reckoned), vel_i)
+                };
+            let interval_s = time_s - previous.time_s;
+            if pim.delta_t() < interval_s - 1e-6 {
+                // The IMU was silent for part of this interval: tie the two states loosely
+                // (the wheel's travel straight ahead, any turn, biases by their random
+                // walk) instead of inventing the samples.
+                graph.extend(self.bridge(k, interval_s));
+            } else if pim.delta_t() > 0.0 {
+                match CombinedImuFactor::new(
+                    [
+                        pose_key(k - 1),
+                        velocity_key(k - 1),
+                        x,
+                        v,
+                        bias_key(k - 1),
+                        b,
+                    ],
+                    pim,
+                ) {
+                    Ok(f) => graph.add(f),
+                    Err(e) => tracing::warn!("keyframe {k}: no IMU factor: {e}"),
+                }
+            }
+            let wheel_sigma = self.config.wheel_sigma_m + self.config.wheel_sigma_per_m * travel;
+            graph.add(AlongTrackFactor::new(
+                pose_key(k - 1),
+                x,
+                self.travel_since_keyframe.x,
+                sigmas(&[wheel_sigma]),
+            ));
+            values.insert(x, Variable::Pose3(predicted.0));
+            values.insert(v, Variable::Velocity(predicted.1));
+            values.insert(b, Variable::ImuBias(bias_i));
+        }
+        graph.add(BodyVelocityFactor::new(
+            x,
+            v,
+            Vector3::new(speed, 0.0, 0.0),
+            sigmas(&{
+                let mut s = self.config.body_velocity_sigmas_mps;
+                s[1] += self.config.body_velocity_across_per_speed * speed.abs();
+                s
+            }),
+        ));
+        (graph, values)
+    }
+
+    /// The factors that stand in for the IMU over an interval it was silent in: the wheel's
+    /// dead reckoning (the last turn rate held), loosely, and the biases by their random
+    /// walk.
+    fn bridge(&self, k: usize, interval_s: f64) -> FactorGraph {
+        let mut graph = FactorGraph::new();
+        let n = self.config.imu;
+        let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
+        let d = self.travel_since_keyframe.norm();
+        let turn = 0.02 + 0.1 * interval_s;
+        let dead_reckoned = Pose3::new(
+            UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
+            self.travel_since_keyframe,
+        );
+        graph.add(BetweenFactor::new(
+            pose_key(k - 1),
+            pose_key(k),
+            dead_reckoned,
+            sigmas(&[
+                turn,
+                turn,
+                turn,
+                0.01 + 0.02 * d,
+                0.01 + turn * d,
+                0.01 + turn * d,
+            ]),
+        ));
+        let walk = |density: f64| density * interval_s.sqrt() + 1e-6;
+        let (a, g) = (walk(n.accel_random_walk), walk(n.gyro_random_walk));
+        graph.add(BetweenFactor::new(
+            bias_key(k - 1),
+            bias_key(k),
+            zero_bias(),
+            sigmas(&[a, a, a, g, g, g]),
+        ));
+        tracing::warn!("keyframe {k}: no IMU over part of its {interval_s:.2} s: bridged");
+        graph
+    }
+
+    /// Roll and pitch from the mean specific force before the first keyframe (at rest it
+    /// is gravity); yaw zero.
+    fn initial_attitude(&self) -> UnitQuaternion<f64> {
+        let f = self.gravity_sum;
+        if f.norm() < 1e6 {
+            return UnitQuaternion::identity();
+        }
+        let roll = f.y.atan2(f.z);
+        let pitch = (-f.x).atan2(f.y.hypot(f.z));
+        UnitQuaternion::from_euler_angles(roll, pitch, 0.0)
+    }
+
+    /// The wheel's speed about `time_s`, m/s (over the last quarter second of readings).
+    fn wheel_speed(&self, time_s: f64, distance_m: f64) -> f64 {
+        match self.wheel_history.front() {
+            Some(&(t0, d0)) if time_s - t0 > 0.02 => (distance_m - d0) / (time_s - t0),
+            _ => 0.0,
+        }
+    }
+}
