@@ -140,7 +140,9 @@ fn load_model(checkpoint: &Option<PathBuf>) -> Result<Model> {
 fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
     let log = groundenc_link::FrameLog::read(&args.sequence)
         .with_context(|| format!("cannot read the frame log {}", args.sequence.display()))?;
-    let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6);
+    // The recording does not hold the `Configure` the host sent: the defaults (and the
+    // clock rate its `Hello` gives).
+    let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6)?;
     let name = method.name();
     let run = localize_frame_log(
         &log,

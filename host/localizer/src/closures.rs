@@ -7,17 +7,18 @@
 //! the GPR factor's own Jacobians: how the two poses move *together*, not each on its own,
 //! which would count the drift both share since the start. A candidate must agree in
 //! heading (same or reversed, within a tolerance widened by the relative yaw's uncertainty),
-//! pass a Mahalanobis test across track, and leave an along-track window (`s ± 3σ`) that
-//! meets the shifts the models can search; the registration then searches that window only,
-//! which keeps rebar aliases out.
+//! pass a Mahalanobis test across track, be predicted to share most of its length, and
+//! leave an along-track window (`s ± (3σ + 10 cm)`) that meets the shifts the models can
+//! search; the registration then searches that window only, which keeps rebar aliases out.
 //!
 //! **Consistency** (pairwise, as in PCM, restricted to neighbours): a closure's innovation
 //! `ν = z − h(x̂)` is how far the estimate is from what it measures. Two closures over the
 //! same stretch of two passes see the same drift, so their innovations agree within their
 //! joint uncertainty, while a false match stands alone. A closure enters the graph only
-//! when it agrees with the accepted closures near it, or, where there are none, when at
-//! least `min_support` closures near each other agree (a lone match waits for support and
-//! expires without it). The factor then has a Cauchy kernel besides.
+//! when it agrees with at least half the accepted closures near it, or, where there are
+//! none, when at least `min_support` closures near each other agree (`min_support_unchecked`
+//! where the estimate cannot check the pair across track); a lone match waits for support
+//! and expires without it. The factor then has a Cauchy kernel besides.
 
 use nalgebra::Matrix2;
 
@@ -27,6 +28,9 @@ pub struct ClosureConfig {
     /// A candidate begins at least this long after the earlier submap ends, s (another
     /// pass, not the next stretch).
     pub min_gap_s: f64,
+    /// Pairs whose headings differ (or differ from reversed) by more than this are not
+    /// looked at further, rad (a cheap test before the joint marginal).
+    pub heading_prefilter_rad: f64,
     /// Headings may differ (or differ from reversed) by this much, rad, before the yaw
     /// uncertainty is added.
     pub heading_tolerance_rad: f64,
@@ -42,7 +46,7 @@ pub struct ClosureConfig {
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
     pub lateral_tolerance_m: f64,
     /// The learned model's sigma is floored at this, m (the 2 cm grid and the model's
-    /// overconfidence: README, *The localizer*).
+    /// overconfidence: docs/localizer.md).
     pub learned_sigma_floor_m: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,
@@ -76,6 +80,7 @@ impl Default for ClosureConfig {
     fn default() -> Self {
         Self {
             min_gap_s: 2.0,
+            heading_prefilter_rad: 45f64.to_radians(),
             heading_tolerance_rad: 10f64.to_radians(),
             gate_chi2: 4.0,
             max_predicted_shift_m: 0.5,
@@ -130,7 +135,7 @@ pub struct Gate {
 }
 
 /// Why a pair was not proposed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum GateMiss {
     /// Headings differ.
     Heading,
@@ -237,7 +242,13 @@ pub fn judge(
         .filter(|p| p.near(new, config) && p.agrees(new, config))
         .map(|p| p.id)
         .collect();
-    if support.len() + 1 >= new.support_needed {
+    // The group must be as large as its most demanding member asks.
+    let needed = pending
+        .iter()
+        .filter(|p| support.contains(&p.id))
+        .map(|p| p.support_needed)
+        .fold(new.support_needed, usize::max);
+    if support.len() + 1 >= needed {
         let mut ids = support;
         ids.push(new.id);
         Verdict::Accept(ids)
@@ -326,6 +337,13 @@ mod tests {
         );
         let bad = innovation(4, 0.4, [2.0, 21.0]);
         assert_eq!(judge(&bad, &accepted, &[], &config), Verdict::Inconsistent);
+        // A group is as large as its most demanding member asks: one the estimate cannot
+        // check across track waits for a third.
+        let unchecked = Innovation {
+            support_needed: 3,
+            ..innovation(6, 0.30, [1.0, 20.0])
+        };
+        assert_eq!(judge(&second, &[], &[unchecked], &config), Verdict::Pending);
         // Far from every accepted closure, it is judged on its own neighbours again.
         let elsewhere = innovation(5, 0.4, [30.0, 60.0]);
         assert_eq!(judge(&elsewhere, &accepted, &[], &config), Verdict::Pending);

@@ -51,8 +51,8 @@ pub fn localize(sequence: &NamedSequence, method: Method, config: &LocalizerConf
 }
 
 /// Runs the localizer over a board's frame log (as `groundenc loopback --record` or a
-/// recording writes it), the units from the `Configure` the host sent. No truth: the
-/// methods that need it are refused.
+/// recording writes it), in `units` (from the `Configure` the host sent). A log has no
+/// truth: the oracle refuses every pair.
 pub fn localize_frame_log(
     log: &groundenc_link::FrameLog,
     units: BoardUnits,

@@ -2,7 +2,7 @@
 //!
 //! The product the other crates exist for. A [`Localizer`] takes one time-ordered stream
 //! of [`Measurement`]s (wheel distance, IMU sample, GPR trace) from any source (a sequence
-//! folder, a board's frame log, the live port), cuts submaps as the rig drives, finds its
+//! folder, a board's frame log; the live port is to come), cuts submaps as the rig drives, finds its
 //! own loop closures ([`closures`]), and fuses everything in iSAM2: one update per
 //! keyframe. [`ate`] measures the result as evo does; [`evaluate`] runs every method on
 //! folders of sequences, as the paper's evaluation.

@@ -1,6 +1,6 @@
 //! The streaming core: time-ordered measurements in, a pose per keyframe out, with no I/O
-//! and no clock of its own (a replayed folder, a frame log and a live port run the same
-//! code).
+//! and no clock of its own (a replayed folder and a frame log run the same code, and so
+//! will the live port).
 //!
 //! Per keyframe the state is a `Pose3` (the IMU's), a velocity and an IMU bias. Between
 //! keyframes: a `CombinedImuFactor` (gravity in a Z-up navigation frame); the wheel's travel
@@ -12,10 +12,11 @@
 //!
 //! Each submap, once cut, is encoded (both directions) and kept. The loop-closure stage
 //! ([`crate::closures`]) proposes earlier submaps it could lie over, the method registers
-//! them, and a consistent match becomes a GPR factor: a `GroundOffsetFactor` between the
-//! antennas (the lever arm) at the keyframes of the two submaps' first columns (in A's
-//! direction): the model's shift and sigma along track, and no offset across (the pairs the
-//! models accept share ground), under a Cauchy kernel.
+//! them, and a consistent match becomes a GPR factor between the antennas (the lever arm)
+//! at the keyframes of the two submaps' first columns (in A's direction), under a Cauchy
+//! kernel: a `GroundOffsetFactor` (the model's shift and sigma along track, no offset
+//! across: the pairs the models accept share ground) where the estimate knows the pair's
+//! offset across well enough to check that, else an `AlongTrackFactor`.
 
 use std::collections::{HashMap, VecDeque};
 use std::time::Instant;
@@ -40,7 +41,9 @@ use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
 use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::ate::StampedPose;
-use crate::closures::{gate, judge, ClosureConfig, Detection, Innovation, Predicted, Verdict};
+use crate::closures::{
+    gate, judge, ClosureConfig, Detection, GateMiss, Innovation, Predicted, Verdict,
+};
 use crate::measurement::Measurement;
 
 mod keyframes;
@@ -196,6 +199,10 @@ pub struct Counts {
     pub inconsistent: u64,
     /// Closures that found no support and expired.
     pub unsupported: u64,
+    /// Closures the smoother refused (each named in the log).
+    pub refused_by_smoother: u64,
+    /// Pairs the gate did not propose, by reason (heading, across, along).
+    pub not_proposed: std::collections::BTreeMap<String, u64>,
     /// Accepted closures whose submaps share no ground (simulated truth).
     pub accepted_false_matches: u64,
     /// Accepted closures whose measurement is within 5 cm of the truth.
@@ -214,6 +221,8 @@ pub enum ClosureStatus {
     Inconsistent,
     /// It expired without support.
     Unsupported,
+    /// The smoother refused the update that carried it.
+    Refused,
 }
 
 /// A verified match between two submaps, and what became of it.
@@ -255,7 +264,7 @@ pub enum Event {
         /// Its pose as estimated when it was made.
         pose: StampedPose,
     },
-    /// A closure entered the graph.
+    /// A closure entered the graph (the smoother took the update that carried it).
     Closure(Closure),
 }
 
@@ -375,9 +384,15 @@ pub struct Localizer<'m> {
     trace_keyframe: HashMap<u64, usize>,
     traces: u64,
     cutter: Option<SubmapCutter>,
+    /// The processing chain refused the radar's traces (said once).
+    cutter_refused: bool,
     submaps: Vec<KeptSubmap>,
     closures: Vec<Closure>,
     pending_factors: FactorGraph,
+    /// The closures whose factors are in `pending_factors`.
+    pending_closures: Vec<usize>,
+    /// Pairs the gate turned down while proposing, by reason (moved into `counts`).
+    not_proposed: std::cell::RefCell<std::collections::BTreeMap<GateMiss, u64>>,
     counts: Counts,
     model_s: f64,
     keyframe_latencies_s: Vec<f64>,
@@ -429,9 +444,12 @@ impl<'m> Localizer<'m> {
             trace_keyframe: HashMap::new(),
             traces: 0,
             cutter: None,
+            cutter_refused: false,
             submaps: Vec::new(),
             closures: Vec::new(),
             pending_factors: FactorGraph::new(),
+            pending_closures: Vec::new(),
+            not_proposed: Default::default(),
             counts: Counts::default(),
             model_s: 0.0,
             keyframe_latencies_s: Vec::new(),
@@ -642,7 +660,15 @@ impl<'m> Localizer<'m> {
             ) {
                 Ok(c) => self.cutter = Some(c),
                 Err(e) => {
-                    tracing::error!("no submaps: the processing chain refused the radar: {e}");
+                    if !self.cutter_refused {
+                        tracing::error!("no submaps: the processing chain refused the radar: {e}");
+                        self.cutter_refused = true;
+                    }
+                    *self
+                        .counts
+                        .submaps_rejected
+                        .entry("processing chain refused the radar".to_owned())
+                        .or_default() += 1;
                     return;
                 }
             }
@@ -661,7 +687,7 @@ impl<'m> Localizer<'m> {
             }
         }
         for result in cut.submaps {
-            self.submap(result, events);
+            self.submap(result);
         }
     }
 
@@ -684,8 +710,12 @@ impl<'m> Localizer<'m> {
             tracing::warn!(
                 "keyframe {k}: the smoother refused its loop closures ({e}); they are dropped"
             );
+            self.closures_refused();
             let (graph, values) = self.keyframe_factors(k, time_s, distance_m);
             result = self.isam.update(graph, values);
+        }
+        if result.is_ok() {
+            self.closures_entered(events);
         }
         if let Err(e) = result {
             self.counts.update_failures += 1;
@@ -749,7 +779,7 @@ impl<'m> Localizer<'m> {
     }
 
     /// A cut submap: kept, encoded, and matched against earlier ones.
-    fn submap(&mut self, result: Result<CutSubmap, Rejected>, events: &mut Vec<Event>) {
+    fn submap(&mut self, result: Result<CutSubmap, Rejected>) {
         let cut = match result {
             Ok(cut) => cut,
             Err(why) => {
@@ -801,7 +831,7 @@ impl<'m> Localizer<'m> {
         });
         self.counts.submaps += 1;
         if !matches!(self.method, Method::Odometry) {
-            self.close_loops(self.submaps.len() - 1, events);
+            self.close_loops(self.submaps.len() - 1);
         }
     }
 
@@ -814,7 +844,7 @@ impl<'m> Localizer<'m> {
         self.release(last_wheel, &mut events);
         if let Some(cutter) = &mut self.cutter {
             for result in cutter.flush() {
-                self.submap(result, &mut events);
+                self.submap(result);
             }
         }
         let end = last_wheel.or_else(|| {
@@ -831,9 +861,13 @@ impl<'m> Localizer<'m> {
         }
         if !self.pending_factors.is_empty() {
             let closures = std::mem::take(&mut self.pending_factors);
-            if let Err(e) = self.isam.update(closures, Values::new()) {
-                self.counts.update_failures += 1;
-                tracing::warn!("the last loop closures were refused: {e}");
+            match self.isam.update(closures, Values::new()) {
+                Ok(_) => self.closures_entered(&mut events),
+                Err(e) => {
+                    self.counts.update_failures += 1;
+                    self.closures_refused();
+                    tracing::warn!("the last loop closures were refused: {e}");
+                }
             }
         }
         for _ in 0..10 {

@@ -1,6 +1,6 @@
 //! What the localizer takes: one time-ordered stream of wheel, IMU and GPR measurements,
-//! from any source. A sequence folder and a board's frame log give the same stream; the
-//! live serial port gives it too.
+//! from any source. A sequence folder and a board's frame log give the same stream (the
+//! live serial port, still to come, will feed the same decoder).
 
 use groundenc_dataset::Sequence;
 use groundenc_protocol::{BoardMessage, Envelope};
@@ -77,8 +77,8 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
             },
         )
     }));
-    // A stable sort keeps each file's own order where times tie or go backwards: the
-    // localizer names and survives those.
+    // By time, the streams interleaved; a stable sort keeps each file's own order where
+    // times tie (a file whose time goes back is refused or cleaned by its reader).
     out.sort_by(|a, b| a.1.time_s().total_cmp(&b.1.time_s()).then(a.0.cmp(&b.0)));
     out.into_iter().map(|(_, m)| m).collect()
 }
@@ -92,14 +92,43 @@ pub struct BoardUnits {
     pub counts_per_m: f64,
 }
 
+/// Units that would turn counts into nonsense.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum UnitsError {
+    /// The clock rate is not finite and positive.
+    #[error("board clock rate {0} Hz: it must be finite and positive")]
+    ClockRate(f64),
+    /// The encoder's lines or the wheel's circumference give no finite counts per metre.
+    #[error("encoder of {ppr} lines on a {circumference_m} m wheel: no finite counts per metre")]
+    Encoder {
+        /// Lines per revolution.
+        ppr: u16,
+        /// Wheel circumference, m.
+        circumference_m: f32,
+    },
+}
+
 impl BoardUnits {
     /// From the `Configure` the host sent and the board's clock rate.
-    pub fn new(configure: &groundenc_protocol::Configure, clock_hz: f64) -> Self {
-        Self {
-            clock_hz,
-            counts_per_m: 4.0 * f64::from(configure.encoder_ppr)
-                / f64::from(configure.wheel_circumference_m),
+    pub fn new(
+        configure: &groundenc_protocol::Configure,
+        clock_hz: f64,
+    ) -> Result<Self, UnitsError> {
+        let counts_per_m =
+            4.0 * f64::from(configure.encoder_ppr) / f64::from(configure.wheel_circumference_m);
+        if !(clock_hz.is_finite() && clock_hz > 0.0) {
+            return Err(UnitsError::ClockRate(clock_hz));
         }
+        if !(counts_per_m.is_finite() && counts_per_m > 0.0) {
+            return Err(UnitsError::Encoder {
+                ppr: configure.encoder_ppr,
+                circumference_m: configure.wheel_circumference_m,
+            });
+        }
+        Ok(Self {
+            clock_hz,
+            counts_per_m,
+        })
     }
 }
 
@@ -188,7 +217,7 @@ mod tests {
     #[test]
     fn board_ticks_and_counts_become_seconds_and_metres() {
         use groundenc_protocol::{Configure, EncoderSample};
-        let units = BoardUnits::new(&Configure::default(), 1e6);
+        let units = BoardUnits::new(&Configure::default(), 1e6).unwrap();
         // 1024 lines ×4 on a 0.5 m wheel: 8192 counts per metre.
         assert_eq!(units.counts_per_m, 8192.0);
         let mut decoder = BoardDecoder::new(units);
@@ -207,6 +236,18 @@ mod tests {
                 time_s: 2.5,
                 distance_m: 0.5
             })
+        );
+        let no_wheel = Configure {
+            wheel_circumference_m: 0.0,
+            ..Configure::default()
+        };
+        assert!(matches!(
+            BoardUnits::new(&no_wheel, 1e6),
+            Err(UnitsError::Encoder { .. })
+        ));
+        assert_eq!(
+            BoardUnits::new(&Configure::default(), 0.0),
+            Err(UnitsError::ClockRate(0.0))
         );
     }
 }

@@ -76,34 +76,36 @@ impl Localizer<'_> {
                     (pose_i.compose(&dead_reckoned), vel_i)
                 };
             let interval_s = time_s - previous.time_s;
-            if pim.delta_t() < interval_s - 1e-6 {
-                // The IMU was silent for part of this interval: tie the two states loosely
-                // (the wheel's travel straight ahead, any turn, biases by their random
-                // walk) instead of inventing the samples.
-                graph.extend(self.bridge(k, interval_s));
-            } else if pim.delta_t() > 0.0 {
-                match CombinedImuFactor::new(
-                    [
-                        pose_key(k - 1),
-                        velocity_key(k - 1),
-                        x,
-                        v,
-                        bias_key(k - 1),
-                        b,
-                    ],
-                    pim,
-                ) {
-                    Ok(f) => graph.add(f),
-                    Err(e) => tracing::warn!("keyframe {k}: no IMU factor: {e}"),
-                }
-            }
             let wheel_sigma = self.config.wheel_sigma_m + self.config.wheel_sigma_per_m * travel;
-            graph.add(AlongTrackFactor::new(
-                pose_key(k - 1),
-                x,
-                self.travel_since_keyframe.x,
-                sigmas(&[wheel_sigma]),
-            ));
+            if pim.delta_t() < interval_s - 1e-6 {
+                // The IMU was silent for part of this interval: tie the two states by the
+                // wheel's dead reckoning (the last turn rate held), loosely, and the biases
+                // by their random walk, instead of inventing the samples.
+                graph.extend(self.bridge(k, interval_s, wheel_sigma));
+            } else {
+                if pim.delta_t() > 0.0 {
+                    match CombinedImuFactor::new(
+                        [
+                            pose_key(k - 1),
+                            velocity_key(k - 1),
+                            x,
+                            v,
+                            bias_key(k - 1),
+                            b,
+                        ],
+                        pim,
+                    ) {
+                        Ok(f) => graph.add(f),
+                        Err(e) => tracing::warn!("keyframe {k}: no IMU factor: {e}"),
+                    }
+                }
+                graph.add(AlongTrackFactor::new(
+                    pose_key(k - 1),
+                    x,
+                    self.travel_since_keyframe.x,
+                    sigmas(&[wheel_sigma]),
+                ));
+            }
             values.insert(x, Variable::Pose3(predicted.0));
             values.insert(v, Variable::Velocity(predicted.1));
             values.insert(b, Variable::ImuBias(bias_i));
@@ -121,10 +123,10 @@ impl Localizer<'_> {
         (graph, values)
     }
 
-    /// The factors that stand in for the IMU over an interval it was silent in: the wheel's
-    /// dead reckoning (the last turn rate held), loosely, and the biases by their random
-    /// walk.
-    fn bridge(&self, k: usize, interval_s: f64) -> FactorGraph {
+    /// The factors that stand in for the IMU (and carry the wheel) over an interval the IMU
+    /// was silent in: the wheel's dead reckoning with the last turn rate held, its travel
+    /// with the wheel's own sigma and the rest loosely, and the biases by their random walk.
+    fn bridge(&self, k: usize, interval_s: f64, wheel_sigma_m: f64) -> FactorGraph {
         let mut graph = FactorGraph::new();
         let n = self.config.imu;
         let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
@@ -142,7 +144,7 @@ impl Localizer<'_> {
                 turn,
                 turn,
                 turn,
-                0.01 + 0.02 * d,
+                wheel_sigma_m,
                 0.01 + turn * d,
                 0.01 + turn * d,
             ]),
@@ -163,7 +165,7 @@ impl Localizer<'_> {
     /// is gravity); yaw zero.
     fn initial_attitude(&self) -> UnitQuaternion<f64> {
         let f = self.gravity_sum;
-        if f.norm() < 1e6 {
+        if f.norm() < 1e-6 {
             return UnitQuaternion::identity();
         }
         let roll = f.y.atan2(f.z);

@@ -96,41 +96,51 @@ impl Localizer<'_> {
                     .collect()
             }
             Detection::Own => earlier
-                .filter(|&a| {
-                    // Cheap before the joint marginal: roughly parallel or antiparallel.
-                    let (Some(ua), Some(ub)) = (self.travel_direction(a), self.travel_direction(b))
-                    else {
-                        return false;
-                    };
-                    ua.dot(&ub).abs() > 45f64.to_radians().cos()
-                })
-                .filter_map(|a| {
-                    let predicted = self.predict_pair(a, b)?;
-                    let searchable =
-                        Engineered::default().shifts(&self.submaps[a].images[0], &sb.images[0]);
-                    let g = gate(
-                        &predicted,
-                        self.config.submap.resolution_m,
-                        searchable,
-                        config,
-                    )
-                    .ok()?;
-                    tracing::debug!(
-                        "proposed {a} → {b}: shift {:+.3} ± {:.3} m, across {:+.3} ± {:.3} m",
-                        predicted.shift_m,
-                        predicted.covariance[(0, 0)].sqrt(),
-                        predicted.across_m,
-                        predicted.covariance[(1, 1)].sqrt()
-                    );
-                    Some(Candidate {
-                        a,
-                        reversed: predicted.heading_cos < 0.0,
-                        window: Some(g.window),
-                        across_sigma_m: Some(predicted.covariance[(1, 1)].max(0.0).sqrt()),
-                    })
+                .filter_map(|a| match self.propose(a, b) {
+                    Ok(candidate) => Some(candidate),
+                    Err(miss) => {
+                        tracing::debug!("not proposed {a} → {b}: {miss:?}");
+                        *self.not_proposed.borrow_mut().entry(miss).or_default() += 1;
+                        None
+                    }
                 })
                 .collect(),
         }
+    }
+
+    /// Whether the estimate proposes the pair (A, B), and with what search window.
+    fn propose(&self, a: usize, b: usize) -> Result<Candidate, GateMiss> {
+        let config = &self.config.closures;
+        // Cheap before the joint marginal: roughly parallel or antiparallel.
+        let (ua, ub) = (self.travel_direction(a), self.travel_direction(b));
+        let (Some(ua), Some(ub)) = (ua, ub) else {
+            return Err(GateMiss::Heading);
+        };
+        if ua.dot(&ub).abs() < config.heading_prefilter_rad.cos() {
+            return Err(GateMiss::Heading);
+        }
+        let predicted = self.predict_pair(a, b).ok_or(GateMiss::Heading)?;
+        let searchable =
+            Engineered::default().shifts(&self.submaps[a].images[0], &self.submaps[b].images[0]);
+        let g = gate(
+            &predicted,
+            self.config.submap.resolution_m,
+            searchable,
+            config,
+        )?;
+        let across_sigma_m = predicted.covariance[(1, 1)].max(0.0).sqrt();
+        tracing::debug!(
+            "proposed {a} → {b}: shift {:+.3} ± {:.3} m, across {:+.3} ± {across_sigma_m:.3} m",
+            predicted.shift_m,
+            predicted.covariance[(0, 0)].sqrt(),
+            predicted.across_m,
+        );
+        Ok(Candidate {
+            a,
+            reversed: predicted.heading_cos < 0.0,
+            window: Some(g.window),
+            across_sigma_m: Some(across_sigma_m),
+        })
     }
 
     /// Registers one candidate with the method; `None` when the model refuses it.
@@ -199,9 +209,16 @@ impl Localizer<'_> {
     }
 
     /// Proposes, registers and checks closures for the new submap `b`.
-    pub(super) fn close_loops(&mut self, b: usize, events: &mut Vec<Event>) {
+    pub(super) fn close_loops(&mut self, b: usize) {
         self.expire_pending(b);
         let candidates = self.candidates(b);
+        for (miss, n) in std::mem::take(&mut *self.not_proposed.borrow_mut()) {
+            *self
+                .counts
+                .not_proposed
+                .entry(format!("{miss:?}").to_lowercase())
+                .or_default() += n;
+        }
         self.counts.proposed += candidates.len() as u64;
         let mut matches: Vec<Match> = Vec::new();
         for Candidate {
@@ -256,7 +273,7 @@ impl Localizer<'_> {
         match judge(&new, &accepted, &pending, &self.config.closures) {
             Verdict::Accept(ids) => {
                 for i in ids {
-                    self.accept(i, events);
+                    self.accept(i);
                 }
             }
             Verdict::Inconsistent => {
@@ -352,17 +369,12 @@ impl Localizer<'_> {
         }
     }
 
-    /// Puts closure `i` into the graph (with the next keyframe's update).
-    fn accept(&mut self, i: usize, events: &mut Vec<Event>) {
+    /// Puts closure `i` into the graph with the next keyframe's update (counted once the
+    /// smoother has taken it).
+    fn accept(&mut self, i: usize) {
         let c = &mut self.closures[i];
         c.status = ClosureStatus::Accepted;
-        self.counts.accepted += 1;
-        if c.false_match == Some(true) {
-            self.counts.accepted_false_matches += 1;
-        }
-        if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
-            self.counts.accepted_within_5cm += 1;
-        }
+        self.pending_closures.push(i);
         let closures = &self.config.closures;
         let (from, to) = (pose_key(c.keyframes[0]), pose_key(c.keyframes[1]));
         let lever_arm = Vector3::from(self.config.lever_arm_m);
@@ -405,6 +417,28 @@ impl Localizer<'_> {
                 .map(|t| format!(", truth {t:+.3} m"))
                 .unwrap_or_default()
         );
-        events.push(Event::Closure(c.clone()));
+    }
+
+    /// The closures that went into the graph with the last update: counted, and told.
+    pub(super) fn closures_entered(&mut self, events: &mut Vec<Event>) {
+        for i in std::mem::take(&mut self.pending_closures) {
+            let c = &self.closures[i];
+            self.counts.accepted += 1;
+            if c.false_match == Some(true) {
+                self.counts.accepted_false_matches += 1;
+            }
+            if c.true_m.is_some_and(|t| (t - c.measured_m).abs() <= 0.05) {
+                self.counts.accepted_within_5cm += 1;
+            }
+            events.push(Event::Closure(c.clone()));
+        }
+    }
+
+    /// The closures the smoother refused with the last update.
+    pub(super) fn closures_refused(&mut self) {
+        for i in std::mem::take(&mut self.pending_closures) {
+            self.closures[i].status = ClosureStatus::Refused;
+            self.counts.refused_by_smoother += 1;
+        }
     }
 }
