@@ -391,8 +391,6 @@ pub struct Localizer<'m> {
     pending_factors: FactorGraph,
     /// The closures whose factors are in `pending_factors`.
     pending_closures: Vec<usize>,
-    /// Pairs the gate turned down while proposing, by reason (moved into `counts`).
-    not_proposed: std::cell::RefCell<std::collections::BTreeMap<GateMiss, u64>>,
     counts: Counts,
     model_s: f64,
     keyframe_latencies_s: Vec<f64>,
@@ -449,7 +447,6 @@ impl<'m> Localizer<'m> {
             closures: Vec::new(),
             pending_factors: FactorGraph::new(),
             pending_closures: Vec::new(),
-            not_proposed: Default::default(),
             counts: Counts::default(),
             model_s: 0.0,
             keyframe_latencies_s: Vec::new(),

@@ -71,7 +71,7 @@ impl Localizer<'_> {
 
     /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
     /// search window.
-    fn candidates(&self, b: usize) -> Vec<Candidate> {
+    fn candidates(&self, b: usize) -> Vec<Result<Candidate, GateMiss>> {
         let config = &self.config.closures;
         let sb = &self.submaps[b];
         let earlier =
@@ -84,25 +84,21 @@ impl Localizer<'_> {
                 earlier
                     .filter_map(|a| {
                         let relation = Relation::between(self.true_line(a)?, line_b);
-                        (relation.classify(&PairRules::default()) == Some(true)).then_some(
+                        (relation.classify(&PairRules::default()) == Some(true)).then_some(Ok(
                             Candidate {
                                 a,
                                 reversed: relation.reversed,
                                 window: None,
                                 across_sigma_m: None,
                             },
-                        )
+                        ))
                     })
                     .collect()
             }
             Detection::Own => earlier
-                .filter_map(|a| match self.propose(a, b) {
-                    Ok(candidate) => Some(candidate),
-                    Err(miss) => {
-                        tracing::debug!("not proposed {a} → {b}: {miss:?}");
-                        *self.not_proposed.borrow_mut().entry(miss).or_default() += 1;
-                        None
-                    }
+                .map(|a| {
+                    self.propose(a, b)
+                        .inspect_err(|miss| tracing::debug!("not proposed {a} → {b}: {miss:?}"))
                 })
                 .collect(),
         }
@@ -211,13 +207,18 @@ impl Localizer<'_> {
     /// Proposes, registers and checks closures for the new submap `b`.
     pub(super) fn close_loops(&mut self, b: usize) {
         self.expire_pending(b);
-        let candidates = self.candidates(b);
-        for (miss, n) in std::mem::take(&mut *self.not_proposed.borrow_mut()) {
-            *self
-                .counts
-                .not_proposed
-                .entry(format!("{miss:?}").to_lowercase())
-                .or_default() += n;
+        let mut candidates = Vec::new();
+        for result in self.candidates(b) {
+            match result {
+                Ok(candidate) => candidates.push(candidate),
+                Err(miss) => {
+                    *self
+                        .counts
+                        .not_proposed
+                        .entry(format!("{miss:?}").to_lowercase())
+                        .or_default() += 1
+                }
+            }
         }
         self.counts.proposed += candidates.len() as u64;
         let mut matches: Vec<Match> = Vec::new();
