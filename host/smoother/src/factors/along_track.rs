@@ -96,7 +96,7 @@ pub(super) fn sensor_offset(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::numerical_jacobians;
+    use crate::factors::assert_jacobians_match;
     use crate::variables::Variable;
     use nalgebra::{Vector3, Vector6};
 
@@ -119,11 +119,7 @@ mod tests {
                 NoiseModel::isotropic(1, 0.02).unwrap(),
             )
             .with_lever_arm(lever_arm);
-            let analytic = f.evaluate(&values).unwrap().1;
-            let numeric = numerical_jacobians(&f, &values);
-            for (a, n) in analytic.iter().zip(&numeric) {
-                assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
-            }
+            assert_jacobians_match(&f, &values);
         }
     }
 

@@ -62,7 +62,7 @@ impl Factor for BodyVelocityFactor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::numerical_jacobians;
+    use crate::factors::assert_jacobians_match;
     use crate::variables::Variable;
     use nalgebra::Vector6;
 
@@ -80,11 +80,7 @@ mod tests {
             Vector3::new(0.5, 0.0, 0.0),
             NoiseModel::diagonal(&[0.05, 0.1, 0.05]).unwrap(),
         );
-        let analytic = f.evaluate(&values).unwrap().1;
-        let numeric = numerical_jacobians(&f, &values);
-        for (a, n) in analytic.iter().zip(&numeric) {
-            assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
-        }
+        assert_jacobians_match(&f, &values);
     }
 
     #[test]

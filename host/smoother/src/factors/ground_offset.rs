@@ -63,7 +63,7 @@ impl Factor for GroundOffsetFactor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::numerical_jacobians;
+    use crate::factors::assert_jacobians_match;
     use crate::variables::Variable;
     use nalgebra::Vector6;
 
@@ -85,11 +85,7 @@ mod tests {
             Vector3::new(0.3, -0.1, 0.2),
             NoiseModel::diagonal(&[0.02, 0.05]).unwrap(),
         );
-        let analytic = f.evaluate(&values).unwrap().1;
-        let numeric = numerical_jacobians(&f, &values);
-        for (a, n) in analytic.iter().zip(&numeric) {
-            assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
-        }
+        assert_jacobians_match(&f, &values);
     }
 
     #[test]

@@ -245,6 +245,16 @@ fn value_of<G: LieGroup>(values: &Values, key: Key) -> Result<G, FactorError> {
     })
 }
 
+/// Asserts that a factor's analytic Jacobians at `values` match central differences.
+#[cfg(test)]
+pub(crate) fn assert_jacobians_match(factor: &dyn Factor, values: &Values) {
+    let analytic = factor.evaluate(values).unwrap().1;
+    let numeric = numerical_jacobians(factor, values);
+    for (a, n) in analytic.iter().zip(&numeric) {
+        assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+    }
+}
+
 /// Jacobians by central differences, for tests of every factor's analytic ones.
 #[cfg(test)]
 pub(crate) fn numerical_jacobians(factor: &dyn Factor, values: &Values) -> Vec<DMatrix<f64>> {
