@@ -6,8 +6,8 @@ use groundenc_dataset::RadarSettings;
 use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
-    evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate, truth_at,
-    EvaluationConfig, NamedSequence, METHODS,
+    duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
+    truth_at, EvaluationConfig, NamedSequence, METHODS,
 };
 use groundenc_localizer::measurement::BoardUnits;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
@@ -169,32 +169,22 @@ fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
 /// Localizes one sequence (or a frame log), writes the trajectories and pictures, prints a
 /// summary.
 pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
-    if args.sequence.is_file() {
-        if matches!(args.method, MethodChoice::Oracle)
-            || matches!(args.detection, DetectionChoice::Oracle)
-        {
-            bail!("a frame log has no ground truth: the oracle needs it");
-        }
-        let model = match args.method {
-            MethodChoice::Learned => Some(load_model(&args.checkpoint)?),
-            _ => None,
-        };
-        let method = match (&model, args.method) {
-            (Some(m), _) => Method::Learned(m),
-            (None, MethodChoice::Engineered) => Method::Engineered,
-            (None, _) => Method::Odometry,
-        };
-        return localize_frames(args, method);
-    }
-    let (sequence, skipped_rows) = read_sequence(&args.sequence)
-        .with_context(|| format!("cannot read the sequence {}", args.sequence.display()))?;
-    let has_truth = !sequence.sequence.ground_truth.is_empty();
+    let sequence = match args.sequence.is_file() {
+        true => None,
+        false => Some(
+            read_sequence(&args.sequence)
+                .with_context(|| format!("cannot read the sequence {}", args.sequence.display()))?,
+        ),
+    };
+    let has_truth = sequence
+        .as_ref()
+        .is_some_and(|(s, _)| !s.sequence.ground_truth.is_empty());
     if !has_truth
         && (args.method == MethodChoice::Oracle
             || matches!(args.detection, DetectionChoice::Oracle))
     {
         bail!(
-            "{} has no ground truth (ts_meas.csv): the oracle needs it",
+            "{} has no ground truth (a frame log, or no ts_meas.csv): the oracle needs it",
             args.sequence.display()
         );
     }
@@ -209,26 +199,43 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
         (MethodChoice::Learned, None) => unreachable!("loaded above"),
         (MethodChoice::Oracle, _) => Method::Oracle,
     };
+    match sequence {
+        None => localize_frames(args, method),
+        Some((sequence, skipped_rows)) => {
+            localize_sequence(args, &sequence, skipped_rows, has_truth, method)
+        }
+    }
+}
+
+/// Localizes a sequence folder: the trajectories, the pictures where there is truth, a
+/// summary.
+fn localize_sequence(
+    args: &LocalizeArgs,
+    sequence: &NamedSequence,
+    skipped_rows: usize,
+    has_truth: bool,
+    method: Method,
+) -> Result<()> {
     let name = method.name();
     let config = args.detection.config();
-    let run = localize(&sequence, method, &config);
-    let odometry = localize(&sequence, Method::Odometry, &config);
+    let run = localize(sequence, method, &config);
+    let odometry = localize(sequence, Method::Odometry, &config);
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     let out = |file: &str| args.output.join(file);
     write_tum(&out("estimate.tum"), &run.poses)?;
     write_tum(&out("odometry.tum"), &odometry.poses)?;
     let ates = if has_truth {
-        write_tum(&out("truth.tum"), &truth_at(&sequence, &run.poses))?;
-        let (a, o) = (run_ate(&sequence, &run)?, run_ate(&sequence, &odometry)?);
+        write_tum(&out("truth.tum"), &truth_at(sequence, &run.poses))?;
+        let (a, o) = (run_ate(sequence, &run)?, run_ate(sequence, &odometry)?);
         register_font()?;
-        draw_plan(&out("plan.png"), &sequence, &run, &a, &o, name)?;
+        draw_plan(&out("plan.png"), sequence, &run, &a, &o, name)?;
         draw_ate_over_time(&out("ate.png"), &sequence.name, &a, &o, name)?;
         Some((a, o))
     } else {
         None
     };
-    let duration = sequence_duration(&sequence);
+    let duration = duration_s(sequence);
     if args.json {
         println!(
             "{}",
@@ -273,13 +280,6 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
         );
     }
     Ok(())
-}
-
-fn sequence_duration(sequence: &NamedSequence) -> f64 {
-    match (sequence.sequence.imu.first(), sequence.sequence.imu.last()) {
-        (Some(a), Some(b)) => b.time_s - a.time_s,
-        _ => 0.0,
-    }
 }
 
 /// Options of `groundenc evaluate`.

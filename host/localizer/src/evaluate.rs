@@ -84,6 +84,14 @@ pub fn truth_at(sequence: &NamedSequence, poses: &[StampedPose]) -> Vec<StampedP
         .collect()
 }
 
+/// How long a sequence lasts, s (its IMU's first to last sample).
+pub fn duration_s(sequence: &NamedSequence) -> f64 {
+    match (sequence.sequence.imu.first(), sequence.sequence.imu.last()) {
+        (Some(a), Some(b)) => b.time_s - a.time_s,
+        _ => 0.0,
+    }
+}
+
 /// The run's ATE against the sequence's truth (SE(3) alignment, as `evo_ape -a`).
 pub fn run_ate(sequence: &NamedSequence, run: &Run) -> Result<Ate, AteError> {
     ate(&truth_at(sequence, &run.poses), &run.poses, Alignment::Se3)
@@ -363,10 +371,7 @@ fn method_result(
     if let Err(e) = &ate {
         tracing::warn!("{}: no ATE: {e}", sequence.name);
     }
-    let duration_s = match (sequence.sequence.imu.first(), sequence.sequence.imu.last()) {
-        (Some(a), Some(b)) => b.time_s - a.time_s,
-        _ => 0.0,
-    };
+    let duration_s = duration_s(sequence);
     MethodResult {
         ate_rmse_m: ate.as_ref().ok().map(|a| a.stats.rmse_m),
         keyframes: run.poses.len(),
