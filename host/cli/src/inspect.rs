@@ -1,4 +1,4 @@
-//! `groundenc inspect FILE [--json]`: what a GPR file holds.
+//! `groundenc inspect FILE [--json]`: what a GPR file, a sequence folder or a frame log holds.
 
 use anyhow::Result;
 use std::path::PathBuf;
@@ -6,7 +6,8 @@ use std::path::PathBuf;
 /// Options of `groundenc inspect`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// A GPR file (`.DT1` with its `.HD` beside it, or `.DZT`) or a frame log (`.frames`).
+    /// A GPR file (`.DT1` with its `.HD` beside it, or `.DZT`), a sequence folder (CMU-GPR
+    /// layout) or a frame log (`.frames`).
     file: PathBuf,
     /// Print one JSON object instead of the report.
     #[arg(long)]

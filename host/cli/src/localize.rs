@@ -7,17 +7,15 @@ use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
     duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
-    truth_at, EvaluationConfig, NamedSequence, METHODS,
+    truth_at, EvaluationConfig, NamedSequence,
 };
 use groundenc_localizer::measurement::BoardUnits;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
-use groundenc_model::model::Model;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 use crate::bscan::register_font;
-use crate::model::shipped_checkpoint;
 
 /// How the estimate is aligned before comparing.
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -77,9 +75,19 @@ enum MethodChoice {
     /// The engineered correlation model.
     Engineered,
     /// The learned model.
+    #[cfg(feature = "learned")]
     Learned,
     /// The true shifts (simulated sequences only).
     Oracle,
+}
+
+impl MethodChoice {
+    /// The learned model, where this build has it.
+    #[cfg(feature = "learned")]
+    const DEFAULT: MethodChoice = MethodChoice::Learned;
+    /// The engineered model: this build has no learned one.
+    #[cfg(not(feature = "learned"))]
+    const DEFAULT: MethodChoice = MethodChoice::Engineered;
 }
 
 /// Which pairs are proposed.
@@ -110,12 +118,13 @@ pub struct LocalizeArgs {
     /// `groundenc loopback --record` writes one).
     sequence: PathBuf,
     /// Where the GPR measurements come from.
-    #[arg(long, value_enum, default_value_t = MethodChoice::Learned)]
+    #[arg(long, value_enum, default_value_t = MethodChoice::DEFAULT)]
     method: MethodChoice,
     /// Which pairs are proposed.
     #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
     detection: DetectionChoice,
     /// The learned model's checkpoint (by default the one shipped).
+    #[cfg(feature = "learned")]
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// The folder to write the trajectories and pictures into.
@@ -124,16 +133,6 @@ pub struct LocalizeArgs {
     /// Print one JSON object as the summary.
     #[arg(long)]
     json: bool,
-}
-
-fn load_model(checkpoint: &Option<PathBuf>) -> Result<Model> {
-    let path = checkpoint.clone().unwrap_or_else(shipped_checkpoint);
-    Model::load(&path, tch::Device::Cpu).with_context(|| {
-        format!(
-            "cannot load the learned model {} (train one with `groundenc train`)",
-            path.display()
-        )
-    })
 }
 
 /// Localizes a board's frame log: writes the estimate, prints a summary.
@@ -188,16 +187,17 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
             args.sequence.display()
         );
     }
+    #[cfg(feature = "learned")]
     let model = match args.method {
-        MethodChoice::Learned => Some(load_model(&args.checkpoint)?),
+        MethodChoice::Learned => Some(crate::model::load_model(args.checkpoint.as_deref())?),
         _ => None,
     };
-    let method = match (args.method, &model) {
-        (MethodChoice::Odometry, _) => Method::Odometry,
-        (MethodChoice::Engineered, _) => Method::Engineered,
-        (MethodChoice::Learned, Some(m)) => Method::Learned(m),
-        (MethodChoice::Learned, None) => unreachable!("loaded above"),
-        (MethodChoice::Oracle, _) => Method::Oracle,
+    let method = match args.method {
+        MethodChoice::Odometry => Method::Odometry,
+        MethodChoice::Engineered => Method::Engineered,
+        #[cfg(feature = "learned")]
+        MethodChoice::Learned => Method::Learned(model.as_ref().expect("loaded above")),
+        MethodChoice::Oracle => Method::Oracle,
     };
     match sequence {
         None => localize_frames(args, method),
@@ -291,6 +291,7 @@ pub struct EvaluateArgs {
     #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
     detection: DetectionChoice,
     /// The learned model's checkpoint (by default the one shipped).
+    #[cfg(feature = "learned")]
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Sequences localized at once (default: the cores).
@@ -319,7 +320,14 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let config = EvaluationConfig {
         localizer: args.detection.config(),
-        checkpoint: args.checkpoint.clone().unwrap_or_else(shipped_checkpoint),
+        #[cfg(feature = "learned")]
+        checkpoint: Some(
+            args.checkpoint
+                .clone()
+                .unwrap_or_else(crate::model::shipped_checkpoint),
+        ),
+        #[cfg(not(feature = "learned"))]
+        checkpoint: None,
         jobs,
     };
     let bar = indicatif::ProgressBar::new(sequences.len() as u64).with_style(
@@ -343,27 +351,20 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         evaluation.accepted,
         evaluation.accepted_false_matches
     );
-    println!(
-        "  {:<28} {:>10} {:>10} {:>10} {:>10}",
-        "", METHODS[0], METHODS[1], METHODS[2], METHODS[3]
-    );
-    let cell = |v: &serde_json::Value| {
-        v["ate_rmse_m"]
-            .as_f64()
-            .map_or("—".to_owned(), |x| format!("{x:.3}"))
+    let methods = evaluation.methods_run();
+    let print_row = |name: &str, cells: Vec<String>| {
+        let cells: String = cells.iter().map(|c| format!(" {c:>10}")).collect();
+        println!("  {name:<28}{cells}");
     };
+    let metres = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{x:.3}"));
+    print_row("", methods.iter().map(|m| m.to_string()).collect());
     for s in &evaluation.sequences {
-        let row: Vec<String> = METHODS
-            .iter()
-            .map(|m| {
-                s.methods[*m]
-                    .ate_rmse_m
-                    .map_or("—".to_owned(), |x| format!("{x:.3}"))
-            })
-            .collect();
-        println!(
-            "  {:<28} {:>10} {:>10} {:>10} {:>10}",
-            s.name, row[0], row[1], row[2], row[3]
+        print_row(
+            &s.name,
+            methods
+                .iter()
+                .map(|m| metres(s.methods[*m].ate_rmse_m))
+                .collect(),
         );
     }
     let groups = evaluation
@@ -375,14 +376,12 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
             ("held out".to_owned(), &evaluation.held_out),
         ]);
     for (name, g) in groups.filter(|(_, g)| g.sequences > 0) {
-        let row: Vec<String> = METHODS.iter().map(|m| cell(&g.methods[*m])).collect();
-        println!(
-            "  {:<28} {:>10} {:>10} {:>10} {:>10}",
-            format!("{name} ({})", g.sequences),
-            row[0],
-            row[1],
-            row[2],
-            row[3]
+        print_row(
+            &format!("{name} ({})", g.sequences),
+            methods
+                .iter()
+                .map(|m| metres(g.methods[*m]["ate_rmse_m"].as_f64()))
+                .collect(),
         );
     }
     println!(

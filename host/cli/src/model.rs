@@ -1,23 +1,29 @@
-//! `groundenc train`, `groundenc eval-model` and `groundenc register`: the GPR sensor model
-//! on the simulated suite, and two GPR lines registered against each other.
+//! `groundenc train` and `groundenc eval-model`: the learned GPR sensor model on the
+//! simulated suite (built with the `learned` feature only).
 
 use anyhow::{bail, Context, Result};
 use groundenc_dataset::RadarSettings;
-use groundenc_gpr::cutter::SubmapCutter;
-use groundenc_gpr::processing::ProcessingConfig;
-use groundenc_gpr::submap::SubmapConfig;
-use groundenc_model::dataset::{NamedSequence, PairSet, SUBMAP, VALIDATION};
+use groundenc_model::dataset::{NamedSequence, PairSet, VALIDATION};
 use groundenc_model::engineered::Engineered;
 use groundenc_model::evaluation::{table, Errors, Scored};
-use groundenc_model::learned::{INPUT_WINDOW, TRAINED_WINDOW_NS};
 use groundenc_model::model::{Model, Progress, TrainConfig};
-use groundenc_model::pairs::SubmapImage;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The checkpoint that ships with the repository.
 pub fn shipped_checkpoint() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors")
+}
+
+/// The learned model from `checkpoint` (by default the shipped one), on the CPU.
+pub fn load_model(checkpoint: Option<&Path>) -> Result<Model> {
+    let path = checkpoint.map_or_else(shipped_checkpoint, Path::to_owned);
+    Model::load(&path, tch::Device::Cpu).with_context(|| {
+        format!(
+            "cannot load the learned model {} (train one with `groundenc train`)",
+            path.display()
+        )
+    })
 }
 
 /// Where the data come from.
@@ -109,33 +115,6 @@ pub struct EvalArgs {
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Print one JSON object instead of the table.
-    #[arg(long)]
-    json: bool,
-}
-
-/// Which model registers.
-#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
-enum ModelChoice {
-    /// Correlation of the processed lines (the paper's baseline).
-    Engineered,
-    /// The learned corr-feat model (linear head).
-    Learned,
-}
-
-/// Options of `groundenc register`.
-#[derive(clap::Args)]
-pub struct RegisterArgs {
-    /// The first GPR line (any readable format with trace positions).
-    a: PathBuf,
-    /// The second, over ground that overlaps the first's.
-    b: PathBuf,
-    /// The model.
-    #[arg(long, value_enum, default_value_t = ModelChoice::Learned)]
-    model: ModelChoice,
-    /// The learned model's checkpoint (by default the one shipped).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    /// Print one JSON object.
     #[arg(long)]
     json: bool,
 }
@@ -239,13 +218,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 /// The validation table.
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let set = mine(&args.data, 0)?;
-    let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
-    let model = Model::load(&path, tch::Device::Cpu).with_context(|| {
-        format!(
-            "cannot load the learned model {} (train one with `groundenc train`)",
-            path.display()
-        )
-    })?;
+    let model = load_model(args.checkpoint.as_deref())?;
     let train_revisits: Vec<f64> = set
         .split(false)
         .filter(|p| p.overlap)
@@ -274,6 +247,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let table = table(&set, &scored);
     if args.json {
         let mut json = serde_json::to_value(&table)?;
+        let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
         json["model"] = path.display().to_string().into();
         json["validation_sequences"] = serde_json::json!(VALIDATION);
         println!("{json}");
@@ -310,131 +284,6 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 );
             }
         }
-    }
-    Ok(())
-}
-
-/// A whole GPR line as one image on the submap grid, placed by its trace positions, and
-/// its saliency; `learned` warns where the learned model would see another part of the
-/// traces than it was trained on.
-fn line_image(path: &Path, learned: bool) -> Result<(SubmapImage, f64)> {
-    let line = groundenc_gpr::read(path)?;
-    if line.positions_m.len() != line.traces() || line.traces() < 2 {
-        bail!(
-            "{} has no trace positions: registering needs the spacing of its traces",
-            path.display()
-        );
-    }
-    if learned && (line.time_window_ns - TRAINED_WINDOW_NS).abs() > 0.05 * TRAINED_WINDOW_NS {
-        let (from, to) = INPUT_WINDOW;
-        tracing::warn!(
-            "{}: a {:.1} ns time window; the learned model was trained on {TRAINED_WINDOW_NS} ns, \
-             and sees {:.1}–{:.1} ns of these traces instead of {:.0}–{:.0} ns",
-            path.display(),
-            line.time_window_ns,
-            from * line.time_window_ns,
-            to * line.time_window_ns,
-            from * TRAINED_WINDOW_NS,
-            to * TRAINED_WINDOW_NS
-        );
-    }
-    let first = line.positions_m[0];
-    let length = (line.positions_m[line.traces() - 1] - first).abs();
-    let forward = line.positions_m[line.traces() - 1] >= first;
-    let spacing = length / (line.traces() - 1) as f64;
-    let whole_line = SubmapConfig {
-        length_m: f64::INFINITY,
-        resolution_m: SUBMAP.resolution_m,
-        min_length_m: 0.0,
-        max_gap_m: 3.0 * spacing.max(SUBMAP.resolution_m),
-        max_angular_rate_radps: f64::INFINITY,
-        ..SUBMAP
-    };
-    let mut cutter = SubmapCutter::with_chain(
-        ProcessingConfig::default_chain(line.time_window_ns),
-        line.samples_per_trace,
-        line.sample_interval_ns,
-        whole_line,
-        1,
-    )?;
-    for k in 0..line.traces() {
-        let raw: Vec<f64> = line
-            .trace(0, k)
-            .context("a trace the line says it has")?
-            .iter()
-            .map(|&v| f64::from(v))
-            .collect();
-        let along = (line.positions_m[k] - first) * if forward { 1.0 } else { -1.0 };
-        cutter.push(k as f64, along, 0.0, k as u64, &raw);
-    }
-    let submap = cutter
-        .flush()
-        .into_iter()
-        .next()
-        .context("an empty line")?
-        .with_context(|| format!("{} cannot be resampled along track", path.display()))?
-        .submap;
-    let image = SubmapImage::from(&submap);
-    Ok((image, submap.saliency))
-}
-
-/// Registers line B against line A.
-pub fn register(args: &RegisterArgs) -> Result<()> {
-    let learned = args.model == ModelChoice::Learned;
-    let (a, saliency_a) = line_image(&args.a, learned)?;
-    let (b, saliency_b) = line_image(&args.b, learned)?;
-    let started = Instant::now();
-    let engineered = Engineered::default()
-        .register(&a, &b, SUBMAP.resolution_m)
-        .with_context(|| {
-            format!(
-                "{} and {} cannot be compared: no shift leaves them sharing half of the first \
-                 with any variation in both",
-                args.a.display(),
-                args.b.display()
-            )
-        })?;
-    let (shift_m, overlap, sigma_m, accepted) = match args.model {
-        ModelChoice::Engineered => (engineered.shift_m, engineered.score, None, None),
-        ModelChoice::Learned => {
-            let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
-            let model = Model::load(&path, tch::Device::Cpu)
-                .with_context(|| format!("cannot load the learned model {}", path.display()))?;
-            let features = model.correlate(&model.features(&a), &model.features(&b));
-            let p = model.predict(&features, [saliency_a, saliency_b]);
-            let overlap = if p.salient { p.overlap } else { 0.0 };
-            (p.linear_m, overlap, Some(p.sigma_m), Some(p.accepted))
-        }
-    };
-    let name = match args.model {
-        ModelChoice::Engineered => "engineered",
-        ModelChoice::Learned => "learned",
-    };
-    if args.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "a": args.a.display().to_string(),
-                "b": args.b.display().to_string(),
-                "shift_m": shift_m,
-                "overlap": overlap,
-                "sigma_m": sigma_m,
-                "accepted": accepted,
-                "model": name,
-                "elapsed_ms": 1e3 * started.elapsed().as_secs_f64(),
-            })
-        );
-    } else {
-        let verdict = match accepted {
-            Some(true) => ", accepted",
-            Some(false) => ", rejected by the gates",
-            None => "",
-        };
-        println!(
-            "{} lies {shift_m:+.3} m along {} (model {name}, overlap {overlap:.2}{verdict})",
-            args.b.display(),
-            args.a.display()
-        );
     }
     Ok(())
 }

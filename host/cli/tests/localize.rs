@@ -85,7 +85,14 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(e["detection"], "own");
     assert_eq!(e["sequences"].as_array().unwrap().len(), 2);
-    for method in ["odometry", "engineered", "learned", "oracle"] {
+    let learned = cfg!(feature = "learned");
+    assert_eq!(
+        e["combined"].get("learned").is_some(),
+        learned,
+        "only where built"
+    );
+    let methods = ["odometry", "engineered", "oracle"];
+    for method in methods.into_iter().chain(learned.then_some("learned")) {
         assert!(
             e["sequences"][0][method]["ate_rmse_m"].as_f64().is_some(),
             "{method}"
@@ -205,6 +212,11 @@ fn a_sequence_with_bad_rows_is_localized_with_what_it_has() {
     assert!(
         stderr.contains("we_odom_meas.csv:901: time 0.5 s comes before"),
         "{stderr}"
+    );
+    // Piped, the logs carry no colour codes.
+    assert!(
+        stderr.contains("WARN") && !stderr.contains('\x1b'),
+        "{stderr:?}"
     );
     assert!(summary["ate_rmse_m"].as_f64().unwrap() < 1.0);
     assert!(

@@ -6,14 +6,16 @@ use std::path::{Path, PathBuf};
 
 use groundenc_dataset::{BadRows, DatasetError};
 pub use groundenc_model::dataset::NamedSequence;
-use groundenc_model::model::{Model, ModelError};
+#[cfg(feature = "learned")]
+use groundenc_model::model::ModelError;
 use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
 use crate::ate::{ate, Alignment, Ate, AteError, StampedPose};
 use crate::closures::Detection;
 use crate::localizer::{
-    Closure, ClosureStatus, Counts, GroundTruth, Localizer, LocalizerConfig, Method, Run,
+    Closure, ClosureStatus, Counts, GroundTruth, LearnedModel, Localizer, LocalizerConfig, Method,
+    Run,
 };
 use crate::measurement::{from_sequence, BoardDecoder, BoardUnits};
 
@@ -338,8 +340,8 @@ pub struct Evaluation {
 pub struct EvaluationConfig {
     /// The localizer's settings (the detection among them).
     pub localizer: LocalizerConfig,
-    /// The learned model's checkpoint.
-    pub checkpoint: PathBuf,
+    /// The learned model's checkpoint; `None` leaves the learned method out.
+    pub checkpoint: Option<PathBuf>,
     /// Sequences localized at once (each with its own model).
     pub jobs: usize,
 }
@@ -348,6 +350,7 @@ pub struct EvaluationConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum EvaluationError {
     /// The learned model could not be loaded.
+    #[cfg(feature = "learned")]
     #[error("the learned model {path}: {source}")]
     Model {
         /// Its checkpoint.
@@ -355,9 +358,30 @@ pub enum EvaluationError {
         /// Why.
         source: ModelError,
     },
+    /// A checkpoint was given to a build without the learned model.
+    #[cfg(not(feature = "learned"))]
+    #[error("the learned model {0}: this build has no learned model (cargo feature `learned`)")]
+    NoLearnedModel(PathBuf),
     /// There is nothing to evaluate.
     #[error("no sequence to evaluate")]
     NoSequences,
+}
+
+/// The learned model from its checkpoint, for one worker.
+#[cfg(feature = "learned")]
+fn load_learned(path: &Path) -> Result<LearnedModel, EvaluationError> {
+    // Sequences run in parallel; libtorch then keeps to one thread each.
+    tch::set_num_threads(1);
+    LearnedModel::load(path, tch::Device::Cpu).map_err(|source| EvaluationError::Model {
+        path: path.to_owned(),
+        source,
+    })
+}
+
+/// Without the learned model there is nothing to load.
+#[cfg(not(feature = "learned"))]
+fn load_learned(path: &Path) -> Result<LearnedModel, EvaluationError> {
+    Err(EvaluationError::NoLearnedModel(path.to_owned()))
 }
 
 /// One method on one sequence.
@@ -391,32 +415,36 @@ fn method_result(
 /// Every method on one sequence.
 fn sequence_result(
     sequence: &NamedSequence,
-    model: &Model,
+    model: Option<&LearnedModel>,
     config: &LocalizerConfig,
 ) -> SequenceResult {
     let methods = [
-        Method::Odometry,
-        Method::Engineered,
-        Method::Learned(model),
-        Method::Oracle,
+        Some(Method::Odometry),
+        Some(Method::Engineered),
+        model.map(Method::Learned),
+        Some(Method::Oracle),
     ];
     SequenceResult {
         name: sequence.name.clone(),
         environment: sequence.environment.clone(),
         methods: methods
             .into_iter()
+            .flatten()
             .map(|m| (m.name().to_owned(), method_result(sequence, m, config)))
             .collect(),
     }
 }
 
-/// The ATE of a group of sequences per method.
+/// The ATE of a group of sequences per method (the methods that ran).
 fn group(results: &[&SequenceResult]) -> GroupResult {
     let methods = METHODS
         .iter()
-        .map(|&name| {
+        .filter_map(|&name| {
             let runs: Vec<&MethodResult> =
                 results.iter().filter_map(|r| r.methods.get(name)).collect();
+            if runs.is_empty() {
+                return None;
+            }
             let errors: Vec<f64> = runs
                 .iter()
                 .flat_map(|r| r.errors.iter().map(|e| e.1))
@@ -424,10 +452,10 @@ fn group(results: &[&SequenceResult]) -> GroupResult {
             let pooled = crate::ate::stats(&errors).map(|s| s.rmse_m);
             let rmses: Vec<f64> = runs.iter().filter_map(|r| r.ate_rmse_m).collect();
             let mean = (!rmses.is_empty()).then(|| rmses.iter().sum::<f64>() / rmses.len() as f64);
-            (
+            Some((
                 name.to_owned(),
                 serde_json::json!({ "ate_rmse_m": pooled, "mean_sequence_rmse_m": mean }),
-            )
+            ))
         })
         .collect();
     GroupResult {
@@ -446,15 +474,8 @@ pub fn evaluate(
     if sequences.is_empty() {
         return Err(EvaluationError::NoSequences);
     }
-    let load = || {
-        Model::load(&config.checkpoint, tch::Device::Cpu).map_err(|source| EvaluationError::Model {
-            path: config.checkpoint.clone(),
-            source,
-        })
-    };
+    let load = || config.checkpoint.as_deref().map(load_learned).transpose();
     load()?;
-    // Sequences run in parallel; libtorch then keeps to one thread each.
-    tch::set_num_threads(1);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let jobs = config.jobs.clamp(1, sequences.len());
     let mut results: Vec<Option<SequenceResult>> = vec![None; sequences.len()];
@@ -470,7 +491,9 @@ pub fn evaluate(
                             let Some(sequence) = sequences.get(i) else {
                                 return Ok(out);
                             };
-                            out.push((i, sequence_result(sequence, &model, &config.localizer)));
+                            let result =
+                                sequence_result(sequence, model.as_ref(), &config.localizer);
+                            out.push((i, result));
                             progress(&sequence.name);
                         }
                     },
@@ -522,10 +545,21 @@ pub fn evaluate(
         accepted_false_matches: sum(|c| c.accepted_false_matches),
         methods: METHODS[1..]
             .iter()
+            .filter(|&&m| sequences.iter().any(|s| s.methods.contains_key(m)))
             .map(|&m| (m.to_owned(), MethodSummary::of(m, &sequences)))
             .collect(),
         sequences,
     })
+}
+
+impl Evaluation {
+    /// The methods that ran, in the order reports list them.
+    pub fn methods_run(&self) -> Vec<&'static str> {
+        METHODS
+            .into_iter()
+            .filter(|m| self.combined.methods.contains_key(*m))
+            .collect()
+    }
 }
 
 #[cfg(test)]

@@ -7,6 +7,9 @@
 //! keyframe. [`ate`] measures the result as evo does; [`evaluate`] runs every method on
 //! folders of sequences, as the paper's evaluation.
 //!
+//! The learned GPR method needs the default cargo feature `learned` (libtorch); without it
+//! [`LearnedModel`] has no values and the localizer runs odometry, engineered and oracle.
+//!
 //! ```no_run
 //! use groundenc_localizer::{evaluate, Method};
 //! # fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -23,6 +26,7 @@ pub mod localizer;
 pub mod measurement;
 
 pub use localizer::{
-    Closure, ClosureStatus, Counts, Event, GroundTruth, Localizer, LocalizerConfig, Method, Run,
+    Closure, ClosureStatus, Counts, Event, GroundTruth, LearnedModel, Localizer, LocalizerConfig,
+    Method, Run,
 };
 pub use measurement::Measurement;

@@ -26,7 +26,6 @@ use groundenc_gpr::cutter::{CutSubmap, SubmapCutter};
 use groundenc_gpr::processing::ProcessingConfig;
 use groundenc_gpr::submap::{Rejected, SubmapConfig};
 use groundenc_model::engineered::Engineered;
-use groundenc_model::model::Model;
 use groundenc_model::pairs::{PairRules, Relation, SubmapImage};
 use groundenc_smoother::factors::{
     AlongTrackFactor, BetweenFactor, BodyVelocityFactor, CombinedImuFactor, Factor,
@@ -139,6 +138,16 @@ impl Default for LocalizerConfig {
     }
 }
 
+/// The learned GPR model.
+#[cfg(feature = "learned")]
+pub use groundenc_model::model::Model as LearnedModel;
+
+/// Built without the `learned` feature (no libtorch), there is no learned model: this type
+/// has no values, so [`Method::Learned`] cannot be made.
+#[cfg(not(feature = "learned"))]
+#[derive(Debug)]
+pub enum LearnedModel {}
+
 /// Where the GPR measurements come from.
 pub enum Method<'m> {
     /// None: IMU and wheel only.
@@ -147,7 +156,7 @@ pub enum Method<'m> {
     /// best correlation).
     Engineered,
     /// The learned model, its gates deciding.
-    Learned(&'m Model),
+    Learned(&'m LearnedModel),
     /// The true shift (simulated truth) as the measurement.
     Oracle,
 }
@@ -318,7 +327,10 @@ struct KeptSubmap {
     wheel_direction: f64,
     length_m: f64,
     images: [SubmapImage; 2],
+    /// The learned model's feature maps of both images, encoded once.
+    #[cfg(feature = "learned")]
     features: Option<[Vec<SubmapImage>; 2]>,
+    #[cfg(feature = "learned")]
     saliency: f64,
 }
 
@@ -809,6 +821,7 @@ impl<'m> Localizer<'m> {
         let reversed = image.reversed();
         let images = [image, reversed];
         let started = Instant::now();
+        #[cfg(feature = "learned")]
         let features = match self.method {
             Method::Learned(model) => {
                 Some([model.features(&images[0]), model.features(&images[1])])
@@ -823,7 +836,9 @@ impl<'m> Localizer<'m> {
             wheel_direction: cut.wheel_direction,
             length_m: s.end_distance_m - s.start_distance_m,
             images,
+            #[cfg(feature = "learned")]
             features,
+            #[cfg(feature = "learned")]
             saliency: s.saliency,
         });
         self.counts.submaps += 1;

@@ -1,13 +1,10 @@
 //! The localizer end to end on simulated sequences that no model or setting was chosen on:
 //! its own loop closures must beat odometry, and bad input must be survived and counted.
 
-use std::path::Path;
-
 use groundenc_dataset::RadarSettings;
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::measurement::from_sequence;
 use groundenc_localizer::{Localizer, LocalizerConfig, Measurement, Method};
-use groundenc_model::model::Model;
 use groundenc_sim::scene::Environment;
 use groundenc_sim::sequence::{simulate, SequenceConfig};
 use groundenc_sim::trajectory::PathKind;
@@ -22,18 +19,15 @@ fn simulated(environment: Environment, path: PathKind, seed: u64) -> NamedSequen
     }
 }
 
-fn shipped_model() -> Model {
-    let path =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../model/checkpoints/corr-feat.safetensors");
-    Model::load(&path, tch::Device::Cpu).unwrap()
-}
-
+#[cfg(feature = "learned")]
 #[test]
 fn learned_loop_closures_found_by_the_localizer_beat_odometry() {
     // A seed outside the suite: no model, threshold or setting was chosen on this ground.
     let sequence = simulated(Environment::Factory, PathKind::LShape, 7301);
     let config = LocalizerConfig::default();
-    let model = shipped_model();
+    let checkpoint = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../model/checkpoints/corr-feat.safetensors");
+    let model = groundenc_localizer::LearnedModel::load(&checkpoint, tch::Device::Cpu).unwrap();
     let odometry = localize(&sequence, Method::Odometry, &config);
     let learned = localize(&sequence, Method::Learned(&model), &config);
     let oracle = localize(&sequence, Method::Oracle, &config);

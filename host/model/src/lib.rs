@@ -3,16 +3,24 @@
 //! The paper's learned model and its baselines predict, from the radar data alone, how far
 //! apart along track two submaps of the same ground were recorded. [`pairs`] cuts sequences
 //! into submaps tied to the ground by the total station and pairs the revisits; the
-//! [`engineered`] model is the paper's correlation baseline (Eq. 7–8).
+//! [`engineered`] model is the paper's correlation baseline (Eq. 7–8); [`evaluation`] is
+//! the paper's Table I over [`dataset`]'s training and validation pairs.
+//!
+//! The learned corr-feat model (`learned`: the networks; `model`: training, checkpoints,
+//! prediction with its gates and sigma) is behind the default cargo feature `learned`,
+//! which links libtorch through `tch`. With `default-features = false` the rest builds
+//! without it.
 
 pub mod dataset;
 pub mod engineered;
 pub mod evaluation;
+#[cfg(feature = "learned")]
 pub mod learned;
+#[cfg(feature = "learned")]
 pub mod model;
 pub mod pairs;
 
-#[cfg(test)]
+#[cfg(all(test, feature = "learned"))]
 mod tests {
     #[test]
     fn libtorch_links_and_computes() {

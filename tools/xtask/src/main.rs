@@ -79,7 +79,8 @@ enum Bench {
 enum Task {
     /// Install what the project needs on a fresh machine (idempotent).
     Setup,
-    /// Run every check: format, clippy, all tests, the firmware cross-build.
+    /// Run every check: format, clippy, docs, the firmware cross-build, all tests, the crates
+    /// without libtorch, the QEMU run.
     Test,
     /// Run the main job end to end on simulated hardware.
     Demo,
@@ -320,10 +321,18 @@ fn test() -> Result<()> {
             "warnings",
         ]))
     })?;
+    step("docs", &|| {
+        run_command(
+            cargo()
+                .args(["doc", "--workspace", "--no-deps", "--all-features"])
+                .env("RUSTDOCFLAGS", "-D warnings"),
+        )
+    })?;
     step("firmware", &firmware)?;
     step("tests", &|| {
         run_command(cargo().args(["test", "--workspace", "--all-features"]))
     })?;
+    step("no-libtorch", &no_libtorch)?;
     step("hil-qemu", &|| {
         let image = workspace_root()?.join(QEMU_IMAGE);
         run_command(
@@ -338,6 +347,26 @@ fn test() -> Result<()> {
         eprintln!("  {name:<10} {secs:>7.1} s");
     }
     Ok(())
+}
+
+/// The crates with the learned model behind a feature, built, linted and tested without it
+/// (no libtorch), so that `cargo build -p groundenc-cli --no-default-features` keeps working.
+fn no_libtorch() -> Result<()> {
+    const GATED: [&str; 6] = [
+        "--package",
+        "groundenc-model",
+        "--package",
+        "groundenc-localizer",
+        "--package",
+        "groundenc-cli",
+    ];
+    run_command(
+        cargo()
+            .args(["clippy", "--all-targets", "--no-default-features"])
+            .args(GATED)
+            .args(["--", "-D", "warnings"]),
+    )?;
+    run_command(cargo().args(["test", "--no-default-features"]).args(GATED))
 }
 
 /// The demo's sequences: one per site, seeds outside the suite (new ground).

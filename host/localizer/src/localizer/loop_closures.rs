@@ -169,6 +169,9 @@ impl Localizer<'_> {
                     score: r.score,
                     on_one_line: true,
                 }),
+            #[cfg(not(feature = "learned"))]
+            Method::Learned(never) => match *never {},
+            #[cfg(feature = "learned")]
             Method::Learned(model) => {
                 let (fa, fb) = (sa.features.as_ref()?, sb.features.as_ref()?);
                 let features = model.correlate_within(&fa[0], &fb[usize::from(reversed)], window);
