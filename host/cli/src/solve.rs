@@ -60,7 +60,7 @@ struct Outcome {
 /// Runs the optimisation and prints the figures.
 pub fn run(args: &Args) -> Result<()> {
     let problem = G2oProblem::read(&args.file)?;
-    let graph = problem.factor_graph(true);
+    let graph = problem.factor_graph(true)?;
     // One thread, so that the CPU time measured is all the work done.
     faer::set_global_parallelism(faer::Par::Seq);
     let outcome = if args.incremental {
@@ -135,7 +135,7 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
             args.relinearize_threshold
         );
     }
-    let steps = problem.incremental_steps();
+    let steps = problem.incremental_steps()?;
     let progress = indicatif::ProgressBar::new(steps.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} poses, {eta} left")?,
     );

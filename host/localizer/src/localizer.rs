@@ -230,7 +230,7 @@ pub enum ClosureStatus {
     Inconsistent,
     /// It expired without support.
     Unsupported,
-    /// The smoother refused the update that carried it.
+    /// The smoother refused the update that carried it (or the graph the factor).
     Refused,
 }
 

@@ -9,7 +9,7 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3};
 
-use crate::factors::{BetweenFactor, LieGroup, PriorFactor};
+use crate::factors::{BetweenFactor, FactorError, LieGroup, PriorFactor};
 use crate::graph::FactorGraph;
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
@@ -54,6 +54,9 @@ pub enum G2oErrorKind {
     /// An edge names a vertex the file does not define.
     #[error("vertex {0} is not defined")]
     MissingVertex(u64),
+    /// An edge joins a vertex to itself.
+    #[error("the edge joins vertex {0} to itself")]
+    SelfLoop(u64),
     /// A vertex is defined twice.
     #[error("vertex {0} is defined twice")]
     DuplicateVertex(u64),
@@ -264,6 +267,13 @@ impl G2oProblem {
             let (from, to) = match edge {
                 G2oEdge::Se2 { from, to, .. } | G2oEdge::Se3 { from, to, .. } => (*from, *to),
             };
+            if from == to {
+                return Err(G2oError {
+                    source_name: source_name.to_owned(),
+                    line,
+                    kind: G2oErrorKind::SelfLoop(from),
+                });
+            }
             for v in [from, to] {
                 if !problem.values.contains(Key(v)) {
                     return Err(G2oError {
@@ -279,23 +289,25 @@ impl G2oProblem {
 
     /// The factor graph: one between factor per edge, plus (when `prior_on_first`) a
     /// unit-noise prior on the first vertex at its file value, as GTSAM's benchmarks do.
-    pub fn factor_graph(&self, prior_on_first: bool) -> FactorGraph {
+    /// (A file read by [`G2oProblem::read`] always gives one; edges built by hand may join
+    /// a vertex to itself, which is refused.)
+    pub fn factor_graph(&self, prior_on_first: bool) -> Result<FactorGraph, FactorError> {
         let mut graph = FactorGraph::new();
         if prior_on_first {
             if let Some((key, first)) = self.values.iter().next() {
-                add_prior(&mut graph, key, first);
+                add_prior(&mut graph, key, first)?;
             }
         }
         for edge in &self.edges {
-            add_edge(&mut graph, edge);
+            add_edge(&mut graph, edge)?;
         }
-        graph
+        Ok(graph)
     }
 
     /// The incremental protocol of `gtsam_posegraph.py` (GTSAM's `timeIncremental`): one
     /// step per vertex in key order, adding the unit prior (first vertex) or every edge
     /// whose later vertex it is.
-    pub fn incremental_steps(&self) -> Vec<IncrementalStep> {
+    pub fn incremental_steps(&self) -> Result<Vec<IncrementalStep>, FactorError> {
         let keys: Vec<Key> = self.values.iter().map(|(k, _)| k).collect();
         let step_of: std::collections::HashMap<Key, usize> =
             keys.iter().enumerate().map(|(i, &k)| (k, i)).collect();
@@ -310,7 +322,7 @@ impl G2oProblem {
             })
             .collect();
         if let (Some(first), Some(&key)) = (steps.first_mut(), keys.first()) {
-            add_prior(&mut first.factors, key, &first.file_value);
+            add_prior(&mut first.factors, key, &first.file_value)?;
         }
         for edge in &self.edges {
             let (from, to) = edge.vertices();
@@ -318,7 +330,7 @@ impl G2oProblem {
                 continue;
             };
             let step = &mut steps[a.max(b)];
-            add_edge(&mut step.factors, edge);
+            add_edge(&mut step.factors, edge)?;
             if step.odometry.is_none() && a.max(b) == a.min(b) + 1 {
                 step.odometry = Some(IncrementalOdometry {
                     previous: keys[a.min(b)],
@@ -326,7 +338,7 @@ impl G2oProblem {
                 });
             }
         }
-        steps
+        Ok(steps)
     }
 
     /// Writes the problem with `values` as its vertices, in g2o's conventions (g2o has no
@@ -434,16 +446,16 @@ impl G2oEdge {
 }
 
 /// Adds GTSAM's unit-noise prior at `value` (poses only: a g2o file holds nothing else).
-fn add_prior(graph: &mut FactorGraph, key: Key, value: &Variable) {
+fn add_prior(graph: &mut FactorGraph, key: Key, value: &Variable) -> Result<(), FactorError> {
     match *value {
         Variable::Pose2(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
         Variable::Pose3(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
-        Variable::Velocity(_) | Variable::ImuBias(_) => {}
+        Variable::Velocity(_) | Variable::ImuBias(_) => Ok(()),
     }
 }
 
 /// Adds an edge's between factor.
-fn add_edge(graph: &mut FactorGraph, edge: &G2oEdge) {
+fn add_edge(graph: &mut FactorGraph, edge: &G2oEdge) -> Result<(), FactorError> {
     match edge {
         G2oEdge::Se2 {
             from,
@@ -467,12 +479,11 @@ fn add_between<G: LieGroup>(
     to: u64,
     measured: G,
     information: &[f64],
-) {
+) -> Result<(), FactorError> {
     // Information matrices were checked positive definite when read.
-    if let Ok(noise) =
-        NoiseModel::from_information(DMatrix::from_column_slice(G::DIM, G::DIM, information))
-    {
-        graph.add(BetweenFactor::new(Key(from), Key(to), measured, noise));
+    match NoiseModel::from_information(DMatrix::from_column_slice(G::DIM, G::DIM, information)) {
+        Ok(noise) => graph.add(BetweenFactor::new(Key(from), Key(to), measured, noise)),
+        Err(_) => Ok(()),
     }
 }
 

@@ -2,7 +2,7 @@
 
 use std::collections::HashMap;
 
-use crate::factors::{Factor, FactorError, LinearFactor};
+use crate::factors::{validate, Factor, FactorError, LinearFactor};
 use crate::values::{Key, Values};
 
 /// Why a graph cannot be solved.
@@ -39,9 +39,12 @@ impl FactorGraph {
         Self::default()
     }
 
-    /// Adds a factor.
-    pub fn add(&mut self, factor: impl Factor + 'static) {
+    /// Adds a factor; refuses one whose noise model is not its error's dimension or that
+    /// names a variable twice ([`validate`]).
+    pub fn add(&mut self, factor: impl Factor + 'static) -> Result<(), FactorError> {
+        validate(&factor)?;
         self.factors.push(Box::new(factor));
+        Ok(())
     }
 
     /// The factors.
@@ -86,7 +89,7 @@ impl FactorGraph {
             .map(|f| f.linearize(values))
             .collect::<Result<Vec<_>, _>>()?;
         if let Some(l) = linear.iter().find(|l| !l.is_finite()) {
-            return Err(GraphError::NotFinite(l.keys[0]));
+            return Err(GraphError::NotFinite(l.non_finite_key(values)));
         }
         Ok(linear)
     }
@@ -149,5 +152,66 @@ impl FactorGraph {
             }),
             None => Ok(()),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::factors::{BetweenFactor, PriorFactor};
+    use crate::noise::NoiseModel;
+    use crate::variables::{Pose2, Variable};
+
+    #[test]
+    fn a_factor_with_a_wrong_noise_or_a_key_twice_is_refused_when_added() {
+        let mut graph = FactorGraph::new();
+        let pose = Pose2::new(0.0, 0.0, 0.0);
+        let wrong = graph.add(PriorFactor::new(Key(0), pose, NoiseModel::unit(2)));
+        assert_eq!(
+            wrong,
+            Err(FactorError::NoiseDimension {
+                keys: vec![Key(0)],
+                error: 3,
+                noise: 2
+            })
+        );
+        let twice = graph.add(BetweenFactor::new(
+            Key(1),
+            Key(1),
+            pose,
+            NoiseModel::unit(3),
+        ));
+        assert_eq!(twice, Err(FactorError::DuplicateKey(Key(1))));
+        assert!(graph.is_empty(), "nothing refused is kept");
+        graph
+            .add(BetweenFactor::new(
+                Key(0),
+                Key(1),
+                pose,
+                NoiseModel::unit(3),
+            ))
+            .unwrap();
+        assert_eq!(graph.len(), 1);
+    }
+
+    #[test]
+    fn not_finite_names_the_variable_that_is_not() {
+        let mut graph = FactorGraph::new();
+        let pose = Pose2::new(1.0, 0.0, 0.0);
+        graph
+            .add(BetweenFactor::new(
+                Key(0),
+                Key(1),
+                pose,
+                NoiseModel::unit(3),
+            ))
+            .unwrap();
+        let mut values = Values::new();
+        values.insert(Key(0), Variable::Pose2(pose));
+        values.insert(Key(1), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));
+        assert_eq!(
+            graph.linearize(&values).err(),
+            Some(GraphError::NotFinite(Key(1)))
+        );
     }
 }

@@ -24,7 +24,7 @@ fn kind(text: &str) -> (usize, G2oErrorKind) {
 /// Gauss-Newton on g2o text, with or without the prior on the first pose.
 fn solve_text(text: &str, prior: bool) -> Result<Solution, SolveError> {
     let problem = G2oProblem::parse(text, "test.g2o").unwrap();
-    let graph = problem.factor_graph(prior);
+    let graph = problem.factor_graph(prior).unwrap();
     optimize(
         &graph,
         &problem.values,
@@ -101,6 +101,8 @@ fn malformed_lines_are_named() {
     assert_eq!((line, k), (3, G2oErrorKind::NotPositiveDefinite));
     let (line, k) = kind("VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 7 1 0 0 1 0 0 1 0 1\n");
     assert_eq!((line, k), (2, G2oErrorKind::MissingVertex(7)));
+    let (line, k) = kind("VERTEX_SE2 0 0 0 0\nEDGE_SE2 0 0 1 0 0 1 0 0 1 0 1\n");
+    assert_eq!((line, k), (2, G2oErrorKind::SelfLoop(0)));
     let (line, k) = kind("VERTEX_SE2 0 0 0 0\nVERTEX_SE3:QUAT 1 0 0 0 0 0 0 1\n");
     assert_eq!((line, k), (2, G2oErrorKind::MixedDimensions));
     let (line, k) = kind("VERTEX_SE2 3 0 0 0\nVERTEX_SE2 3 1 0 0\n");

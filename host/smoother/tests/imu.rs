@@ -256,23 +256,29 @@ fn imu_problem() -> (FactorGraph, FactorGraph, Values, NavState) {
     let bi = bias(&g["bias_acc"], &g["bias_gyro"]);
     let predicted = pim.predict(&si, &bi);
     let mut priors = FactorGraph::new();
-    priors.add(PriorFactor::new(
-        KEYS[0],
-        pose(&si),
-        NoiseModel::isotropic(6, 1e-3).unwrap(),
-    ));
-    priors.add(PriorFactor::new(
-        KEYS[1],
-        si.v,
-        NoiseModel::isotropic(3, 1e-3).unwrap(),
-    ));
-    priors.add(PriorFactor::new(
-        KEYS[4],
-        bi,
-        NoiseModel::isotropic(6, 1e-3).unwrap(),
-    ));
+    priors
+        .add(PriorFactor::new(
+            KEYS[0],
+            pose(&si),
+            NoiseModel::isotropic(6, 1e-3).unwrap(),
+        ))
+        .unwrap();
+    priors
+        .add(PriorFactor::new(
+            KEYS[1],
+            si.v,
+            NoiseModel::isotropic(3, 1e-3).unwrap(),
+        ))
+        .unwrap();
+    priors
+        .add(PriorFactor::new(
+            KEYS[4],
+            bi,
+            NoiseModel::isotropic(6, 1e-3).unwrap(),
+        ))
+        .unwrap();
     let mut imu = FactorGraph::new();
-    imu.add(CombinedImuFactor::new(KEYS, pim).unwrap());
+    imu.add(CombinedImuFactor::new(KEYS, pim).unwrap()).unwrap();
     let mut values = perturbed_values(&g);
     values.insert(KEYS[5], Variable::ImuBias(bi));
     (priors, imu, values, predicted)

@@ -22,9 +22,9 @@ fn replay(name: &str) -> (G2oProblem, FactorGraph, Isam2) {
         .join("../../../shared/data/posegraphs")
         .join(name);
     let problem = G2oProblem::read(&path).unwrap();
-    let graph = problem.factor_graph(true);
+    let graph = problem.factor_graph(true).unwrap();
     let mut isam = Isam2::new(Isam2Params::default());
-    for step in problem.incremental_steps() {
+    for step in problem.incremental_steps().unwrap() {
         let mut values = Values::new();
         values.insert(step.key, step.initial_value(|k| isam.estimate(k)));
         isam.update(step.factors, values).unwrap();
@@ -92,11 +92,13 @@ fn square_drive(poses: u64) -> Vec<(FactorGraph, Values)> {
     let mut guess = truth;
     let mut steps = Vec::new();
     let mut first = FactorGraph::new();
-    first.add(PriorFactor::new(
-        x(0),
-        truth,
-        NoiseModel::isotropic(3, 1e-3).unwrap(),
-    ));
+    first
+        .add(PriorFactor::new(
+            x(0),
+            truth,
+            NoiseModel::isotropic(3, 1e-3).unwrap(),
+        ))
+        .unwrap();
     let mut values = Values::new();
     values.insert(x(0), Variable::Pose2(truth));
     steps.push((first, values));
@@ -113,11 +115,15 @@ fn square_drive(poses: u64) -> Vec<(FactorGraph, Values)> {
         let measured = Pose2::new(1.02, 0.01 * (i as f64).sin(), turn + 0.005);
         guess = guess.compose(&measured);
         let mut factors = FactorGraph::new();
-        factors.add(BetweenFactor::new(x(i - 1), x(i), measured, noise.clone()));
+        factors
+            .add(BetweenFactor::new(x(i - 1), x(i), measured, noise.clone()))
+            .unwrap();
         if i % 40 == 0 {
             // Back at a corner seen one lap ago.
             let back = path[(i - 40) as usize].between(&truth);
-            factors.add(BetweenFactor::new(x(i - 40), x(i), back, noise.clone()));
+            factors
+                .add(BetweenFactor::new(x(i - 40), x(i), back, noise.clone()))
+                .unwrap();
         }
         let mut values = Values::new();
         values.insert(x(i), Variable::Pose2(guess));
@@ -265,7 +271,8 @@ fn between(a: u64, b: u64, dx: f64) -> FactorGraph {
         x(b),
         Pose2::new(dx, 0.0, 0.0),
         noise,
-    ));
+    ))
+    .unwrap();
     f
 }
 

@@ -10,7 +10,7 @@ fn solve(name: &str, method: Method) -> (f64, f64, usize) {
         .join("../../../shared/data/posegraphs")
         .join(name);
     let problem = G2oProblem::read(&path).unwrap();
-    let graph = problem.factor_graph(true);
+    let graph = problem.factor_graph(true).unwrap();
     let s = optimize(&graph, &problem.values, method, StoppingRule::default()).unwrap();
     (s.initial_error, s.final_error, s.iterations)
 }

@@ -23,25 +23,27 @@ impl Localizer<'_> {
                 gyro: Vector3::zeros(),
             };
             // Yaw and position are the gauge; roll and pitch come from gravity.
-            graph.add(PriorFactor::new(
-                x,
-                pose,
-                sigmas(&[0.02, 0.02, 1e-4, 1e-4, 1e-4, 1e-4]),
-            ));
-            graph.add(PriorFactor::new(v, velocity, sigmas(&[0.1; 3])));
+            add(
+                &mut graph,
+                PriorFactor::new(x, pose, sigmas(&[0.02, 0.02, 1e-4, 1e-4, 1e-4, 1e-4])),
+            );
+            add(&mut graph, PriorFactor::new(v, velocity, sigmas(&[0.1; 3])));
             let n = self.config.imu;
-            graph.add(PriorFactor::new(
-                b,
-                bias,
-                sigmas(&[
-                    n.accel_bias_prior,
-                    n.accel_bias_prior,
-                    n.accel_bias_prior,
-                    n.gyro_bias_prior,
-                    n.gyro_bias_prior,
-                    n.gyro_bias_prior,
-                ]),
-            ));
+            add(
+                &mut graph,
+                PriorFactor::new(
+                    b,
+                    bias,
+                    sigmas(&[
+                        n.accel_bias_prior,
+                        n.accel_bias_prior,
+                        n.accel_bias_prior,
+                        n.gyro_bias_prior,
+                        n.gyro_bias_prior,
+                        n.gyro_bias_prior,
+                    ]),
+                ),
+            );
             values.insert(x, Variable::Pose3(pose));
             values.insert(v, Variable::Velocity(velocity));
             values.insert(b, Variable::ImuBias(bias));
@@ -95,31 +97,37 @@ impl Localizer<'_> {
                         ],
                         pim,
                     ) {
-                        Ok(f) => graph.add(f),
+                        Ok(f) => add(&mut graph, f),
                         Err(e) => tracing::warn!("keyframe {k}: no IMU factor: {e}"),
                     }
                 }
-                graph.add(AlongTrackFactor::new(
-                    pose_key(k - 1),
-                    x,
-                    self.travel_since_keyframe.x,
-                    sigmas(&[wheel_sigma]),
-                ));
+                add(
+                    &mut graph,
+                    AlongTrackFactor::new(
+                        pose_key(k - 1),
+                        x,
+                        self.travel_since_keyframe.x,
+                        sigmas(&[wheel_sigma]),
+                    ),
+                );
             }
             values.insert(x, Variable::Pose3(predicted.0));
             values.insert(v, Variable::Velocity(predicted.1));
             values.insert(b, Variable::ImuBias(bias_i));
         }
-        graph.add(BodyVelocityFactor::new(
-            x,
-            v,
-            Vector3::new(speed, 0.0, 0.0),
-            sigmas(&{
-                let mut s = self.config.body_velocity_sigmas_mps;
-                s[1] += self.config.body_velocity_across_per_speed * speed.abs();
-                s
-            }),
-        ));
+        add(
+            &mut graph,
+            BodyVelocityFactor::new(
+                x,
+                v,
+                Vector3::new(speed, 0.0, 0.0),
+                sigmas(&{
+                    let mut s = self.config.body_velocity_sigmas_mps;
+                    s[1] += self.config.body_velocity_across_per_speed * speed.abs();
+                    s
+                }),
+            ),
+        );
         (graph, values)
     }
 
@@ -136,27 +144,33 @@ impl Localizer<'_> {
             UnitQuaternion::from_rotation_matrix(&self.heading_since_keyframe),
             self.travel_since_keyframe,
         );
-        graph.add(BetweenFactor::new(
-            pose_key(k - 1),
-            pose_key(k),
-            dead_reckoned,
-            sigmas(&[
-                turn,
-                turn,
-                turn,
-                wheel_sigma_m,
-                0.01 + turn * d,
-                0.01 + turn * d,
-            ]),
-        ));
+        add(
+            &mut graph,
+            BetweenFactor::new(
+                pose_key(k - 1),
+                pose_key(k),
+                dead_reckoned,
+                sigmas(&[
+                    turn,
+                    turn,
+                    turn,
+                    wheel_sigma_m,
+                    0.01 + turn * d,
+                    0.01 + turn * d,
+                ]),
+            ),
+        );
         let walk = |density: f64| density * interval_s.sqrt() + 1e-6;
         let (a, g) = (walk(n.accel_random_walk), walk(n.gyro_random_walk));
-        graph.add(BetweenFactor::new(
-            bias_key(k - 1),
-            bias_key(k),
-            zero_bias(),
-            sigmas(&[a, a, a, g, g, g]),
-        ));
+        add(
+            &mut graph,
+            BetweenFactor::new(
+                bias_key(k - 1),
+                bias_key(k),
+                zero_bias(),
+                sigmas(&[a, a, a, g, g, g]),
+            ),
+        );
         tracing::warn!("keyframe {k}: no IMU over part of its {interval_s:.2} s: bridged");
         graph
     }
@@ -180,4 +194,12 @@ impl Localizer<'_> {
             _ => 0.0,
         }
     }
+}
+
+/// Adds a factor the keyframe logic built: its keys are distinct and its noise has its
+/// error's dimension by construction.
+fn add(graph: &mut FactorGraph, factor: impl Factor + 'static) {
+    graph
+        .add(factor)
+        .expect("a keyframe factor has distinct keys and a noise of its dimension");
 }

@@ -378,7 +378,6 @@ impl Localizer<'_> {
     fn accept(&mut self, i: usize) {
         let c = &mut self.closures[i];
         c.status = ClosureStatus::Accepted;
-        self.pending_closures.push(i);
         let closures = &self.config.closures;
         let (from, to) = (pose_key(c.keyframes[0]), pose_key(c.keyframes[1]));
         let lever_arm = Vector3::from(self.config.lever_arm_m);
@@ -387,7 +386,7 @@ impl Localizer<'_> {
                 k: closures.cauchy_k,
             })
         };
-        if c.on_one_line {
+        let added = if c.on_one_line {
             // The models accept pairs that share ground: B's first column lies on A's
             // line, within the antennas' footprint and the cart's sway.
             let noise = NoiseModel::diagonal(&[c.sigma_m, closures.lateral_sigma_m])
@@ -399,15 +398,21 @@ impl Localizer<'_> {
                 [c.measured_m, 0.0],
                 lever_arm,
                 noise,
-            ));
+            ))
         } else {
             let noise = NoiseModel::isotropic(1, c.sigma_m)
                 .and_then(robust)
                 .expect("a positive sigma and kernel");
-            self.pending_factors.add(
-                AlongTrackFactor::new(from, to, c.measured_m, noise).with_lever_arm(lever_arm),
-            );
+            self.pending_factors
+                .add(AlongTrackFactor::new(from, to, c.measured_m, noise).with_lever_arm(lever_arm))
+        };
+        if let Err(e) = added {
+            tracing::warn!("loop closure: submap {} → {} refused: {e}", c.a, c.b);
+            c.status = ClosureStatus::Refused;
+            self.counts.refused_by_smoother += 1;
+            return;
         }
+        self.pending_closures.push(i);
         tracing::debug!(
             "loop closure: submap {} → {} ({}), {:+.3} m ± {:.3} m between keyframes {} and {}{}",
             c.a,

@@ -52,6 +52,10 @@ impl Factor for AlongTrackFactor {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        1
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

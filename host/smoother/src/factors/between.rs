@@ -34,6 +34,10 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        G::DIM
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

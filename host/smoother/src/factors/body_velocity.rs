@@ -41,6 +41,10 @@ impl Factor for BodyVelocityFactor {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        3
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

@@ -50,6 +50,10 @@ impl Factor for CombinedImuFactor {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        15
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

@@ -44,6 +44,10 @@ impl Factor for GroundOffsetFactor {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        2
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

@@ -26,6 +26,19 @@ pub enum FactorError {
     /// A key the factor needs has no value.
     #[error("variable {0} has no value")]
     MissingValue(Key),
+    /// The noise model's dimension is not the error's.
+    #[error("a factor on {keys:?} has a {error}-dimensional error but a {noise}-dimensional noise model")]
+    NoiseDimension {
+        /// The factor's variables.
+        keys: Vec<Key>,
+        /// Its error's dimension.
+        error: usize,
+        /// Its noise model's.
+        noise: usize,
+    },
+    /// A factor names one variable twice.
+    #[error("a factor names variable {0} twice")]
+    DuplicateKey(Key),
     /// The value has another type than the factor expects.
     #[error("variable {key} is a {found}, the factor expects a {expected}")]
     WrongType {
@@ -36,6 +49,24 @@ pub enum FactorError {
         /// What the factor needs.
         expected: &'static str,
     },
+}
+
+/// Checks what a factor's maths cannot: that its noise model has its error's dimension and
+/// that it names each variable once.
+pub fn validate(factor: &dyn Factor) -> Result<(), FactorError> {
+    let keys = factor.keys();
+    let twice = (1..keys.len()).find(|&i| keys[..i].contains(&keys[i]));
+    if let Some(i) = twice {
+        return Err(FactorError::DuplicateKey(keys[i]));
+    }
+    if factor.noise().dim() != factor.dim() {
+        return Err(FactorError::NoiseDimension {
+            keys: keys.to_vec(),
+            error: factor.dim(),
+            noise: factor.noise().dim(),
+        });
+    }
+    Ok(())
 }
 
 /// A factor linearised at the current values: whitened error `b` and Jacobians `A`, so that
@@ -59,12 +90,31 @@ impl LinearFactor {
                 .iter()
                 .all(|j| j.iter().all(|v| v.is_finite()))
     }
+
+    /// The variable to name when it is not finite: the first whose value at `values` is not
+    /// finite, else the first whose Jacobian is not, else its first (the error alone is not).
+    pub fn non_finite_key(&self, values: &Values) -> Key {
+        let bad_value = |k: &Key| values.get(*k).is_some_and(|v| !v.is_finite());
+        let bad_jacobian = |(_, j): &(&Key, &DMatrix<f64>)| j.iter().any(|v| !v.is_finite());
+        self.keys
+            .iter()
+            .copied()
+            .find(bad_value)
+            .or_else(|| {
+                let mut pairs = self.keys.iter().zip(&self.jacobians);
+                pairs.find(bad_jacobian).map(|(k, _)| *k)
+            })
+            .unwrap_or(self.keys[0])
+    }
 }
 
 /// A factor of the graph.
 pub trait Factor: Send + Sync {
     /// The variables it constrains.
     fn keys(&self) -> &[Key];
+
+    /// The dimension of its error.
+    fn dim(&self) -> usize;
 
     /// Its noise model.
     fn noise(&self) -> &NoiseModel;

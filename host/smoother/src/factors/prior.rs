@@ -29,6 +29,10 @@ impl<G: LieGroup> Factor for PriorFactor<G> {
         &self.keys
     }
 
+    fn dim(&self) -> usize {
+        G::DIM
+    }
+
     fn noise(&self) -> &NoiseModel {
         &self.noise
     }

@@ -246,8 +246,13 @@ impl Isam2 {
                 }
             }
         }
+        let constrained: std::collections::HashSet<Key> = factors
+            .factors()
+            .iter()
+            .flat_map(|f| f.keys().iter().copied())
+            .collect();
         for (key, _) in values.iter() {
-            if !factors.factors().iter().any(|f| f.keys().contains(&key)) {
+            if !constrained.contains(&key) {
                 return Err(Isam2Error::Unconstrained(key));
             }
         }
@@ -428,7 +433,7 @@ impl Isam2 {
                     return Err(Isam2Error::BadLinearization(linear.keys[0]));
                 }
                 if !linear.is_finite() {
-                    return Err(Isam2Error::NotFinite(linear.keys[0]));
+                    return Err(Isam2Error::NotFinite(linear.non_finite_key(&self.theta)));
                 }
                 self.linear[f] = Some(HessianFactor::from_linear(
                     &linear,
