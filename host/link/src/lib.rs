@@ -3,14 +3,19 @@
 //! [`BoardReader`] turns the bytes of any async reader (a serial port from [`open_serial`], a
 //! pseudo-terminal, a socket, a file of logged bytes) into [`LinkEvent`]s: each message with
 //! what its sequence number says about its stream, or a damaged frame. It refuses a board
-//! whose `Hello` speaks another dialect. [`CommandWriter`] frames host commands, and
-//! [`FrameLog`] reads a recorded link back.
+//! whose `Hello` speaks another dialect. Its decoding is [`LinkDecoder`], synchronous and
+//! free of I/O, so a recorded link ([`FrameLog`]) needs no runtime. [`CommandWriter`] frames
+//! host commands, and [`clock`] maps board ticks to host time from the `TimeSync` replies.
+
+pub mod clock;
+mod decoder;
+
+pub use decoder::LinkDecoder;
 
 use groundenc_protocol::{
-    encode_frame, BoardMessage, Deframer, Envelope, FrameError, HostMessage, Incompatible,
-    SequenceEvent, SequenceTracker, MAX_FRAME_LEN,
+    encode_frame, BoardMessage, Envelope, FrameError, HostMessage, Incompatible, SequenceEvent,
+    SequenceTracker, MAX_FRAME_LEN,
 };
-use std::collections::VecDeque;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
 /// Why the link stopped.
@@ -73,16 +78,13 @@ pub struct FrameCounts {
     pub decode_errors: u64,
 }
 
-/// Reads board messages from a byte stream.
+/// Reads board messages from an async byte stream (a serial port, a pseudo-terminal, a
+/// socket). [`BoardReader::next`] is cancel-safe: its only await is the port's `read`, and
+/// everything decoded is kept in the reader, so a `select!` that drops it loses nothing.
 pub struct BoardReader<R> {
     port: R,
-    deframer: Box<Deframer>,
     chunk: Vec<u8>,
-    pending: VecDeque<LinkEvent>,
-    sequences: SequenceTracker,
-    counts: FrameCounts,
-    // Set by an incompatible Hello; returned once the messages before it are out.
-    refused: Option<Incompatible>,
+    decoder: LinkDecoder,
 }
 
 impl<R: AsyncRead + Unpin> BoardReader<R> {
@@ -90,12 +92,8 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
     pub fn new(port: R) -> Self {
         Self {
             port,
-            deframer: Box::new(Deframer::new()),
             chunk: vec![0; 4096],
-            pending: VecDeque::new(),
-            sequences: SequenceTracker::new(),
-            counts: FrameCounts::default(),
-            refused: None,
+            decoder: LinkDecoder::new(),
         }
     }
 
@@ -103,84 +101,25 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
     /// error; everything read before it was already returned.
     pub async fn next(&mut self) -> Result<Option<LinkEvent>, LinkError> {
         loop {
-            if let Some(event) = self.pending.pop_front() {
-                return Ok(Some(event));
-            }
-            if let Some(refused) = self.refused {
-                return Err(refused.into());
+            if let Some(event) = self.decoder.next_event() {
+                return Ok(Some(event?));
             }
             let n = self.port.read(&mut self.chunk).await?;
             if n == 0 {
                 return Ok(None);
             }
-            self.counts.bytes += n as u64;
-            self.take_bytes(n);
+            self.decoder.feed(&self.chunk[..n]);
         }
-    }
-
-    fn take_bytes(&mut self, n: usize) {
-        let chunk = std::mem::take(&mut self.chunk);
-        self.deframe(&chunk[..n]);
-        self.chunk = chunk;
-    }
-
-    fn deframe(&mut self, bytes: &[u8]) {
-        let mut rest = bytes;
-        while !rest.is_empty() && self.refused.is_none() {
-            let (event, remaining) = self.deframer.feed(rest);
-            rest = remaining;
-            let frame = match event {
-                None => continue,
-                Some(Err(e)) => {
-                    self.count_error(&e);
-                    self.pending.push_back(LinkEvent::Damaged(e));
-                    continue;
-                }
-                Some(Ok(frame)) => frame,
-            };
-            self.counts.frames += 1;
-            for message in frame.messages::<Envelope<BoardMessage>>() {
-                match message {
-                    Ok(envelope) => {
-                        if let BoardMessage::Hello(hello) = &envelope.message {
-                            if let Err(refused) = hello.check_compatible() {
-                                self.refused = Some(refused);
-                                return;
-                            }
-                            self.sequences.reset();
-                        }
-                        let seq = self
-                            .sequences
-                            .observe(envelope.message.stream(), envelope.seq);
-                        self.pending.push_back(LinkEvent::Message(envelope, seq));
-                    }
-                    Err(e) => {
-                        self.counts.decode_errors += 1;
-                        self.pending.push_back(LinkEvent::Damaged(e));
-                    }
-                }
-            }
-        }
-    }
-
-    fn count_error(&mut self, e: &FrameError) {
-        let counter = match e {
-            FrameError::CrcMismatch { .. } => &mut self.counts.crc_mismatches,
-            FrameError::Truncated { .. } => &mut self.counts.truncated,
-            FrameError::Oversize { .. } => &mut self.counts.oversize,
-            FrameError::Decode { .. } => &mut self.counts.decode_errors,
-        };
-        *counter += 1;
     }
 
     /// Losses and arrivals per stream.
     pub fn sequences(&self) -> &SequenceTracker {
-        &self.sequences
+        self.decoder.sequences()
     }
 
     /// Bytes and frames seen.
     pub fn frame_counts(&self) -> FrameCounts {
-        self.counts
+        self.decoder.frame_counts()
     }
 }
 
@@ -232,20 +171,22 @@ impl FrameLog {
     /// writes them). Damaged frames are listed and skipped; a board of another dialect is
     /// an error.
     pub fn read(path: &std::path::Path) -> Result<Self, LinkError> {
-        let bytes = std::fs::read(path)?;
-        let runtime = tokio::runtime::Builder::new_current_thread().build()?;
-        runtime.block_on(async {
-            let mut reader = BoardReader::new(&bytes[..]);
-            let mut log = FrameLog::default();
-            while let Some(event) = reader.next().await? {
-                match event {
-                    LinkEvent::Message(m, _) => log.messages.push(m),
-                    LinkEvent::Damaged(e) => log.damaged.push(e),
-                }
+        Self::decode(&std::fs::read(path)?)
+    }
+
+    /// Decodes the bytes of a recorded link.
+    pub fn decode(bytes: &[u8]) -> Result<Self, LinkError> {
+        let mut decoder = LinkDecoder::new();
+        decoder.feed(bytes);
+        let mut log = FrameLog::default();
+        while let Some(event) = decoder.next_event() {
+            match event? {
+                LinkEvent::Message(m, _) => log.messages.push(m),
+                LinkEvent::Damaged(e) => log.damaged.push(e),
             }
-            log.sequences = reader.sequences().clone();
-            log.counts = reader.frame_counts();
-            Ok(log)
-        })
+        }
+        log.sequences = decoder.sequences().clone();
+        log.counts = decoder.frame_counts();
+        Ok(log)
     }
 }
