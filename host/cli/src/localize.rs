@@ -9,7 +9,6 @@ use groundenc_localizer::evaluate::{
     duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
     truth_at, EvaluationConfig, NamedSequence,
 };
-use groundenc_localizer::measurement::BoardUnits;
 use groundenc_localizer::{LocalizerConfig, Method, Run};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
@@ -139,9 +138,7 @@ pub struct LocalizeArgs {
 fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
     let log = groundenc_link::FrameLog::read(&args.sequence)
         .with_context(|| format!("cannot read the frame log {}", args.sequence.display()))?;
-    // The recording does not hold the `Configure` the host sent: the defaults (and the
-    // clock rate its `Hello` gives).
-    let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6)?;
+    let units = crate::convert::recording_units()?;
     let name = method.name();
     let run = localize_frame_log(
         &log,

@@ -1,6 +1,7 @@
 //! `groundenc`: the host's command line.
 
 mod bscan;
+mod convert;
 mod inspect;
 mod localize;
 mod loopback;
@@ -54,6 +55,8 @@ enum Command {
     Evaluate(localize::EvaluateArgs),
     /// The absolute trajectory error of an estimate against the truth (TUM files), as evo.
     Ate(localize::AteArgs),
+    /// Write a board's frame log as a sequence folder (CMU-GPR layout).
+    Convert(convert::Args),
     /// Stream the nominal sensor mix through a pseudo-terminal pair with the real framing, and
     /// check that every message arrives intact (or is counted lost where frames were damaged).
     Loopback(loopback::Args),
@@ -119,6 +122,7 @@ fn run(command: Command) -> Result<()> {
         Command::Localize(args) => localize::localize_command(&args),
         Command::Evaluate(args) => localize::evaluate_command(&args),
         Command::Ate(args) => localize::ate_command(&args),
+        Command::Convert(args) => convert::run(&args),
         Command::Loopback(args) => loopback::run(&args),
         Command::Solve(args) => solve::run(&args),
         Command::Inspect(args) => inspect::run(&args),

@@ -156,6 +156,40 @@ fn a_frame_log_from_the_board_localizes_through_the_same_core() {
     assert!(text.contains("6211 messages (0 damaged frames)"), "{text}");
     let poses = std::fs::read_to_string(out.join("estimate.tum")).unwrap();
     assert!(poses.lines().count() > 5, "{poses}");
+
+    // The same recording as a sequence folder: every record kept, and it localizes alike.
+    let folder = dir.join("sequence");
+    let text = String::from_utf8(stdout(run([
+        "convert",
+        log.to_str().unwrap(),
+        "-o",
+        folder.to_str().unwrap(),
+    ])))
+    .unwrap();
+    assert!(
+        text.contains("200 traces, 4000 IMU samples, 2000 wheel readings; 0 damaged frames"),
+        "{text}"
+    );
+    let inspected: serde_json::Value = serde_json::from_slice(&stdout(run([
+        "inspect",
+        folder.to_str().unwrap(),
+        "--json",
+    ])))
+    .unwrap();
+    assert_eq!(inspected["traces"], 200);
+    assert_eq!(inspected["samples_per_trace"], 201);
+    let again = dir.join("again");
+    stdout(run([
+        "localize",
+        folder.to_str().unwrap(),
+        "--method",
+        "odometry",
+        "-o",
+        again.to_str().unwrap(),
+    ]));
+    let replayed = std::fs::read_to_string(again.join("estimate.tum")).unwrap();
+    let (a, b) = (poses.lines().count(), replayed.lines().count());
+    assert!(a.abs_diff(b) <= 1, "{a} vs {b} keyframes");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -552,6 +552,7 @@ impl<'m> Localizer<'m> {
                     time_s,
                     accel_mps2,
                     gyro_radps,
+                    ..
                 } => self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into()),
                 Measurement::Trace { time_s, samples } => {
                     if !ready {

@@ -2,7 +2,7 @@
 //! from any source. A sequence folder and a board's frame log give the same stream (the
 //! live serial port, still to come, will feed the same decoder).
 
-use groundenc_dataset::Sequence;
+use groundenc_dataset::{GprRecord, ImuRecord, OdometryRecord, Sequence};
 use groundenc_protocol::{BoardMessage, Envelope};
 
 /// One measurement with its time on the host's clock.
@@ -23,6 +23,9 @@ pub enum Measurement {
         accel_mps2: [f64; 3],
         /// Angular rate, rad/s.
         gyro_radps: [f64; 3],
+        /// The IMU's own orientation estimate (w, x, y, z), where it sends one (kept for
+        /// the record; the localizer integrates the rates).
+        orientation_wxyz: Option<[f64; 4]>,
     },
     /// One GPR trace as the radar sent it (the Noggin's raw values).
     Trace {
@@ -65,6 +68,7 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
                 time_s: i.time_s,
                 accel_mps2: i.accel_mps2,
                 gyro_radps: i.gyro_radps,
+                orientation_wxyz: Some(i.orientation_wxyz),
             },
         )
     }));
@@ -81,6 +85,64 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
     // times tie (a file whose time goes back is refused or cleaned by its reader).
     out.sort_by(|a, b| a.1.time_s().total_cmp(&b.1.time_s()).then(a.0.cmp(&b.0)));
     out.into_iter().map(|(_, m)| m).collect()
+}
+
+/// Written where an IMU sample carries no orientation: the CMU-GPR layout has the columns,
+/// and nothing reads them (a converted folder's `metadata.json` says so).
+pub const NO_ORIENTATION_WXYZ: [f64; 4] = [1.0, 0.0, 0.0, 0.0];
+
+/// What [`to_sequence`] could not keep as it was.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ToSequenceCounts {
+    /// Measurements earlier than the last of their stream (a board restarted mid-stream),
+    /// left out: a sequence file's time never goes back.
+    pub time_backwards: usize,
+    /// IMU samples without an orientation, written as [`NO_ORIENTATION_WXYZ`].
+    pub without_orientation: usize,
+}
+
+/// A stream as a sequence folder's records (the inverse of [`from_sequence`]; a stream has
+/// no ground truth).
+pub fn to_sequence(stream: impl IntoIterator<Item = Measurement>) -> (Sequence, ToSequenceCounts) {
+    let mut sequence = Sequence::default();
+    let mut counts = ToSequenceCounts::default();
+    let mut last_s = [f64::NEG_INFINITY; 3];
+    for m in stream {
+        let stream = match m {
+            Measurement::Wheel { .. } => 0,
+            Measurement::Imu { .. } => 1,
+            Measurement::Trace { .. } => 2,
+        };
+        if m.time_s() < last_s[stream] {
+            counts.time_backwards += 1;
+            continue;
+        }
+        last_s[stream] = m.time_s();
+        match m {
+            Measurement::Wheel { time_s, distance_m } => sequence
+                .odometry
+                .push(OdometryRecord { time_s, distance_m }),
+            Measurement::Imu {
+                time_s,
+                accel_mps2,
+                gyro_radps,
+                orientation_wxyz,
+            } => {
+                counts.without_orientation += usize::from(orientation_wxyz.is_none());
+                sequence.imu.push(ImuRecord {
+                    time_s,
+                    accel_mps2,
+                    gyro_radps,
+                    orientation_wxyz: orientation_wxyz.unwrap_or(NO_ORIENTATION_WXYZ),
+                });
+            }
+            Measurement::Trace { time_s, samples } => sequence.gpr.push(GprRecord {
+                time_s,
+                amplitudes: samples,
+            }),
+        }
+    }
+    (sequence, counts)
 }
 
 /// How a board's counts become metres and seconds.
@@ -164,6 +226,7 @@ impl BoardDecoder {
                 time_s: seconds(i.tick, &self.units),
                 accel_mps2: i.accel_mps2.map(f64::from),
                 gyro_radps: i.gyro_radps.map(f64::from),
+                orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
             }),
             // A trace sent without samples (a trigger pulse's record) has nothing to map.
             BoardMessage::GprTrace(t) if !t.samples.is_empty() => Some(Measurement::Trace {
@@ -178,7 +241,6 @@ impl BoardDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use groundenc_dataset::{GprRecord, ImuRecord, OdometryRecord};
 
     #[test]
     fn a_sequence_becomes_one_stream_in_time_order_wheel_first_at_a_tie() {
@@ -212,6 +274,35 @@ mod tests {
             })
             .collect();
         assert_eq!(kinds, ['w', 'i', 'w', 't']);
+        // And back: every record as it was.
+        let (again, counts) = to_sequence(stream);
+        assert_eq!(again, sequence);
+        assert_eq!(counts, ToSequenceCounts::default());
+    }
+
+    #[test]
+    fn a_stream_whose_time_goes_back_keeps_its_order_and_counts_what_it_leaves_out() {
+        let wheel = |time_s| Measurement::Wheel {
+            time_s,
+            distance_m: 0.0,
+        };
+        let imu = Measurement::Imu {
+            time_s: 0.5,
+            accel_mps2: [0.0, 0.0, 9.81],
+            gyro_radps: [0.0; 3],
+            orientation_wxyz: None,
+        };
+        let (sequence, counts) = to_sequence([wheel(1.0), imu, wheel(0.2), wheel(1.5)]);
+        let times: Vec<f64> = sequence.odometry.iter().map(|o| o.time_s).collect();
+        assert_eq!(times, [1.0, 1.5]);
+        assert_eq!(sequence.imu[0].orientation_wxyz, NO_ORIENTATION_WXYZ);
+        assert_eq!(
+            counts,
+            ToSequenceCounts {
+                time_backwards: 1,
+                without_orientation: 1
+            }
+        );
     }
 
     #[test]

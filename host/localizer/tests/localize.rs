@@ -68,6 +68,7 @@ fn damaged(stream: Vec<Measurement>) -> Vec<Measurement> {
                     time_s: *time_s,
                     accel_mps2: [f64::NAN, 0.0, 9.81],
                     gyro_radps: *gyro_radps,
+                    orientation_wxyz: None,
                 });
                 out.push(Measurement::Wheel {
                     time_s: time_s - 3.0,
