@@ -64,7 +64,11 @@ pub fn localize_frame_log(
 ) -> Run {
     let mut decoder = BoardDecoder::new(units);
     let mut localizer = Localizer::new(*config, method, radar);
-    for m in log.messages.iter().filter_map(|e| decoder.decode(e)) {
+    for m in log
+        .messages
+        .iter()
+        .filter_map(|e| decoder.decode(&e.message))
+    {
         localizer.push(m);
     }
     localizer.finish()

@@ -22,6 +22,7 @@
 pub mod ate;
 pub mod closures;
 pub mod evaluate;
+pub mod live;
 pub mod localizer;
 pub mod measurement;
 

@@ -3,7 +3,7 @@
 //! live serial port, still to come, will feed the same decoder).
 
 use groundenc_dataset::{GprRecord, ImuRecord, OdometryRecord, Sequence};
-use groundenc_protocol::{BoardMessage, Envelope};
+use groundenc_protocol::BoardMessage;
 
 /// One measurement with its time on the host's clock.
 #[derive(Debug, Clone, PartialEq)]
@@ -209,9 +209,9 @@ impl BoardDecoder {
     }
 
     /// The measurement one message gives, if any.
-    pub fn decode(&mut self, envelope: &Envelope<BoardMessage>) -> Option<Measurement> {
+    pub fn decode(&mut self, message: &BoardMessage) -> Option<Measurement> {
         let seconds = |tick: u64, units: &BoardUnits| tick as f64 / units.clock_hz;
-        match &envelope.message {
+        match message {
             BoardMessage::Hello(hello) => {
                 if hello.clock_hz > 0 {
                     self.units.clock_hz = f64::from(hello.clock_hz);
@@ -312,15 +312,12 @@ mod tests {
         // 1024 lines ×4 on a 0.5 m wheel: 8192 counts per metre.
         assert_eq!(units.counts_per_m, 8192.0);
         let mut decoder = BoardDecoder::new(units);
-        let m = decoder.decode(&Envelope {
-            seq: 0,
-            message: BoardMessage::EncoderSample(EncoderSample {
-                tick: 2_500_000,
-                count: 4096,
-                last_edge_tick: 0,
-                illegal_transitions: 0,
-            }),
-        });
+        let m = decoder.decode(&BoardMessage::EncoderSample(EncoderSample {
+            tick: 2_500_000,
+            count: 4096,
+            last_edge_tick: 0,
+            illegal_transitions: 0,
+        }));
         assert_eq!(
             m,
             Some(Measurement::Wheel {

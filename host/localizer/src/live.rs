@@ -1,0 +1,364 @@
+//! Live localization from a board link: the board is stopped, configured and started, its
+//! frames are localized as they arrive (the same [`Localizer`] and [`BoardDecoder`] as a
+//! frame log's), its clock is followed by pings, and it is stopped again at the end.
+//!
+//! The localizer runs on the task that reads the link: a keyframe's update (a few ms, tens
+//! at a loop closure) holds the reading back by that long, which the port's buffers absorb
+//! at the rig's 34 kB/s; [`Status`] reports the latency.
+
+use std::future::Future;
+use std::time::{Duration, Instant};
+
+use groundenc_dataset::RadarSettings;
+use groundenc_link::clock::{BoardClock, ClockEstimate, Exchange};
+use groundenc_link::{BoardReader, CommandWriter, FrameCounts, LinkError, LinkEvent};
+use groundenc_protocol::{
+    BoardMessage, Configure, HostMessage, NackReason, Ping, SequenceTracker, Stream,
+};
+use tokio::io::{AsyncRead, AsyncWrite};
+
+use crate::ate::StampedPose;
+use crate::localizer::{Event, Localizer, LocalizerConfig, Method, Run};
+use crate::measurement::{BoardDecoder, BoardUnits, UnitsError};
+
+/// How to run live.
+#[derive(Debug, Clone)]
+pub struct LiveConfig {
+    /// What the board is asked to do; its encoder and wheel also turn counts into metres.
+    pub configure: Configure,
+    /// The localizer's settings.
+    pub localizer: LocalizerConfig,
+    /// The radar on the board.
+    pub radar: RadarSettings,
+    /// How long the board may take to answer a command (and to say `Hello` after `Start`).
+    pub answer_timeout: Duration,
+    /// Time between pings for the board's clock.
+    pub ping_interval: Duration,
+    /// Time between status reports.
+    pub status_interval: Duration,
+}
+
+impl Default for LiveConfig {
+    fn default() -> Self {
+        Self {
+            configure: Configure::default(),
+            localizer: LocalizerConfig::default(),
+            radar: RadarSettings::NOGGIN_500,
+            answer_timeout: Duration::from_secs(3),
+            ping_interval: Duration::from_millis(100),
+            status_interval: Duration::from_secs(1),
+        }
+    }
+}
+
+/// Why live localization could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    /// The link failed (I/O, or a board of another dialect).
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// The board refused a command.
+    #[error("the board refused {command}: {reason:?}")]
+    Refused {
+        /// The command.
+        command: &'static str,
+        /// Its reason.
+        reason: NackReason,
+    },
+    /// The board did not answer in time.
+    #[error(
+        "the board did not answer {command} within {timeout_s} s: is it powered, running \
+         groundenc's firmware, and at this baud rate?"
+    )]
+    NoAnswer {
+        /// The command.
+        command: &'static str,
+        /// How long it was given, s.
+        timeout_s: f64,
+    },
+    /// The link closed before the board started streaming.
+    #[error("the link closed before the board started")]
+    Closed,
+    /// The configuration gives no units.
+    #[error(transparent)]
+    Units(#[from] UnitsError),
+}
+
+/// Where a live run stands.
+#[derive(Debug, Clone, Default)]
+pub struct Status {
+    /// Since the board started, host s.
+    pub elapsed_s: f64,
+    /// Keyframes estimated.
+    pub keyframes: usize,
+    /// Loop closures in the graph.
+    pub closures: usize,
+    /// Messages received.
+    pub messages: u64,
+    /// Messages lost, by the streams' sequence gaps.
+    pub lost: u64,
+    /// Frames that failed their CRC or did not decode.
+    pub damaged_frames: u64,
+    /// The longest a measurement took to localize since the last report, ms.
+    pub latency_ms_max: f64,
+    /// Since the last message, s: a board gone silent shows here.
+    pub silent_s: f64,
+    /// The latest keyframe's pose, as estimated when it was made.
+    pub latest_pose: Option<StampedPose>,
+    /// The board's clock against the host's.
+    pub clock: Option<ClockEstimate>,
+}
+
+/// Why streaming ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ended {
+    /// The caller's stop signal (Ctrl-C, a duration).
+    Stopped,
+    /// The link reached its end (the board or the port went away).
+    LinkClosed,
+    /// The link failed mid-stream (an I/O error, a board of another dialect); what came
+    /// before is localized and kept.
+    LinkLost(String),
+}
+
+/// A finished live run.
+#[derive(Debug, Clone)]
+pub struct LiveRun {
+    /// The smoothed trajectory and what the localizer counted.
+    pub run: Run,
+    /// The last status.
+    pub status: Status,
+    /// The board's clock.
+    pub clock: BoardClock,
+    /// Arrivals and losses per stream.
+    pub sequences: SequenceTracker,
+    /// Bytes and frames.
+    pub frames: FrameCounts,
+    /// Why it ended.
+    pub ended: Ended,
+}
+
+/// Localizes live from a board on `port_in`/`port_out` until `stop` resolves or the link
+/// ends; `on_status` is told where it stands every `status_interval`.
+pub async fn localize_live<R, W>(
+    port_in: R,
+    port_out: W,
+    method: Method<'_>,
+    config: &LiveConfig,
+    stop: impl Future<Output = ()>,
+    mut on_status: impl FnMut(&Status),
+) -> Result<LiveRun, LiveError>
+where
+    R: AsyncRead + Unpin,
+    W: AsyncWrite + Unpin,
+{
+    let units = BoardUnits::new(&config.configure, 1e6)?;
+    let mut link = Link {
+        reader: BoardReader::new(port_in),
+        writer: CommandWriter::new(port_out),
+        timeout: config.answer_timeout,
+    };
+    // A board left streaming refuses `Configure`: stop it first.
+    link.command(HostMessage::Stop, "Stop", |_| {}).await?;
+    link.command(
+        HostMessage::Configure(config.configure.clone()),
+        "Configure",
+        |_| {},
+    )
+    .await?;
+    let mut live = Live::new(method, config, units);
+    link.command(HostMessage::Start, "Start", |m| live.take(m))
+        .await?;
+    if live.clock.is_none() {
+        return Err(LiveError::NoAnswer {
+            command: "Start (no Hello)",
+            timeout_s: config.answer_timeout.as_secs_f64(),
+        });
+    }
+    let ended = live.stream(&mut link, config, stop, &mut on_status).await;
+    // Stopping is best effort: the port may be gone; what arrives meanwhile is localized.
+    if ended == Ended::Stopped {
+        let _ = link
+            .command(HostMessage::Stop, "Stop", |m| live.take(m))
+            .await;
+    }
+    Ok(live.finish(&link, ended))
+}
+
+/// The link's end by an error, with its causes (the run before it is kept).
+fn lost(error: LinkError) -> Ended {
+    let mut text = error.to_string();
+    let mut cause = std::error::Error::source(&error);
+    while let Some(c) = cause {
+        text.push_str(&format!(": {c}"));
+        cause = c.source();
+    }
+    tracing::warn!("the board link was lost: {text}");
+    Ended::LinkLost(text)
+}
+
+/// The board's link: its reader and writer, and how long an answer may take.
+struct Link<R, W> {
+    reader: BoardReader<R>,
+    writer: CommandWriter<W>,
+    timeout: Duration,
+}
+
+impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> Link<R, W> {
+    /// Sends a command and waits for its `Ack`; every other message goes to `other`.
+    async fn command(
+        &mut self,
+        message: HostMessage,
+        name: &'static str,
+        mut other: impl FnMut(BoardMessage),
+    ) -> Result<(), LiveError> {
+        let seq = self.writer.send(message).await?;
+        let deadline = tokio::time::Instant::now() + self.timeout;
+        loop {
+            let event = tokio::time::timeout_at(deadline, self.reader.next())
+                .await
+                .map_err(|_| LiveError::NoAnswer {
+                    command: name,
+                    timeout_s: self.timeout.as_secs_f64(),
+                })?;
+            match event? {
+                None => return Err(LiveError::Closed),
+                Some(LinkEvent::Damaged(_)) => {}
+                Some(LinkEvent::Message(envelope, _)) => match envelope.message {
+                    BoardMessage::Ack(a) if a.command_seq == seq => return Ok(()),
+                    BoardMessage::Nack(n) if n.command_seq == Some(seq) => {
+                        return Err(LiveError::Refused {
+                            command: name,
+                            reason: n.reason,
+                        })
+                    }
+                    message => other(message),
+                },
+            }
+        }
+    }
+}
+
+/// The localizer fed by the link, and what it has seen.
+struct Live<'m> {
+    localizer: Localizer<'m>,
+    decoder: BoardDecoder,
+    clock: Option<BoardClock>,
+    host_zero: Instant,
+    last_message: Instant,
+    status: Status,
+}
+
+impl<'m> Live<'m> {
+    fn new(method: Method<'m>, config: &LiveConfig, units: BoardUnits) -> Self {
+        let now = Instant::now();
+        Self {
+            localizer: Localizer::new(config.localizer, method, config.radar),
+            decoder: BoardDecoder::new(units),
+            clock: None,
+            host_zero: now,
+            last_message: now,
+            status: Status::default(),
+        }
+    }
+
+    /// Host time, ns, as the pings carry it.
+    fn host_ns(&self) -> u64 {
+        self.host_zero.elapsed().as_nanos() as u64
+    }
+
+    /// One message from the board.
+    fn take(&mut self, message: BoardMessage) {
+        self.last_message = Instant::now();
+        self.status.messages += 1;
+        match &message {
+            BoardMessage::Hello(hello) => {
+                self.clock = Some(BoardClock::new(f64::from(hello.clock_hz)));
+            }
+            BoardMessage::TimeSync(reply) => {
+                let exchange = Exchange::new(reply, self.host_ns());
+                if let Some(clock) = &mut self.clock {
+                    // A refused exchange is counted by the clock and changes nothing.
+                    let _ = clock.observe(exchange);
+                    self.status.clock = clock.estimate().copied();
+                }
+            }
+            _ => {}
+        }
+        let Some(measurement) = self.decoder.decode(&message) else {
+            return;
+        };
+        let started = Instant::now();
+        for event in self.localizer.push(measurement) {
+            match event {
+                Event::Keyframe { pose, .. } => {
+                    self.status.keyframes += 1;
+                    self.status.latest_pose = Some(pose);
+                }
+                Event::Closure(_) => self.status.closures += 1,
+            }
+        }
+        let ms = 1e3 * started.elapsed().as_secs_f64();
+        self.status.latency_ms_max = self.status.latency_ms_max.max(ms);
+    }
+
+    /// Streams until `stop` or the link's end, pinging and reporting as it goes.
+    async fn stream<R: AsyncRead + Unpin, W: AsyncWrite + Unpin>(
+        &mut self,
+        link: &mut Link<R, W>,
+        config: &LiveConfig,
+        stop: impl Future<Output = ()>,
+        on_status: &mut impl FnMut(&Status),
+    ) -> Ended {
+        let mut ping = tokio::time::interval(config.ping_interval);
+        let mut report = tokio::time::interval(config.status_interval);
+        report.tick().await;
+        tokio::pin!(stop);
+        loop {
+            // `BoardReader::next` is cancel-safe: losing the race to a timer drops nothing.
+            tokio::select! {
+                biased;
+                _ = &mut stop => return Ended::Stopped,
+                _ = ping.tick() => {
+                    let host_send_ns = self.host_ns();
+                    let ping = HostMessage::Ping(Ping { host_send_ns });
+                    if let Err(e) = link.writer.send(ping).await {
+                        return lost(e);
+                    }
+                }
+                _ = report.tick() => {
+                    self.refresh(link);
+                    on_status(&self.status);
+                    self.status.latency_ms_max = 0.0;
+                }
+                event = link.reader.next() => match event {
+                    Err(e) => return lost(e),
+                    Ok(None) => return Ended::LinkClosed,
+                    Ok(Some(LinkEvent::Damaged(_))) => self.status.damaged_frames += 1,
+                    Ok(Some(LinkEvent::Message(envelope, _))) => self.take(envelope.message),
+                },
+            }
+        }
+    }
+
+    /// The status's link figures, from the reader.
+    fn refresh<R: AsyncRead + Unpin, W>(&mut self, link: &Link<R, W>) {
+        let sequences = link.reader.sequences();
+        self.status.lost = Stream::ALL.iter().map(|&s| sequences.counts(s).lost).sum();
+        self.status.elapsed_s = self.host_zero.elapsed().as_secs_f64();
+        self.status.silent_s = self.last_message.elapsed().as_secs_f64();
+    }
+
+    /// The smoothed run and everything counted.
+    fn finish<R: AsyncRead + Unpin, W>(mut self, link: &Link<R, W>, ended: Ended) -> LiveRun {
+        self.refresh(link);
+        LiveRun {
+            run: self.localizer.finish(),
+            status: self.status,
+            clock: self.clock.unwrap_or_else(|| BoardClock::new(1e6)),
+            sequences: link.reader.sequences().clone(),
+            frames: link.reader.frame_counts(),
+            ended,
+        }
+    }
+}
