@@ -9,7 +9,7 @@ use groundenc_localizer::evaluate::{
     duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
     truth_at, EvaluationConfig, NamedSequence,
 };
-use groundenc_localizer::{LocalizerConfig, Method, Run};
+use groundenc_localizer::{LearnedModel, LocalizerConfig, Method, Run};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -68,7 +68,7 @@ pub fn ate_command(args: &AteArgs) -> Result<()> {
 
 /// Which GPR measurements the localizer uses.
 #[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
-enum MethodChoice {
+pub enum MethodChoice {
     /// None: IMU and wheel only.
     Odometry,
     /// The engineered correlation model.
@@ -83,10 +83,58 @@ enum MethodChoice {
 impl MethodChoice {
     /// The learned model, where this build has it.
     #[cfg(feature = "learned")]
-    const DEFAULT: MethodChoice = MethodChoice::Learned;
+    pub const DEFAULT: MethodChoice = MethodChoice::Learned;
     /// The engineered model: this build has no learned one.
     #[cfg(not(feature = "learned"))]
-    const DEFAULT: MethodChoice = MethodChoice::Engineered;
+    pub const DEFAULT: MethodChoice = MethodChoice::Engineered;
+
+    /// The localizer's method (the learned one with `model`, as [`Checkpoint::load_for`]
+    /// gave it).
+    #[cfg_attr(
+        not(feature = "learned"),
+        expect(unused_variables, reason = "only the learned method takes a model")
+    )]
+    pub fn method(self, model: Option<&LearnedModel>) -> Method<'_> {
+        match self {
+            MethodChoice::Odometry => Method::Odometry,
+            MethodChoice::Engineered => Method::Engineered,
+            #[cfg(feature = "learned")]
+            MethodChoice::Learned => Method::Learned(model.expect("loaded for the learned method")),
+            MethodChoice::Oracle => Method::Oracle,
+        }
+    }
+}
+
+/// The learned model's checkpoint, where this build has the learned model.
+#[derive(clap::Args)]
+pub struct Checkpoint {
+    /// The learned model's checkpoint (by default the one shipped).
+    #[cfg(feature = "learned")]
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+}
+
+impl Checkpoint {
+    /// The learned model, loaded where `choice` needs it.
+    pub fn load_for(&self, choice: MethodChoice) -> Result<Option<LearnedModel>> {
+        match choice {
+            #[cfg(feature = "learned")]
+            MethodChoice::Learned => crate::model::load_model(self.checkpoint.as_deref()).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// The checkpoint to evaluate with; `None` in a build without the learned model.
+    pub fn path(&self) -> Option<PathBuf> {
+        #[cfg(feature = "learned")]
+        return Some(
+            self.checkpoint
+                .clone()
+                .unwrap_or_else(crate::model::shipped_checkpoint),
+        );
+        #[cfg(not(feature = "learned"))]
+        None
+    }
 }
 
 /// Which pairs are proposed.
@@ -122,10 +170,8 @@ pub struct LocalizeArgs {
     /// Which pairs are proposed.
     #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
     detection: DetectionChoice,
-    /// The learned model's checkpoint (by default the one shipped).
-    #[cfg(feature = "learned")]
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    checkpoint: Checkpoint,
     /// The folder to write the trajectories and pictures into.
     #[arg(short, long, default_value = "target/localize")]
     output: PathBuf,
@@ -184,18 +230,8 @@ pub fn localize_command(args: &LocalizeArgs) -> Result<()> {
             args.sequence.display()
         );
     }
-    #[cfg(feature = "learned")]
-    let model = match args.method {
-        MethodChoice::Learned => Some(crate::model::load_model(args.checkpoint.as_deref())?),
-        _ => None,
-    };
-    let method = match args.method {
-        MethodChoice::Odometry => Method::Odometry,
-        MethodChoice::Engineered => Method::Engineered,
-        #[cfg(feature = "learned")]
-        MethodChoice::Learned => Method::Learned(model.as_ref().expect("loaded above")),
-        MethodChoice::Oracle => Method::Oracle,
-    };
+    let model = args.checkpoint.load_for(args.method)?;
+    let method = args.method.method(model.as_ref());
     match sequence {
         None => localize_frames(args, method),
         Some((sequence, skipped_rows)) => {
@@ -287,10 +323,8 @@ pub struct EvaluateArgs {
     /// Which pairs are proposed.
     #[arg(long, value_enum, default_value_t = DetectionChoice::Own)]
     detection: DetectionChoice,
-    /// The learned model's checkpoint (by default the one shipped).
-    #[cfg(feature = "learned")]
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
+    #[command(flatten)]
+    checkpoint: Checkpoint,
     /// Sequences localized at once (default: the cores).
     #[arg(long)]
     jobs: Option<usize>,
@@ -317,14 +351,7 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let config = EvaluationConfig {
         localizer: args.detection.config(),
-        #[cfg(feature = "learned")]
-        checkpoint: Some(
-            args.checkpoint
-                .clone()
-                .unwrap_or_else(crate::model::shipped_checkpoint),
-        ),
-        #[cfg(not(feature = "learned"))]
-        checkpoint: None,
+        checkpoint: args.checkpoint.path(),
         jobs,
     };
     let bar = indicatif::ProgressBar::new(sequences.len() as u64).with_style(

@@ -3,6 +3,7 @@
 mod bscan;
 mod convert;
 mod inspect;
+mod live;
 mod localize;
 mod loopback;
 #[cfg(feature = "learned")]
@@ -51,6 +52,8 @@ enum Command {
     /// Localize a recorded sequence folder or a board's frame log (GPR, IMU, wheel) and write
     /// its trajectory, the odometry-only one, a plan view and the error over time.
     Localize(localize::LocalizeArgs),
+    /// Localize live from the sensor-sync board on a serial port, until Ctrl-C.
+    Live(live::Args),
     /// Every method on every sequence of a folder: the ATE table (the paper's Fig. 6).
     Evaluate(localize::EvaluateArgs),
     /// The absolute trajectory error of an estimate against the truth (TUM files), as evo.
@@ -120,6 +123,7 @@ fn main() -> ExitCode {
 fn run(command: Command) -> Result<()> {
     match command {
         Command::Localize(args) => localize::localize_command(&args),
+        Command::Live(args) => live::run(&args),
         Command::Evaluate(args) => localize::evaluate_command(&args),
         Command::Ate(args) => localize::ate_command(&args),
         Command::Convert(args) => convert::run(&args),

@@ -1,0 +1,133 @@
+//! `groundenc live --port /dev/ttyACM0`: poses from the board as the cart moves.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use groundenc_localizer::ate::write_tum;
+use groundenc_localizer::live::{localize_live, Ended, LiveConfig, Status};
+
+use crate::localize::{Checkpoint, MethodChoice};
+
+/// Options of `groundenc live`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The board's serial port.
+    #[arg(long)]
+    port: String,
+    /// Its baud rate (the board's host link runs at 921 600).
+    #[arg(long, default_value_t = 921_600)]
+    baud: u32,
+    /// Where the GPR measurements come from (not the oracle: a live run has no truth).
+    #[arg(long, value_enum, default_value_t = MethodChoice::DEFAULT)]
+    method: MethodChoice,
+    #[command(flatten)]
+    checkpoint: Checkpoint,
+    /// Stop after this many seconds (default: at Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// The folder to write the trajectory into.
+    #[arg(short, long, default_value = "target/live")]
+    output: PathBuf,
+}
+
+/// Localizes live until Ctrl-C (or `--seconds`), then writes `estimate.tum`.
+pub fn run(args: &Args) -> Result<()> {
+    if let Some(s) = args.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--seconds must be positive, got {s}");
+        }
+    }
+    if args.method == MethodChoice::Oracle {
+        bail!("--method oracle needs the truth, which a live run has not");
+    }
+    let model = args.checkpoint.load_for(args.method)?;
+    let method = args.method.method(model.as_ref());
+    std::fs::create_dir_all(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let live = runtime.block_on(async {
+        let port = groundenc_link::open_serial(&args.port, args.baud)?;
+        let (port_in, port_out) = tokio::io::split(port);
+        let seconds = args.seconds;
+        let stop = async move {
+            match seconds {
+                Some(s) => {
+                    tokio::select! {
+                        _ = tokio::signal::ctrl_c() => {}
+                        _ = tokio::time::sleep(Duration::from_secs_f64(s)) => {}
+                    }
+                }
+                None => {
+                    let _ = tokio::signal::ctrl_c().await;
+                }
+            }
+        };
+        let config = LiveConfig::default();
+        let bar = status_bar();
+        let live = localize_live(port_in, port_out, method, &config, stop, |s| {
+            report(&bar, s)
+        })
+        .await;
+        bar.finish_and_clear();
+        anyhow::Ok(live.with_context(|| format!("live localization on {}", args.port))?)
+    })?;
+    let path = args.output.join("estimate.tum");
+    write_tum(&path, &live.run.poses)?;
+    let ended = match &live.ended {
+        Ended::Stopped => "stopped".to_owned(),
+        Ended::LinkClosed => "the link closed".to_owned(),
+        Ended::LinkLost(why) => format!("the link was lost ({why})"),
+    };
+    let s = &live.status;
+    println!(
+        "{}: {ended} after {:.1} s; {} keyframes, {} loop closures, {} messages ({} lost, {} \
+         damaged frames); {}",
+        args.port,
+        s.elapsed_s,
+        live.run.poses.len(),
+        live.run.counts.accepted,
+        s.messages,
+        s.lost,
+        s.damaged_frames,
+        path.display()
+    );
+    Ok(())
+}
+
+/// A spinner with the status on a terminal; elsewhere a log line per report.
+fn status_bar() -> indicatif::ProgressBar {
+    if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new_spinner()
+    } else {
+        indicatif::ProgressBar::hidden()
+    }
+}
+
+fn report(bar: &indicatif::ProgressBar, s: &Status) {
+    let at = s.latest_pose.as_ref().map_or("—".to_owned(), |p| {
+        format!("({:.2}, {:.2}) m", p.position_m.x, p.position_m.y)
+    });
+    let clock = s.clock.map_or("—".to_owned(), |c| {
+        format!("±{:.2} ms", 1e3 * c.round_trip_bound_s)
+    });
+    let silent = if s.silent_s > 2.0 {
+        format!(", board silent for {:.0} s", s.silent_s)
+    } else {
+        String::new()
+    };
+    let line = format!(
+        "{:.0} s: {} keyframes at {at}, {} closures, {} lost, {} damaged, latency ≤ {:.1} ms, \
+         clock {clock}{silent}",
+        s.elapsed_s, s.keyframes, s.closures, s.lost, s.damaged_frames, s.latency_ms_max
+    );
+    if bar.is_hidden() {
+        tracing::info!("{line}");
+    } else {
+        bar.set_message(line);
+        bar.tick();
+    }
+}
