@@ -52,20 +52,7 @@ pub fn run(args: &Args) -> Result<()> {
     let live = runtime.block_on(async {
         let port = groundenc_link::open_serial(&args.port, args.baud)?;
         let (port_in, port_out) = tokio::io::split(port);
-        let seconds = args.seconds;
-        let stop = async move {
-            match seconds {
-                Some(s) => {
-                    tokio::select! {
-                        _ = tokio::signal::ctrl_c() => {}
-                        _ = tokio::time::sleep(Duration::from_secs_f64(s)) => {}
-                    }
-                }
-                None => {
-                    let _ = tokio::signal::ctrl_c().await;
-                }
-            }
-        };
+        let stop = ctrl_c_or(args.seconds);
         let config = LiveConfig::default();
         let bar = status_bar();
         let live = localize_live(port_in, port_out, method, &config, stop, |s| {
@@ -96,6 +83,20 @@ pub fn run(args: &Args) -> Result<()> {
         path.display()
     );
     Ok(())
+}
+
+/// Resolves at Ctrl-C, or after `seconds`.
+pub async fn ctrl_c_or(seconds: Option<f64>) {
+    let after = async {
+        match seconds {
+            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+            None => std::future::pending().await,
+        }
+    };
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = after => {}
+    }
 }
 
 /// A spinner with the status on a terminal; elsewhere a log line per report.

@@ -8,6 +8,7 @@ mod localize;
 mod loopback;
 #[cfg(feature = "learned")]
 mod model;
+mod record;
 mod register;
 mod simulate;
 mod solve;
@@ -54,6 +55,8 @@ enum Command {
     Localize(localize::LocalizeArgs),
     /// Localize live from the sensor-sync board on a serial port, until Ctrl-C.
     Live(live::Args),
+    /// Record the board's link as a frame log, until Ctrl-C.
+    Record(record::Args),
     /// Every method on every sequence of a folder: the ATE table (the paper's Fig. 6).
     Evaluate(localize::EvaluateArgs),
     /// The absolute trajectory error of an estimate against the truth (TUM files), as evo.
@@ -124,6 +127,7 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Localize(args) => localize::localize_command(&args),
         Command::Live(args) => live::run(&args),
+        Command::Record(args) => record::run(&args),
         Command::Evaluate(args) => localize::evaluate_command(&args),
         Command::Ate(args) => localize::ate_command(&args),
         Command::Convert(args) => convert::run(&args),

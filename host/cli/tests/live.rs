@@ -1,4 +1,5 @@
-//! `groundenc live`: a missing port and a silent board are clear errors, never a hang.
+//! `groundenc live` and `record`: a missing port and a silent board are clear errors, never
+//! a hang.
 //! (Live localization itself is tested in-process in `groundenc-localizer`'s `tests/live.rs`.)
 
 use tokio_serial::SerialPort;
@@ -34,4 +35,14 @@ fn a_missing_port_and_a_silent_board_are_clear_errors() {
         "{stderr}"
     );
     assert!(started.elapsed().as_secs_f64() < 10.0);
+
+    let log = std::env::temp_dir().join(format!("groundenc-silent-{}.frames", std::process::id()));
+    let out = common::run(["record", "--port", &port, "-o", log.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("recording") && stderr.contains("did not answer Stop"),
+        "{stderr}"
+    );
+    std::fs::remove_file(log).ok();
 }

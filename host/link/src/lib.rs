@@ -9,8 +9,10 @@
 
 pub mod clock;
 mod decoder;
+mod session;
 
 pub use decoder::LinkDecoder;
+pub use session::{BoardSession, SessionError, StreamEnd, Streamed};
 
 use groundenc_protocol::{
     encode_frame, BoardMessage, Envelope, FrameError, HostMessage, Incompatible, SequenceEvent,
@@ -85,6 +87,7 @@ pub struct BoardReader<R> {
     port: R,
     chunk: Vec<u8>,
     decoder: LinkDecoder,
+    recording: Option<Box<dyn std::io::Write + Send>>,
 }
 
 impl<R: AsyncRead + Unpin> BoardReader<R> {
@@ -94,7 +97,14 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
             port,
             chunk: vec![0; 4096],
             decoder: LinkDecoder::new(),
+            recording: None,
         }
+    }
+
+    /// Also writes every byte read from now on to `sink`: a frame log, which
+    /// [`FrameLog::read`] reads back.
+    pub fn record_to(&mut self, sink: Box<dyn std::io::Write + Send>) {
+        self.recording = Some(sink);
     }
 
     /// The next event, or `None` at the end of the stream. An incompatible `Hello` is an
@@ -106,7 +116,13 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
             }
             let n = self.port.read(&mut self.chunk).await?;
             if n == 0 {
+                if let Some(sink) = &mut self.recording {
+                    sink.flush()?;
+                }
                 return Ok(None);
+            }
+            if let Some(sink) = &mut self.recording {
+                sink.write_all(&self.chunk[..n])?;
             }
             self.decoder.feed(&self.chunk[..n]);
         }

@@ -1,6 +1,8 @@
 //! The reader against an in-memory board end and a real pseudo-terminal pair.
 
-use groundenc_link::{BoardReader, CommandWriter, LinkError, LinkEvent};
+use groundenc_link::{
+    BoardReader, BoardSession, CommandWriter, FrameLog, LinkError, LinkEvent, StreamEnd,
+};
 use groundenc_protocol::budget::{pack_frames, NOMINAL_MIX};
 use groundenc_protocol::*;
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
@@ -176,4 +178,106 @@ fn a_frame_log_reads_back_with_its_damage_and_losses() {
     assert_eq!(log.damaged.len(), 1);
     assert_eq!(log.sequences.counts(Stream::Encoder).lost, 1);
     assert_eq!(log.counts.bytes, bytes.len() as u64);
+}
+
+/// A board that acknowledges every command, answers `Start` with its `Hello` and five
+/// encoder samples, tells `started`, and hangs up after the next `Stop`.
+async fn scripted_board(
+    mut port: tokio::io::DuplexStream,
+    started: tokio::sync::oneshot::Sender<()>,
+) {
+    let mut deframer: Box<Deframer> = Box::default();
+    let mut buf = vec![0u8; 256];
+    let mut started = Some(started);
+    let mut reply_seq = 0;
+    loop {
+        let n = port.read(&mut buf).await.unwrap();
+        let mut rest = &buf[..n];
+        while !rest.is_empty() {
+            let (event, remaining) = deframer.feed(rest);
+            rest = remaining;
+            let Some(Ok(commands)) = event else { continue };
+            for command in commands
+                .messages::<Envelope<HostMessage>>()
+                .map(Result::unwrap)
+            {
+                let ack = Envelope {
+                    seq: reply_seq,
+                    message: BoardMessage::Ack(Ack {
+                        command_seq: command.seq,
+                    }),
+                };
+                reply_seq += 1;
+                let mut out = vec![ack];
+                if command.message == HostMessage::Start {
+                    let hello = Hello::for_this_build("test", "0", 1000).unwrap();
+                    out.insert(
+                        0,
+                        Envelope {
+                            seq: 0,
+                            message: BoardMessage::Hello(hello),
+                        },
+                    );
+                    out.extend((0..5).map(|k| encoder(k, 10 * i64::from(k))));
+                }
+                port.write_all(&frame(&out)).await.unwrap();
+                match (&command.message, started.take()) {
+                    (HostMessage::Start, Some(s)) => s.send(()).unwrap(),
+                    (HostMessage::Stop, None) => return,
+                    (_, s) => started = s,
+                }
+            }
+        }
+    }
+}
+
+/// A sink whose bytes the test can read afterwards.
+#[derive(Clone, Default)]
+struct Shared(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+
+impl std::io::Write for Shared {
+    fn write(&mut self, bytes: &[u8]) -> std::io::Result<usize> {
+        self.0.lock().unwrap().extend_from_slice(bytes);
+        Ok(bytes.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+#[tokio::test]
+async fn a_session_starts_the_board_records_its_link_and_stops_it() {
+    let (host, board) = tokio::io::duplex(4096);
+    let (started_tx, started_rx) = tokio::sync::oneshot::channel();
+    let board = tokio::spawn(scripted_board(board, started_tx));
+    let (port_in, port_out) = tokio::io::split(host);
+    let mut reader = BoardReader::new(port_in);
+    let recording = Shared::default();
+    reader.record_to(Box::new(recording.clone()));
+    let mut session = BoardSession::new(
+        reader,
+        CommandWriter::new(port_out),
+        std::time::Duration::from_secs(2),
+    );
+    let mut seen = Vec::new();
+    session
+        .start(&Configure::default(), |m| seen.push(m))
+        .await
+        .unwrap();
+    let stop = async {
+        started_rx.await.unwrap();
+    };
+    let streamed = session.stream_until(stop, |m| seen.push(m)).await.unwrap();
+    board.await.unwrap();
+    assert_eq!(streamed.ended, StreamEnd::Stopped);
+    let encoders = seen
+        .iter()
+        .filter(|m| matches!(m, BoardMessage::EncoderSample(_)))
+        .count();
+    assert_eq!(encoders, 5);
+    // The recording reads back as a frame log with everything the board sent.
+    let log = FrameLog::decode(&recording.0.lock().unwrap()).unwrap();
+    assert!(log.damaged.is_empty());
+    assert_eq!(log.sequences.counts(Stream::Encoder).received, 5);
+    assert!(matches!(log.messages[0].message, BoardMessage::Ack(_)));
 }

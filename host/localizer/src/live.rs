@@ -11,10 +11,10 @@ use std::time::{Duration, Instant};
 
 use groundenc_dataset::RadarSettings;
 use groundenc_link::clock::{BoardClock, ClockEstimate, Exchange};
-use groundenc_link::{BoardReader, CommandWriter, FrameCounts, LinkError, LinkEvent};
-use groundenc_protocol::{
-    BoardMessage, Configure, HostMessage, NackReason, Ping, SequenceTracker, Stream,
+use groundenc_link::{
+    BoardReader, BoardSession, CommandWriter, FrameCounts, LinkError, LinkEvent, SessionError,
 };
+use groundenc_protocol::{BoardMessage, Configure, HostMessage, Ping, SequenceTracker, Stream};
 use tokio::io::{AsyncRead, AsyncWrite};
 
 use crate::ate::StampedPose;
@@ -51,34 +51,12 @@ impl Default for LiveConfig {
     }
 }
 
-/// Why live localization could not start or go on.
+/// Why live localization could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum LiveError {
-    /// The link failed (I/O, or a board of another dialect).
+    /// The board could not be stopped, configured or started.
     #[error(transparent)]
-    Link(#[from] LinkError),
-    /// The board refused a command.
-    #[error("the board refused {command}: {reason:?}")]
-    Refused {
-        /// The command.
-        command: &'static str,
-        /// Its reason.
-        reason: NackReason,
-    },
-    /// The board did not answer in time.
-    #[error(
-        "the board did not answer {command} within {timeout_s} s: is it powered, running \
-         groundenc's firmware, and at this baud rate?"
-    )]
-    NoAnswer {
-        /// The command.
-        command: &'static str,
-        /// How long it was given, s.
-        timeout_s: f64,
-    },
-    /// The link closed before the board started streaming.
-    #[error("the link closed before the board started")]
-    Closed,
+    Session(#[from] SessionError),
     /// The configuration gives no units.
     #[error(transparent)]
     Units(#[from] UnitsError),
@@ -153,28 +131,13 @@ where
     W: AsyncWrite + Unpin,
 {
     let units = BoardUnits::new(&config.configure, 1e6)?;
-    let mut link = Link {
-        reader: BoardReader::new(port_in),
-        writer: CommandWriter::new(port_out),
-        timeout: config.answer_timeout,
-    };
-    // A board left streaming refuses `Configure`: stop it first.
-    link.command(HostMessage::Stop, "Stop", |_| {}).await?;
-    link.command(
-        HostMessage::Configure(config.configure.clone()),
-        "Configure",
-        |_| {},
-    )
-    .await?;
+    let mut link = BoardSession::new(
+        BoardReader::new(port_in),
+        CommandWriter::new(port_out),
+        config.answer_timeout,
+    );
     let mut live = Live::new(method, config, units);
-    link.command(HostMessage::Start, "Start", |m| live.take(m))
-        .await?;
-    if live.clock.is_none() {
-        return Err(LiveError::NoAnswer {
-            command: "Start (no Hello)",
-            timeout_s: config.answer_timeout.as_secs_f64(),
-        });
-    }
+    link.start(&config.configure, |m| live.take(m)).await?;
     let ended = live.stream(&mut link, config, stop, &mut on_status).await;
     // Stopping is best effort: the port may be gone; what arrives meanwhile is localized.
     if ended == Ended::Stopped {
@@ -195,48 +158,6 @@ fn lost(error: LinkError) -> Ended {
     }
     tracing::warn!("the board link was lost: {text}");
     Ended::LinkLost(text)
-}
-
-/// The board's link: its reader and writer, and how long an answer may take.
-struct Link<R, W> {
-    reader: BoardReader<R>,
-    writer: CommandWriter<W>,
-    timeout: Duration,
-}
-
-impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> Link<R, W> {
-    /// Sends a command and waits for its `Ack`; every other message goes to `other`.
-    async fn command(
-        &mut self,
-        message: HostMessage,
-        name: &'static str,
-        mut other: impl FnMut(BoardMessage),
-    ) -> Result<(), LiveError> {
-        let seq = self.writer.send(message).await?;
-        let deadline = tokio::time::Instant::now() + self.timeout;
-        loop {
-            let event = tokio::time::timeout_at(deadline, self.reader.next())
-                .await
-                .map_err(|_| LiveError::NoAnswer {
-                    command: name,
-                    timeout_s: self.timeout.as_secs_f64(),
-                })?;
-            match event? {
-                None => return Err(LiveError::Closed),
-                Some(LinkEvent::Damaged(_)) => {}
-                Some(LinkEvent::Message(envelope, _)) => match envelope.message {
-                    BoardMessage::Ack(a) if a.command_seq == seq => return Ok(()),
-                    BoardMessage::Nack(n) if n.command_seq == Some(seq) => {
-                        return Err(LiveError::Refused {
-                            command: name,
-                            reason: n.reason,
-                        })
-                    }
-                    message => other(message),
-                },
-            }
-        }
-    }
 }
 
 /// The localizer fed by the link, and what it has seen.
@@ -305,7 +226,7 @@ impl<'m> Live<'m> {
     /// Streams until `stop` or the link's end, pinging and reporting as it goes.
     async fn stream<R: AsyncRead + Unpin, W: AsyncWrite + Unpin>(
         &mut self,
-        link: &mut Link<R, W>,
+        link: &mut BoardSession<R, W>,
         config: &LiveConfig,
         stop: impl Future<Output = ()>,
         on_status: &mut impl FnMut(&Status),
@@ -342,7 +263,7 @@ impl<'m> Live<'m> {
     }
 
     /// The status's link figures, from the reader.
-    fn refresh<R: AsyncRead + Unpin, W>(&mut self, link: &Link<R, W>) {
+    fn refresh<R: AsyncRead + Unpin, W>(&mut self, link: &BoardSession<R, W>) {
         let sequences = link.reader.sequences();
         self.status.lost = Stream::ALL.iter().map(|&s| sequences.counts(s).lost).sum();
         self.status.elapsed_s = self.host_zero.elapsed().as_secs_f64();
@@ -350,7 +271,11 @@ impl<'m> Live<'m> {
     }
 
     /// The smoothed run and everything counted.
-    fn finish<R: AsyncRead + Unpin, W>(mut self, link: &Link<R, W>, ended: Ended) -> LiveRun {
+    fn finish<R: AsyncRead + Unpin, W>(
+        mut self,
+        link: &BoardSession<R, W>,
+        ended: Ended,
+    ) -> LiveRun {
         self.refresh(link);
         LiveRun {
             run: self.localizer.finish(),

@@ -1,0 +1,72 @@
+//! `groundenc record --port /dev/ttyACM0 -o run.frames`: the board's link as a frame log,
+//! for `groundenc convert`, `localize` and `inspect`.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use groundenc_link::{BoardReader, BoardSession, CommandWriter, StreamEnd};
+use groundenc_protocol::{Configure, Stream};
+
+/// Options of `groundenc record`.
+#[derive(clap::Args)]
+pub struct Args {
+    /// The board's serial port.
+    #[arg(long)]
+    port: String,
+    /// Its baud rate (the board's host link runs at 921 600).
+    #[arg(long, default_value_t = 921_600)]
+    baud: u32,
+    /// The frame log to write.
+    #[arg(short, long)]
+    output: PathBuf,
+    /// Stop after this many seconds (default: at Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+}
+
+/// Records until Ctrl-C (or `--seconds`), then stops the board.
+pub fn run(args: &Args) -> Result<()> {
+    if let Some(s) = args.seconds {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--seconds must be positive, got {s}");
+        }
+    }
+    let file = std::fs::File::create(&args.output)
+        .with_context(|| format!("cannot create {}", args.output.display()))?;
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    let (messages, streamed, lost) = runtime
+        .block_on(async {
+            let port = groundenc_link::open_serial(&args.port, args.baud)?;
+            let (port_in, port_out) = tokio::io::split(port);
+            let mut reader = BoardReader::new(port_in);
+            reader.record_to(Box::new(std::io::BufWriter::new(file)));
+            let mut session =
+                BoardSession::new(reader, CommandWriter::new(port_out), Duration::from_secs(3));
+            let mut messages = 0u64;
+            // The default `Configure`: `convert` and `localize` take a frame log's units from it.
+            session
+                .start(&Configure::default(), |_| messages += 1)
+                .await?;
+            let streamed = session
+                .stream_until(crate::live::ctrl_c_or(args.seconds), |_| messages += 1)
+                .await?;
+            let sequences = session.reader.sequences();
+            let lost: u64 = Stream::ALL.iter().map(|&s| sequences.counts(s).lost).sum();
+            anyhow::Ok((messages, streamed, lost))
+        })
+        .with_context(|| format!("recording {}", args.port))?;
+    let ended = match streamed.ended {
+        StreamEnd::Stopped => "stopped",
+        StreamEnd::LinkClosed => "the link closed",
+    };
+    println!(
+        "{}: {ended}; {messages} messages ({lost} lost, {} damaged frames) in {}",
+        args.port,
+        streamed.damaged,
+        args.output.display()
+    );
+    Ok(())
+}

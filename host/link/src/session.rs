@@ -1,0 +1,165 @@
+//! A board session: commands sent and their answers awaited, on top of the link's reader
+//! and writer. Live localization and recording both start and stop the board with it.
+
+use std::time::Duration;
+
+use groundenc_protocol::{BoardMessage, Configure, HostMessage, NackReason};
+use tokio::io::{AsyncRead, AsyncWrite};
+
+use crate::{BoardReader, CommandWriter, LinkError, LinkEvent};
+
+/// Why a command did not go through.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    /// The link failed (I/O, or a board of another dialect).
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// The board refused a command.
+    #[error("the board refused {command}: {reason:?}")]
+    Refused {
+        /// The command.
+        command: &'static str,
+        /// Its reason.
+        reason: NackReason,
+    },
+    /// The board did not answer in time.
+    #[error(
+        "the board did not answer {command} within {timeout_s} s: is it powered, running \
+         groundenc's firmware, and at this baud rate?"
+    )]
+    NoAnswer {
+        /// The command.
+        command: &'static str,
+        /// How long it was given, s.
+        timeout_s: f64,
+    },
+    /// The link closed while waiting for an answer.
+    #[error("the link closed while waiting for the board to answer {0}")]
+    Closed(&'static str),
+}
+
+/// The board's link: its reader and writer, and how long an answer may take.
+pub struct BoardSession<R, W> {
+    /// What the board sends.
+    pub reader: BoardReader<R>,
+    /// What the host sends.
+    pub writer: CommandWriter<W>,
+    /// How long the board may take to answer a command.
+    pub timeout: Duration,
+}
+
+impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
+    /// A session over a board's reader and writer.
+    pub fn new(reader: BoardReader<R>, writer: CommandWriter<W>, timeout: Duration) -> Self {
+        Self {
+            reader,
+            writer,
+            timeout,
+        }
+    }
+
+    /// Stops the board (a board left streaming refuses `Configure`), configures it and
+    /// starts it; returns once it said `Hello` and acknowledged `Start`. What arrives
+    /// meanwhile goes to `other`, the `Hello` among it.
+    pub async fn start(
+        &mut self,
+        configure: &Configure,
+        mut other: impl FnMut(BoardMessage),
+    ) -> Result<(), SessionError> {
+        self.command(HostMessage::Stop, "Stop", |_| {}).await?;
+        let configure = HostMessage::Configure(configure.clone());
+        self.command(configure, "Configure", |_| {}).await?;
+        let mut hello = false;
+        self.command(HostMessage::Start, "Start", |m| {
+            hello |= matches!(m, BoardMessage::Hello(_));
+            other(m)
+        })
+        .await?;
+        if !hello {
+            return Err(SessionError::NoAnswer {
+                command: "Start with a Hello",
+                timeout_s: self.timeout.as_secs_f64(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Sends a command and waits for its `Ack`; every other message goes to `other`.
+    pub async fn command(
+        &mut self,
+        message: HostMessage,
+        name: &'static str,
+        mut other: impl FnMut(BoardMessage),
+    ) -> Result<(), SessionError> {
+        let seq = self.writer.send(message).await?;
+        let deadline = tokio::time::Instant::now() + self.timeout;
+        loop {
+            let event = tokio::time::timeout_at(deadline, self.reader.next())
+                .await
+                .map_err(|_| SessionError::NoAnswer {
+                    command: name,
+                    timeout_s: self.timeout.as_secs_f64(),
+                })?;
+            match event? {
+                None => return Err(SessionError::Closed(name)),
+                Some(LinkEvent::Damaged(_)) => {}
+                Some(LinkEvent::Message(envelope, _)) => match envelope.message {
+                    BoardMessage::Ack(a) if a.command_seq == seq => return Ok(()),
+                    BoardMessage::Nack(n) if n.command_seq == Some(seq) => {
+                        return Err(SessionError::Refused {
+                            command: name,
+                            reason: n.reason,
+                        })
+                    }
+                    message => other(message),
+                },
+            }
+        }
+    }
+
+    /// Reads until `stop` resolves or the link ends, telling `on_message` each message (a
+    /// recording session: the reader's [`BoardReader::record_to`] keeps the bytes), then
+    /// stops the board if the link is still there.
+    pub async fn stream_until(
+        &mut self,
+        stop: impl std::future::Future<Output = ()>,
+        mut on_message: impl FnMut(BoardMessage),
+    ) -> Result<Streamed, SessionError> {
+        tokio::pin!(stop);
+        let mut damaged = 0;
+        let ended = loop {
+            tokio::select! {
+                biased;
+                _ = &mut stop => break StreamEnd::Stopped,
+                event = self.reader.next() => match event? {
+                    None => break StreamEnd::LinkClosed,
+                    Some(LinkEvent::Damaged(_)) => damaged += 1,
+                    Some(LinkEvent::Message(envelope, _)) => on_message(envelope.message),
+                },
+            }
+        };
+        if ended == StreamEnd::Stopped {
+            self.command(HostMessage::Stop, "Stop", &mut on_message)
+                .await?;
+        }
+        Ok(Streamed { ended, damaged })
+    }
+}
+
+/// Why streaming ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamEnd {
+    /// The caller's stop signal; the board was stopped.
+    Stopped,
+    /// The link reached its end.
+    LinkClosed,
+}
+
+/// What a [`BoardSession::stream_until`] saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Streamed {
+    /// Why it ended.
+    pub ended: StreamEnd,
+    /// Frames damaged on the way.
+    pub damaged: u64,
+}
