@@ -4,8 +4,7 @@
 use anyhow::{bail, Context, Result};
 use groundenc_dataset::RadarSettings;
 use groundenc_model::dataset::{NamedSequence, PairSet, VALIDATION};
-use groundenc_model::engineered::Engineered;
-use groundenc_model::evaluation::{table, Errors, Scored};
+use groundenc_model::evaluation::{evaluate, Errors};
 use groundenc_model::model::{Model, Progress, TrainConfig};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -219,32 +218,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let set = mine(&args.data, 0)?;
     let model = load_model(args.checkpoint.as_deref())?;
-    let train_revisits: Vec<f64> = set
-        .split(false)
-        .filter(|p| p.overlap)
-        .map(|p| p.shift_m)
-        .collect();
-    let zeroth = train_revisits.iter().sum::<f64>() / train_revisits.len().max(1) as f64;
-    let engineered = Engineered::default();
-    let validation: Vec<_> = set.split(true).filter(|p| p.overlap).copied().collect();
-    let cache = model.feature_cache(&set);
-    let scored: Vec<Scored> = validation
-        .iter()
-        .map(|pair| {
-            let (a, b) = set.images(pair);
-            let resolution = set.submaps[pair.a].resolution_m;
-            let e = engineered.register(a, &b, resolution).map(|r| r.shift_m);
-            let features = model.correlate_pair(&cache, pair);
-            let saliency = [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency];
-            let p = model.predict(&features, saliency);
-            Scored {
-                pair: *pair,
-                predictions: [e, Some(zeroth), Some(p.linear_m), Some(p.nonlinear_m)],
-                accepted: p.accepted,
-            }
-        })
-        .collect();
-    let table = table(&set, &scored);
+    let table = evaluate(&model, &set);
     if args.json {
         let mut json = serde_json::to_value(&table)?;
         let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
@@ -284,6 +258,23 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
                 );
             }
         }
+    }
+    println!(
+        "what the gates let through (linear head): coverage, precision within 5 cm, errors \
+         within 1 σ / 2 σ, false accepts / negatives:"
+    );
+    let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.0} %", 100.0 * x));
+    for (name, row) in &table.environments {
+        let g = &row.gates;
+        println!(
+            "  {name:<10} {:>6} {:>6} {:>6} / {:<6} {} / {}",
+            share(g.coverage),
+            share(g.precision_5cm),
+            share(g.within_1sigma),
+            share(g.within_2sigma),
+            g.false_accepts,
+            g.negatives
+        );
     }
     Ok(())
 }

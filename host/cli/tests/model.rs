@@ -27,6 +27,23 @@ fn eval_model_prints_the_table_of_every_model_per_environment() {
             );
         }
         assert!(row["accepted"].as_u64().unwrap() <= row["pairs"].as_u64().unwrap());
+        // What the gates let through, counted over every revisit and negative.
+        let gates = &row["gates"];
+        assert_eq!(gates["revisits"], row["pairs"]);
+        assert!(gates["negatives"].as_u64().unwrap() > 0, "{env}: {gates}");
+        assert!(gates["false_accepts"].as_u64().unwrap() <= gates["negatives"].as_u64().unwrap());
+        for key in [
+            "coverage",
+            "precision_5cm",
+            "within_1sigma",
+            "within_2sigma",
+        ] {
+            let share = gates[key].as_f64();
+            assert!(
+                share.is_none_or(|v| (0.0..=1.0).contains(&v)),
+                "{env} {key}: {gates}"
+            );
+        }
     }
     // On the revisits its gates accept, the shipped model beats the correlation baseline.
     let combined = &table["environments"]["combined"];

@@ -3,7 +3,8 @@
 //! The learned model registers only the pairs its gates accept (both submaps salient, and
 //! the overlap classifier sure they share features); the paper's pipeline predicts only
 //! then. So the table compares every model on those pairs, and beside it, on every
-//! validation revisit.
+//! validation revisit; and it says what the gates let through: coverage, precision, false
+//! accepts among the negatives, and how often the errors stay within the model's sigma.
 
 use std::collections::BTreeMap;
 
@@ -15,7 +16,8 @@ use crate::pairs::SubmapPair;
 /// The error every table entry is.
 pub const METRIC: &str = "RMSE of the along-track shift, cm, over the validation revisits \
     the learned model's gates accept (every model on the same pairs); all_revisits: over \
-    every validation revisit";
+    every validation revisit; gates: what the learned model's gates let through, over the \
+    validation revisits and negatives";
 
 /// Each model's error on some pairs, cm (`None` where a model gives no prediction for one
 /// of them, or there is no pair).
@@ -31,6 +33,25 @@ pub struct Errors {
     pub nonlinear: Option<f64>,
 }
 
+/// What the learned model's gates let through (its linear head's shift and sigma).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Gates {
+    /// Validation revisits.
+    pub revisits: usize,
+    /// Accepted / revisits.
+    pub coverage: Option<f64>,
+    /// Share of the accepted revisits within 5 cm of the truth.
+    pub precision_5cm: Option<f64>,
+    /// Share of the accepted revisits whose error is within one sigma.
+    pub within_1sigma: Option<f64>,
+    /// Within two sigma.
+    pub within_2sigma: Option<f64>,
+    /// Validation negatives (pairs that share no ground).
+    pub negatives: usize,
+    /// Negatives the gates accept.
+    pub false_accepts: usize,
+}
+
 /// One environment's row.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Row {
@@ -43,6 +64,8 @@ pub struct Row {
     pub all_revisits: Errors,
     /// Validation revisits.
     pub pairs: usize,
+    /// What the gates let through.
+    pub gates: Gates,
 }
 
 /// The table.
@@ -58,15 +81,17 @@ pub struct Table {
 /// (`None` where a model gives none).
 pub type Predictions = [Option<f64>; 4];
 
-/// One validation revisit, scored.
+/// One validation pair (a revisit or a negative), scored.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Scored {
     /// The pair.
     pub pair: SubmapPair,
-    /// What each model predicts.
+    /// What each model predicts (for a negative, what there is: nothing is judged on it).
     pub predictions: Predictions,
     /// Whether the learned model's gates accept it.
     pub accepted: bool,
+    /// The learned model's sigma, m.
+    pub sigma_m: f64,
 }
 
 /// Each model's RMSE over `entries`, cm.
@@ -89,7 +114,40 @@ fn errors(entries: &[&Scored]) -> Errors {
     }
 }
 
-/// Builds the table from the scored validation revisits.
+/// What the gates let through among `entries` (revisits and negatives).
+fn gates(entries: &[&Scored]) -> Gates {
+    let revisits: Vec<&&Scored> = entries.iter().filter(|s| s.pair.overlap).collect();
+    let accepted: Vec<f64> = revisits
+        .iter()
+        .filter(|s| s.accepted)
+        .filter_map(|s| Some((s.predictions[2]? - s.pair.shift_m).abs() / s.sigma_m))
+        .collect();
+    let errors_m: Vec<f64> = revisits
+        .iter()
+        .filter(|s| s.accepted)
+        .filter_map(|s| Some((s.predictions[2]? - s.pair.shift_m).abs()))
+        .collect();
+    let share = |n: usize, of: usize| (of > 0).then(|| n as f64 / of as f64);
+    let within = |k: f64| share(accepted.iter().filter(|&&z| z <= k).count(), accepted.len());
+    let negatives = entries.len() - revisits.len();
+    Gates {
+        revisits: revisits.len(),
+        coverage: share(errors_m.len(), revisits.len()),
+        precision_5cm: share(
+            errors_m.iter().filter(|&&e| e <= 0.05).count(),
+            errors_m.len(),
+        ),
+        within_1sigma: within(1.0),
+        within_2sigma: within(2.0),
+        negatives,
+        false_accepts: entries
+            .iter()
+            .filter(|s| !s.pair.overlap && s.accepted)
+            .count(),
+    }
+}
+
+/// Builds the table from the scored validation pairs (revisits and negatives).
 pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
     let mut groups: BTreeMap<String, Vec<&Scored>> = BTreeMap::new();
     for entry in scored {
@@ -102,12 +160,15 @@ pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
     let environments = groups
         .into_iter()
         .map(|(name, entries)| {
-            let accepted: Vec<&Scored> = entries.iter().copied().filter(|s| s.accepted).collect();
+            let revisits: Vec<&Scored> =
+                entries.iter().copied().filter(|s| s.pair.overlap).collect();
+            let accepted: Vec<&Scored> = revisits.iter().copied().filter(|s| s.accepted).collect();
             let row = Row {
                 on_accepted: errors(&accepted),
                 accepted: accepted.len(),
-                all_revisits: errors(&entries),
-                pairs: entries.len(),
+                all_revisits: errors(&revisits),
+                pairs: revisits.len(),
+                gates: gates(&entries),
             };
             (name, row)
         })
@@ -116,6 +177,47 @@ pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
         metric: METRIC,
         environments,
     }
+}
+
+/// The learned model and its baselines on every validation pair of `set`: the table.
+#[cfg(feature = "learned")]
+pub fn evaluate(model: &crate::model::Model, set: &PairSet) -> Table {
+    let revisits_of_training: Vec<f64> = set
+        .split(false)
+        .filter(|p| p.overlap)
+        .map(|p| p.shift_m)
+        .collect();
+    let zeroth =
+        revisits_of_training.iter().sum::<f64>() / revisits_of_training.len().max(1) as f64;
+    let engineered = crate::engineered::Engineered::default();
+    let cache = model.feature_cache(set);
+    let scored: Vec<Scored> = set
+        .split(true)
+        .map(|pair| {
+            let p = model.predict(
+                &model.correlate_pair(&cache, pair),
+                [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency],
+            );
+            // The baselines are judged on revisits only.
+            let e = pair.overlap.then(|| {
+                let (a, b) = set.images(pair);
+                let resolution = set.submaps[pair.a].resolution_m;
+                engineered.register(a, &b, resolution).map(|r| r.shift_m)
+            });
+            Scored {
+                pair: *pair,
+                predictions: [
+                    e.flatten(),
+                    Some(zeroth),
+                    Some(p.linear_m),
+                    Some(p.nonlinear_m),
+                ],
+                accepted: p.accepted,
+                sigma_m: p.sigma_m,
+            }
+        })
+        .collect();
+    table(set, &scored)
 }
 
 #[cfg(test)]
@@ -153,6 +255,7 @@ mod tests {
             },
             predictions: [Some(shift_m + 0.3), Some(0.0), Some(learned_m), None],
             accepted,
+            sigma_m: 0.01,
         }
     }
 
@@ -184,5 +287,40 @@ mod tests {
         assert_eq!(factory.on_accepted.linear, None);
         assert_eq!(factory.accepted, 0);
         assert_eq!(table.environments["combined"].pairs, 3);
+    }
+
+    #[test]
+    fn the_gates_are_judged_by_what_they_let_through() {
+        let set = PairSet {
+            submaps: vec![submap("garage")],
+            pairs: Vec::new(),
+        };
+        let negative = |accepted| Scored {
+            pair: SubmapPair {
+                overlap: false,
+                ..scored(0, 0.0, 0.0, accepted).pair
+            },
+            ..scored(0, 0.0, 3.0, accepted)
+        };
+        let table = table(
+            &set,
+            &[
+                scored(0, 0.5, 0.505, true), // 0.5 cm off: within 1 σ (1 cm)
+                scored(0, 0.5, 0.515, true), // 1.5 cm: within 2 σ
+                scored(0, 0.5, 0.60, true),  // 10 cm: beyond 5 cm and 2 σ
+                scored(0, 1.0, 0.0, false),
+                negative(true),
+                negative(false),
+            ],
+        );
+        let g = table.environments["garage"].gates;
+        assert_eq!((g.revisits, g.negatives, g.false_accepts), (4, 2, 1));
+        assert_eq!(g.coverage, Some(0.75));
+        let third = |k: f64| Some(k / 3.0);
+        assert_eq!(g.precision_5cm, third(2.0));
+        assert_eq!(g.within_1sigma, third(1.0));
+        assert_eq!(g.within_2sigma, third(2.0));
+        // The negatives are no revisits: the errors are over the four revisits.
+        assert_eq!(table.environments["garage"].pairs, 4);
     }
 }
