@@ -198,6 +198,66 @@ fn trigger_times(trigger: Trigger, duration_s: f64, odometry: &[OdometryRecord])
     }
 }
 
+/// The rig's radar over a simulated world: asked for a trace at a trigger, it samples the
+/// ground a latency later (drawn per trace) where the antenna truly is then. The same
+/// trigger times give the same traces as the sequence's, draw for draw.
+pub struct Radar<'w> {
+    scene: &'w Scene,
+    trajectory: &'w Trajectory,
+    antenna: Antenna,
+    latency_s: f64,
+    conditions: Conditions,
+    rng: ChaCha8Rng,
+}
+
+impl<'w> Radar<'w> {
+    /// The radar of `config`'s sequence over `scene`, on `trajectory`, in `conditions`.
+    pub fn new(
+        config: &SequenceConfig,
+        scene: &'w Scene,
+        trajectory: &'w Trajectory,
+        conditions: Conditions,
+    ) -> Self {
+        Self {
+            scene,
+            trajectory,
+            antenna: config.antenna,
+            latency_s: config.radar_latency_s,
+            conditions,
+            rng: stream(config.seed, 6),
+        }
+    }
+
+    /// The trace for a trigger at `trigger_s`: when the radar sampled it, s, and its
+    /// samples as the Noggin sends them.
+    pub fn trace(&mut self, trigger_s: f64) -> (f64, Vec<i16>) {
+        // The latency varies a little from trace to trace.
+        let sampled = trigger_s + self.latency_s * self.rng.random_range(0.8..1.2);
+        let s = self.trajectory.state(sampled);
+        let pose = AntennaPose {
+            x_m: s.position_m.x,
+            y_m: s.position_m.y,
+            heading_rad: s.rot.matrix()[(1, 0)].atan2(s.rot.matrix()[(0, 0)]),
+        };
+        let trace = self
+            .antenna
+            .trace(self.scene, pose, sampled, &self.conditions, &mut self.rng);
+        (sampled, to_noggin_raw(&trace))
+    }
+}
+
+impl Simulated {
+    /// The sequence's radar, for asking it for traces at other times (a board's triggers).
+    pub fn radar(&self) -> Radar<'_> {
+        Radar::new(
+            &self.metadata.config,
+            &self.scene,
+            &self.trajectory,
+            self.metadata.conditions,
+        )
+    }
+}
+
 /// Simulates one sequence.
 pub fn simulate(config: &SequenceConfig) -> Simulated {
     let trajectory = Trajectory::new(config.path, &mut stream(config.seed, 0));
@@ -214,25 +274,12 @@ pub fn simulate(config: &SequenceConfig) -> Simulated {
     let ground_truth = config
         .total_station
         .measure(&trajectory, &mut stream(config.seed, 5));
-    let mut radar = stream(config.seed, 6);
+    let mut radar = Radar::new(config, &scene, &trajectory, conditions);
     let gpr: Vec<GprRecord> = trigger_times(config.trigger, trajectory.duration_s(), &odometry)
         .into_iter()
-        .map(|t| {
-            // The latency varies a little from trace to trace.
-            let sampled = t + config.radar_latency_s * radar.random_range(0.8..1.2);
-            let s = trajectory.state(sampled);
-            let pose = AntennaPose {
-                x_m: s.position_m.x,
-                y_m: s.position_m.y,
-                heading_rad: s.rot.matrix()[(1, 0)].atan2(s.rot.matrix()[(0, 0)]),
-            };
-            let trace = config
-                .antenna
-                .trace(&scene, pose, sampled, &conditions, &mut radar);
-            GprRecord {
-                time_s: t,
-                amplitudes: to_noggin_raw(&trace).into_iter().map(f64::from).collect(),
-            }
+        .map(|t| GprRecord {
+            time_s: t,
+            amplitudes: radar.trace(t).1.into_iter().map(f64::from).collect(),
         })
         .collect();
     let metadata = Metadata {

@@ -146,3 +146,24 @@ fn a_second_pass_over_the_same_ground_sees_the_same_scene_under_other_conditions
     let other = simulate(&SequenceConfig { seed: 2, ..first });
     assert_ne!(a.scene, other.scene);
 }
+
+#[test]
+fn the_radar_asked_at_the_sequences_triggers_gives_its_traces_and_elsewhere_others() {
+    let s = simulate(&SequenceConfig::new(
+        Environment::Factory,
+        PathKind::LShape,
+        11,
+    ));
+    let mut radar = s.radar();
+    for record in s.sequence.gpr.iter().take(50) {
+        let (sampled_s, trace) = radar.trace(record.time_s);
+        // The radar samples 4 ms (±20 %) after its trigger.
+        assert!((0.0032..=0.0048).contains(&(sampled_s - record.time_s)));
+        let as_recorded: Vec<f64> = trace.iter().map(|&v| f64::from(v)).collect();
+        assert_eq!(as_recorded, record.amplitudes);
+    }
+    // A trigger between two of the sequence's sees ground between theirs.
+    let (_, between) = s.radar().trace(s.sequence.gpr[10].time_s + 0.025);
+    let between: Vec<f64> = between.iter().map(|&v| f64::from(v)).collect();
+    assert_ne!(between, s.sequence.gpr[10].amplitudes);
+}
