@@ -6,14 +6,16 @@
 //! real board image with the same devices over sockets.
 
 use groundenc_devices::{
-    synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
+    synthetic_trace, EncoderStimulus, ImuSample, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
 use groundenc_firmware::encoder::EncoderReading;
 use groundenc_firmware::gpr::{Pulse, RadarPort};
 use groundenc_firmware::sync::SensorSync;
 use groundenc_protocol::{
-    encode_frame, BoardMessage, Deframer, Envelope, HostMessage, SequenceTracker, MAX_FRAME_LEN,
+    encode_frame, BoardMessage, Configure, Deframer, Envelope, HostMessage, SequenceTracker,
+    MAX_FRAME_LEN,
 };
+use groundenc_sim::sequence::Simulated;
 
 /// Board clock of the virtual rig, Hz (the QEMU board's too).
 pub const CLOCK_HZ: u32 = 25_000_000;
@@ -72,8 +74,12 @@ struct InFlight {
     bytes: Vec<u8>,
 }
 
+/// What the radar records when asked at a time: `(trace index, request s)` → the time its
+/// trace is ready (s) and its samples.
+type TraceSource<'w> = Box<dyn FnMut(u32, f64) -> (f64, Vec<i16>) + 'w>;
+
 /// The firmware core with simulated peripherals, on a virtual clock.
-pub struct VirtualRig {
+pub struct VirtualRig<'w> {
     /// The firmware's core.
     pub sync: SensorSync,
     /// The radar.
@@ -84,6 +90,7 @@ pub struct VirtualRig {
     pub imu: MtiEmulator,
     /// The wheel.
     pub wheel: EncoderStimulus,
+    traces: TraceSource<'w>,
     host_uart: VirtualUart,
     gpr_baud: u32,
     imu_baud: u32,
@@ -100,9 +107,58 @@ pub struct VirtualRig {
     pub damaged_frames: u64,
 }
 
-impl VirtualRig {
-    /// A rig whose host link runs at `host_baud`, radar as `behaviour`, wheel at `speed_mps`.
+impl VirtualRig<'static> {
+    /// A rig whose host link runs at `host_baud`, radar as `behaviour` (synthetic traces
+    /// at once), a level IMU turning slowly, and the wheel on a speed `profile`.
     pub fn new(host_baud: u32, behaviour: RadarBehaviour, profile: Vec<(f64, f64)>) -> Self {
+        let config = Configure::default();
+        let wheel = EncoderStimulus::new(
+            config.encoder_ppr,
+            f64::from(config.wheel_circumference_m),
+            profile,
+        );
+        let traces = Box::new(|index, request_s| (request_s, synthetic_trace(201, index)));
+        VirtualRig::with_devices(host_baud, behaviour, traces, MtiEmulator::new(200), wheel)
+    }
+}
+
+impl<'w> VirtualRig<'w> {
+    /// A rig in a simulated world: the radar answers with the forward model's trace where
+    /// the antenna truly is a latency after each request, the IMU sends what the simulated
+    /// MTi-30 measured, and the wheel turns as the simulated encoder counted.
+    pub fn driving(host_baud: u32, world: &'w Simulated) -> Self {
+        let config = Configure::default();
+        let odometry = world.sequence.odometry.iter();
+        let wheel = EncoderStimulus::following(
+            config.encoder_ppr,
+            f64::from(config.wheel_circumference_m),
+            odometry.map(|o| (o.time_s, o.distance_m)).collect(),
+        );
+        let imu = MtiEmulator::replaying(
+            world
+                .sequence
+                .imu
+                .iter()
+                .map(|i| ImuSample {
+                    time_s: i.time_s,
+                    accel_mps2: i.accel_mps2,
+                    gyro_radps: i.gyro_radps,
+                    orientation_wxyz: i.orientation_wxyz,
+                })
+                .collect(),
+        );
+        let mut radar = world.radar();
+        let traces = Box::new(move |_, request_s| radar.trace(request_s));
+        VirtualRig::with_devices(host_baud, RadarBehaviour::Normal, traces, imu, wheel)
+    }
+
+    fn with_devices(
+        host_baud: u32,
+        behaviour: RadarBehaviour,
+        traces: TraceSource<'w>,
+        imu: MtiEmulator,
+        wheel: EncoderStimulus,
+    ) -> Self {
         let sync = SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ)
             .expect("names fit")
             .with_pulse_trigger();
@@ -110,12 +166,9 @@ impl VirtualRig {
         Self {
             radar: NogginEmulator::new(usize::from(config.gpr_points), behaviour),
             trigger_input: TriggerInput::default(),
-            imu: MtiEmulator::new(200),
-            wheel: EncoderStimulus::new(
-                config.encoder_ppr,
-                f64::from(config.wheel_circumference_m),
-                profile,
-            ),
+            imu,
+            wheel,
+            traces,
             host_uart: VirtualUart {
                 bytes_per_tick: f64::from(host_baud) / 10.0 / f64::from(CLOCK_HZ),
                 credit: 0.0,
@@ -197,10 +250,17 @@ impl VirtualRig {
                 .expect("virtual ports never fail");
             let gpr_port = port.serial;
             if !gpr_port.is_empty() {
-                let reply = self.radar.receive(&gpr_port, |i| synthetic_trace(201, i));
+                let (traces, mut ready_s) = (&mut self.traces, t);
+                let reply = self.radar.receive(&gpr_port, |i| {
+                    let (ready, samples) = traces(i, t);
+                    ready_s = ready;
+                    samples
+                });
                 if !reply.is_empty() {
-                    // The reply arrives after its transmission time at the radar's baud.
-                    let at_tick = self.now + transmission_ticks(reply.len(), self.gpr_baud);
+                    // The reply arrives once the trace is taken, after its transmission
+                    // time at the radar's baud.
+                    let ready = ((ready_s * f64::from(CLOCK_HZ)) as u64).max(self.now);
+                    let at_tick = ready + transmission_ticks(reply.len(), self.gpr_baud);
                     self.in_flight = Some(InFlight {
                         at_tick,
                         bytes: reply,

@@ -7,7 +7,7 @@ use groundenc_protocol::*;
 
 const STEP_US: u64 = 50;
 
-fn started(host_baud: u32, radar: RadarBehaviour, profile: Vec<(f64, f64)>) -> VirtualRig {
+fn started(host_baud: u32, radar: RadarBehaviour, profile: Vec<(f64, f64)>) -> VirtualRig<'static> {
     let mut rig = VirtualRig::new(host_baud, radar, profile);
     rig.command(HostMessage::Configure(Configure::default()));
     rig.command(HostMessage::Start);

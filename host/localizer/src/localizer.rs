@@ -110,8 +110,9 @@ pub struct LocalizerConfig {
     /// An IMU stream silent for longer than this is a gap, s: the last sample is held no
     /// longer, and the keyframe interval is bridged.
     pub imu_gap_s: f64,
-    /// A trace waits for a wheel reading after it for at most this long, s.
-    pub wheel_wait_s: f64,
+    /// A measurement waits for the other streams to pass its time for at most this long, s
+    /// (the board sends a trace tens of ms after its trigger, when the radar has answered).
+    pub reorder_wait_s: f64,
     /// Loop closures.
     pub closures: ClosureConfig,
     /// Which pairs are proposed.
@@ -131,7 +132,7 @@ impl Default for LocalizerConfig {
             body_velocity_sigmas_mps: [0.05, 0.04, 0.01],
             body_velocity_across_per_speed: 0.06,
             imu_gap_s: 0.05,
-            wheel_wait_s: 0.5,
+            reorder_wait_s: 0.5,
             closures: ClosureConfig::default(),
             detection: Detection::Own,
         }
@@ -374,7 +375,8 @@ pub struct Localizer<'m> {
     truth: Option<GroundTruth>,
     isam: Isam2,
     params: PreintegrationParams,
-    // Input ordering: everything waits for a wheel reading at or after its time.
+    // Input ordering: every measurement waits, in time order, for the other streams to pass
+    // its time.
     held: VecDeque<Measurement>,
     last_time_s: [f64; 3],
     latest_time_s: f64,
@@ -486,16 +488,8 @@ impl<'m> Localizer<'m> {
         self.counts.measurements += 1;
         if let Some(m) = self.admit(m) {
             self.latest_time_s = self.latest_time_s.max(m.time_s());
-            match m {
-                Measurement::Wheel { time_s, distance_m } => {
-                    self.release(Some((time_s, distance_m)), &mut events);
-                    self.wheel_reading(time_s, distance_m, &mut events);
-                }
-                other => {
-                    self.held.push_back(other);
-                    self.release(None, &mut events);
-                }
-            }
+            self.hold(m);
+            self.release(&mut events);
         }
         if self.keyframes.len() > keyframes {
             self.keyframe_latencies_s
@@ -506,17 +500,15 @@ impl<'m> Localizer<'m> {
 
     /// Refuses what is not finite or goes back in time (counted), passes the rest.
     fn admit(&mut self, m: Measurement) -> Option<Measurement> {
-        let (stream, finite) = match &m {
-            Measurement::Wheel { distance_m, .. } => (0, distance_m.is_finite()),
+        let stream = m.stream();
+        let finite = match &m {
+            Measurement::Wheel { distance_m, .. } => distance_m.is_finite(),
             Measurement::Imu {
                 accel_mps2,
                 gyro_radps,
                 ..
-            } => (
-                1,
-                accel_mps2.iter().chain(gyro_radps).all(|v| v.is_finite()),
-            ),
-            Measurement::Trace { samples, .. } => (2, samples.iter().all(|v| v.is_finite())),
+            } => accel_mps2.iter().chain(gyro_radps).all(|v| v.is_finite()),
+            Measurement::Trace { samples, .. } => samples.iter().all(|v| v.is_finite()),
         };
         let t = m.time_s();
         if !(finite && t.is_finite()) {
@@ -536,18 +528,36 @@ impl<'m> Localizer<'m> {
         Some(m)
     }
 
-    /// Processes held measurements up to the wheel reading `next` (or those the wheel kept
-    /// waiting too long).
-    fn release(&mut self, next: Option<(f64, f64)>, events: &mut Vec<Event>) {
+    /// Holds a measurement in time order (at one instant: the wheel, the IMU, then the
+    /// trace, so that a trace finds the wheel and the IMU of its instant).
+    fn hold(&mut self, m: Measurement) {
+        let key = |m: &Measurement| (m.time_s(), m.stream());
+        let (t, s) = key(&m);
+        let at = self.held.partition_point(|h| {
+            let (th, sh) = key(h);
+            th < t || (th == t && sh <= s)
+        });
+        self.held.insert(at, m);
+    }
+
+    /// Processes the held measurements that every stream still sending has passed (or that
+    /// waited `reorder_wait_s`), in time order.
+    fn release(&mut self, events: &mut Vec<Event>) {
+        let wait = self.config.reorder_wait_s;
         while let Some(front) = self.held.front() {
             let t = front.time_s();
-            let ready = next.is_some_and(|(tw, _)| t <= tw);
-            let stale = t < self.latest_time_s - self.config.wheel_wait_s;
-            if !(ready || stale) {
+            let passed = self
+                .last_time_s
+                .iter()
+                .all(|&last| last >= t || last < self.latest_time_s - wait);
+            let stale = t < self.latest_time_s - wait;
+            if !(passed || stale) {
                 break;
             }
-            let m = self.held.pop_front().expect("a front");
-            match m {
+            match self.held.pop_front().expect("a front") {
+                Measurement::Wheel { time_s, distance_m } => {
+                    self.wheel_reading(time_s, distance_m, events)
+                }
                 Measurement::Imu {
                     time_s,
                     accel_mps2,
@@ -555,13 +565,17 @@ impl<'m> Localizer<'m> {
                     ..
                 } => self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into()),
                 Measurement::Trace { time_s, samples } => {
-                    if !ready {
+                    let next = self.held.iter().find_map(|m| match m {
+                        Measurement::Wheel { time_s, distance_m } => Some((*time_s, *distance_m)),
+                        _ => None,
+                    });
+                    let at_or_after = next.is_some() || self.wheel.is_some_and(|w| w.0 >= time_s);
+                    if !at_or_after {
                         self.counts.traces_without_wheel += 1;
                     }
-                    let distance = self.wheel_distance_at(time_s, next.filter(|_| ready));
+                    let distance = self.wheel_distance_at(time_s, next);
                     self.trace(time_s, distance, &samples, events);
                 }
-                Measurement::Wheel { .. } => unreachable!("wheel readings are never held"),
             }
         }
     }
@@ -852,9 +866,9 @@ impl<'m> Localizer<'m> {
     /// run to convergence. Returns the smoothed trajectory.
     pub fn finish(mut self) -> Run {
         let mut events = Vec::new();
-        let last_wheel = self.wheel;
         self.latest_time_s = f64::INFINITY;
-        self.release(last_wheel, &mut events);
+        self.release(&mut events);
+        let last_wheel = self.wheel;
         if let Some(cutter) = &mut self.cutter {
             for result in cutter.flush() {
                 self.submap(result);

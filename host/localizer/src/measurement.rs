@@ -37,6 +37,16 @@ pub enum Measurement {
 }
 
 impl Measurement {
+    /// Its stream: 0 the wheel, 1 the IMU, 2 the radar (the order of an instant's
+    /// measurements: a trace is placed by the wheel and the IMU of its instant).
+    pub fn stream(&self) -> usize {
+        match self {
+            Measurement::Wheel { .. } => 0,
+            Measurement::Imu { .. } => 1,
+            Measurement::Trace { .. } => 2,
+        }
+    }
+
     /// Its time, s.
     pub fn time_s(&self) -> f64 {
         match self {
@@ -108,11 +118,7 @@ pub fn to_sequence(stream: impl IntoIterator<Item = Measurement>) -> (Sequence, 
     let mut counts = ToSequenceCounts::default();
     let mut last_s = [f64::NEG_INFINITY; 3];
     for m in stream {
-        let stream = match m {
-            Measurement::Wheel { .. } => 0,
-            Measurement::Imu { .. } => 1,
-            Measurement::Trace { .. } => 2,
-        };
+        let stream = m.stream();
         if m.time_s() < last_s[stream] {
             counts.time_backwards += 1;
             continue;

@@ -125,3 +125,37 @@ fn a_damaged_stream_is_survived_every_fault_counted() {
         "damaged {ate:.3} m, odometry {odometry:.3} m"
     );
 }
+
+#[test]
+fn a_trace_that_arrives_late_changes_nothing() {
+    // The board sends a trace when the radar has answered, ~35 ms after its trigger, so
+    // later wheel readings and IMU samples come before it.
+    let sequence = simulated(Environment::Factory, PathKind::ForwardBack, 7304);
+    let stream = from_sequence(&sequence.sequence);
+    let mut late: Vec<(f64, Measurement)> = stream
+        .iter()
+        .map(|m| {
+            let delay = if matches!(m, Measurement::Trace { .. }) {
+                0.035
+            } else {
+                0.0
+            };
+            (m.time_s() + delay, m.clone())
+        })
+        .collect();
+    late.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let run = |stream: Vec<Measurement>| {
+        let mut localizer = Localizer::new(
+            LocalizerConfig::default(),
+            Method::Engineered,
+            sequence.radar,
+        );
+        for m in stream {
+            localizer.push(m);
+        }
+        localizer.finish()
+    };
+    let (in_order, as_sent) = (run(stream), run(late.into_iter().map(|(_, m)| m).collect()));
+    assert_eq!(as_sent.counts, in_order.counts);
+    assert_eq!(as_sent.poses, in_order.poses);
+}

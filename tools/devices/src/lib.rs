@@ -94,16 +94,48 @@ pub fn synthetic_trace(points: usize, index: u32) -> Vec<i16> {
         .collect()
 }
 
+/// What an IMU measures, at a time since start (s).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuSample {
+    /// Time since start, s.
+    pub time_s: f64,
+    /// Specific force, m/s².
+    pub accel_mps2: [f64; 3],
+    /// Angular rate, rad/s.
+    pub gyro_radps: [f64; 3],
+    /// The orientation its filter reports (w, x, y, z).
+    pub orientation_wxyz: [f64; 4],
+}
+
+/// Where an emulated IMU's values come from.
+enum ImuSource {
+    /// A level IMU turning slowly, at a rate.
+    Turning { rate_hz: u32 },
+    /// Samples measured in a simulated world, in time order.
+    Samples(Vec<ImuSample>),
+}
+
 /// An XSENS MTi-30 streaming MTData2.
 pub struct MtiEmulator {
-    rate_hz: u32,
+    source: ImuSource,
     sent: u64,
 }
 
 impl MtiEmulator {
-    /// An IMU at `rate_hz`.
+    /// A level IMU turning slowly at 0.1 rad/s, at `rate_hz`.
     pub fn new(rate_hz: u32) -> Self {
-        Self { rate_hz, sent: 0 }
+        Self {
+            source: ImuSource::Turning { rate_hz },
+            sent: 0,
+        }
+    }
+
+    /// An IMU that sends `samples` (in time order), each at its time.
+    pub fn replaying(samples: Vec<ImuSample>) -> Self {
+        Self {
+            source: ImuSource::Samples(samples),
+            sent: 0,
+        }
     }
 
     /// Messages sent so far.
@@ -111,39 +143,50 @@ impl MtiEmulator {
         self.sent
     }
 
-    /// Every message due by `time_s` since start, with the time it starts to be sent; the
-    /// values are those of a level IMU turning slowly, with SampleTimeFine at 10 kHz.
+    /// The next sample to send, if there is one.
+    fn next_sample(&self) -> Option<ImuSample> {
+        match &self.source {
+            ImuSource::Turning { rate_hz } => {
+                let t = self.sent as f64 / f64::from(*rate_hz);
+                Some(ImuSample {
+                    time_s: t,
+                    accel_mps2: [0.05 * t.sin(), 0.0, 9.806_65],
+                    gyro_radps: [0.0, 0.0, 0.1],
+                    orientation_wxyz: [(0.05 * t).cos(), 0.0, 0.0, (0.05 * t).sin()],
+                })
+            }
+            ImuSource::Samples(samples) => samples.get(self.sent as usize).copied(),
+        }
+    }
+
+    /// Every message due by `time_s` since start, with the time it starts to be sent
+    /// (SampleTimeFine at 10 kHz).
     pub fn messages_until(&mut self, time_s: f64) -> Vec<(f64, Vec<u8>)> {
         let mut out = Vec::new();
-        while (self.sent as f64) / f64::from(self.rate_hz) <= time_s {
-            let t = self.sent as f64 / f64::from(self.rate_hz);
+        while let Some(s) = self.next_sample().filter(|s| s.time_s <= time_s) {
             let reading = ImuReading {
                 tick: 0,
-                accel_mps2: [0.05 * (t as f32).sin(), 0.0, 9.806_65],
-                gyro_radps: [0.0, 0.0, 0.1],
-                orientation_wxyz: Some([
-                    (0.05 * t).cos() as f32,
-                    0.0,
-                    0.0,
-                    (0.05 * t).sin() as f32,
-                ]),
-                sample_time_fine: Some((t * 10_000.0) as u32),
+                accel_mps2: s.accel_mps2.map(|v| v as f32),
+                gyro_radps: s.gyro_radps.map(|v| v as f32),
+                orientation_wxyz: Some(s.orientation_wxyz.map(|v| v as f32)),
+                sample_time_fine: Some((s.time_s * 10_000.0) as u32),
                 status: 0x3,
             };
             let mut wire = [0u8; 128];
             let n = write_mtdata2(&reading, &mut wire);
-            out.push((t, wire[..n].to_vec()));
+            out.push((s.time_s, wire[..n].to_vec()));
             self.sent += 1;
         }
         out
     }
 }
 
-/// A wheel on a cart that moves along a piecewise-constant speed profile.
+/// A wheel on a cart: its distance over time, linear between knots.
 pub struct EncoderStimulus {
     counts_per_m: f64,
-    // (start time s, speed m/s), sorted by time.
-    profile: Vec<(f64, f64)>,
+    // (time s, distance m), sorted by time; the last speed holds after the last knot.
+    knots: Vec<(f64, f64)>,
+    final_speed_mps: f64,
 }
 
 /// The QEMU board's stimulus port (UART3): one line per record, so that a receiver that
@@ -163,23 +206,42 @@ impl EncoderStimulus {
     /// A wheel of `circumference_m` with `ppr` lines (×4 counts), moving as `profile` says:
     /// `(from time s, speed m/s)` steps; negative speeds reverse.
     pub fn new(ppr: u16, circumference_m: f64, profile: Vec<(f64, f64)>) -> Self {
+        // Still until the profile's first step, then a knot at every step.
+        let mut knots = vec![(profile.first().map_or(0.0, |p| p.0), 0.0)];
+        for pair in profile.windows(2) {
+            let ((start, speed), (end, _)) = (pair[0], pair[1]);
+            let d = knots.last().map_or(0.0, |k| k.1);
+            knots.push((end, d + speed * (end - start)));
+        }
+        let final_speed_mps = profile.last().map_or(0.0, |p| p.1);
         Self {
             counts_per_m: 4.0 * f64::from(ppr) / circumference_m,
-            profile,
+            knots,
+            final_speed_mps,
+        }
+    }
+
+    /// A wheel whose distances were measured at times (sorted): linear between them, still
+    /// after the last.
+    pub fn following(ppr: u16, circumference_m: f64, distances: Vec<(f64, f64)>) -> Self {
+        Self {
+            counts_per_m: 4.0 * f64::from(ppr) / circumference_m,
+            knots: distances,
+            final_speed_mps: 0.0,
         }
     }
 
     /// Distance travelled at `time_s`, metres (signed).
     pub fn distance_m(&self, time_s: f64) -> f64 {
-        let mut d = 0.0;
-        for (i, &(start, speed)) in self.profile.iter().enumerate() {
-            let end = self.profile.get(i + 1).map_or(f64::INFINITY, |p| p.0);
-            if time_s <= start {
-                break;
-            }
-            d += speed * (time_s.min(end) - start);
+        let after = self.knots.partition_point(|k| k.0 <= time_s);
+        match (
+            after.checked_sub(1).map(|i| self.knots[i]),
+            self.knots.get(after),
+        ) {
+            (None, _) => self.knots.first().map_or(0.0, |k| k.1),
+            (Some((t, d)), None) => d + self.final_speed_mps * (time_s - t),
+            (Some((t0, d0)), Some(&(t1, d1))) => d0 + (d1 - d0) * (time_s - t0) / (t1 - t0),
         }
-        d
     }
 
     /// The ×4 count at `time_s`.
@@ -233,5 +295,10 @@ mod tests {
         assert_eq!(wheel.count(0.5), 4096);
         assert_eq!(wheel.count(1.5), 8192);
         assert_eq!(wheel.count(3.0), 4096);
+        let late = EncoderStimulus::new(1024, 0.5, vec![(1.0, 1.0)]);
+        assert_eq!((late.count(0.5), late.count(1.5)), (0, 4096));
+        // Measured distances: linear between them, still after the last.
+        let measured = EncoderStimulus::following(1024, 0.5, vec![(0.0, 0.0), (1.0, 0.5)]);
+        assert_eq!((measured.count(0.5), measured.count(2.0)), (2048, 4096));
     }
 }
