@@ -1,6 +1,7 @@
 //! # groundenc-devices: the board's peripherals, simulated
 //!
-//! Each device speaks its real wire format, byte for byte, so the firmware cannot tell it
+//! Each device speaks its real wire format, byte for byte ([`wire`], written from the
+//! devices' documentation, not from the firmware's parsers), so the firmware cannot tell it
 //! from the rig: the same code drives the firmware's core in-process (virtual time) and the
 //! firmware image in QEMU (over sockets). Devices are plain state machines: bytes in, bytes
 //! out, at times the caller chooses.
@@ -11,8 +12,9 @@
 //! - [`EncoderStimulus`]: the ×4 count of a wheel on a cart moving along a speed profile, and
 //!   the tiny record format the QEMU board reads the count from.
 
-use groundenc_firmware::gpr::{reply_len, SAMPLES_OFFSET, TRACE_REQUEST};
-use groundenc_firmware::imu::{write_mtdata2, ImuReading};
+pub mod wire;
+
+use wire::{imu_message, noggin_reply, NOGGIN_REQUEST};
 
 /// How the simulated radar behaves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,21 +57,15 @@ impl NogginEmulator {
         let mut out = Vec::new();
         for &b in bytes {
             self.request.push(b);
-            if !self.request.ends_with(TRACE_REQUEST) {
+            if !self.request.ends_with(NOGGIN_REQUEST) {
                 continue;
             }
             self.request.clear();
             let index = self.traces;
             self.traces += 1;
-            let mut reply = vec![0u8; reply_len(self.points)];
-            reply[..SAMPLES_OFFSET].copy_from_slice(&[0x02, (index >> 8) as u8, index as u8]);
-            let samples = trace(index);
-            for (i, chunk) in reply[SAMPLES_OFFSET..SAMPLES_OFFSET + 2 * self.points]
-                .chunks_exact_mut(2)
-                .enumerate()
-            {
-                chunk.copy_from_slice(&samples.get(i).copied().unwrap_or(0).to_be_bytes());
-            }
+            let mut samples = trace(index);
+            samples.resize(self.points, 0);
+            let reply = noggin_reply(index, &samples);
             match self.behaviour {
                 RadarBehaviour::Normal => out.extend_from_slice(&reply),
                 RadarBehaviour::Silent => {}
@@ -164,17 +160,14 @@ impl MtiEmulator {
     pub fn messages_until(&mut self, time_s: f64) -> Vec<(f64, Vec<u8>)> {
         let mut out = Vec::new();
         while let Some(s) = self.next_sample().filter(|s| s.time_s <= time_s) {
-            let reading = ImuReading {
-                tick: 0,
-                accel_mps2: s.accel_mps2.map(|v| v as f32),
-                gyro_radps: s.gyro_radps.map(|v| v as f32),
-                orientation_wxyz: Some(s.orientation_wxyz.map(|v| v as f32)),
-                sample_time_fine: Some((s.time_s * 10_000.0) as u32),
-                status: 0x3,
-            };
-            let mut wire = [0u8; 128];
-            let n = write_mtdata2(&reading, &mut wire);
-            out.push((s.time_s, wire[..n].to_vec()));
+            let message = imu_message(
+                (s.time_s * 10_000.0) as u32,
+                s.orientation_wxyz,
+                s.accel_mps2,
+                s.gyro_radps,
+                0x3,
+            );
+            out.push((s.time_s, message));
             self.sent += 1;
         }
         out
@@ -260,7 +253,7 @@ mod tests {
     fn the_noggin_answers_each_request_with_a_full_reply() {
         let mut radar = NogginEmulator::new(201, RadarBehaviour::Normal);
         let reply = radar.receive(b"T\rT", |i| synthetic_trace(201, i));
-        assert_eq!(reply.len(), reply_len(201));
+        assert_eq!(reply.len(), 2 * 201 + 6);
         let reply2 = radar.receive(b"\r", |i| synthetic_trace(201, i));
         assert_eq!(radar.traces(), 2);
         // The firmware's side reads it back.
