@@ -105,6 +105,8 @@ pub struct VirtualRig<'w> {
     pub sequences: SequenceTracker,
     /// Frames that arrived damaged (none expected: the virtual link is clean).
     pub damaged_frames: u64,
+    // The host link's bytes not yet taken by `take_wire`.
+    wire: Vec<u8>,
 }
 
 impl VirtualRig<'static> {
@@ -185,6 +187,7 @@ impl<'w> VirtualRig<'w> {
             received: Vec::new(),
             sequences: SequenceTracker::new(),
             damaged_frames: 0,
+            wire: Vec::new(),
         }
     }
 
@@ -194,8 +197,18 @@ impl<'w> VirtualRig<'w> {
         self.next_command_seq += 1;
         let mut wire = [0u8; MAX_FRAME_LEN];
         let n = encode_frame(&Envelope { seq, message }, &mut wire).expect("commands fit");
-        self.sync.on_host_bytes(&wire[..n], self.now);
+        self.host_bytes(&wire[..n]);
         seq
+    }
+
+    /// Bytes from the host's side of the link, arriving now.
+    pub fn host_bytes(&mut self, bytes: &[u8]) {
+        self.sync.on_host_bytes(bytes, self.now);
+    }
+
+    /// The bytes the board sent the host since the last call, as on the wire.
+    pub fn take_wire(&mut self) -> Vec<u8> {
+        std::mem::take(&mut self.wire)
     }
 
     /// Seconds of virtual time so far.
@@ -273,6 +286,7 @@ impl<'w> VirtualRig<'w> {
 
     fn take_host_bytes(&mut self) {
         let bytes = std::mem::take(&mut self.host_uart.out);
+        self.wire.extend_from_slice(&bytes);
         let mut rest = &bytes[..];
         while !rest.is_empty() {
             let (event, remaining) = self.deframer.feed(rest);

@@ -1,84 +1,52 @@
 //! The whole rig, simulated: the firmware's core on a virtual clock with its radar, IMU
 //! and wheel driven by a simulated drive (the forward model's trace where the antenna truly
 //! is when the board asks, the MTi-30's measurements, the encoder's counts), and the host
-//! localizing what the board sent. It must localize as the replay of the same drive.
+//! localizing what the board sent, from its messages and live over the link. Either way it
+//! must localize as the replay of the same drive from its folder.
+
+use std::time::Duration;
 
 use groundenc_dataset::RadarSettings;
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
+use groundenc_localizer::live::{localize_live, Ended, LiveConfig};
 use groundenc_localizer::measurement::{BoardDecoder, BoardUnits};
-use groundenc_localizer::{Localizer, LocalizerConfig, Method};
+use groundenc_localizer::{Localizer, LocalizerConfig, Method, Run};
 use groundenc_protocol::*;
 use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig};
+use groundenc_sim::sequence::{simulate, SequenceConfig, Simulated};
 use groundenc_sim::trajectory::PathKind;
+use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
 
-#[test]
-fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
+/// A drive no setting was chosen on, and the same drive as a sequence folder would hold it.
+fn drive() -> (Simulated, NamedSequence) {
     let world = simulate(&SequenceConfig::new(
         Environment::Factory,
         PathKind::LShape,
         7301,
     ));
-    let mut rig = VirtualRig::driving(921_600, &world);
-    // Traces at 20 Hz, as the simulated rig's Noggin (the board's default is by distance).
-    let configure = Configure {
-        trace_trigger: TraceTrigger::Periodic { rate_hz: 20.0 },
-        ..Configure::default()
-    };
-    rig.command(HostMessage::Configure(configure.clone()));
-    rig.command(HostMessage::Start);
-    // A little past the drive, for its last messages to cross the links.
-    rig.run_until(world.trajectory.duration_s() + 0.05, 100);
-
-    assert_eq!(rig.damaged_frames, 0);
-    for stream in [Stream::Encoder, Stream::Imu, Stream::Gpr] {
-        let counts = rig.sequences.counts(stream);
-        assert_eq!(counts.lost, 0, "{stream:?}: {counts:?}");
-    }
-    let traces = rig
-        .messages(|m| match m {
-            BoardMessage::GprTrace(t) => Some(t),
-            _ => None,
-        })
-        .count();
-    let expected = (20.0 * world.trajectory.duration_s()) as usize;
-    assert!(
-        traces.abs_diff(expected) <= 12,
-        "{traces} traces, {expected} expected"
-    );
-
-    let imu = rig
-        .messages(|m| match m {
-            BoardMessage::ImuSample(i) => Some(i),
-            _ => None,
-        })
-        .count();
-    assert_eq!(imu, world.sequence.imu.len());
-
-    // The host's side: the board's messages through the same decoder and localizer.
-    let units = BoardUnits::new(&configure, f64::from(CLOCK_HZ)).unwrap();
-    let config = LocalizerConfig::default();
-    let board_run = |method| {
-        let mut decoder = BoardDecoder::new(units);
-        let mut localizer = Localizer::new(config, method, RadarSettings::NOGGIN_500);
-        for envelope in &rig.received {
-            if let Some(m) = decoder.decode(&envelope.message) {
-                localizer.push(m);
-            }
-        }
-        localizer.finish()
-    };
-    let through_the_board = board_run(Method::Engineered);
     let named = NamedSequence {
         name: "factory-l-shape-7301".into(),
         environment: "factory".into(),
         sequence: world.sequence.clone(),
         radar: RadarSettings::NOGGIN_500,
     };
-    let replay = localize(&named, Method::Engineered, &config);
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let (board_m, replay_m) = (ate(&through_the_board), ate(&replay));
+    (world, named)
+}
+
+/// Traces at 20 Hz, as the simulated rig's Noggin (the board's default is by distance).
+fn configure() -> Configure {
+    Configure {
+        trace_trigger: TraceTrigger::Periodic { rate_hz: 20.0 },
+        ..Configure::default()
+    }
+}
+
+/// The ATE of a run through the board beside the replay's, which it must be within 1 cm of.
+fn assert_as_replayed(named: &NamedSequence, through_the_board: &Run) {
+    let replay = localize(named, Method::Engineered, &LocalizerConfig::default());
+    let ate = |run| run_ate(named, run).unwrap().stats.rmse_m;
+    let (board_m, replay_m) = (ate(through_the_board), ate(&replay));
     let counts = &through_the_board.counts;
     assert!(counts.accepted >= 3, "{counts:?}");
     assert_eq!(
@@ -93,4 +61,105 @@ fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
         (board_m - replay_m).abs() < 0.01,
         "through the board {board_m:.4} m, replay {replay_m:.4} m"
     );
+}
+
+#[test]
+fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    rig.command(HostMessage::Configure(configure()));
+    rig.command(HostMessage::Start);
+    // A little past the drive, for its last messages to cross the links.
+    rig.run_until(world.trajectory.duration_s() + 0.05, 100);
+
+    assert_eq!(rig.damaged_frames, 0);
+    for stream in [Stream::Encoder, Stream::Imu, Stream::Gpr] {
+        let counts = rig.sequences.counts(stream);
+        assert_eq!(counts.lost, 0, "{stream:?}: {counts:?}");
+    }
+    let count =
+        |pick: fn(&BoardMessage) -> bool| rig.received.iter().filter(|e| pick(&e.message)).count();
+    let traces = count(|m| matches!(m, BoardMessage::GprTrace(_)));
+    let expected = (20.0 * world.trajectory.duration_s()) as usize;
+    assert!(
+        traces.abs_diff(expected) <= 12,
+        "{traces} traces, {expected} expected"
+    );
+    let imu = count(|m| matches!(m, BoardMessage::ImuSample(_)));
+    assert_eq!(imu, world.sequence.imu.len());
+
+    // The host's side: the board's messages through the same decoder and localizer.
+    let units = BoardUnits::new(&configure(), f64::from(CLOCK_HZ)).unwrap();
+    let mut decoder = BoardDecoder::new(units);
+    let config = LocalizerConfig::default();
+    let mut localizer = Localizer::new(config, Method::Engineered, RadarSettings::NOGGIN_500);
+    for envelope in &rig.received {
+        if let Some(m) = decoder.decode(&envelope.message) {
+            localizer.push(m);
+        }
+    }
+    assert_as_replayed(&named, &localizer.finish());
+}
+
+/// Serves the rig's host link on `port`: the host's bytes go to the board and the board's
+/// come back, 10 ms of virtual time a round (0.1 ms once the drive is over, when `done` is
+/// told, so the stop adds little past the drive); it ends when the host hangs up.
+async fn serve(
+    rig: &mut VirtualRig<'_>,
+    port: DuplexStream,
+    drive_s: f64,
+    done: tokio::sync::oneshot::Sender<()>,
+) {
+    let (mut from_host, mut to_host) = tokio::io::split(port);
+    let mut buf = vec![0u8; 4096];
+    let mut done = Some(done);
+    loop {
+        // What the host has sent, without waiting for more.
+        match tokio::time::timeout(Duration::ZERO, from_host.read(&mut buf)).await {
+            Ok(Ok(0)) | Ok(Err(_)) => return,
+            Ok(Ok(n)) => rig.host_bytes(&buf[..n]),
+            Err(_) => {}
+        }
+        let round_s = if done.is_some() { 0.01 } else { 0.0001 };
+        rig.run_until(rig.time_s() + round_s, 100);
+        let wire = rig.take_wire();
+        if to_host.write_all(&wire).await.is_err() {
+            return;
+        }
+        if rig.time_s() >= drive_s + 0.01 {
+            if let Some(done) = done.take() {
+                let _ = done.send(());
+            }
+        }
+        tokio::task::yield_now().await;
+    }
+}
+
+#[test]
+fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_trajectory() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    let config = LiveConfig {
+        configure: configure(),
+        ..LiveConfig::default()
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let live = runtime.block_on(async {
+        let (host, board) = tokio::io::duplex(64 * 1024);
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+        let (port_in, port_out) = tokio::io::split(host);
+        let stop = async {
+            let _ = done_rx.await;
+        };
+        let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
+        let drive_s = world.trajectory.duration_s();
+        let (live, ()) = tokio::join!(host, serve(&mut rig, board, drive_s, done_tx));
+        live.unwrap()
+    });
+    assert_eq!(live.ended, Ended::Stopped);
+    assert_eq!((live.status.lost, live.status.damaged_frames), (0, 0));
+    assert_as_replayed(&named, &live.run);
 }

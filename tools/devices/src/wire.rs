@@ -63,7 +63,10 @@ pub fn imu_message(
     status: u32,
 ) -> Vec<u8> {
     mtdata2(&[
-        (xdi::SAMPLE_TIME_FINE, sample_time_fine.to_be_bytes().to_vec()),
+        (
+            xdi::SAMPLE_TIME_FINE,
+            sample_time_fine.to_be_bytes().to_vec(),
+        ),
         (xdi::QUATERNION, floats(&orientation_wxyz)),
         (xdi::ACCELERATION, floats(&accel_mps2)),
         (xdi::RATE_OF_TURN, floats(&gyro_radps)),
