@@ -10,23 +10,62 @@ use groundenc_localizer::live::{localize_live, Ended, LiveConfig, Status};
 
 use crate::localize::{Checkpoint, MethodChoice};
 
-/// Options of `groundenc live`.
+/// The board's port and how long to use it, for `live` and `record`.
 #[derive(clap::Args)]
-pub struct Args {
+pub struct BoardPort {
     /// The board's serial port.
     #[arg(long)]
-    port: String,
+    pub port: String,
     /// Its baud rate (the board's host link runs at 921 600).
     #[arg(long, default_value_t = 921_600)]
     baud: u32,
+    /// Stop after this many seconds (default: at Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
+}
+
+impl BoardPort {
+    /// The port, opened, as its two halves.
+    pub fn open(
+        &self,
+    ) -> Result<(
+        tokio::io::ReadHalf<tokio_serial::SerialStream>,
+        tokio::io::WriteHalf<tokio_serial::SerialStream>,
+    )> {
+        if let Some(s) = self.seconds {
+            if !(s.is_finite() && s > 0.0) {
+                bail!("--seconds must be positive, got {s}");
+            }
+        }
+        let port = groundenc_link::open_serial(&self.port, self.baud)?;
+        Ok(tokio::io::split(port))
+    }
+
+    /// Resolves at Ctrl-C, or after `--seconds`.
+    pub async fn stop(&self) {
+        let after = async {
+            match self.seconds {
+                Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = after => {}
+        }
+    }
+}
+
+/// Options of `groundenc live`.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    board: BoardPort,
     /// Where the GPR measurements come from (not the oracle: a live run has no truth).
     #[arg(long, value_enum, default_value_t = MethodChoice::DEFAULT)]
     method: MethodChoice,
     #[command(flatten)]
     checkpoint: Checkpoint,
-    /// Stop after this many seconds (default: at Ctrl-C).
-    #[arg(long)]
-    seconds: Option<f64>,
     /// The folder to write the trajectory into.
     #[arg(short, long, default_value = "target/live")]
     output: PathBuf,
@@ -34,11 +73,6 @@ pub struct Args {
 
 /// Localizes live until Ctrl-C (or `--seconds`), then writes `estimate.tum`.
 pub fn run(args: &Args) -> Result<()> {
-    if let Some(s) = args.seconds {
-        if !(s.is_finite() && s > 0.0) {
-            bail!("--seconds must be positive, got {s}");
-        }
-    }
     if args.method == MethodChoice::Oracle {
         bail!("--method oracle needs the truth, which a live run has not");
     }
@@ -50,9 +84,8 @@ pub fn run(args: &Args) -> Result<()> {
         .enable_all()
         .build()?;
     let live = runtime.block_on(async {
-        let port = groundenc_link::open_serial(&args.port, args.baud)?;
-        let (port_in, port_out) = tokio::io::split(port);
-        let stop = ctrl_c_or(args.seconds);
+        let (port_in, port_out) = args.board.open()?;
+        let stop = args.board.stop();
         let config = LiveConfig::default();
         let bar = status_bar();
         let live = localize_live(port_in, port_out, method, &config, stop, |s| {
@@ -60,7 +93,7 @@ pub fn run(args: &Args) -> Result<()> {
         })
         .await;
         bar.finish_and_clear();
-        anyhow::Ok(live.with_context(|| format!("live localization on {}", args.port))?)
+        anyhow::Ok(live.with_context(|| format!("live localization on {}", args.board.port))?)
     })?;
     let path = args.output.join("estimate.tum");
     write_tum(&path, &live.run.poses)?;
@@ -73,7 +106,7 @@ pub fn run(args: &Args) -> Result<()> {
     println!(
         "{}: {ended} after {:.1} s; {} keyframes, {} loop closures, {} messages ({} lost, {} \
          damaged frames); {}",
-        args.port,
+        args.board.port,
         s.elapsed_s,
         live.run.poses.len(),
         live.run.counts.accepted,
@@ -83,20 +116,6 @@ pub fn run(args: &Args) -> Result<()> {
         path.display()
     );
     Ok(())
-}
-
-/// Resolves at Ctrl-C, or after `seconds`.
-pub async fn ctrl_c_or(seconds: Option<f64>) {
-    let after = async {
-        match seconds {
-            Some(s) => tokio::time::sleep(Duration::from_secs_f64(s)).await,
-            None => std::future::pending().await,
-        }
-    };
-    tokio::select! {
-        _ = tokio::signal::ctrl_c() => {}
-        _ = after => {}
-    }
 }
 
 /// A spinner with the status on a terminal; elsewhere a log line per report.

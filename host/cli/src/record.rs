@@ -4,34 +4,24 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use groundenc_link::{BoardReader, BoardSession, CommandWriter, StreamEnd};
 use groundenc_protocol::{Configure, Stream};
+
+use crate::live::BoardPort;
 
 /// Options of `groundenc record`.
 #[derive(clap::Args)]
 pub struct Args {
-    /// The board's serial port.
-    #[arg(long)]
-    port: String,
-    /// Its baud rate (the board's host link runs at 921 600).
-    #[arg(long, default_value_t = 921_600)]
-    baud: u32,
+    #[command(flatten)]
+    board: BoardPort,
     /// The frame log to write.
     #[arg(short, long)]
     output: PathBuf,
-    /// Stop after this many seconds (default: at Ctrl-C).
-    #[arg(long)]
-    seconds: Option<f64>,
 }
 
 /// Records until Ctrl-C (or `--seconds`), then stops the board.
 pub fn run(args: &Args) -> Result<()> {
-    if let Some(s) = args.seconds {
-        if !(s.is_finite() && s > 0.0) {
-            bail!("--seconds must be positive, got {s}");
-        }
-    }
     let file = std::fs::File::create(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     let runtime = tokio::runtime::Builder::new_current_thread()
@@ -39,8 +29,7 @@ pub fn run(args: &Args) -> Result<()> {
         .build()?;
     let (messages, streamed, lost) = runtime
         .block_on(async {
-            let port = groundenc_link::open_serial(&args.port, args.baud)?;
-            let (port_in, port_out) = tokio::io::split(port);
+            let (port_in, port_out) = args.board.open()?;
             let mut reader = BoardReader::new(port_in);
             reader.record_to(Box::new(std::io::BufWriter::new(file)));
             let mut session =
@@ -51,20 +40,20 @@ pub fn run(args: &Args) -> Result<()> {
                 .start(&Configure::default(), |_| messages += 1)
                 .await?;
             let streamed = session
-                .stream_until(crate::live::ctrl_c_or(args.seconds), |_| messages += 1)
+                .stream_until(args.board.stop(), |_| messages += 1)
                 .await?;
             let sequences = session.reader.sequences();
             let lost: u64 = Stream::ALL.iter().map(|&s| sequences.counts(s).lost).sum();
             anyhow::Ok((messages, streamed, lost))
         })
-        .with_context(|| format!("recording {}", args.port))?;
+        .with_context(|| format!("recording {}", args.board.port))?;
     let ended = match streamed.ended {
         StreamEnd::Stopped => "stopped",
         StreamEnd::LinkClosed => "the link closed",
     };
     println!(
         "{}: {ended}; {messages} messages ({lost} lost, {} damaged frames) in {}",
-        args.port,
+        args.board.port,
         streamed.damaged,
         args.output.display()
     );
