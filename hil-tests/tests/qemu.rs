@@ -148,8 +148,22 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         .await
         .unwrap();
     let start = writer.send(HostMessage::Start).await.unwrap();
+    // Stream until enough of every sensor has come, however fast this machine runs QEMU
+    // (the devices keep wall time, the guest its own: under load it takes longer, and its
+    // UARTs may drop IMU bytes, counted by the board, but what it sends must be whole).
+    let enough = |received: &[Envelope<BoardMessage>]| {
+        let count =
+            |f: fn(&BoardMessage) -> bool| received.iter().filter(|e| f(&e.message)).count();
+        count(|m| matches!(m, BoardMessage::ImuSample(_))) > 300
+            && count(|m| matches!(m, BoardMessage::EncoderSample(_))) > 100
+            && count(|m| matches!(m, BoardMessage::GprTrace(_))) >= 10
+    };
     let streaming = Instant::now();
-    while streaming.elapsed() < Duration::from_secs(3) {
+    while !enough(&received) {
+        assert!(
+            streaming.elapsed() < Duration::from_secs(120),
+            "not enough streamed in 120 s"
+        );
         received.extend(next(&mut reader).await);
     }
     let stop = writer.send(HostMessage::Stop).await.unwrap();
