@@ -106,6 +106,10 @@ struct Request {
 pub struct NogginRadar {
     points: usize,
     timeout_ticks: u64,
+    quiet_ticks: u64,
+    // No request before this tick: a reply that comes after its timeout must not become the
+    // head of the next trace (the reply has no framing to tell them apart).
+    quiet_until: u64,
     pending: Option<Request>,
     reply: heapless::Vec<u8, { reply_len(MAX_TRACE_SAMPLES) }>,
     // Unsolicited bytes are counted once per burst, not once per byte.
@@ -116,11 +120,14 @@ pub struct NogginRadar {
 
 impl NogginRadar {
     /// A radar set to `points` samples (at most [`MAX_TRACE_SAMPLES`]) that must answer within
-    /// `timeout_ticks` of a request.
-    pub fn new(points: usize, timeout_ticks: u64) -> Self {
+    /// `timeout_ticks` of a request, and whose line must be quiet for `quiet_ticks` after a
+    /// timeout or a stray byte before the next request.
+    pub fn new(points: usize, timeout_ticks: u64, quiet_ticks: u64) -> Self {
         Self {
             points: points.min(MAX_TRACE_SAMPLES),
             timeout_ticks,
+            quiet_ticks,
+            quiet_until: 0,
             pending: None,
             reply: heapless::Vec::new(),
             stray: false,
@@ -134,9 +141,10 @@ impl NogginRadar {
         reply_len(points) as u64 * 10 * u64::from(clock_hz) / u64::from(baud.max(1))
     }
 
-    /// True when no request is in flight.
-    pub fn is_idle(&self) -> bool {
-        self.pending.is_none()
+    /// True when a request may go out at `now`: none is in flight, and the line has been
+    /// quiet since the last timeout or stray byte.
+    pub fn ready(&self, now: u64) -> bool {
+        self.pending.is_none() && now >= self.quiet_until
     }
 
     /// Records that a request went out at `tick` with the wheel at `count`: the reply that
@@ -152,12 +160,16 @@ impl NogginRadar {
         self.next_index = self.next_index.wrapping_add(1);
     }
 
-    /// Takes bytes from the radar's port; returns the trace when its reply is complete.
-    pub fn push(&mut self, bytes: &[u8]) -> Option<GprTrace> {
+    /// Takes bytes from the radar's port, received by `now`; returns the trace when its
+    /// reply is complete.
+    pub fn push(&mut self, bytes: &[u8], now: u64) -> Option<GprTrace> {
         let Some(request) = self.pending else {
-            if !bytes.is_empty() && !self.stray {
-                self.stray = true;
-                self.counters.malformed += 1;
+            if !bytes.is_empty() {
+                self.quiet_until = now + self.quiet_ticks;
+                if !self.stray {
+                    self.stray = true;
+                    self.counters.malformed += 1;
+                }
             }
             return None;
         };
@@ -189,6 +201,7 @@ impl NogginRadar {
         if let Some(request) = self.pending {
             if now.saturating_sub(request.tick) > self.timeout_ticks {
                 self.pending = None;
+                self.quiet_until = now + self.quiet_ticks;
                 if self.reply.is_empty() {
                     self.counters.timeouts += 1;
                 } else {
@@ -332,7 +345,7 @@ mod tests {
 
     #[test]
     fn a_reply_in_pieces_gives_the_trace_with_its_trigger() {
-        let mut radar = NogginRadar::new(201, 1000);
+        let mut radar = NogginRadar::new(201, 1000, 100);
         let mut port = RadarPort {
             serial: std::vec::Vec::new(),
             pulse: NoPulse,
@@ -345,8 +358,8 @@ mod tests {
         );
         radar.expect_reply(77, 1640);
         let r = reply(201, -100);
-        assert!(radar.push(&r[..100]).is_none());
-        let trace = radar.push(&r[100..]).expect("complete");
+        assert!(radar.push(&r[..100], 78).is_none());
+        let trace = radar.push(&r[100..], 79).expect("complete");
         assert_eq!(
             (trace.trigger_tick, trace.encoder_count, trace.trace_index),
             (77, 1640, 0)
@@ -354,21 +367,23 @@ mod tests {
         assert_eq!(trace.samples.len(), 201);
         assert_eq!(trace.samples.get(0), Some(-100));
         assert_eq!(trace.samples.get(200), Some(100));
-        assert!(radar.is_idle());
+        assert!(radar.ready(80));
         assert_eq!(radar.counters(), GprCounters::default());
     }
 
     #[test]
     fn a_radar_that_never_answers_times_out_and_the_next_request_works() {
-        let mut radar = NogginRadar::new(201, 1000);
+        let mut radar = NogginRadar::new(201, 1000, 100);
         radar.expect_reply(0, 0);
         radar.check_timeout(1000);
-        assert!(!radar.is_idle());
+        assert!(!radar.ready(1000));
         radar.check_timeout(1001);
-        assert!(radar.is_idle());
+        // Quiet for a reply's length after giving up: a late reply may still come.
+        assert!(!radar.ready(1100));
+        assert!(radar.ready(1101));
         assert_eq!(radar.counters().timeouts, 1);
         radar.expect_reply(2000, 5);
-        let trace = radar.push(&reply(201, 0)).unwrap();
+        let trace = radar.push(&reply(201, 0), 2001).unwrap();
         assert_eq!(
             trace.trace_index, 1,
             "the timed-out request keeps its index"
@@ -377,9 +392,9 @@ mod tests {
 
     #[test]
     fn short_replies_and_stray_bytes_are_malformed() {
-        let mut radar = NogginRadar::new(201, 1000);
+        let mut radar = NogginRadar::new(201, 1000, 100);
         radar.expect_reply(0, 0);
-        radar.push(&[1, 2, 3]);
+        radar.push(&[1, 2, 3], 1);
         radar.check_timeout(5000);
         assert_eq!(
             radar.counters(),
@@ -388,14 +403,31 @@ mod tests {
                 malformed: 1
             }
         );
-        radar.push(&[9; 10]);
-        radar.push(&[9; 10]);
+        radar.push(&[9; 10], 5001);
+        radar.push(&[9; 10], 5050);
         assert_eq!(radar.counters().malformed, 2, "one burst counts once");
+        // The stray bytes keep the line busy for a reply's length after the last of them.
+        assert!(!radar.ready(5149) && radar.ready(5150));
         radar.expect_reply(6000, 0);
         let mut long = reply(201, 0);
         long.push(0xEE);
-        assert!(radar.push(&long).is_some());
+        assert!(radar.push(&long, 6001).is_some());
         assert_eq!(radar.counters().malformed, 3);
+    }
+
+    #[test]
+    fn a_reply_after_its_timeout_never_becomes_the_next_traces_head() {
+        let mut radar = NogginRadar::new(201, 1000, 500);
+        radar.expect_reply(0, 0);
+        radar.check_timeout(1001);
+        // The late reply's tail arrives; the board waits for the line to go quiet.
+        let late = reply(201, 7);
+        assert!(radar.push(&late[300..], 1200).is_none());
+        assert!(!radar.ready(1600));
+        assert!(radar.ready(1700));
+        radar.expect_reply(1700, 0);
+        let trace = radar.push(&reply(201, -5), 1750).unwrap();
+        assert_eq!(trace.samples.get(0), Some(-5));
     }
 
     #[test]

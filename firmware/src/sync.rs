@@ -240,7 +240,7 @@ impl SensorSync {
 
     /// Takes bytes from the GPR's port, received by `now`.
     pub fn on_gpr_bytes(&mut self, bytes: &[u8], now: u64) {
-        if let Some(trace) = self.radar.push(bytes) {
+        if let Some(trace) = self.radar.push(bytes, now) {
             if self.streaming {
                 self.outbox.push_gpr(trace, now);
             }
@@ -325,7 +325,7 @@ impl SensorSync {
             self.next_encoder_tick = (self.next_encoder_tick + period).max(now + 1);
         }
         self.radar.check_timeout(now);
-        if self.radar.is_idle() && self.scheduler.due(now, encoder.count) {
+        if self.radar.ready(now) && self.scheduler.due(now, encoder.count) {
             let output = self.config.trigger_output;
             radar.trigger(output).map_err(PortFault::Gpr)?;
             self.scheduler.requested(now, encoder.count);
@@ -382,9 +382,10 @@ fn scheduler_of(config: &Configure, clock_hz: u32) -> TraceScheduler {
     TraceScheduler::new(config.trace_trigger, wheel_of(config), clock_hz)
 }
 
-/// A radar that must answer within twice its reply's transmission time plus 50 ms.
+/// A radar that must answer within twice its reply's transmission time plus 50 ms, and
+/// whose line must be quiet for a reply's time after a timeout or a stray byte.
 fn radar_of(config: &Configure, clock_hz: u32) -> NogginRadar {
     let points = usize::from(config.gpr_points);
     let reply = NogginRadar::reply_ticks(points, config.gpr_baud, clock_hz);
-    NogginRadar::new(points, 2 * reply + u64::from(clock_hz) / 20)
+    NogginRadar::new(points, 2 * reply + u64::from(clock_hz) / 20, reply)
 }

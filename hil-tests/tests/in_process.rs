@@ -148,8 +148,9 @@ fn a_radar_that_never_answers_is_counted_and_the_rest_streams_on() {
     let mut rig = started(921_600, RadarBehaviour::Silent, vec![(0.0, 0.4)]);
     rig.run_until(3.0, STEP_US);
     let stats = last_stats(&rig);
-    // One timeout per 120 ms (twice the reply time plus 50 ms), up to the last report at 2 s.
-    assert!((14..=17).contains(&stats.gpr_timeouts), "{stats:?}");
+    // One timeout per 155 ms (twice the reply time plus 50 ms, then the reply's time of
+    // quiet on the line before the next request), up to the last report at 2 s.
+    assert!((11..=14).contains(&stats.gpr_timeouts), "{stats:?}");
     let imu = rig
         .messages(|m| match m {
             BoardMessage::ImuSample(s) => Some(s),

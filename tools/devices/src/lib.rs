@@ -257,9 +257,9 @@ mod tests {
         let reply2 = radar.receive(b"\r", |i| synthetic_trace(201, i));
         assert_eq!(radar.traces(), 2);
         // The firmware's side reads it back.
-        let mut board = NogginRadar::new(201, 1_000);
+        let mut board = NogginRadar::new(201, 1_000, 0);
         board.expect_reply(0, 0);
-        let trace = board.push(&reply2).unwrap();
+        let trace = board.push(&reply2, 1).unwrap();
         assert_eq!(
             trace.samples.iter().collect::<Vec<_>>(),
             synthetic_trace(201, 1)

@@ -130,9 +130,9 @@ mod tests {
         let reply = noggin_reply(5, &[0x0102, -2]);
         assert_eq!(reply, [0x02, 0x00, 0x05, 0x01, 0x02, 0xFF, 0xFE, 0, 0, 0]);
         assert_eq!(reply.len(), 2 * 2 + 6);
-        let mut board = NogginRadar::new(2, 1_000);
+        let mut board = NogginRadar::new(2, 1_000, 0);
         board.expect_reply(0, 0);
-        let trace = board.push(&reply).unwrap();
+        let trace = board.push(&reply, 1).unwrap();
         assert_eq!(trace.samples.iter().collect::<Vec<_>>(), [0x0102, -2]);
     }
 }
