@@ -3,9 +3,10 @@
 
 use anyhow::{bail, Context, Result};
 use groundenc_dataset::RadarSettings;
-use groundenc_model::dataset::{NamedSequence, PairSet, VALIDATION};
+use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::evaluation::{evaluate, Errors};
 use groundenc_model::model::{Model, Progress, TrainConfig};
+use groundenc_model::splits::{splits, Split};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -41,7 +42,7 @@ fn extra_drives(count: usize) -> Vec<NamedSequence> {
     use groundenc_sim::sequence::{simulate, SequenceConfig, SUITE};
     SUITE
         .iter()
-        .filter(|e| !VALIDATION.contains(&e.name))
+        .filter(|e| splits().of(e.name) == Split::Training)
         .flat_map(|e| (1..=count as u64).map(move |k| (e, k)))
         .map(|(e, k)| {
             let config = SequenceConfig::new(e.environment, e.path, e.seed + 1000 * k);
@@ -105,11 +106,28 @@ pub struct TrainArgs {
     device: DeviceChoice,
 }
 
+/// Which split `eval-model` reports on.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum SplitChoice {
+    /// The test sequences of `host/model/splits.toml` (simulated in memory): new ground
+    /// that no choice looked at.
+    Test,
+    /// The suite's validation sequences, on which every choice was made.
+    Validation,
+}
+
 /// Options of `groundenc eval-model`.
 #[derive(clap::Args)]
 pub struct EvalArgs {
     #[command(flatten)]
     data: DataArgs,
+    /// The split to report on.
+    #[arg(long, value_enum, default_value_t = SplitChoice::Test)]
+    split: SplitChoice,
+    /// Every sequence folder in DIR as unseen test data (simulated with any seeds, or real
+    /// CMU-GPR folders, their site from `metadata.json` or the folder's first word).
+    #[arg(long, conflicts_with = "split")]
+    test_dir: Option<PathBuf>,
     /// The learned model's checkpoint (by default the one shipped).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -128,34 +146,59 @@ pub fn sequences(args: &DataArgs) -> Result<Vec<NamedSequence>> {
             }
             Ok(out)
         }
-        None => Ok(simulated_suite()),
+        None => Ok(groundenc_model::splits::suite()),
     }
-}
-
-/// The suite simulated in memory: the same sequences as `groundenc simulate suite` writes.
-pub fn simulated_suite() -> Vec<NamedSequence> {
-    groundenc_sim::sequence::SUITE
-        .iter()
-        .map(|entry| NamedSequence {
-            name: entry.name.to_owned(),
-            environment: entry.environment.name().to_owned(),
-            sequence: groundenc_sim::sequence::simulate(&entry.config()).sequence,
-            radar: RadarSettings::NOGGIN_500,
-        })
-        .collect()
 }
 
 fn mine(args: &DataArgs, extra: usize) -> Result<PairSet> {
     let mut sequences = sequences(args)?;
     sequences.extend(extra_drives(extra));
     let set = PairSet::mine(&sequences)?;
-    let (train, val) = (set.split(false).count(), set.split(true).count());
-    tracing::info!(
-        "{} submaps from {} sequences; {train} training and {val} validation pairs",
-        set.submaps.len(),
-        sequences.len()
-    );
+    log_pairs(&set);
     Ok(set)
+}
+
+fn log_pairs(set: &PairSet) {
+    let count = |s| set.split(s).count();
+    tracing::info!(
+        "{} submaps from {} sequences; {} training, {} validation and {} test pairs",
+        set.submaps.len(),
+        set.splits.len(),
+        count(Split::Training),
+        count(Split::Validation),
+        count(Split::Test)
+    );
+}
+
+/// The suite (for the training split's zeroth baseline) and the sequences `args` judges,
+/// mined together; and the split to report on.
+fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
+    let suite = sequences(&args.data)?;
+    let (tests, split) = match (&args.test_dir, args.split) {
+        (Some(dir), _) => {
+            let mut read = NamedSequence::read_all(dir)
+                .with_context(|| format!("cannot read the test sequences in {}", dir.display()))?;
+            if read.is_empty() {
+                bail!("{} holds no sequence folder to test on", dir.display());
+            }
+            // Named apart from the suite's, whatever their folders are called.
+            for s in &mut read {
+                s.name = format!("test-dir/{}", s.name);
+            }
+            (read, Split::Test)
+        }
+        (None, SplitChoice::Test) => (groundenc_model::splits::test_sequences(), Split::Test),
+        (None, SplitChoice::Validation) => (Vec::new(), Split::Validation),
+    };
+    let mut all: Vec<(Split, &NamedSequence)> =
+        suite.iter().map(|s| (splits().of(&s.name), s)).collect();
+    all.extend(tests.iter().map(|s| (Split::Test, s)));
+    let set = PairSet::mine_as(&all)?;
+    log_pairs(&set);
+    if !set.split(split).any(|p| p.overlap) {
+        bail!("no revisit to judge the model on in the {split:?} sequences");
+    }
+    Ok((set, split))
 }
 
 /// Trains the model and writes its checkpoint.
@@ -216,18 +259,24 @@ pub fn train(args: &TrainArgs) -> Result<()> {
 
 /// The validation table.
 pub fn eval(args: &EvalArgs) -> Result<()> {
-    let set = mine(&args.data, 0)?;
+    let (set, split) = evaluation_set(args)?;
     let model = load_model(args.checkpoint.as_deref())?;
-    let table = evaluate(&model, &set);
+    let table = evaluate(&model, &set, split);
     if args.json {
         let mut json = serde_json::to_value(&table)?;
         let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
         json["model"] = path.display().to_string().into();
-        json["validation_sequences"] = serde_json::json!(VALIDATION);
+        let judged: Vec<&String> = set
+            .splits
+            .iter()
+            .filter(|(_, s)| **s == split)
+            .map(|(name, _)| name)
+            .collect();
+        json["sequences"] = serde_json::json!(judged);
         println!("{json}");
         return Ok(());
     }
-    println!("{}", table.metric);
+    println!("{} ({:?} split)", table.metric, split);
     let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
     let line = |name: &str, e: &Errors, pairs: String| {
         println!(

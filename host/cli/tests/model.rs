@@ -50,6 +50,69 @@ fn eval_model_prints_the_table_of_every_model_per_environment() {
     assert!(combined["accepted"].as_u64().unwrap() > 0, "{table}");
     let cm = |model: &str| combined[model].as_f64().unwrap();
     assert!(cm("linear") < cm("engineered") / 2.0, "{table}");
+    // By default, the test split: new ground that no choice looked at.
+    assert_eq!(table["split"], "test");
+    let judged = table["sequences"].as_array().unwrap();
+    assert!(
+        judged.iter().any(|s| s == "factory-l-shape-9303-over-9302"),
+        "{judged:?}"
+    );
+}
+
+#[test]
+fn eval_model_takes_a_folder_as_unseen_test_data_and_refuses_an_empty_one() {
+    let dir = std::env::temp_dir().join(format!("groundenc-test-dir-{}", std::process::id()));
+    let simulate = |folder: &str, seed: &str| {
+        let path = dir.join(folder);
+        common::stdout(common::run([
+            "simulate",
+            "sequence",
+            "--env",
+            "factory",
+            "--path",
+            "loop",
+            "--seed",
+            seed,
+            path.to_str().unwrap(),
+        ]));
+    };
+    // A one-drive suite gives the training revisits for the zeroth baseline (and keeps the
+    // test short); a drive named as a suite sequence is still judged as test.
+    simulate("suite/garage-02-l-shape", "9402");
+    simulate("sequences/garage-01-loop", "9401");
+    let (suite, tests, empty) = (dir.join("suite"), dir.join("sequences"), dir.join("empty"));
+    std::fs::create_dir_all(&empty).unwrap();
+    let out = common::run([
+        "eval-model",
+        "--suite",
+        suite.to_str().unwrap(),
+        "--test-dir",
+        empty.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("holds no sequence folder to test on"),
+        "{stderr}"
+    );
+    let table = groundenc(&[
+        "eval-model",
+        "--suite",
+        suite.to_str().unwrap(),
+        "--test-dir",
+        tests.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(table["split"], "test");
+    assert_eq!(
+        table["sequences"],
+        serde_json::json!(["test-dir/garage-01-loop"])
+    );
+    assert!(
+        table["environments"]["factory"]["pairs"].as_u64().unwrap() > 0,
+        "{table}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The records of `sequence` recorded within `[from_s, to_s]`.

@@ -523,7 +523,10 @@ pub fn evaluate(
     let all: Vec<&SequenceResult> = sequences.iter().collect();
     let held_out: Vec<&SequenceResult> = sequences
         .iter()
-        .filter(|s| groundenc_model::dataset::VALIDATION.contains(&s.name.as_str()))
+        .filter(|s| {
+            groundenc_model::splits::splits().of(&s.name)
+                == groundenc_model::splits::Split::Validation
+        })
         .collect();
     let sum = |f: fn(&Counts) -> u64| -> u64 {
         sequences

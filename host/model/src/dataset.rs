@@ -1,7 +1,8 @@
 //! The pairs a model is trained and judged on: every revisit and negative of a set of
-//! sequences, split into training and validation by sequence, so that no ground is shared.
+//! sequences, split by sequence ([`crate::splits`]), so that no ground is shared.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +12,7 @@ use groundenc_gpr::submap::SubmapConfig;
 use crate::pairs::{
     ground_submaps, pairs, GroundSubmap, PairError, PairRules, SubmapImage, SubmapPair,
 };
+use crate::splits::{splits, Split};
 
 /// How the model's submaps are cut: 2 m of travel on a 2 cm grid.
 pub const SUBMAP: SubmapConfig = SubmapConfig {
@@ -24,16 +26,6 @@ pub const SUBMAP: SubmapConfig = SubmapConfig {
 
 /// Staggered sets of submaps per sequence (a new one every half metre of travel).
 pub const STAGGER: usize = 4;
-
-/// The suite's sequences held out for validation: per environment, at least one, each over
-/// its own ground (every suite sequence has its own scene).
-pub const VALIDATION: &[&str] = &[
-    "garage-04-forward-back",
-    "garage-07-loop",
-    "basement-03-forward-back",
-    "basement-04-loop",
-    "factory-03-loop",
-];
 
 /// One recorded sequence and what it is.
 pub struct NamedSequence {
@@ -107,13 +99,25 @@ pub struct PairSet {
     pub submaps: Vec<GroundSubmap>,
     /// The revisits and negatives, indexing `submaps`.
     pub pairs: Vec<SubmapPair>,
+    /// Each sequence's split, by name.
+    pub splits: BTreeMap<String, Split>,
 }
 
 impl PairSet {
-    /// Cuts every sequence into submaps and pairs them.
+    /// Cuts every sequence into submaps and pairs them, each sequence in the split the
+    /// shipped splits give its name.
     pub fn mine(sequences: &[NamedSequence]) -> Result<Self, PairError> {
+        let split: Vec<(Split, &NamedSequence)> = sequences
+            .iter()
+            .map(|s| (splits().of(&s.name), s))
+            .collect();
+        Self::mine_as(&split)
+    }
+
+    /// The same, each sequence in the split given with it (names must differ).
+    pub fn mine_as(sequences: &[(Split, &NamedSequence)]) -> Result<Self, PairError> {
         let mut submaps = Vec::new();
-        for s in sequences {
+        for (_, s) in sequences {
             submaps.extend(ground_submaps(
                 &s.name,
                 &s.environment,
@@ -124,19 +128,30 @@ impl PairSet {
             )?);
         }
         let pairs = pairs(&submaps, &PairRules::default());
-        Ok(Self { submaps, pairs })
+        let splits = sequences
+            .iter()
+            .map(|(split, s)| (s.name.clone(), *split))
+            .collect();
+        Ok(Self {
+            submaps,
+            pairs,
+            splits,
+        })
     }
 
-    /// Whether a pair is held out for validation.
-    pub fn is_validation(&self, pair: &SubmapPair) -> bool {
-        VALIDATION.contains(&self.submaps[pair.a].sequence.as_str())
+    /// The split a submap's sequence is in.
+    pub fn split_of(&self, submap: &GroundSubmap) -> Split {
+        self.splits
+            .get(&submap.sequence)
+            .copied()
+            .unwrap_or(Split::Training)
     }
 
-    /// The pairs of one side of the split.
-    pub fn split(&self, validation: bool) -> impl Iterator<Item = &SubmapPair> {
+    /// The pairs of one split (a pair's sequence is both its submaps').
+    pub fn split(&self, split: Split) -> impl Iterator<Item = &SubmapPair> {
         self.pairs
             .iter()
-            .filter(move |p| self.is_validation(p) == validation)
+            .filter(move |p| self.split_of(&self.submaps[p.a]) == split)
     }
 
     /// A pair's images, B's in A's direction of travel.

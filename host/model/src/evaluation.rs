@@ -12,12 +12,13 @@ use serde::Serialize;
 
 use crate::dataset::PairSet;
 use crate::pairs::SubmapPair;
+use crate::splits::Split;
 
 /// The error every table entry is.
-pub const METRIC: &str = "RMSE of the along-track shift, cm, over the validation revisits \
+pub const METRIC: &str = "RMSE of the along-track shift, cm, over the split's revisits \
     the learned model's gates accept (every model on the same pairs); all_revisits: over \
-    every validation revisit; gates: what the learned model's gates let through, over the \
-    validation revisits and negatives";
+    every revisit of the split; gates: what the learned model's gates let through, over \
+    the split's revisits and negatives";
 
 /// Each model's error on some pairs, cm (`None` where a model gives no prediction for one
 /// of them, or there is no pair).
@@ -73,6 +74,8 @@ pub struct Row {
 pub struct Table {
     /// What the numbers are.
     pub metric: &'static str,
+    /// The split judged.
+    pub split: Split,
     /// Per environment, and `combined` over all.
     pub environments: BTreeMap<String, Row>,
 }
@@ -147,8 +150,8 @@ fn gates(entries: &[&Scored]) -> Gates {
     }
 }
 
-/// Builds the table from the scored validation pairs (revisits and negatives).
-pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
+/// Builds the table of `split` from its scored pairs (revisits and negatives).
+pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
     let mut groups: BTreeMap<String, Vec<&Scored>> = BTreeMap::new();
     for entry in scored {
         groups
@@ -175,15 +178,17 @@ pub fn table(set: &PairSet, scored: &[Scored]) -> Table {
         .collect();
     Table {
         metric: METRIC,
+        split,
         environments,
     }
 }
 
-/// The learned model and its baselines on every validation pair of `set`: the table.
+/// The learned model and its baselines on every pair of `split` in `set` (the zeroth
+/// baseline from its training revisits): the table.
 #[cfg(feature = "learned")]
-pub fn evaluate(model: &crate::model::Model, set: &PairSet) -> Table {
+pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Table {
     let revisits_of_training: Vec<f64> = set
-        .split(false)
+        .split(Split::Training)
         .filter(|p| p.overlap)
         .map(|p| p.shift_m)
         .collect();
@@ -192,7 +197,7 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet) -> Table {
     let engineered = crate::engineered::Engineered::default();
     let cache = model.feature_cache(set);
     let scored: Vec<Scored> = set
-        .split(true)
+        .split(split)
         .map(|pair| {
             let p = model.predict(
                 &model.correlate_pair(&cache, pair),
@@ -217,7 +222,7 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet) -> Table {
             }
         })
         .collect();
-    table(set, &scored)
+    table(set, &scored, split)
 }
 
 #[cfg(test)]
@@ -264,6 +269,7 @@ mod tests {
         let set = PairSet {
             submaps: vec![submap("garage"), submap("factory")],
             pairs: Vec::new(),
+            splits: Default::default(),
         };
         let table = table(
             &set,
@@ -272,6 +278,7 @@ mod tests {
                 scored(0, 1.0, 0.0, false),
                 scored(1, 0.2, 0.2, false),
             ],
+            Split::Validation,
         );
         let garage = table.environments["garage"];
         assert_eq!((garage.accepted, garage.pairs), (1, 2));
@@ -294,6 +301,7 @@ mod tests {
         let set = PairSet {
             submaps: vec![submap("garage")],
             pairs: Vec::new(),
+            splits: Default::default(),
         };
         let negative = |accepted| Scored {
             pair: SubmapPair {
@@ -312,6 +320,7 @@ mod tests {
                 negative(true),
                 negative(false),
             ],
+            Split::Validation,
         );
         let g = table.environments["garage"].gates;
         assert_eq!((g.revisits, g.negatives, g.false_accepts), (4, 2, 1));

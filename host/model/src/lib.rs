@@ -19,6 +19,7 @@ pub mod learned;
 #[cfg(feature = "learned")]
 pub mod model;
 pub mod pairs;
+pub mod splits;
 
 #[cfg(all(test, feature = "learned"))]
 mod tests {

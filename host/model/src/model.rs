@@ -12,6 +12,7 @@ use crate::learned::{
     correlation_loss, fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES, OVERLAP_INPUTS,
 };
 use crate::pairs::{SubmapImage, SubmapPair};
+use crate::splits::Split;
 
 /// Why a model could not be trained, saved or loaded.
 #[derive(Debug, thiserror::Error)]
@@ -439,7 +440,7 @@ impl Model {
         mut progress: impl FnMut(Progress),
     ) -> Result<(), ModelError> {
         use tch::nn::OptimizerConfig;
-        let train_pairs: Vec<&SubmapPair> = set.split(false).collect();
+        let train_pairs: Vec<&SubmapPair> = set.split(Split::Training).collect();
         let revisits: Vec<&SubmapPair> =
             train_pairs.iter().copied().filter(|p| p.overlap).collect();
         if revisits.is_empty() {
@@ -448,7 +449,7 @@ impl Model {
         // Autoencoder on every training submap, both ways along track.
         let mut images = Vec::new();
         for s in &set.submaps {
-            if !crate::dataset::VALIDATION.contains(&s.sequence.as_str()) {
+            if set.split_of(s) == Split::Training {
                 images.push(input(&s.image));
                 images.push(input(&s.image.reversed()));
             }

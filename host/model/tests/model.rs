@@ -4,6 +4,7 @@
 use groundenc_dataset::RadarSettings;
 use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::model::{Model, ModelError, Progress, TrainConfig};
+use groundenc_model::splits::Split;
 use groundenc_sim::sequence::{simulate, SUITE};
 use tch::Device;
 
@@ -36,7 +37,10 @@ fn quick() -> TrainConfig {
 #[test]
 fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
     let set = small_set();
-    assert!(set.split(true).any(|p| p.overlap), "validation revisits");
+    assert!(
+        set.split(Split::Validation).any(|p| p.overlap),
+        "validation revisits"
+    );
     let dir = std::env::temp_dir().join(format!("groundenc-model-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("m.safetensors");
@@ -52,7 +56,7 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
     // One epoch of each stage.
     assert_eq!(epochs.iter().map(|e| e.0).collect::<Vec<_>>(), vec![1, 2]);
     assert!(epochs.iter().all(|e| e.1.is_finite() && e.1 > 0.0));
-    let pair = *set.split(true).find(|p| p.overlap).unwrap();
+    let pair = *set.split(Split::Validation).find(|p| p.overlap).unwrap();
     let predict = |m: &Model| {
         let (a, b) = set.images(&pair);
         let f = m.correlate(&m.features(a), &m.features(&b));
