@@ -146,8 +146,15 @@ impl Outbox {
         self.oldest_tick = self.control.front().map(|_| self.oldest_tick.unwrap_or(0));
     }
 
-    /// Moves waiting messages into `frame`, in priority order, while they fit.
-    pub fn pack(&mut self, frame: &mut FrameBuilder) {
+    /// Moves waiting messages into `frame`, in priority order, while they fit; a
+    /// `TimeSync` is stamped with `now`, when its frame starts to leave (the host's two-way
+    /// time transfer needs the send time, not the time it was queued).
+    pub fn pack(&mut self, frame: &mut FrameBuilder, now: u64) {
+        for envelope in self.control.iter_mut() {
+            if let BoardMessage::TimeSync(t) = &mut envelope.message {
+                t.board_send_tick = now;
+            }
+        }
         // Err only says that the frame is full; what did not fit stays queued.
         let _ = self.pack_while_it_fits(frame);
         if self.is_empty() {
@@ -250,7 +257,7 @@ impl Transmitter {
                 .is_some_and(|t| now.saturating_sub(t) >= flush_ticks)
                 || outbox.len() >= IMU_QUEUE_LEN;
             if due {
-                outbox.pack(&mut self.frame);
+                outbox.pack(&mut self.frame, now);
                 if !self.frame.is_empty() {
                     // Cannot fail: `wire` holds the largest frame.
                     self.len = self.frame.finish(&mut self.wire).unwrap_or(0);
@@ -302,7 +309,7 @@ impl Transmitter {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use groundenc_protocol::{Deframer, TraceSamples};
+    use groundenc_protocol::{Deframer, TimeSync, TraceSamples};
 
     fn imu(tick: u64) -> ImuSample {
         ImuSample {
@@ -345,10 +352,48 @@ mod tests {
         }
         assert_eq!(outbox.dropped().imu, 3);
         let mut frame = FrameBuilder::new();
-        outbox.pack(&mut frame);
+        outbox.pack(&mut frame, 0);
         let got = unpack(&mut frame);
         assert_eq!(got.len(), IMU_QUEUE_LEN);
         assert_eq!(got[0].seq, 3, "seq 0..2 were dropped: a gap of 3");
+    }
+
+    #[test]
+    fn a_time_sync_carries_the_tick_its_frame_leaves_not_the_one_it_was_queued() {
+        let mut outbox = Outbox::new();
+        let reply = TimeSync {
+            ping_seq: 4,
+            host_send_ns: 99,
+            board_receive_tick: 1_000,
+            board_send_tick: 1_000,
+        };
+        outbox.push_control(BoardMessage::TimeSync(reply.clone()), 1_000);
+        outbox.push_imu(imu(1_000), 1_000);
+        let mut tx = Transmitter::new();
+        // Queued at 1 000; the frame is due 250 ticks later and leaves then.
+        assert!(tx.next_frame(&mut outbox, 1_200, 250).is_none());
+        let wire = tx.next_frame(&mut outbox, 1_250, 250).unwrap().to_vec();
+        let mut deframer: Deframer = Deframer::new();
+        let (frame, _) = deframer.feed(&wire);
+        let first = frame
+            .unwrap()
+            .unwrap()
+            .messages::<Envelope<BoardMessage>>()
+            .next();
+        let Some(Ok(Envelope {
+            message: BoardMessage::TimeSync(sent),
+            ..
+        })) = first
+        else {
+            panic!("the reply first: {first:?}")
+        };
+        assert_eq!(
+            sent,
+            TimeSync {
+                board_send_tick: 1_250,
+                ..reply
+            }
+        );
     }
 
     #[test]
@@ -361,7 +406,7 @@ mod tests {
             outbox.push_gpr(trace(i), 0);
         }
         let mut frame = FrameBuilder::new();
-        outbox.pack(&mut frame);
+        outbox.pack(&mut frame, 0);
         let got = unpack(&mut frame);
         let traces = got
             .iter()

@@ -101,6 +101,10 @@ pub struct VirtualRig<'w> {
     next_command_seq: u32,
     /// Everything the host received, in order.
     pub received: Vec<Envelope<BoardMessage>>,
+    /// For each of `received`, the tick the first byte of its frame left the board.
+    pub frame_start_ticks: Vec<u64>,
+    // The tick the frame now arriving began to leave, once its first byte has.
+    frame_started: Option<u64>,
     /// Sequence accounting of what the host received.
     pub sequences: SequenceTracker,
     /// Frames that arrived damaged (none expected: the virtual link is clean).
@@ -185,6 +189,8 @@ impl<'w> VirtualRig<'w> {
             deframer: Box::new(Deframer::new()),
             next_command_seq: 0,
             received: Vec::new(),
+            frame_start_ticks: Vec::new(),
+            frame_started: None,
             sequences: SequenceTracker::new(),
             damaged_frames: 0,
             wire: Vec::new(),
@@ -287,10 +293,13 @@ impl<'w> VirtualRig<'w> {
     fn take_host_bytes(&mut self) {
         let bytes = std::mem::take(&mut self.host_uart.out);
         self.wire.extend_from_slice(&bytes);
-        let mut rest = &bytes[..];
-        while !rest.is_empty() {
-            let (event, remaining) = self.deframer.feed(rest);
-            rest = remaining;
+        // A byte at a time, to know when each frame's first byte went out.
+        for byte in bytes {
+            let started = *self.frame_started.get_or_insert(self.now);
+            let (event, _) = self.deframer.feed(&[byte]);
+            if event.is_some() {
+                self.frame_started = None;
+            }
             match event {
                 None => {}
                 Some(Err(_)) => self.damaged_frames += 1,
@@ -304,6 +313,7 @@ impl<'w> VirtualRig<'w> {
                                 self.sequences
                                     .observe(envelope.message.stream(), envelope.seq);
                                 self.received.push(envelope);
+                                self.frame_start_ticks.push(started);
                             }
                             Err(_) => self.damaged_frames += 1,
                         }

@@ -259,3 +259,33 @@ fn a_pulse_trigger_fires_by_distance_and_sends_trigger_records() {
         .windows(2)
         .all(|w| w[1].encoder_count - w[0].encoder_count >= spacing));
 }
+
+#[test]
+fn a_time_sync_is_stamped_when_its_frame_starts_to_leave() {
+    let mut rig = started(921_600, RadarBehaviour::Normal, vec![(0.0, 0.4)]);
+    // Pings every 50 ms among the nominal traffic, on 5 µs steps.
+    for k in 0..20u64 {
+        rig.run_until(0.05 * (k + 1) as f64, 5);
+        rig.command(HostMessage::Ping(Ping { host_send_ns: k }));
+    }
+    rig.run_until(1.1, 5);
+    let stamped: Vec<(u64, u64)> = rig
+        .received
+        .iter()
+        .zip(&rig.frame_start_ticks)
+        .filter_map(|(e, &start)| match &e.message {
+            BoardMessage::TimeSync(t) => Some((t.board_send_tick, start)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(stamped.len(), 20);
+    // Within 5 µs of when its frame's first byte went out (not when it was queued, up to
+    // the 10 ms flush interval before).
+    let five_us = u64::from(CLOCK_HZ) / 200_000;
+    for (stamp, start) in stamped {
+        assert!(
+            stamp.abs_diff(start) <= five_us,
+            "stamp {stamp}, frame left at {start}"
+        );
+    }
+}

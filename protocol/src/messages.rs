@@ -298,7 +298,8 @@ pub struct TimeSync {
     pub host_send_ns: u64,
     /// When the ping's frame was complete on the board, in ticks.
     pub board_receive_tick: u64,
-    /// When this answer was queued on the board, in ticks.
+    /// When the frame carrying this answer started to leave the board (handed to the UART
+    /// or its DMA), in ticks.
     pub board_send_tick: u64,
 }
 
