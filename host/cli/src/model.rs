@@ -278,10 +278,18 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     }
     println!("{} ({:?} split)", table.metric, split);
     let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
+    let rows = || {
+        table
+            .environments
+            .iter()
+            .map(|(name, row)| (name.as_str(), row))
+            .chain([("combined", &table.combined)])
+    };
     let line = |name: &str, e: &Errors, pairs: String| {
         println!(
-            "  {name:<10} {:>10} {:>10} {:>10} {:>10} {pairs:>9}",
+            "  {name:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {pairs:>9}",
             show(e.engineered),
+            show(e.engineered_window),
             show(e.zeroth),
             show(e.linear),
             show(e.nonlinear),
@@ -293,18 +301,15 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     ] {
         println!("{title}:");
         println!(
-            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>9}",
-            "", "engineered", "zeroth", "linear", "nonlinear", "pairs"
+            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
+            "", "engineered", "eng. 4–20", "zeroth", "linear", "nonlinear", "pairs"
         );
-        for (name, row) in &table.environments {
+        for (name, row) in rows() {
             if all {
-                line(name, &row.all_revisits, row.pairs.to_string());
+                line(name, &row.rmse_all_cm, row.revisits.to_string());
             } else {
-                line(
-                    name,
-                    &row.on_accepted,
-                    format!("{}/{}", row.accepted, row.pairs),
-                );
+                let pairs = format!("{}/{}", row.accepted, row.revisits);
+                line(name, &row.rmse_accepted_cm, pairs);
             }
         }
     }
@@ -313,16 +318,15 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
          within 1 σ / 2 σ, false accepts / negatives:"
     );
     let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.0} %", 100.0 * x));
-    for (name, row) in &table.environments {
-        let g = &row.gates;
+    for (name, row) in rows() {
         println!(
             "  {name:<10} {:>6} {:>6} {:>6} / {:<6} {} / {}",
-            share(g.coverage),
-            share(g.precision_5cm),
-            share(g.within_1sigma),
-            share(g.within_2sigma),
-            g.false_accepts,
-            g.negatives
+            share(row.coverage),
+            share(row.precision_5cm),
+            share(row.within_1sigma),
+            share(row.within_2sigma),
+            row.false_accepts,
+            row.negatives
         );
     }
     Ok(())

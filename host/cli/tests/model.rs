@@ -16,39 +16,46 @@ fn groundenc(args: &[&str]) -> Value {
 fn eval_model_prints_the_table_of_every_model_per_environment() {
     let table = groundenc(&["eval-model", "--json"]);
     assert!(table["metric"].as_str().unwrap().contains("RMSE"));
-    let models = ["engineered", "zeroth", "linear", "nonlinear"];
-    for env in ["basement", "factory", "garage", "combined"] {
-        let row = &table["environments"][env];
+    let models = [
+        "engineered",
+        "engineered_window",
+        "zeroth",
+        "linear",
+        "nonlinear",
+    ];
+    let rows = ["basement", "factory", "garage"]
+        .map(|env| (env, &table["environments"][env]))
+        .into_iter()
+        .chain([("combined", &table["combined"])]);
+    for (env, row) in rows {
         for model in models {
-            let cm = row["all_revisits"][model].as_f64();
+            let cm = row["rmse_all_cm"][model].as_f64();
             assert!(
                 cm.is_some_and(|v| v > 0.0 && v < 300.0),
                 "{env} {model}: {table}"
             );
         }
-        assert!(row["accepted"].as_u64().unwrap() <= row["pairs"].as_u64().unwrap());
+        assert!(row["accepted"].as_u64().unwrap() <= row["revisits"].as_u64().unwrap());
         // What the gates let through, counted over every revisit and negative.
-        let gates = &row["gates"];
-        assert_eq!(gates["revisits"], row["pairs"]);
-        assert!(gates["negatives"].as_u64().unwrap() > 0, "{env}: {gates}");
-        assert!(gates["false_accepts"].as_u64().unwrap() <= gates["negatives"].as_u64().unwrap());
+        assert!(row["negatives"].as_u64().unwrap() > 0, "{env}: {row}");
+        assert!(row["false_accepts"].as_u64().unwrap() <= row["negatives"].as_u64().unwrap());
         for key in [
             "coverage",
             "precision_5cm",
             "within_1sigma",
             "within_2sigma",
         ] {
-            let share = gates[key].as_f64();
+            let share = row[key].as_f64();
             assert!(
                 share.is_none_or(|v| (0.0..=1.0).contains(&v)),
-                "{env} {key}: {gates}"
+                "{env} {key}: {row}"
             );
         }
     }
     // On the revisits its gates accept, the shipped model beats the correlation baseline.
-    let combined = &table["environments"]["combined"];
+    let combined = &table["combined"];
     assert!(combined["accepted"].as_u64().unwrap() > 0, "{table}");
-    let cm = |model: &str| combined[model].as_f64().unwrap();
+    let cm = |model: &str| combined["rmse_accepted_cm"][model].as_f64().unwrap();
     assert!(cm("linear") < cm("engineered") / 2.0, "{table}");
     // By default, the test split: new ground that no choice looked at.
     assert_eq!(table["split"], "test");
@@ -109,7 +116,10 @@ fn eval_model_takes_a_folder_as_unseen_test_data_and_refuses_an_empty_one() {
         serde_json::json!(["test-dir/garage-01-loop"])
     );
     assert!(
-        table["environments"]["factory"]["pairs"].as_u64().unwrap() > 0,
+        table["environments"]["factory"]["revisits"]
+            .as_u64()
+            .unwrap()
+            > 0,
         "{table}"
     );
     std::fs::remove_dir_all(&dir).ok();

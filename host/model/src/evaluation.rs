@@ -24,8 +24,10 @@ pub const METRIC: &str = "RMSE of the along-track shift, cm, over the split's re
 /// of them, or there is no pair).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Errors {
-    /// The correlation baseline.
+    /// The correlation baseline, on every row of the processed submaps.
     pub engineered: Option<f64>,
+    /// The correlation baseline on the learned model's input window only: like for like.
+    pub engineered_window: Option<f64>,
     /// The mean training shift.
     pub zeroth: Option<f64>,
     /// Correlation features, linear head.
@@ -34,39 +36,29 @@ pub struct Errors {
     pub nonlinear: Option<f64>,
 }
 
-/// What the learned model's gates let through (its linear head's shift and sigma).
+/// One environment's row (or all of them combined).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Gates {
-    /// Validation revisits.
+pub struct Row {
+    /// Revisits of the split.
     pub revisits: usize,
+    /// Negatives of the split (pairs that share no ground).
+    pub negatives: usize,
+    /// Every model over every revisit.
+    pub rmse_all_cm: Errors,
+    /// Every model over the revisits the learned model's gates accept.
+    pub rmse_accepted_cm: Errors,
+    /// Revisits the gates accept.
+    pub accepted: usize,
     /// Accepted / revisits.
     pub coverage: Option<f64>,
-    /// Share of the accepted revisits within 5 cm of the truth.
+    /// Share of the accepted revisits within 5 cm of the truth (linear head).
     pub precision_5cm: Option<f64>,
-    /// Share of the accepted revisits whose error is within one sigma.
+    /// Negatives the gates accept.
+    pub false_accepts: usize,
+    /// Share of the accepted revisits whose error is within one sigma (linear head).
     pub within_1sigma: Option<f64>,
     /// Within two sigma.
     pub within_2sigma: Option<f64>,
-    /// Validation negatives (pairs that share no ground).
-    pub negatives: usize,
-    /// Negatives the gates accept.
-    pub false_accepts: usize,
-}
-
-/// One environment's row.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Row {
-    /// On the revisits the gates accept.
-    #[serde(flatten)]
-    pub on_accepted: Errors,
-    /// How many revisits the gates accept.
-    pub accepted: usize,
-    /// On every revisit.
-    pub all_revisits: Errors,
-    /// Validation revisits.
-    pub pairs: usize,
-    /// What the gates let through.
-    pub gates: Gates,
 }
 
 /// The table.
@@ -76,15 +68,20 @@ pub struct Table {
     pub metric: &'static str,
     /// The split judged.
     pub split: Split,
-    /// Per environment, and `combined` over all.
+    /// Per environment.
     pub environments: BTreeMap<String, Row>,
+    /// Over every environment.
+    pub combined: Row,
 }
 
-/// Each model's prediction for one pair, `[engineered, zeroth, linear, nonlinear]`, m
-/// (`None` where a model gives none).
-pub type Predictions = [Option<f64>; 4];
+/// Each model's prediction for one pair, m (`None` where a model gives none), in the order
+/// of [`Errors`]: engineered, engineered on the window, zeroth, linear, nonlinear.
+pub type Predictions = [Option<f64>; 5];
 
-/// One validation pair (a revisit or a negative), scored.
+/// Where the linear head's prediction is in [`Predictions`]: the gates and sigma are its.
+const LINEAR: usize = 3;
+
+/// One pair of the split (a revisit or a negative), scored.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Scored {
     /// The pair.
@@ -111,42 +108,45 @@ fn errors(entries: &[&Scored]) -> Errors {
     };
     Errors {
         engineered: rmse(0),
-        zeroth: rmse(1),
-        linear: rmse(2),
-        nonlinear: rmse(3),
+        engineered_window: rmse(1),
+        zeroth: rmse(2),
+        linear: rmse(LINEAR),
+        nonlinear: rmse(4),
     }
 }
 
-/// What the gates let through among `entries` (revisits and negatives).
-fn gates(entries: &[&Scored]) -> Gates {
-    let revisits: Vec<&&Scored> = entries.iter().filter(|s| s.pair.overlap).collect();
-    let accepted: Vec<f64> = revisits
+/// The row of some pairs (revisits and negatives).
+fn row(entries: &[&Scored]) -> Row {
+    let revisits: Vec<&Scored> = entries.iter().copied().filter(|s| s.pair.overlap).collect();
+    let accepted: Vec<&Scored> = revisits.iter().copied().filter(|s| s.accepted).collect();
+    let errors_m: Vec<(f64, f64)> = accepted
         .iter()
-        .filter(|s| s.accepted)
-        .filter_map(|s| Some((s.predictions[2]? - s.pair.shift_m).abs() / s.sigma_m))
-        .collect();
-    let errors_m: Vec<f64> = revisits
-        .iter()
-        .filter(|s| s.accepted)
-        .filter_map(|s| Some((s.predictions[2]? - s.pair.shift_m).abs()))
+        .filter_map(|s| Some(((s.predictions[LINEAR]? - s.pair.shift_m).abs(), s.sigma_m)))
         .collect();
     let share = |n: usize, of: usize| (of > 0).then(|| n as f64 / of as f64);
-    let within = |k: f64| share(accepted.iter().filter(|&&z| z <= k).count(), accepted.len());
-    let negatives = entries.len() - revisits.len();
-    Gates {
+    let within = |k: f64| {
+        share(
+            errors_m.iter().filter(|(e, sigma)| *e <= k * sigma).count(),
+            errors_m.len(),
+        )
+    };
+    Row {
         revisits: revisits.len(),
-        coverage: share(errors_m.len(), revisits.len()),
+        negatives: entries.len() - revisits.len(),
+        rmse_all_cm: errors(&revisits),
+        rmse_accepted_cm: errors(&accepted),
+        accepted: accepted.len(),
+        coverage: share(accepted.len(), revisits.len()),
         precision_5cm: share(
-            errors_m.iter().filter(|&&e| e <= 0.05).count(),
+            errors_m.iter().filter(|(e, _)| *e <= 0.05).count(),
             errors_m.len(),
         ),
-        within_1sigma: within(1.0),
-        within_2sigma: within(2.0),
-        negatives,
         false_accepts: entries
             .iter()
             .filter(|s| !s.pair.overlap && s.accepted)
             .count(),
+        within_1sigma: within(1.0),
+        within_2sigma: within(2.0),
     }
 }
 
@@ -158,28 +158,16 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
             .entry(set.environment(&entry.pair).to_owned())
             .or_default()
             .push(entry);
-        groups.entry("combined".into()).or_default().push(entry);
     }
-    let environments = groups
-        .into_iter()
-        .map(|(name, entries)| {
-            let revisits: Vec<&Scored> =
-                entries.iter().copied().filter(|s| s.pair.overlap).collect();
-            let accepted: Vec<&Scored> = revisits.iter().copied().filter(|s| s.accepted).collect();
-            let row = Row {
-                on_accepted: errors(&accepted),
-                accepted: accepted.len(),
-                all_revisits: errors(&revisits),
-                pairs: revisits.len(),
-                gates: gates(&entries),
-            };
-            (name, row)
-        })
-        .collect();
+    let all: Vec<&Scored> = scored.iter().collect();
     Table {
         metric: METRIC,
         split,
-        environments,
+        environments: groups
+            .into_iter()
+            .map(|(name, entries)| (name, row(&entries)))
+            .collect(),
+        combined: row(&all),
     }
 }
 
@@ -195,6 +183,10 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Tab
     let zeroth =
         revisits_of_training.iter().sum::<f64>() / revisits_of_training.len().max(1) as f64;
     let engineered = crate::engineered::Engineered::default();
+    let window = |image: &crate::pairs::SubmapImage| {
+        let (first, last) = crate::learned::window_rows(image.rows);
+        image.rows_between(first, last)
+    };
     let cache = model.feature_cache(set);
     let scored: Vec<Scored> = set
         .split(split)
@@ -204,15 +196,18 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Tab
                 [set.submaps[pair.a].saliency, set.submaps[pair.b].saliency],
             );
             // The baselines are judged on revisits only.
-            let e = pair.overlap.then(|| {
-                let (a, b) = set.images(pair);
-                let resolution = set.submaps[pair.a].resolution_m;
-                engineered.register(a, &b, resolution).map(|r| r.shift_m)
-            });
+            let resolution = set.submaps[pair.a].resolution_m;
+            let (a, b) = set.images(pair);
+            let register = |a: &crate::pairs::SubmapImage, b: &crate::pairs::SubmapImage| {
+                pair.overlap
+                    .then(|| engineered.register(a, b, resolution).map(|r| r.shift_m))
+                    .flatten()
+            };
             Scored {
                 pair: *pair,
                 predictions: [
-                    e.flatten(),
+                    register(a, &b),
+                    register(&window(a), &window(&b)),
                     Some(zeroth),
                     Some(p.linear_m),
                     Some(p.nonlinear_m),
@@ -258,7 +253,13 @@ mod tests {
                 lateral_m: 0.0,
                 overlap: true,
             },
-            predictions: [Some(shift_m + 0.3), Some(0.0), Some(learned_m), None],
+            predictions: [
+                Some(shift_m + 0.3),
+                Some(shift_m + 0.1),
+                Some(0.0),
+                Some(learned_m),
+                None,
+            ],
             accepted,
             sigma_m: 0.01,
         }
@@ -281,19 +282,20 @@ mod tests {
             Split::Validation,
         );
         let garage = table.environments["garage"];
-        assert_eq!((garage.accepted, garage.pairs), (1, 2));
+        assert_eq!((garage.accepted, garage.revisits), (1, 2));
         let cm = |v: Option<f64>| v.unwrap();
-        assert!((cm(garage.on_accepted.linear) - 2.0).abs() < 1e-9);
-        assert!((cm(garage.on_accepted.engineered) - 30.0).abs() < 1e-9);
+        assert!((cm(garage.rmse_accepted_cm.linear) - 2.0).abs() < 1e-9);
+        assert!((cm(garage.rmse_accepted_cm.engineered) - 30.0).abs() < 1e-9);
+        assert!((cm(garage.rmse_accepted_cm.engineered_window) - 10.0).abs() < 1e-9);
         // Over both: sqrt((0.02² + 1²) / 2).
-        let all = cm(garage.all_revisits.linear);
+        let all = cm(garage.rmse_all_cm.linear);
         assert!((all - 100.0 * (0.5f64 * (0.0004 + 1.0)).sqrt()).abs() < 1e-9);
         // A model that gives nothing, and an environment with nothing accepted.
-        assert_eq!(garage.on_accepted.nonlinear, None);
+        assert_eq!(garage.rmse_accepted_cm.nonlinear, None);
         let factory = table.environments["factory"];
-        assert_eq!(factory.on_accepted.linear, None);
+        assert_eq!(factory.rmse_accepted_cm.linear, None);
         assert_eq!(factory.accepted, 0);
-        assert_eq!(table.environments["combined"].pairs, 3);
+        assert_eq!(table.combined.revisits, 3);
     }
 
     #[test]
@@ -322,7 +324,7 @@ mod tests {
             ],
             Split::Validation,
         );
-        let g = table.environments["garage"].gates;
+        let g = table.environments["garage"];
         assert_eq!((g.revisits, g.negatives, g.false_accepts), (4, 2, 1));
         assert_eq!(g.coverage, Some(0.75));
         let third = |k: f64| Some(k / 3.0);
@@ -330,6 +332,6 @@ mod tests {
         assert_eq!(g.within_1sigma, third(1.0));
         assert_eq!(g.within_2sigma, third(2.0));
         // The negatives are no revisits: the errors are over the four revisits.
-        assert_eq!(table.environments["garage"].pairs, 4);
+        assert_eq!(g.accepted, 3);
     }
 }

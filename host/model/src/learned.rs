@@ -34,6 +34,15 @@ pub const FEATURES: i64 = 16;
 /// Hidden units of the nonlinear head.
 pub const HIDDEN: i64 = 32;
 
+/// The rows of an image of `rows` rows that [`INPUT_WINDOW`] keeps: `first..last`, at least
+/// one (`rows` > 0).
+pub fn window_rows(rows: usize) -> (usize, usize) {
+    let first = ((INPUT_WINDOW.0 * rows as f64).round() as usize).min(rows.saturating_sub(1));
+    let last =
+        ((INPUT_WINDOW.1 * rows as f64).round() as usize).clamp(first + 1, rows.max(first + 1));
+    (first, last)
+}
+
 /// The network's input for one image: the rows of `INPUT_WINDOW` averaged into `INPUT_ROWS`
 /// bins, z-scored, shaped `[1, INPUT_ROWS, columns]`.
 pub fn input(image: &SubmapImage) -> Tensor {
@@ -43,8 +52,7 @@ pub fn input(image: &SubmapImage) -> Tensor {
             (Kind::Float, Device::Cpu),
         );
     }
-    let first = ((INPUT_WINDOW.0 * image.rows as f64).round() as usize).min(image.rows - 1);
-    let last = ((INPUT_WINDOW.1 * image.rows as f64).round() as usize).clamp(first + 1, image.rows);
+    let (first, last) = window_rows(image.rows);
     let (rows, bins) = (last - first, INPUT_ROWS as usize);
     let mut data = vec![0f32; bins * image.columns];
     for c in 0..image.columns {

@@ -64,6 +64,20 @@ impl SubmapImage {
             .collect();
         Self { data, ..*self }
     }
+
+    /// The image's rows `first..last` only (a window in time of every trace).
+    pub fn rows_between(&self, first: usize, last: usize) -> Self {
+        let last = last.min(self.rows);
+        let first = first.min(last);
+        let data = (0..self.columns)
+            .flat_map(|c| self.column(c)[first..last].iter().copied())
+            .collect();
+        Self {
+            rows: last - first,
+            columns: self.columns,
+            data,
+        }
+    }
 }
 
 /// A submap and where it truly lies.
