@@ -20,11 +20,36 @@ use groundenc_sim::sequence::Simulated;
 /// Board clock of the virtual rig, Hz (the QEMU board's too).
 pub const CLOCK_HZ: u32 = 25_000_000;
 
-/// A UART that moves bytes no faster than its baud rate (8N1).
+/// A UART with a transmit FIFO that moves bytes at its baud rate (8N1): each byte arrives
+/// at the far end one byte time after the one before it (or after it was written).
 struct VirtualUart {
-    bytes_per_tick: f64,
-    credit: f64,
-    out: Vec<u8>,
+    byte_ticks: u64,
+    now: u64,
+    // Written bytes with the tick each has fully arrived, in order.
+    in_flight: std::collections::VecDeque<(u64, u8)>,
+}
+
+/// The transmit FIFO's depth, bytes.
+const UART_FIFO: usize = 64;
+
+impl VirtualUart {
+    /// The bytes that have arrived by `now`, each with the tick it started to leave.
+    fn arrived(&mut self, now: u64) -> Vec<(u64, u8)> {
+        let n = self.in_flight.partition_point(|&(at, _)| at <= now);
+        let byte_ticks = self.byte_ticks;
+        self.in_flight
+            .drain(..n)
+            .map(|(at, b)| (at - byte_ticks, b))
+            .collect()
+    }
+
+    /// Bytes written that have not left the FIFO yet (a byte leaves as it starts to go).
+    fn queued(&self) -> usize {
+        self.in_flight
+            .iter()
+            .filter(|&&(at, _)| at > self.now + self.byte_ticks)
+            .count()
+    }
 }
 
 impl embedded_io::ErrorType for VirtualUart {
@@ -33,9 +58,14 @@ impl embedded_io::ErrorType for VirtualUart {
 
 impl embedded_io::Write for VirtualUart {
     fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
-        let n = buf.len().min(self.credit as usize);
-        self.credit -= n as f64;
-        self.out.extend_from_slice(&buf[..n]);
+        let n = buf.len().min(UART_FIFO.saturating_sub(self.queued()));
+        for &b in &buf[..n] {
+            let after = self
+                .in_flight
+                .back()
+                .map_or(self.now, |&(at, _)| at.max(self.now));
+            self.in_flight.push_back((after + self.byte_ticks, b));
+        }
         Ok(n)
     }
     fn flush(&mut self) -> Result<(), Self::Error> {
@@ -45,7 +75,7 @@ impl embedded_io::Write for VirtualUart {
 
 impl embedded_io::WriteReady for VirtualUart {
     fn write_ready(&mut self) -> Result<bool, Self::Error> {
-        Ok(self.credit >= 1.0)
+        Ok(self.queued() < UART_FIFO)
     }
 }
 
@@ -176,9 +206,9 @@ impl<'w> VirtualRig<'w> {
             wheel,
             traces,
             host_uart: VirtualUart {
-                bytes_per_tick: f64::from(host_baud) / 10.0 / f64::from(CLOCK_HZ),
-                credit: 0.0,
-                out: Vec::new(),
+                byte_ticks: transmission_ticks(1, host_baud),
+                now: 0,
+                in_flight: std::collections::VecDeque::new(),
             },
             gpr_baud: config.gpr_baud,
             imu_baud: config.imu_baud,
@@ -258,8 +288,7 @@ impl<'w> VirtualRig<'w> {
                 last_edge_tick: self.now,
                 illegal_transitions: 0,
             };
-            self.host_uart.credit =
-                (self.host_uart.credit + step as f64 * self.host_uart.bytes_per_tick).min(64.0);
+            self.host_uart.now = self.now;
             let mut port = RadarPort {
                 serial: Vec::new(),
                 pulse: &mut self.trigger_input,
@@ -291,11 +320,11 @@ impl<'w> VirtualRig<'w> {
     }
 
     fn take_host_bytes(&mut self) {
-        let bytes = std::mem::take(&mut self.host_uart.out);
-        self.wire.extend_from_slice(&bytes);
+        let bytes = self.host_uart.arrived(self.now);
+        self.wire.extend(bytes.iter().map(|&(_, b)| b));
         // A byte at a time, to know when each frame's first byte went out.
-        for byte in bytes {
-            let started = *self.frame_started.get_or_insert(self.now);
+        for (left_at, byte) in bytes {
+            let started = *self.frame_started.get_or_insert(left_at);
             let (event, _) = self.deframer.feed(&[byte]);
             if event.is_some() {
                 self.frame_started = None;

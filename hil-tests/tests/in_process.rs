@@ -224,7 +224,8 @@ fn bad_commands_are_refused_with_their_reason() {
                 ping_seq: ping,
                 host_send_ns: 42,
                 board_receive_tick: 0,
-                board_send_tick: 0
+                // Its frame left at the 10 ms flush.
+                board_send_tick: u64::from(CLOCK_HZ) / 100
             }),
         ]
     );

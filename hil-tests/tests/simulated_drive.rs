@@ -88,17 +88,21 @@ fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
     let imu = count(|m| matches!(m, BoardMessage::ImuSample(_)));
     assert_eq!(imu, world.sequence.imu.len());
 
-    // The host's side: the board's messages through the same decoder and localizer.
+    assert_as_replayed(&named, &localized(&rig.received));
+}
+
+/// The board's messages through the host's decoder and localizer, as a frame log's.
+fn localized(messages: &[Envelope<BoardMessage>]) -> Run {
     let units = BoardUnits::new(&configure(), f64::from(CLOCK_HZ)).unwrap();
     let mut decoder = BoardDecoder::new(units);
     let config = LocalizerConfig::default();
     let mut localizer = Localizer::new(config, Method::Engineered, RadarSettings::NOGGIN_500);
-    for envelope in &rig.received {
+    for envelope in messages {
         if let Some(m) = decoder.decode(&envelope.message) {
             localizer.push(m);
         }
     }
-    assert_as_replayed(&named, &localizer.finish());
+    localizer.finish()
 }
 
 /// Serves the rig's host link on `port`: the host's bytes go to the board and the board's
@@ -161,5 +165,23 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     });
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!((live.status.lost, live.status.damaged_frames), (0, 0));
-    assert_as_replayed(&named, &live.run);
+    // Live, the host localizes what a replay of the board's own stream gives (to the last
+    // few milliseconds, which came after the host had stopped reading).
+    let replayed = localized(&rig.received);
+    assert_eq!(live.run.poses.len(), replayed.poses.len());
+    assert_eq!(live.run.counts.accepted, replayed.counts.accepted);
+    for (l, r) in live.run.poses.iter().zip(&replayed.poses) {
+        assert!((l.position_m - r.position_m).norm() < 1e-3, "{l:?} vs {r:?}");
+    }
+    // The board started some tens of ms into the drive (the handshake takes its time), so
+    // against the folder's replay, which starts at 0, only the same quality is asked.
+    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
+    assert!(live.run.counts.accepted >= 3, "{:?}", live.run.counts);
+    assert!(
+        ate(&live.run) < ate(&folder) + 0.03,
+        "{} vs {}",
+        ate(&live.run),
+        ate(&folder)
+    );
 }

@@ -37,13 +37,18 @@ pub struct Exchange {
 }
 
 impl Exchange {
-    /// The exchange a `TimeSync` reply closes, received at `host_receive_ns`.
-    pub fn new(reply: &TimeSync, host_receive_ns: u64) -> Self {
+    /// The exchange a `TimeSync` reply closes, its frame (`frame_len` bytes on the wire at
+    /// `baud`, 8N1) complete at `frame_end_ns`: the board stamps when the frame's first byte
+    /// leaves, so the frame's own transmission time is taken off.
+    pub fn new(reply: &TimeSync, frame_end_ns: u64, frame_len: usize, baud: u32) -> Self {
+        let transmission_ns = frame_len as u64 * 10 * 1_000_000_000 / u64::from(baud.max(1));
         Self {
             host_send_ns: reply.host_send_ns,
             board_receive_tick: reply.board_receive_tick,
             board_send_tick: reply.board_send_tick,
-            host_receive_ns,
+            host_receive_ns: frame_end_ns
+                .saturating_sub(transmission_ns)
+                .max(reply.host_send_ns),
         }
     }
 }

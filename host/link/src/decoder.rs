@@ -14,12 +14,17 @@ use crate::{FrameCounts, LinkEvent};
 pub struct LinkDecoder {
     deframer: Box<Deframer>,
     decoded: Decoded,
+    // Bytes of the frame now arriving, so far; and the wire length of the frame the last
+    // event returned came in.
+    frame_bytes: usize,
+    last_frame_len: usize,
 }
 
 /// What the deframer's frames gave (apart from it: a frame borrows the deframer).
 #[derive(Default)]
 struct Decoded {
-    pending: VecDeque<LinkEvent>,
+    // Each event with the wire length of its frame.
+    pending: VecDeque<(LinkEvent, usize)>,
     sequences: SequenceTracker,
     counts: FrameCounts,
     // Set by an incompatible Hello; returned once the messages before it are out.
@@ -38,6 +43,8 @@ impl LinkDecoder {
         Self {
             deframer: Box::new(Deframer::new()),
             decoded: Decoded::default(),
+            frame_bytes: 0,
+            last_frame_len: 0,
         }
     }
 
@@ -49,17 +56,21 @@ impl LinkDecoder {
         let mut rest = bytes;
         while !rest.is_empty() && decoded.refused.is_none() {
             let (event, remaining) = self.deframer.feed(rest);
+            self.frame_bytes += rest.len() - remaining.len();
             rest = remaining;
+            let Some(event) = event else { continue };
+            let frame_len = std::mem::take(&mut self.frame_bytes);
             match event {
-                None => {}
-                Some(Err(e)) => {
+                Err(e) => {
                     decoded.count_error(&e);
-                    decoded.pending.push_back(LinkEvent::Damaged(e));
+                    decoded
+                        .pending
+                        .push_back((LinkEvent::Damaged(e), frame_len));
                 }
-                Some(Ok(frame)) => {
+                Ok(frame) => {
                     decoded.counts.frames += 1;
                     for message in frame.messages::<Envelope<BoardMessage>>() {
-                        decoded.take(message);
+                        decoded.take(message, frame_len);
                     }
                 }
             }
@@ -70,9 +81,18 @@ impl LinkDecoder {
     /// before it was returned.
     pub fn next_event(&mut self) -> Option<Result<LinkEvent, Incompatible>> {
         match self.decoded.pending.pop_front() {
-            Some(event) => Some(Ok(event)),
+            Some((event, frame_len)) => {
+                self.last_frame_len = frame_len;
+                Some(Ok(event))
+            }
             None => self.decoded.refused.map(Err),
         }
+    }
+
+    /// The wire length of the frame the last event came in, delimiter included: how long
+    /// that frame took on the link, which a `TimeSync`'s receive time needs.
+    pub fn last_frame_len(&self) -> usize {
+        self.last_frame_len
     }
 
     /// Losses and arrivals per stream.
@@ -87,7 +107,7 @@ impl LinkDecoder {
 }
 
 impl Decoded {
-    fn take(&mut self, message: Result<Envelope<BoardMessage>, FrameError>) {
+    fn take(&mut self, message: Result<Envelope<BoardMessage>, FrameError>, frame_len: usize) {
         if self.refused.is_some() {
             return;
         }
@@ -104,11 +124,12 @@ impl Decoded {
                 let seq = self
                     .sequences
                     .observe(envelope.message.stream(), envelope.seq);
-                self.pending.push_back(LinkEvent::Message(envelope, seq));
+                self.pending
+                    .push_back((LinkEvent::Message(envelope, seq), frame_len));
             }
             Err(e) => {
                 self.counts.decode_errors += 1;
-                self.pending.push_back(LinkEvent::Damaged(e));
+                self.pending.push_back((LinkEvent::Damaged(e), frame_len));
             }
         }
     }

@@ -133,6 +133,11 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
         self.decoder.sequences()
     }
 
+    /// The wire length of the frame the last event came in ([`LinkDecoder::last_frame_len`]).
+    pub fn last_frame_len(&self) -> usize {
+        self.decoder.last_frame_len()
+    }
+
     /// Bytes and frames seen.
     pub fn frame_counts(&self) -> FrameCounts {
         self.decoder.frame_counts()

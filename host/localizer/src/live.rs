@@ -137,12 +137,12 @@ where
         config.answer_timeout,
     );
     let mut live = Live::new(method, config, units);
-    link.start(&config.configure, |m| live.take(m)).await?;
+    link.start(&config.configure, |m| live.take(m, 0)).await?;
     let ended = live.stream(&mut link, config, stop, &mut on_status).await;
     // Stopping is best effort: the port may be gone; what arrives meanwhile is localized.
     if ended == Ended::Stopped {
         let _ = link
-            .command(HostMessage::Stop, "Stop", |m| live.take(m))
+            .command(HostMessage::Stop, "Stop", |m| live.take(m, 0))
             .await;
     }
     Ok(live.finish(&link, ended))
@@ -166,6 +166,7 @@ struct Live<'m> {
     decoder: BoardDecoder,
     clock: Option<BoardClock>,
     host_zero: Instant,
+    host_baud: u32,
     last_message: Instant,
     status: Status,
 }
@@ -178,6 +179,7 @@ impl<'m> Live<'m> {
             decoder: BoardDecoder::new(units),
             clock: None,
             host_zero: now,
+            host_baud: config.configure.host_baud,
             last_message: now,
             status: Status::default(),
         }
@@ -188,8 +190,9 @@ impl<'m> Live<'m> {
         self.host_zero.elapsed().as_nanos() as u64
     }
 
-    /// One message from the board.
-    fn take(&mut self, message: BoardMessage) {
+    /// One message from the board, which came in a frame of `frame_len` bytes (0 where it
+    /// does not matter: only a `TimeSync` needs it).
+    fn take(&mut self, message: BoardMessage, frame_len: usize) {
         self.last_message = Instant::now();
         self.status.messages += 1;
         match &message {
@@ -197,7 +200,7 @@ impl<'m> Live<'m> {
                 self.clock = Some(BoardClock::new(f64::from(hello.clock_hz)));
             }
             BoardMessage::TimeSync(reply) => {
-                let exchange = Exchange::new(reply, self.host_ns());
+                let exchange = Exchange::new(reply, self.host_ns(), frame_len, self.host_baud);
                 if let Some(clock) = &mut self.clock {
                     // A refused exchange is counted by the clock and changes nothing.
                     let _ = clock.observe(exchange);
@@ -256,7 +259,9 @@ impl<'m> Live<'m> {
                     Err(e) => return lost(e),
                     Ok(None) => return Ended::LinkClosed,
                     Ok(Some(LinkEvent::Damaged(_))) => self.status.damaged_frames += 1,
-                    Ok(Some(LinkEvent::Message(envelope, _))) => self.take(envelope.message),
+                    Ok(Some(LinkEvent::Message(envelope, _))) => {
+                        self.take(envelope.message, link.reader.last_frame_len())
+                    }
                 },
             }
         }
