@@ -171,7 +171,10 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     assert_eq!(live.run.poses.len(), replayed.poses.len());
     assert_eq!(live.run.counts.accepted, replayed.counts.accepted);
     for (l, r) in live.run.poses.iter().zip(&replayed.poses) {
-        assert!((l.position_m - r.position_m).norm() < 1e-3, "{l:?} vs {r:?}");
+        assert!(
+            (l.position_m - r.position_m).norm() < 1e-3,
+            "{l:?} vs {r:?}"
+        );
     }
     // The board started some tens of ms into the drive (the handshake takes its time), so
     // against the folder's replay, which starts at 0, only the same quality is asked.

@@ -103,10 +103,25 @@ enum Task {
     },
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
+    // A failed step is said with its causes; the command that failed printed the rest.
+    std::env::set_var("RUST_LIB_BACKTRACE", "0");
+    match run(Cli::parse().command) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            for cause in e.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(task: Task) -> Result<()> {
     let root = workspace_root()?;
     std::env::set_current_dir(&root)?;
-    match Cli::parse().command {
+    match task {
         Task::Setup => setup(),
         Task::Test => test(),
         Task::Demo => demo(),
