@@ -106,7 +106,7 @@ enum Task {
 fn main() -> std::process::ExitCode {
     // A failed step is said with its causes; the command that failed printed the rest.
     std::env::set_var("RUST_LIB_BACKTRACE", "0");
-    match run(Cli::parse().command) {
+    match run_task(Cli::parse().command) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
@@ -118,7 +118,7 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-fn run(task: Task) -> Result<()> {
+fn run_task(task: Task) -> Result<()> {
     let root = workspace_root()?;
     std::env::set_current_dir(&root)?;
     match task {
