@@ -6,7 +6,7 @@
 //! real board image with the same devices over sockets.
 
 use groundenc_devices::{
-    synthetic_trace, EncoderStimulus, ImuSample, MtiEmulator, NogginEmulator, RadarBehaviour,
+    synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
 use groundenc_firmware::encoder::EncoderReading;
 use groundenc_firmware::gpr::{Pulse, RadarPort};
@@ -170,19 +170,7 @@ impl<'w> VirtualRig<'w> {
             f64::from(config.wheel_circumference_m),
             odometry.map(|o| (o.time_s, o.distance_m)).collect(),
         );
-        let imu = MtiEmulator::replaying(
-            world
-                .sequence
-                .imu
-                .iter()
-                .map(|i| ImuSample {
-                    time_s: i.time_s,
-                    accel_mps2: i.accel_mps2,
-                    gyro_radps: i.gyro_radps,
-                    orientation_wxyz: i.orientation_wxyz,
-                })
-                .collect(),
-        );
+        let imu = MtiEmulator::replaying(world.sequence.imu.clone());
         let mut radar = world.radar();
         let traces = Box::new(move |_, request_s| radar.trace(request_s));
         VirtualRig::with_devices(host_baud, RadarBehaviour::Normal, traces, imu, wheel)

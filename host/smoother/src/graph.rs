@@ -162,6 +162,11 @@ mod tests {
     use crate::noise::NoiseModel;
     use crate::variables::{Pose2, Variable};
 
+    /// `from⁻¹ · to = pose`, unit noise.
+    fn between(from: u64, to: u64, pose: Pose2) -> BetweenFactor<Pose2> {
+        BetweenFactor::new(Key(from), Key(to), pose, NoiseModel::unit(3))
+    }
+
     #[test]
     fn a_factor_with_a_wrong_noise_or_a_key_twice_is_refused_when_added() {
         let mut graph = FactorGraph::new();
@@ -175,22 +180,10 @@ mod tests {
                 noise: 2
             })
         );
-        let twice = graph.add(BetweenFactor::new(
-            Key(1),
-            Key(1),
-            pose,
-            NoiseModel::unit(3),
-        ));
+        let twice = graph.add(between(1, 1, pose));
         assert_eq!(twice, Err(FactorError::DuplicateKey(Key(1))));
         assert!(graph.is_empty(), "nothing refused is kept");
-        graph
-            .add(BetweenFactor::new(
-                Key(0),
-                Key(1),
-                pose,
-                NoiseModel::unit(3),
-            ))
-            .unwrap();
+        graph.add(between(0, 1, pose)).unwrap();
         assert_eq!(graph.len(), 1);
     }
 
@@ -198,14 +191,7 @@ mod tests {
     fn not_finite_names_the_variable_that_is_not() {
         let mut graph = FactorGraph::new();
         let pose = Pose2::new(1.0, 0.0, 0.0);
-        graph
-            .add(BetweenFactor::new(
-                Key(0),
-                Key(1),
-                pose,
-                NoiseModel::unit(3),
-            ))
-            .unwrap();
+        graph.add(between(0, 1, pose)).unwrap();
         let mut values = Values::new();
         values.insert(Key(0), Variable::Pose2(pose));
         values.insert(Key(1), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));

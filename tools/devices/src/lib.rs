@@ -14,6 +14,8 @@
 
 pub mod wire;
 
+use groundenc_dataset::ImuRecord;
+
 use wire::{imu_message, noggin_reply, NOGGIN_REQUEST};
 
 /// How the simulated radar behaves.
@@ -90,25 +92,12 @@ pub fn synthetic_trace(points: usize, index: u32) -> Vec<i16> {
         .collect()
 }
 
-/// What an IMU measures, at a time since start (s).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ImuSample {
-    /// Time since start, s.
-    pub time_s: f64,
-    /// Specific force, m/s².
-    pub accel_mps2: [f64; 3],
-    /// Angular rate, rad/s.
-    pub gyro_radps: [f64; 3],
-    /// The orientation its filter reports (w, x, y, z).
-    pub orientation_wxyz: [f64; 4],
-}
-
 /// Where an emulated IMU's values come from.
 enum ImuSource {
     /// A level IMU turning slowly, at a rate.
     Turning { rate_hz: u32 },
     /// Samples measured in a simulated world, in time order.
-    Samples(Vec<ImuSample>),
+    Samples(Vec<ImuRecord>),
 }
 
 /// An XSENS MTi-30 streaming MTData2.
@@ -127,7 +116,7 @@ impl MtiEmulator {
     }
 
     /// An IMU that sends `samples` (in time order), each at its time.
-    pub fn replaying(samples: Vec<ImuSample>) -> Self {
+    pub fn replaying(samples: Vec<ImuRecord>) -> Self {
         Self {
             source: ImuSource::Samples(samples),
             sent: 0,
@@ -140,11 +129,11 @@ impl MtiEmulator {
     }
 
     /// The next sample to send, if there is one.
-    fn next_sample(&self) -> Option<ImuSample> {
+    fn next_sample(&self) -> Option<ImuRecord> {
         match &self.source {
             ImuSource::Turning { rate_hz } => {
                 let t = self.sent as f64 / f64::from(*rate_hz);
-                Some(ImuSample {
+                Some(ImuRecord {
                     time_s: t,
                     accel_mps2: [0.05 * t.sin(), 0.0, 9.806_65],
                     gyro_radps: [0.0, 0.0, 0.1],
