@@ -41,6 +41,15 @@ impl BoardPort {
         Ok(tokio::io::split(port))
     }
 
+    /// The `Configure` the board is sent: the defaults, at this port's baud rate (the
+    /// host's decoding of the board's clock takes its frames' time at that rate).
+    pub fn configure(&self) -> groundenc_protocol::Configure {
+        groundenc_protocol::Configure {
+            host_baud: self.baud,
+            ..Default::default()
+        }
+    }
+
     /// Resolves at Ctrl-C, or after `--seconds`.
     pub async fn stop(&self) {
         let after = async {
@@ -86,7 +95,10 @@ pub fn run(args: &Args) -> Result<()> {
     let live = runtime.block_on(async {
         let (port_in, port_out) = args.board.open()?;
         let stop = args.board.stop();
-        let config = LiveConfig::default();
+        let config = LiveConfig {
+            configure: args.board.configure(),
+            ..LiveConfig::default()
+        };
         let bar = status_bar();
         let live = localize_live(port_in, port_out, method, &config, stop, |s| {
             report(&bar, s)

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use groundenc_link::{BoardReader, BoardSession, CommandWriter, StreamEnd};
-use groundenc_protocol::{Configure, Stream};
+use groundenc_protocol::Stream;
 
 use crate::live::BoardPort;
 
@@ -35,9 +35,10 @@ pub fn run(args: &Args) -> Result<()> {
             let mut session =
                 BoardSession::new(reader, CommandWriter::new(port_out), Duration::from_secs(3));
             let mut messages = 0u64;
-            // The default `Configure`: `convert` and `localize` take a frame log's units from it.
+            // The default `Configure` (at the port's baud): `convert` and `localize` take a
+            // frame log's units from its defaults.
             session
-                .start(&Configure::default(), |_| messages += 1)
+                .start(&args.board.configure(), |_| messages += 1)
                 .await?;
             let streamed = session
                 .stream_until(args.board.stop(), |_| messages += 1)
