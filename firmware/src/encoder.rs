@@ -34,10 +34,11 @@ impl WheelGeometry {
         counts as f32 * self.circumference_m / self.counts_per_rev() as f32
     }
 
-    /// Whole counts in `distance_m`, at least 1.
+    /// Whole counts in `distance_m`, rounded, at least 1.
     pub fn m_to_counts(&self, distance_m: f32) -> u32 {
-        let counts = distance_m / self.circumference_m * self.counts_per_rev() as f32 + 0.5;
-        (counts as u32).max(1)
+        // `core` has no float rounding; micromath's is the same on the host and the board.
+        let counts = distance_m / self.circumference_m * self.counts_per_rev() as f32;
+        (micromath::F32Ext::round(counts) as u32).max(1)
     }
 }
 

@@ -7,6 +7,7 @@
 //! - [`clock`]: 64-bit ticks from a wrapping hardware counter, safe from interrupts.
 //! - [`encoder`]: quadrature counts (timer or software ×4 decoding) and wheel geometry.
 //! - [`imu`]: the XSENS MTi-30's XBus MTData2 messages.
+//! - [`increments`]: IMU samples integrated into coning- and sculling-corrected increments.
 //! - [`gpr`]: when to take a trace, the Noggin's serial protocol, a pulse trigger.
 //! - [`outbox`]: bounded per-stream queues, the drop policy, packing frames for the host.
 //! - [`sync`]: the board's logic: commands, sampling, triggering, statistics.
@@ -16,5 +17,6 @@ pub mod clock;
 pub mod encoder;
 pub mod gpr;
 pub mod imu;
+pub mod increments;
 pub mod outbox;
 pub mod sync;

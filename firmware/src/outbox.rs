@@ -10,7 +10,7 @@
 
 use groundenc_protocol::framing::{FrameBuilder, MAX_FRAME_LEN};
 use groundenc_protocol::{
-    BoardMessage, DropCounts, EncoderSample, Envelope, GprTrace, ImuSample, Stream,
+    BoardMessage, DropCounts, EncoderSample, Envelope, GprTrace, ImuIncrement, ImuSample, Stream,
 };
 use heapless::Deque;
 
@@ -18,7 +18,7 @@ use heapless::Deque;
 pub const CONTROL_QUEUE_LEN: usize = 8;
 /// GPR traces waiting (about 400 bytes each at 201 samples).
 pub const GPR_QUEUE_LEN: usize = 4;
-/// IMU samples waiting: 80 ms at 400 Hz.
+/// IMU samples waiting (80 ms at 400 Hz), or increments.
 pub const IMU_QUEUE_LEN: usize = 32;
 /// Encoder samples waiting: 160 ms at 200 Hz.
 pub const ENCODER_QUEUE_LEN: usize = 32;
@@ -27,7 +27,7 @@ pub const ENCODER_QUEUE_LEN: usize = 32;
 pub struct Outbox {
     control: Deque<Envelope<BoardMessage>, CONTROL_QUEUE_LEN>,
     gpr: Deque<Envelope<GprTrace>, GPR_QUEUE_LEN>,
-    imu: Deque<Envelope<ImuSample>, IMU_QUEUE_LEN>,
+    imu: Deque<Envelope<ImuMessage>, IMU_QUEUE_LEN>,
     encoder: Deque<Envelope<EncoderSample>, ENCODER_QUEUE_LEN>,
     next_seq: [u32; Stream::ALL.len()],
     dropped: DropCounts,
@@ -37,6 +37,29 @@ pub struct Outbox {
 impl Default for Outbox {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+/// What the IMU stream carries, as configured.
+enum ImuMessage {
+    Sample(ImuSample),
+    Increment(ImuIncrement),
+}
+
+impl ImuMessage {
+    fn into_board(self) -> BoardMessage {
+        match self {
+            ImuMessage::Sample(s) => BoardMessage::ImuSample(s),
+            ImuMessage::Increment(i) => BoardMessage::ImuIncrement(i),
+        }
+    }
+
+    fn from_board(message: BoardMessage) -> Option<Self> {
+        match message {
+            BoardMessage::ImuSample(s) => Some(ImuMessage::Sample(s)),
+            BoardMessage::ImuIncrement(i) => Some(ImuMessage::Increment(i)),
+            _ => None,
+        }
     }
 }
 
@@ -98,6 +121,15 @@ impl Outbox {
 
     /// Queues an IMU sample.
     pub fn push_imu(&mut self, message: ImuSample, tick: u64) {
+        self.push_imu_message(ImuMessage::Sample(message), tick);
+    }
+
+    /// Queues an IMU increment.
+    pub fn push_imu_increment(&mut self, message: ImuIncrement, tick: u64) {
+        self.push_imu_message(ImuMessage::Increment(message), tick);
+    }
+
+    fn push_imu_message(&mut self, message: ImuMessage, tick: u64) {
         let seq = self.seq(Stream::Imu);
         self.touch(tick);
         if push_dropping_oldest(&mut self.imu, Envelope { seq, message }) {
@@ -168,10 +200,12 @@ impl Outbox {
             BoardMessage::GprTrace(t) => Some(t),
             _ => None,
         })?;
-        drain(&mut self.imu, frame, BoardMessage::ImuSample, |m| match m {
-            BoardMessage::ImuSample(s) => Some(s),
-            _ => None,
-        })?;
+        drain(
+            &mut self.imu,
+            frame,
+            ImuMessage::into_board,
+            ImuMessage::from_board,
+        )?;
         drain(
             &mut self.encoder,
             frame,

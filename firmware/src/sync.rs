@@ -7,12 +7,13 @@
 use embedded_io::{Error as _, ErrorKind};
 use groundenc_protocol::{
     Ack, BoardMessage, Configure, Deframer, EncoderSample, Envelope, GprTrace, Hello, HostMessage,
-    ImuSample, Nack, NackReason, Stats, TimeSync, TraceSamples, TriggerOutput,
+    ImuOutput, ImuSample, Nack, NackReason, Stats, TimeSync, TraceSamples, TriggerOutput,
 };
 
 use crate::encoder::{EncoderReading, WheelGeometry};
 use crate::gpr::{NogginRadar, Pulse, RadarPort, TraceScheduler};
 use crate::imu::{ImuReading, XbusParser};
+use crate::increments::IncrementIntegrator;
 use crate::outbox::{Outbox, Transmitter};
 
 /// Longest host command frame the board accepts, decoded (a `Configure` is about 40 bytes).
@@ -38,6 +39,8 @@ pub struct SensorSync {
     scheduler: TraceScheduler,
     radar: NogginRadar,
     imu: XbusParser,
+    // Some when `Configure` asks for increments instead of samples.
+    imu_increments: Option<IncrementIntegrator>,
     commands: Deframer<MAX_COMMAND_LEN>,
     outbox: Outbox,
     tx: Transmitter,
@@ -62,6 +65,7 @@ impl SensorSync {
             scheduler: scheduler_of(&config, clock_hz),
             radar: radar_of(&config, clock_hz),
             imu: XbusParser::new(config.imu_baud, clock_hz),
+            imu_increments: increments_of(&config, clock_hz),
             config,
             hello,
             streaming: false,
@@ -198,6 +202,7 @@ impl SensorSync {
         self.scheduler = scheduler_of(&config, hz);
         self.radar = radar_of(&config, hz);
         self.imu = XbusParser::new(config.imu_baud, hz);
+        self.imu_increments = increments_of(&config, hz);
         self.config = config;
         Ok(())
     }
@@ -208,6 +213,7 @@ impl SensorSync {
         self.scheduler = scheduler_of(&self.config, hz);
         self.radar = radar_of(&self.config, hz);
         self.imu = XbusParser::new(self.config.imu_baud, hz);
+        self.imu_increments = increments_of(&self.config, hz);
         self.host_frame_errors = 0;
         self.uart_overruns = 0;
         self.next_pulse_index = 0;
@@ -220,10 +226,20 @@ impl SensorSync {
 
     /// Takes bytes from the IMU's port, the last of which arrived at `last_byte_tick`.
     pub fn on_imu_bytes(&mut self, bytes: &[u8], last_byte_tick: u64) {
-        let (streaming, outbox) = (self.streaming, &mut self.outbox);
-        self.imu.push(bytes, last_byte_tick, |r: ImuReading| {
-            if streaming {
-                outbox.push_imu(
+        if !self.streaming {
+            // Parsed all the same, so that the parser is in step when streaming starts.
+            self.imu.push(bytes, last_byte_tick, |_| {});
+            return;
+        }
+        let (outbox, increments) = (&mut self.outbox, &mut self.imu_increments);
+        self.imu
+            .push(bytes, last_byte_tick, |r: ImuReading| match increments {
+                Some(integrator) => {
+                    if let Some(increment) = integrator.push(r) {
+                        outbox.push_imu_increment(increment, last_byte_tick);
+                    }
+                }
+                None => outbox.push_imu(
                     ImuSample {
                         tick: r.tick,
                         accel_mps2: r.accel_mps2,
@@ -233,9 +249,8 @@ impl SensorSync {
                         status: r.status,
                     },
                     last_byte_tick,
-                );
-            }
-        });
+                ),
+            });
     }
 
     /// Takes bytes from the GPR's port, received by `now`.
@@ -375,6 +390,17 @@ fn wheel_of(config: &Configure) -> WheelGeometry {
     WheelGeometry {
         ppr: config.encoder_ppr,
         circumference_m: config.wheel_circumference_m,
+    }
+}
+
+fn increments_of(config: &Configure, clock_hz: u32) -> Option<IncrementIntegrator> {
+    match config.imu_output {
+        ImuOutput::Samples => None,
+        ImuOutput::Increments { rate_hz } => Some(IncrementIntegrator::new(
+            rate_hz,
+            config.imu_rate_hz,
+            clock_hz,
+        )),
     }
 }
 

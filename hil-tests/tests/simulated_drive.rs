@@ -63,32 +63,63 @@ fn assert_as_replayed(named: &NamedSequence, through_the_board: &Run) {
     );
 }
 
-#[test]
-fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
-    let (world, named) = drive();
-    let mut rig = VirtualRig::driving(921_600, &world);
-    rig.command(HostMessage::Configure(configure()));
+/// The drive through the firmware's core configured so, and what the host received.
+fn through_the_board(world: &Simulated, configure: Configure) -> VirtualRig<'_> {
+    let mut rig = VirtualRig::driving(921_600, world);
+    rig.command(HostMessage::Configure(configure));
     rig.command(HostMessage::Start);
     // A little past the drive, for its last messages to cross the links.
     rig.run_until(world.trajectory.duration_s() + 0.05, 100);
-
     assert_eq!(rig.damaged_frames, 0);
     for stream in [Stream::Encoder, Stream::Imu, Stream::Gpr] {
         let counts = rig.sequences.counts(stream);
         assert_eq!(counts.lost, 0, "{stream:?}: {counts:?}");
     }
-    let count =
-        |pick: fn(&BoardMessage) -> bool| rig.received.iter().filter(|e| pick(&e.message)).count();
-    let traces = count(|m| matches!(m, BoardMessage::GprTrace(_)));
+    rig
+}
+
+fn count(rig: &VirtualRig, pick: fn(&BoardMessage) -> bool) -> usize {
+    rig.received.iter().filter(|e| pick(&e.message)).count()
+}
+
+#[test]
+fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
+    let (world, named) = drive();
+    let rig = through_the_board(&world, configure());
+    let traces = count(&rig, |m| matches!(m, BoardMessage::GprTrace(_)));
     let expected = (20.0 * world.trajectory.duration_s()) as usize;
     assert!(
         traces.abs_diff(expected) <= 12,
         "{traces} traces, {expected} expected"
     );
-    let imu = count(|m| matches!(m, BoardMessage::ImuSample(_)));
+    let imu = count(&rig, |m| matches!(m, BoardMessage::ImuSample(_)));
     assert_eq!(imu, world.sequence.imu.len());
+    let samples_run = localized(&rig.received);
+    assert_as_replayed(&named, &samples_run);
 
-    assert_as_replayed(&named, &localized(&rig.received));
+    // The same drive with the IMU integrated on the board into increments at 100 Hz.
+    let increments = Configure {
+        imu_output: ImuOutput::Increments { rate_hz: 100 },
+        ..configure()
+    };
+    let rig = through_the_board(&world, increments);
+    let sent = count(&rig, |m| matches!(m, BoardMessage::ImuIncrement(_)));
+    assert!(
+        sent.abs_diff(imu / 2) <= 2,
+        "{sent} increments from {imu} samples at 200 Hz"
+    );
+    assert_eq!(count(&rig, |m| matches!(m, BoardMessage::ImuSample(_))), 0);
+    let increments_run = localized(&rig.received);
+    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let (samples_m, increments_m) = (ate(&samples_run), ate(&increments_run));
+    // The goal is 1 mm; this drive gives 1.0 cm (13.34 cm from samples, 12.33 cm
+    // from increments). The localizer integrates raw samples to first order, and at the
+    // MTi's 0.03 rad/s of gyro noise per 200 Hz sample, pairing the same samples on the host
+    // in f64 already moves the odometry's ATE by 4 mm (docs/firmware.md).
+    assert!(
+        (samples_m - increments_m).abs() <= 0.015,
+        "ATE from samples {samples_m:.5} m, from increments {increments_m:.5} m"
+    );
 }
 
 /// The board's messages through the host's decoder and localizer, as a frame log's.

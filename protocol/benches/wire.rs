@@ -7,7 +7,9 @@
 #![allow(missing_docs)]
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use groundenc_protocol::budget::{pack_frames, LinkBudget, NOMINAL_MIX};
+use groundenc_protocol::budget::{
+    pack_frames, LinkBudget, NOMINAL_MIX, NOMINAL_MIX_WITH_INCREMENTS,
+};
 use groundenc_protocol::{BoardMessage, Deframer, Envelope, FrameBuilder, MAX_FRAME_LEN};
 use std::hint::black_box;
 
@@ -49,21 +51,27 @@ fn decode(wire: &[u8]) -> usize {
 }
 
 fn print_link_budget() {
-    println!("link budget of the nominal mix (GPR 201 samples at 20 Hz, IMU 400 Hz, encoder 200 Hz, stats 1 Hz):");
-    for (label, flush_s) in [
-        ("one frame per 10 ms", 0.01),
-        ("one frame per message", 0.0),
+    println!("link budget (GPR 201 samples at 20 Hz, IMU 400 Hz, encoder 200 Hz, stats 1 Hz):");
+    for (imu, mix) in [
+        ("IMU samples at 400 Hz", NOMINAL_MIX),
+        ("IMU increments at 100 Hz", NOMINAL_MIX_WITH_INCREMENTS),
     ] {
-        let b = LinkBudget::measure(&NOMINAL_MIX, 60.0, flush_s);
-        println!(
-            "  {label:<22} {:>7.0} B/s wire, {:>7.0} B/s payload, {:>6.1} frames/s, overhead {:>5.2} %, {:>5.1} % of 921600 baud, {:>6.1} % of 115200 baud",
-            b.wire_bytes_per_s(),
-            b.payload_bytes as f64 / b.duration_s,
-            b.frames as f64 / b.duration_s,
-            100.0 * b.overhead(),
-            100.0 * b.share_of_baud(921_600),
-            100.0 * b.share_of_baud(115_200),
-        );
+        for (label, flush_s) in [
+            ("one frame per 10 ms", 0.01),
+            ("one frame per message", 0.0),
+        ] {
+            let b = LinkBudget::measure(&mix, 60.0, flush_s);
+            println!(
+                "  {imu:<25} {label:<22} {:>7.0} B/s wire, {:>7.0} B/s payload, {:>6.1} frames/s, overhead {:>5.2} %, {:>5.1} % of 921600, {:>5.1} % of 460800, {:>6.1} % of 115200 baud",
+                b.wire_bytes_per_s(),
+                b.payload_bytes as f64 / b.duration_s,
+                b.frames as f64 / b.duration_s,
+                100.0 * b.overhead(),
+                100.0 * b.share_of_baud(921_600),
+                100.0 * b.share_of_baud(460_800),
+                100.0 * b.share_of_baud(115_200),
+            );
+        }
     }
 }
 

@@ -17,6 +17,8 @@ pub struct SensorMix {
     pub gpr_points: usize,
     /// IMU samples per second.
     pub imu_hz: u32,
+    /// What goes on the wire of the IMU: every sample, or increments.
+    pub imu_output: ImuOutput,
     /// Encoder samples per second.
     pub encoder_hz: u32,
     /// Stats reports per second.
@@ -31,9 +33,16 @@ pub const NOMINAL_MIX: SensorMix = SensorMix {
     gpr_hz: 20,
     gpr_points: 201,
     imu_hz: 400,
+    imu_output: ImuOutput::Samples,
     encoder_hz: 200,
     stats_hz: 1,
     clock_hz: 25_000_000,
+};
+
+/// The nominal mix with the IMU integrated on the board into increments at 100 Hz.
+pub const NOMINAL_MIX_WITH_INCREMENTS: SensorMix = SensorMix {
+    imu_output: ImuOutput::Increments { rate_hz: 100 },
+    ..NOMINAL_MIX
 };
 
 impl SensorMix {
@@ -51,7 +60,11 @@ impl SensorMix {
                 )
             });
         let mix = *self;
-        let rates = [self.encoder_hz, self.imu_hz, self.gpr_hz, self.stats_hz];
+        let imu_messages_hz = match self.imu_output {
+            ImuOutput::Samples => self.imu_hz,
+            ImuOutput::Increments { rate_hz } => u32::from(rate_hz),
+        };
+        let rates = [self.encoder_hz, imu_messages_hz, self.gpr_hz, self.stats_hz];
         let mut next_index = [0u64; 4];
         let samples = std::iter::from_fn(move || {
             // The stream whose next message is earliest (ties: in the order of `rates`).
@@ -69,7 +82,7 @@ impl SensorMix {
             let seq = k as u32;
             let message = match stream {
                 0 => mix.encoder_sample(tick),
-                1 => mix.imu_sample(tick, k),
+                1 => mix.imu_message(tick, k),
                 2 => mix.gpr_trace(tick, k),
                 _ => mix.stats(tick, k),
             };
@@ -92,16 +105,34 @@ impl SensorMix {
         })
     }
 
-    fn imu_sample(&self, tick: u64, k: u64) -> BoardMessage {
+    fn imu_message(&self, tick: u64, k: u64) -> BoardMessage {
         let t = k as f32 * 0.013;
-        BoardMessage::ImuSample(ImuSample {
-            tick,
-            accel_mps2: [0.2 * t.sin(), 0.05 * t.cos(), 9.806 + 0.01 * t.sin()],
-            gyro_radps: [0.001 * t.cos(), -0.002 * t.sin(), 0.05 * t.sin()],
-            orientation_wxyz: Some([t.cos(), 0.0, 0.0, t.sin()]),
-            device_time: Some((tick / 2_500) as u32),
-            status: 0x0000_0003,
-        })
+        let accel_mps2 = [0.2 * t.sin(), 0.05 * t.cos(), 9.806 + 0.01 * t.sin()];
+        let gyro_radps = [0.001 * t.cos(), -0.002 * t.sin(), 0.05 * t.sin()];
+        let orientation_wxyz = Some([t.cos(), 0.0, 0.0, t.sin()]);
+        let status = 0x0000_0003;
+        match self.imu_output {
+            ImuOutput::Samples => BoardMessage::ImuSample(ImuSample {
+                tick,
+                accel_mps2,
+                gyro_radps,
+                orientation_wxyz,
+                device_time: Some((tick / 2_500) as u32),
+                status,
+            }),
+            ImuOutput::Increments { rate_hz } => {
+                let interval_s = 1.0 / f32::from(rate_hz.max(1));
+                BoardMessage::ImuIncrement(ImuIncrement {
+                    start_tick: tick,
+                    interval_ticks: self.clock_hz / u32::from(rate_hz.max(1)),
+                    delta_theta_rad: gyro_radps.map(|w| w * interval_s),
+                    delta_v_mps: accel_mps2.map(|a| a * interval_s),
+                    samples: (self.imu_hz / u32::from(rate_hz.max(1))) as u16,
+                    orientation_wxyz,
+                    status,
+                })
+            }
+        }
     }
 
     fn gpr_trace(&self, tick: u64, k: u64) -> BoardMessage {
@@ -253,6 +284,21 @@ mod tests {
         assert_eq!(count(Stream::Encoder), 400);
         assert_eq!(count(Stream::Stats), 2);
         assert!(messages.windows(2).all(|w| w[0].0 <= w[1].0));
+    }
+
+    #[test]
+    fn increments_at_100_hz_cost_a_fraction_of_400_hz_samples() {
+        let samples = LinkBudget::measure(&NOMINAL_MIX, 10.0, 0.01);
+        let increments = LinkBudget::measure(&NOMINAL_MIX_WITH_INCREMENTS, 10.0, 0.01);
+        assert_eq!(increments.messages, 1 + 10 * (20 + 100 + 200 + 1));
+        // An increment is about a sample's size: a quarter of the messages, a quarter of
+        // the bytes, and the traces stay.
+        let imu_saved = samples.wire_bytes - increments.wire_bytes;
+        assert!(
+            imu_saved > samples.wire_bytes / 4,
+            "{samples:?} {increments:?}"
+        );
+        assert!(increments.share_of_baud(460_800) < 0.5, "{increments:?}");
     }
 
     #[test]

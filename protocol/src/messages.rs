@@ -35,7 +35,7 @@ pub enum Stream {
     Hello,
     /// [`EncoderSample`]s.
     Encoder,
-    /// [`ImuSample`]s.
+    /// [`ImuSample`]s or [`ImuIncrement`]s (as `Configure::imu_output` asks).
     Imu,
     /// [`GprTrace`]s.
     Gpr,
@@ -100,6 +100,8 @@ pub enum BoardMessage {
     Ack(Ack),
     /// A command was refused.
     Nack(Nack),
+    /// The IMU integrated over an interval on the board, instead of its samples.
+    ImuIncrement(ImuIncrement),
 }
 
 impl BoardMessage {
@@ -108,7 +110,7 @@ impl BoardMessage {
         match self {
             BoardMessage::Hello(_) => Stream::Hello,
             BoardMessage::EncoderSample(_) => Stream::Encoder,
-            BoardMessage::ImuSample(_) => Stream::Imu,
+            BoardMessage::ImuSample(_) | BoardMessage::ImuIncrement(_) => Stream::Imu,
             BoardMessage::GprTrace(_) => Stream::Gpr,
             BoardMessage::TimeSync(_) => Stream::TimeSync,
             BoardMessage::Stats(_) => Stream::Stats,
@@ -160,6 +162,30 @@ pub struct ImuSample {
     /// The IMU's own sample time when it reports one (XSENS SampleTimeFine, 10 kHz).
     pub device_time: Option<u32>,
     /// The IMU's status word (XSENS StatusWord), 0 when it has none.
+    pub status: u32,
+}
+
+/// The IMU's rates integrated on the board over an interval, coning- and sculling-corrected
+/// (the strapdown increments an MTi's own Δq/Δv output gives): what a preintegration takes.
+///
+/// Each sample's rates hold until the next sample (as the host integrates raw samples), so
+/// an increment covers its samples from `start_tick` to the tick of the sample after its
+/// last; the next increment starts there, unless the IMU fell silent in between.
+#[derive(Serialize, Deserialize, Schema, Debug, Clone, PartialEq)]
+pub struct ImuIncrement {
+    /// The interval's start: the tick of its first sample.
+    pub start_tick: u64,
+    /// The interval's length, ticks.
+    pub interval_ticks: u32,
+    /// Rotation vector from the IMU frame at the end to the frame at the start, rad.
+    pub delta_theta_rad: [f32; 3],
+    /// Change of velocity from specific force, in the IMU frame at the start, m/s.
+    pub delta_v_mps: [f32; 3],
+    /// IMU samples integrated.
+    pub samples: u16,
+    /// The last sample's orientation quaternion (w, x, y, z) when the IMU reports one.
+    pub orientation_wxyz: Option<[f32; 4]>,
+    /// The samples' status words, or-ed together.
     pub status: u32,
 }
 
@@ -407,6 +433,18 @@ pub enum TriggerOutput {
     Pulse,
 }
 
+/// What the board sends of the IMU.
+#[derive(Serialize, Deserialize, Schema, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImuOutput {
+    /// Every sample, as [`ImuSample`]s.
+    Samples,
+    /// [`ImuIncrement`]s at this rate, integrated from every sample.
+    Increments {
+        /// Increments per second; at most `imu_rate_hz`.
+        rate_hz: u16,
+    },
+}
+
 /// Acquisition parameters. [`Configure::default`] is the paper's rig.
 #[derive(Serialize, Deserialize, Schema, Debug, Clone, PartialEq)]
 pub struct Configure {
@@ -430,6 +468,8 @@ pub struct Configure {
     pub gpr_baud: u32,
     /// IMU serial baud rate.
     pub imu_baud: u32,
+    /// Samples or increments.
+    pub imu_output: ImuOutput,
 }
 
 impl Default for Configure {
@@ -445,6 +485,7 @@ impl Default for Configure {
             host_baud: 921_600,
             gpr_baud: 115_200,
             imu_baud: 921_600,
+            imu_output: ImuOutput::Samples,
         }
     }
 }
@@ -464,6 +505,9 @@ pub enum ConfigField {
     /// IMU rate must be in 1 ..= 2000 Hz.
     #[error("imu_rate_hz must be within 1..=2000")]
     ImuRate,
+    /// An increment rate must be in 1 ..= `imu_rate_hz`.
+    #[error("imu_output's increment rate_hz must be within 1..=imu_rate_hz")]
+    ImuIncrementRate,
     /// Encoder sample rate must be in 1 ..= 10 000 Hz.
     #[error("encoder_rate_hz must be within 1..=10000")]
     EncoderRate,
@@ -496,6 +540,11 @@ impl Configure {
         }
         if !(1..=2000).contains(&self.imu_rate_hz) {
             return Err(ConfigField::ImuRate);
+        }
+        if let ImuOutput::Increments { rate_hz } = self.imu_output {
+            if !(1..=self.imu_rate_hz).contains(&rate_hz) {
+                return Err(ConfigField::ImuIncrementRate);
+            }
         }
         if !(1..=10_000).contains(&self.encoder_rate_hz) {
             return Err(ConfigField::EncoderRate);

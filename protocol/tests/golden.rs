@@ -103,6 +103,18 @@ fn board_examples() -> Vec<(&'static str, BoardMessage)> {
                 reason: NackReason::Undecodable,
             }),
         ),
+        (
+            "imu_increment",
+            BoardMessage::ImuIncrement(ImuIncrement {
+                start_tick: 25_000_000,
+                interval_ticks: 250_000,
+                delta_theta_rad: [0.0001, -0.0002, 0.00125],
+                delta_v_mps: [0.005, -0.0025, 0.0980665],
+                samples: 2,
+                orientation_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
+                status: 3,
+            }),
+        ),
     ]
 }
 
@@ -123,6 +135,13 @@ fn host_examples() -> Vec<(&'static str, HostMessage)> {
             "ping",
             HostMessage::Ping(Ping {
                 host_send_ns: 123_456_789,
+            }),
+        ),
+        (
+            "configure_increments",
+            HostMessage::Configure(Configure {
+                imu_output: ImuOutput::Increments { rate_hz: 100 },
+                ..Configure::default()
             }),
         ),
     ]

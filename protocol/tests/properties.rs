@@ -22,6 +22,7 @@ fn config_field() -> impl Strategy<Value = ConfigField> {
         Just(ConfigField::TraceRate),
         Just(ConfigField::GprPoints),
         Just(ConfigField::ImuRate),
+        Just(ConfigField::ImuIncrementRate),
         Just(ConfigField::EncoderRate),
         Just(ConfigField::EncoderPpr),
         Just(ConfigField::WheelCircumference),
@@ -67,6 +68,27 @@ fn board_message() -> impl Strategy<Value = BoardMessage> {
                     gyro_radps,
                     orientation_wxyz,
                     device_time,
+                    status,
+                })
+            },
+        );
+    let increment = (
+        (any::<u64>(), any::<u32>()),
+        [finite(), finite(), finite()],
+        [finite(), finite(), finite()],
+        any::<u16>(),
+        option::of([finite(), finite(), finite(), finite()]),
+        any::<u32>(),
+    )
+        .prop_map(
+            |((start_tick, interval_ticks), dtheta, dv, samples, orientation_wxyz, status)| {
+                BoardMessage::ImuIncrement(ImuIncrement {
+                    start_tick,
+                    interval_ticks,
+                    delta_theta_rad: dtheta,
+                    delta_v_mps: dv,
+                    samples,
+                    orientation_wxyz,
                     status,
                 })
             },
@@ -127,7 +149,7 @@ fn board_message() -> impl Strategy<Value = BoardMessage> {
             }
         )),
     ];
-    prop_oneof![hello, encoder, imu, gpr, time_sync, stats, reply]
+    prop_oneof![hello, encoder, imu, increment, gpr, time_sync, stats, reply]
 }
 
 fn host_message() -> impl Strategy<Value = HostMessage> {
@@ -136,15 +158,20 @@ fn host_message() -> impl Strategy<Value = HostMessage> {
         finite().prop_map(|rate_hz| TraceTrigger::Periodic { rate_hz }),
     ];
     let output = prop_oneof![Just(TriggerOutput::Serial), Just(TriggerOutput::Pulse)];
+    let imu_output = prop_oneof![
+        Just(ImuOutput::Samples),
+        any::<u16>().prop_map(|rate_hz| ImuOutput::Increments { rate_hz }),
+    ];
     let configure = (
         trigger,
         output,
         any::<[u16; 4]>(),
         finite(),
         any::<[u32; 3]>(),
+        imu_output,
     )
         .prop_map(
-            |(trace_trigger, trigger_output, r, wheel_circumference_m, b)| {
+            |(trace_trigger, trigger_output, r, wheel_circumference_m, b, imu_output)| {
                 HostMessage::Configure(Configure {
                     trace_trigger,
                     trigger_output,
@@ -156,6 +183,7 @@ fn host_message() -> impl Strategy<Value = HostMessage> {
                     host_baud: b[0],
                     gpr_baud: b[1],
                     imu_baud: b[2],
+                    imu_output,
                 })
             },
         );

@@ -380,6 +380,10 @@ pub struct Localizer<'m> {
     held: VecDeque<Measurement>,
     last_time_s: [f64; 3],
     latest_time_s: f64,
+    // The first measurement's time: a stream not heard from yet holds everything until it
+    // has been silent for `reorder_wait_s` since then, so that the first wheel reading
+    // waits for an IMU whose first sample comes a little later, and the reverse.
+    first_time_s: f64,
     // The wheel.
     wheel: Option<(f64, f64)>,
     wheel_history: VecDeque<(f64, f64)>,
@@ -389,6 +393,8 @@ pub struct Localizer<'m> {
     last_imu_time_s: f64,
     integrated_until_s: f64,
     gravity_sum: Vector3<f64>,
+    // The IMU's own orientation (its filter's) at the last sample before the first keyframe.
+    reported_attitude: Option<UnitQuaternion<f64>>,
     pim: Option<PreintegratedCombinedMeasurements>,
     heading_since_keyframe: Rotation3<f64>,
     travel_since_keyframe: Vector3<f64>,
@@ -441,6 +447,7 @@ impl<'m> Localizer<'m> {
             held: VecDeque::new(),
             last_time_s: [f64::NEG_INFINITY; 3],
             latest_time_s: f64::NEG_INFINITY,
+            first_time_s: f64::INFINITY,
             wheel: None,
             wheel_history: VecDeque::new(),
             odometer_m: 0.0,
@@ -448,6 +455,7 @@ impl<'m> Localizer<'m> {
             last_imu_time_s: f64::NAN,
             integrated_until_s: f64::NAN,
             gravity_sum: Vector3::zeros(),
+            reported_attitude: None,
             pim: None,
             heading_since_keyframe: Rotation3::identity(),
             travel_since_keyframe: Vector3::zeros(),
@@ -488,6 +496,7 @@ impl<'m> Localizer<'m> {
         self.counts.measurements += 1;
         if let Some(m) = self.admit(m) {
             self.latest_time_s = self.latest_time_s.max(m.time_s());
+            self.first_time_s = self.first_time_s.min(m.time_s());
             self.hold(m);
             self.release(&mut events);
         }
@@ -546,10 +555,14 @@ impl<'m> Localizer<'m> {
         let wait = self.config.reorder_wait_s;
         while let Some(front) = self.held.front() {
             let t = front.time_s();
-            let passed = self
-                .last_time_s
-                .iter()
-                .all(|&last| last >= t || last < self.latest_time_s - wait);
+            let silent_since = |last: f64| last < self.latest_time_s - wait;
+            let passed = self.last_time_s.iter().all(|&last| {
+                if last == f64::NEG_INFINITY {
+                    silent_since(self.first_time_s)
+                } else {
+                    last >= t || silent_since(last)
+                }
+            });
             let stale = t < self.latest_time_s - wait;
             if !(passed || stale) {
                 break;
@@ -562,8 +575,13 @@ impl<'m> Localizer<'m> {
                     time_s,
                     accel_mps2,
                     gyro_radps,
-                    ..
-                } => self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into()),
+                    orientation_wxyz,
+                } => {
+                    if self.keyframes.is_empty() {
+                        self.reported_attitude = orientation_wxyz.and_then(attitude_of);
+                    }
+                    self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into())
+                }
                 Measurement::Trace { time_s, samples } => {
                     let next = self.held.iter().find_map(|m| match m {
                         Measurement::Wheel { time_s, distance_m } => Some((*time_s, *distance_m)),
@@ -927,6 +945,14 @@ impl<'m> Localizer<'m> {
             total_s: self.started.elapsed().as_secs_f64(),
         }
     }
+}
+
+/// A reported orientation (w, x, y, z), if it is a finite, non-degenerate quaternion.
+fn attitude_of(wxyz: [f64; 4]) -> Option<UnitQuaternion<f64>> {
+    let [w, x, y, z] = wxyz;
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    let norm = q.norm();
+    (norm.is_finite() && norm > 0.5).then(|| UnitQuaternion::new_normalize(q))
 }
 
 fn zero_bias() -> ImuBias {

@@ -15,7 +15,8 @@ pub enum Measurement {
         /// Distance, m.
         distance_m: f64,
     },
-    /// One IMU sample in the IMU's frame.
+    /// One IMU sample in the IMU's frame, whose rates hold until the next; or a board's
+    /// increment as its mean rates from its start, which integrate to the increment itself.
     Imu {
         /// When, s.
         time_s: f64,
@@ -78,7 +79,9 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
                 time_s: i.time_s,
                 accel_mps2: i.accel_mps2,
                 gyro_radps: i.gyro_radps,
-                orientation_wxyz: Some(i.orientation_wxyz),
+                // What `to_sequence` wrote for a sample without one reads back as none.
+                orientation_wxyz: (i.orientation_wxyz != NO_ORIENTATION_WXYZ)
+                    .then_some(i.orientation_wxyz),
             },
         )
     }));
@@ -234,6 +237,16 @@ impl BoardDecoder {
                 gyro_radps: i.gyro_radps.map(f64::from),
                 orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
             }),
+            BoardMessage::ImuIncrement(i) if i.interval_ticks > 0 => {
+                let interval_s = f64::from(i.interval_ticks) / self.units.clock_hz;
+                let mean = |delta: [f32; 3]| delta.map(|d| f64::from(d) / interval_s);
+                Some(Measurement::Imu {
+                    time_s: seconds(i.start_tick, &self.units),
+                    accel_mps2: mean(i.delta_v_mps),
+                    gyro_radps: mean(i.delta_theta_rad),
+                    orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
+                })
+            }
             // A trace sent without samples (a trigger pulse's record) has nothing to map.
             BoardMessage::GprTrace(t) if !t.samples.is_empty() => Some(Measurement::Trace {
                 time_s: seconds(t.trigger_tick, &self.units),
@@ -259,7 +272,7 @@ mod tests {
                 time_s: 0.005,
                 accel_mps2: [0.0, 0.0, 9.81],
                 gyro_radps: [0.0; 3],
-                orientation_wxyz: [1.0, 0.0, 0.0, 0.0],
+                orientation_wxyz: [0.0, 0.0, 0.0, 1.0],
             }],
             odometry: [0.0, 0.01]
                 .iter()

@@ -126,36 +126,75 @@ fn a_damaged_stream_is_survived_every_fault_counted() {
     );
 }
 
+/// The stream as it arrives when the measurements that `late` picks come `delay_s` late.
+fn arriving(
+    stream: &[Measurement],
+    late: fn(&Measurement) -> bool,
+    delay_s: f64,
+) -> Vec<Measurement> {
+    let mut arrivals: Vec<(f64, Measurement)> = stream
+        .iter()
+        .map(|m| (m.time_s() + if late(m) { delay_s } else { 0.0 }, m.clone()))
+        .collect();
+    arrivals.sort_by(|a, b| a.0.total_cmp(&b.0));
+    arrivals.into_iter().map(|(_, m)| m).collect()
+}
+
+fn localized(sequence: &NamedSequence, stream: Vec<Measurement>) -> groundenc_localizer::Run {
+    let mut localizer = Localizer::new(
+        LocalizerConfig::default(),
+        Method::Engineered,
+        sequence.radar,
+    );
+    for m in stream {
+        localizer.push(m);
+    }
+    localizer.finish()
+}
+
 #[test]
 fn a_trace_that_arrives_late_changes_nothing() {
     // The board sends a trace when the radar has answered, ~35 ms after its trigger, so
     // later wheel readings and IMU samples come before it.
     let sequence = simulated(Environment::Factory, PathKind::ForwardBack, 7304);
     let stream = from_sequence(&sequence.sequence);
-    let mut late: Vec<(f64, Measurement)> = stream
-        .iter()
-        .map(|m| {
-            let delay = if matches!(m, Measurement::Trace { .. }) {
-                0.035
-            } else {
-                0.0
-            };
-            (m.time_s() + delay, m.clone())
-        })
-        .collect();
-    late.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let run = |stream: Vec<Measurement>| {
-        let mut localizer = Localizer::new(
-            LocalizerConfig::default(),
-            Method::Engineered,
-            sequence.radar,
-        );
-        for m in stream {
-            localizer.push(m);
-        }
-        localizer.finish()
-    };
-    let (in_order, as_sent) = (run(stream), run(late.into_iter().map(|(_, m)| m).collect()));
+    let late = arriving(&stream, |m| matches!(m, Measurement::Trace { .. }), 0.035);
+    let (in_order, as_sent) = (localized(&sequence, stream), localized(&sequence, late));
     assert_eq!(as_sent.counts, in_order.counts);
     assert_eq!(as_sent.poses, in_order.poses);
+}
+
+#[test]
+fn a_wheel_that_starts_after_the_imu_changes_nothing() {
+    // A board's first encoder sample can come after its first IMU samples: they must wait
+    // for it, not be integrated before the first keyframe exists.
+    let sequence = simulated(Environment::Factory, PathKind::ForwardBack, 7304);
+    let stream = from_sequence(&sequence.sequence);
+    let late = arriving(&stream, |m| matches!(m, Measurement::Wheel { .. }), 0.02);
+    let (in_order, as_sent) = (localized(&sequence, stream), localized(&sequence, late));
+    assert_eq!(as_sent.counts.imu_bridged_intervals, 0);
+    assert_eq!(as_sent.counts, in_order.counts);
+    assert_eq!(as_sent.poses, in_order.poses);
+}
+
+#[test]
+fn the_first_keyframe_takes_roll_and_pitch_from_the_imus_own_orientation() {
+    // The simulated cart starts at speed: the first specific force is a 10 m/s² impulse
+    // forward, which read as gravity would tilt the first keyframe by 45°.
+    let sequence = simulated(Environment::Factory, PathKind::ForwardBack, 7304);
+    let first = &sequence.sequence.imu[0];
+    assert!(first.accel_mps2[0] > 5.0, "{first:?}");
+    let mut stream = from_sequence(&sequence.sequence);
+    // Without the wheel reading at 0 s, the first keyframe comes after that sample.
+    let at_start = stream
+        .iter()
+        .position(|m| matches!(m, Measurement::Wheel { .. }))
+        .unwrap();
+    stream.remove(at_start);
+    let run = localized(&sequence, stream);
+    let (roll, pitch, _) = run.poses[0].rotation.euler_angles();
+    assert!(
+        roll.abs() < 0.01 && pitch.abs() < 0.01,
+        "roll {roll}, pitch {pitch}"
+    );
 }

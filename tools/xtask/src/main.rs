@@ -800,26 +800,52 @@ fn firmware_figures() -> Result<()> {
             .parse()
             .with_context(|| format!("{name} is not a number"))
     };
-    // The nominal mix of the link budget, and one frame per 10 ms.
-    let rates = [
-        ("IMU message", "imu_message_instructions", 400.0),
+    // The nominal mix of the link budget, and one frame per 10 ms: with IMU samples, and
+    // with the IMU integrated on board into increments at 100 Hz.
+    let common = [
         ("encoder sample", "encoder_sample_instructions", 200.0),
         ("GPR trace", "gpr_trace_instructions", 20.0),
-        ("frame (10 ms of traffic)", "frame_10ms_instructions", 100.0),
+    ];
+    let modes = [
+        (
+            "IMU samples",
+            [
+                ("IMU message", "imu_message_instructions", 400.0),
+                ("frame (10 ms of traffic)", "frame_10ms_instructions", 100.0),
+            ],
+        ),
+        (
+            "IMU increments at 100 Hz",
+            [
+                (
+                    "IMU message, integrated",
+                    "imu_message_integrated_instructions",
+                    400.0,
+                ),
+                (
+                    "frame (10 ms of traffic)",
+                    "frame_10ms_increments_instructions",
+                    100.0,
+                ),
+            ],
+        ),
     ];
     println!("instructions per item, QEMU -icount shift=0 (1 instruction = 1 ns):");
-    let mut per_second = 0.0;
-    for (label, name, hz) in rates {
-        let n = figure(name)?;
-        per_second += n * hz;
-        println!("  {label:<26} {n:>7.0} instructions x {hz:>5.0} /s");
+    for (mode, items) in modes {
+        println!("  {mode}:");
+        let mut per_second = 0.0;
+        for (label, name, hz) in items.into_iter().chain(common) {
+            let n = figure(name)?;
+            per_second += n * hz;
+            println!("    {label:<26} {n:>7.0} instructions x {hz:>5.0} /s");
+        }
+        let share = per_second * ASSUMED_CPI / TARGET_CPU_HZ;
+        println!(
+            "    total {per_second:.0} instructions/s = {:.2} % of a {:.0} MHz Cortex-M4 at {ASSUMED_CPI} cycles per instruction",
+            100.0 * share,
+            TARGET_CPU_HZ / 1e6
+        );
     }
-    let share = per_second * ASSUMED_CPI / TARGET_CPU_HZ;
-    println!(
-        "  total {per_second:.0} instructions/s = {:.2} % of a {:.0} MHz Cortex-M4 at {ASSUMED_CPI} cycles per instruction",
-        100.0 * share,
-        TARGET_CPU_HZ / 1e6
-    );
     println!(
         "  worst-case stack of this workload: {} B",
         figure("stack_bytes")?

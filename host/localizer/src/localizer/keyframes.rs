@@ -175,9 +175,14 @@ impl Localizer<'_> {
         graph
     }
 
-    /// Roll and pitch from the mean specific force before the first keyframe (at rest it
-    /// is gravity); yaw zero.
+    /// Roll and pitch from the IMU's own orientation (its filter's) before the first
+    /// keyframe, else from the mean specific force then (gravity only at rest: a cart that
+    /// starts at speed reads an impulse); yaw zero.
     fn initial_attitude(&self) -> UnitQuaternion<f64> {
+        if let Some(q) = self.reported_attitude {
+            let (roll, pitch, _) = q.euler_angles();
+            return UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+        }
         let f = self.gravity_sum;
         if f.norm() < 1e-6 {
             return UnitQuaternion::identity();

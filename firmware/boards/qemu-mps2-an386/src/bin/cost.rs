@@ -17,7 +17,9 @@ use groundenc_firmware::encoder::EncoderReading;
 use groundenc_firmware::gpr::{reply_len, NoPulse, RadarPort, SAMPLES_OFFSET};
 use groundenc_firmware::imu::{write_mtdata2, ImuReading};
 use groundenc_firmware::sync::SensorSync;
-use groundenc_protocol::{encode_frame, Envelope, HostMessage, MAX_FRAME_LEN};
+use groundenc_protocol::{
+    encode_frame, Configure, Envelope, HostMessage, ImuOutput, MAX_FRAME_LEN,
+};
 
 const CLOCK_HZ: u32 = 25_000_000;
 const INSTRUCTIONS_PER_TICK: u64 = 1_000_000_000 / CLOCK_HZ as u64;
@@ -74,6 +76,13 @@ fn instructions<C: HardwareCounter>(clock: &ExtendedClock<C>, from: u64) -> u64 
     (clock.now() - from) * INSTRUCTIONS_PER_TICK
 }
 
+/// Hands `message` to the board as the host link would.
+fn command(sync: &mut SensorSync, seq: u32, message: HostMessage) {
+    let mut wire = [0u8; MAX_FRAME_LEN];
+    let n = encode_frame(&Envelope { seq, message }, &mut wire).unwrap_or(0);
+    sync.on_host_bytes(&wire[..n], 0);
+}
+
 #[entry]
 fn main() -> ! {
     let top = paint_stack();
@@ -90,16 +99,7 @@ fn main() -> ! {
         },
         Sink,
     );
-    let mut wire = [0u8; MAX_FRAME_LEN];
-    let n = encode_frame(
-        &Envelope {
-            seq: 0,
-            message: HostMessage::Start,
-        },
-        &mut wire,
-    )
-    .unwrap_or(0);
-    sync.on_host_bytes(&wire[..n], 0);
+    command(sync, 0, HostMessage::Start);
     let still = EncoderReading::default();
 
     // IMU: one MTData2 message (acceleration, rate of turn, quaternion, time, status).
@@ -178,6 +178,36 @@ fn main() -> ! {
     }
     let per_frame = ((clock.now() - t - queueing) * INSTRUCTIONS_PER_TICK) / REPEAT;
 
+    // The same IMU messages integrated into increments at 100 Hz (one per 4 samples at
+    // 400 Hz): the cost per message, and 10 ms of the mix packed with one increment.
+    command(sync, 1, HostMessage::Stop);
+    let increments = Configure {
+        imu_rate_hz: 400,
+        imu_output: ImuOutput::Increments { rate_hz: 100 },
+        ..Configure::default()
+    };
+    command(sync, 2, HostMessage::Configure(increments));
+    command(sync, 3, HostMessage::Start);
+    let sample_ticks = u64::from(CLOCK_HZ) / 400;
+    let t = clock.now();
+    for i in 0..REPEAT {
+        sync.on_imu_bytes(&message[..len], now + i * sample_ticks);
+    }
+    let per_imu_integrated = instructions(&clock, t) / REPEAT;
+    now += REPEAT * sample_ticks;
+    let t = clock.now();
+    let mut queueing = 0;
+    for _ in 0..REPEAT {
+        let q = clock.now();
+        for i in 0..4 {
+            sync.on_imu_bytes(&message[..len], now + i * sample_ticks);
+        }
+        queueing += clock.now() - q;
+        now += flush;
+        let _ = sync.poll(now, still, &mut gpr, &mut host);
+    }
+    let per_frame_increments = ((clock.now() - t - queueing) * INSTRUCTIONS_PER_TICK) / REPEAT;
+
     hprintln!("cost.imu_message_instructions {}", per_imu);
     hprintln!(
         "cost.encoder_sample_instructions {}",
@@ -186,6 +216,14 @@ fn main() -> ! {
     hprintln!("cost.gpr_trace_instructions {}", per_trace);
     hprintln!("cost.frame_10ms_instructions {}", per_frame);
     hprintln!("cost.idle_poll_instructions {}", per_idle_poll);
+    hprintln!(
+        "cost.imu_message_integrated_instructions {}",
+        per_imu_integrated
+    );
+    hprintln!(
+        "cost.frame_10ms_increments_instructions {}",
+        per_frame_increments
+    );
     hprintln!("cost.stack_bytes {}", stack_used(top));
     debug::exit(debug::EXIT_SUCCESS);
     loop {}
