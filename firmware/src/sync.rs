@@ -226,14 +226,14 @@ impl SensorSync {
 
     /// Takes bytes from the IMU's port, the last of which arrived at `last_byte_tick`.
     pub fn on_imu_bytes(&mut self, bytes: &[u8], last_byte_tick: u64) {
-        if !self.streaming {
-            // Parsed all the same, so that the parser is in step when streaming starts.
-            self.imu.push(bytes, last_byte_tick, |_| {});
-            return;
-        }
-        let (outbox, increments) = (&mut self.outbox, &mut self.imu_increments);
+        // One closure, so that the parser is instantiated once and its per-byte step stays
+        // inlined. Bytes are parsed when not streaming too, so that the parser is in step
+        // when streaming starts.
+        let (streaming, outbox, increments) =
+            (self.streaming, &mut self.outbox, &mut self.imu_increments);
         self.imu
             .push(bytes, last_byte_tick, |r: ImuReading| match increments {
+                _ if !streaming => {}
                 Some(integrator) => {
                     if let Some(increment) = integrator.push(r) {
                         outbox.push_imu_increment(increment, last_byte_tick);
