@@ -9,6 +9,7 @@
 //! - [`imu`]: the XSENS MTi-30's XBus MTData2 messages.
 //! - [`increments`]: IMU samples integrated into coning- and sculling-corrected increments.
 //! - [`gpr`]: when to take a trace, the Noggin's serial protocol, a pulse trigger.
+//! - [`ring`]: circular DMA reception: laps detected, bytes lost counted, bursts stamped.
 //! - [`outbox`]: bounded per-stream queues, the drop policy, packing frames for the host.
 //! - [`sync`]: the board's logic: commands, sampling, triggering, statistics.
 #![cfg_attr(not(test), no_std)]
@@ -19,4 +20,5 @@ pub mod gpr;
 pub mod imu;
 pub mod increments;
 pub mod outbox;
+pub mod ring;
 pub mod sync;

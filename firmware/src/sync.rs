@@ -262,9 +262,11 @@ impl SensorSync {
         }
     }
 
-    /// Counts bytes a UART lost to overrun.
-    pub fn on_uart_overrun(&mut self) {
-        self.uart_overruns += 1;
+    /// Counts bytes a receiver lost: a UART overrun (a byte at least), or bytes a circular
+    /// DMA overwrote before they were read.
+    pub fn on_bytes_lost(&mut self, bytes: u64) {
+        let bytes = u32::try_from(bytes).unwrap_or(u32::MAX);
+        self.uart_overruns = self.uart_overruns.saturating_add(bytes);
     }
 
     /// Runs everything that is due at `now`: encoder samples, GPR triggers and timeouts,

@@ -351,7 +351,8 @@ pub struct Stats {
     pub frames_sent: u32,
     /// Messages dropped before they reached the link.
     pub dropped: DropCounts,
-    /// Bytes lost by UART receivers (overrun errors), all ports together.
+    /// Bytes lost by the receivers, all ports together: UART overruns (a byte each, at least)
+    /// and bytes a circular DMA overwrote before the board read them.
     pub uart_overruns: u32,
     /// IMU messages with a bad checksum.
     pub imu_checksum_errors: u32,

@@ -11,200 +11,91 @@
 //! | radar trigger out | PA8 | push-pull, a 10 µs high pulse per trace (`TriggerOutput::Pulse`) |
 //!
 //! TIM5 runs free at 84 MHz over 32 bits and is the board clock. Received bytes land in
-//! circular DMA buffers that the main loop drains, so no byte waits on an interrupt; frames
-//! to the host go out whole by DMA (DMA1 stream 6).
+//! circular DMA buffers that the main loop drains; the DMA's transfer-complete interrupts
+//! count its laps, so a lapped reader counts what it lost, and the USARTs' idle-line and
+//! error interrupts mark when a burst ended (IMU messages are stamped at arrival) and count
+//! overruns. Frames to the host go out whole by DMA (DMA1 stream 6). The drivers are in
+//! `drivers.rs`; this file is wiring.
 #![no_std]
 #![no_main]
 
+mod drivers;
+
 use panic_halt as _;
 
-use core::sync::atomic::{compiler_fence, Ordering};
 use cortex_m_rt::entry;
-use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
-use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
+use drivers::{BlockingTx, DmaRx, DmaTx, Encoder, RxPort, Tim5, CLOCK_HZ};
+use groundenc_firmware::clock::ExtendedClock;
+use groundenc_firmware::encoder::HardwareEncoder;
 use groundenc_firmware::gpr::{PulseTrigger, RadarPort};
+use groundenc_firmware::ring::RingRead;
 use groundenc_firmware::sync::SensorSync;
 use groundenc_protocol::MAX_FRAME_LEN;
-use stm32f4xx_hal::dma::traits::{PeriAddress, Stream};
-use stm32f4xx_hal::dma::{DmaChannel, DmaDirection, StreamsTuple};
-use stm32f4xx_hal::pac;
+use stm32f4xx_hal::dma::traits::PeriAddress;
+use stm32f4xx_hal::dma::{DmaChannel, StreamsTuple};
 use stm32f4xx_hal::prelude::*;
 use stm32f4xx_hal::qei::Qei;
 use stm32f4xx_hal::rcc::{Config, Enable};
-use stm32f4xx_hal::serial::{config::Config as SerialConfig, config::DmaConfig, Serial, TxISR};
+use stm32f4xx_hal::serial::{config::Config as SerialConfig, config::DmaConfig, Serial};
+use stm32f4xx_hal::{interrupt, pac};
 
-/// TIM5's clock: APB1 timers at twice the 42 MHz APB1 clock.
-const CLOCK_HZ: u32 = 84_000_000;
-/// Bytes of each circular receive buffer: milliseconds of traffic at the highest baud.
-const RX_BUFFER_LEN: usize = 1024;
+/// The host link's, the GPR's and the IMU's receive ports, shared with their interrupts.
+static HOST_RX: RxPort = RxPort::new();
+static GPR_RX: RxPort = RxPort::new();
+static IMU_RX: RxPort = RxPort::new();
 
-/// TIM5, free-running: the board clock, and the capture of encoder A's edges.
-struct Tim5;
-
-impl Tim5 {
-    fn start(tim: &pac::TIM5) -> Self {
-        tim.psc().write(|w| w.psc().set(0));
-        tim.arr().write(|w| w.arr().set(u32::MAX));
-        // Channel 1 captures TI1 on both edges.
-        tim.ccmr1_input().modify(|_, w| w.cc1s().ti1());
-        tim.ccer()
-            .modify(|_, w| w.cc1p().set_bit().cc1np().set_bit().cc1e().set_bit());
-        tim.egr().write(|w| w.ug().set_bit());
-        tim.cr1().modify(|_, w| w.cen().set_bit());
-        Self
-    }
-
-    fn regs() -> &'static pac::tim5::RegisterBlock {
-        // SAFETY: read-only uses of TIM5's counter and capture registers after `start`.
-        unsafe { &*pac::TIM5::ptr() }
-    }
+fn usart(ptr: *const pac::usart1::RegisterBlock) -> &'static pac::usart1::RegisterBlock {
+    // SAFETY: a USART's register block; its status and data registers are read by its one
+    // interrupt, its control registers written once before that interrupt is unmasked.
+    unsafe { &*ptr }
 }
 
-impl HardwareCounter for Tim5 {
-    const BITS: u32 = 32;
-    fn count(&self) -> u32 {
-        Self::regs().cnt().read().bits()
-    }
+/// Transfers left on DMA `dma`'s `stream`.
+fn ndtr(dma: *const pac::dma2::RegisterBlock, stream: usize) -> u16 {
+    // SAFETY: a read of a DMA stream's NDTR register, which has no side effect.
+    unsafe { &*dma }.st(stream).ndtr().read().ndt().bits()
 }
 
-/// TIM2 in encoder mode, with TIM5's capture of the last A edge.
-struct Encoder<'c> {
-    qei: Qei<pac::TIM2>,
-    clock: &'c ExtendedClock<Tim5>,
+#[interrupt]
+fn DMA1_STREAM5() {
+    // SAFETY: the write-1-to-clear flag register of the stream this interrupt is for.
+    unsafe { &*pac::DMA1::ptr() }
+        .hifcr()
+        .write(|w| w.ctcif5().clear());
+    HOST_RX.on_lap();
 }
 
-impl EncoderTimer for Encoder<'_> {
-    const BITS: u32 = 32;
-    fn count(&mut self) -> u32 {
-        self.qei.count()
-    }
-    fn captured_edge_tick(&mut self) -> Option<u64> {
-        let tim = Tim5::regs();
-        if tim.sr().read().cc1if().bit_is_clear() {
-            return None;
-        }
-        // Reading CCR1 clears the flag; the capture is at most one wrap old.
-        let captured = tim.ccr1().read().bits();
-        let now = self.clock.now();
-        Some(now - u64::from((now as u32).wrapping_sub(captured)))
-    }
+#[interrupt]
+fn DMA2_STREAM2() {
+    // SAFETY: as for DMA1_STREAM5.
+    unsafe { &*pac::DMA2::ptr() }
+        .lifcr()
+        .write(|w| w.ctcif2().clear());
+    GPR_RX.on_lap();
 }
 
-/// A USART receiver draining a circular DMA buffer.
-struct DmaRx<S> {
-    stream: S,
-    buffer: &'static [u8; RX_BUFFER_LEN],
-    read: usize,
+#[interrupt]
+fn DMA2_STREAM1() {
+    // SAFETY: as for DMA1_STREAM5.
+    unsafe { &*pac::DMA2::ptr() }
+        .lifcr()
+        .write(|w| w.ctcif1().clear());
+    IMU_RX.on_lap();
 }
 
-impl<S: Stream> DmaRx<S> {
-    /// Starts `stream` copying from `peripheral` into `buffer` forever.
-    fn start(
-        mut stream: S,
-        channel: DmaChannel,
-        peripheral: u32,
-        buffer: &'static mut [u8; RX_BUFFER_LEN],
-    ) -> Self {
-        stream.set_channel(channel);
-        stream.set_direction(DmaDirection::PeripheralToMemory);
-        stream.set_peripheral_address(peripheral);
-        stream.set_memory_address(buffer.as_ptr() as u32);
-        stream.set_number_of_transfers(RX_BUFFER_LEN as u16);
-        stream.set_memory_increment(true);
-        stream.set_peripheral_increment(false);
-        stream.set_circular_mode(true);
-        compiler_fence(Ordering::SeqCst);
-        // SAFETY: the stream is configured and `buffer` lives forever.
-        unsafe { stream.enable() };
-        Self {
-            stream,
-            buffer,
-            read: 0,
-        }
-    }
-
-    /// Copies the bytes the DMA wrote since the last call into `out`; returns how many.
-    fn read_available(&mut self, out: &mut [u8]) -> usize {
-        let write =
-            (RX_BUFFER_LEN - usize::from(self.stream.number_of_transfers())) % RX_BUFFER_LEN;
-        let mut n = 0;
-        while self.read != write && n < out.len() {
-            compiler_fence(Ordering::SeqCst);
-            // SAFETY: the DMA writes ahead of `write`; this byte is behind it.
-            out[n] = unsafe { core::ptr::read_volatile(&self.buffer[self.read]) };
-            self.read = (self.read + 1) % RX_BUFFER_LEN;
-            n += 1;
-        }
-        n
-    }
+#[interrupt]
+fn USART2() {
+    HOST_RX.on_usart(usart(pac::USART2::ptr()), || ndtr(pac::DMA1::ptr(), 5));
 }
 
-/// The host link's transmitter: whole frames by DMA, from a buffer the frame is copied to.
-struct DmaTx<S> {
-    stream: S,
-    buffer: &'static mut [u8; MAX_FRAME_LEN],
+#[interrupt]
+fn USART1() {
+    GPR_RX.on_usart(usart(pac::USART1::ptr()), || ndtr(pac::DMA2::ptr(), 2));
 }
 
-impl<S: Stream> DmaTx<S> {
-    /// `stream` writing to `peripheral` (a USART's data register) on `channel`.
-    fn new(
-        mut stream: S,
-        channel: DmaChannel,
-        peripheral: u32,
-        buffer: &'static mut [u8; MAX_FRAME_LEN],
-    ) -> Self {
-        stream.set_channel(channel);
-        stream.set_direction(DmaDirection::MemoryToPeripheral);
-        stream.set_peripheral_address(peripheral);
-        stream.set_memory_address(buffer.as_ptr() as u32);
-        stream.set_memory_increment(true);
-        stream.set_peripheral_increment(false);
-        stream.set_circular_mode(false);
-        Self { stream, buffer }
-    }
-
-    /// True when the last frame has been handed to the USART.
-    fn is_idle(&self) -> bool {
-        !self.stream.is_enabled()
-    }
-
-    /// Starts sending `frame` (at most `MAX_FRAME_LEN` bytes; the caller waits for idle).
-    fn send(&mut self, frame: &[u8]) {
-        let n = frame.len().min(MAX_FRAME_LEN);
-        self.buffer[..n].copy_from_slice(&frame[..n]);
-        self.stream.clear_all_flags();
-        self.stream.set_number_of_transfers(n as u16);
-        compiler_fence(Ordering::SeqCst);
-        // SAFETY: the stream is idle and configured, and the buffer lives forever.
-        unsafe { self.stream.enable() };
-    }
-}
-
-/// A USART transmitter that blocks for its first byte, as embedded-io asks.
-struct BlockingTx<T>(T);
-
-impl<T: embedded_io::ErrorType> embedded_io::ErrorType for BlockingTx<T> {
-    type Error = T::Error;
-}
-
-impl<T: embedded_io::Write> embedded_io::Write for BlockingTx<T> {
-    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
-        loop {
-            let n = self.0.write(buf)?;
-            if n > 0 || buf.is_empty() {
-                return Ok(n);
-            }
-        }
-    }
-    fn flush(&mut self) -> Result<(), Self::Error> {
-        self.0.flush()
-    }
-}
-
-impl<T: embedded_io::Write + TxISR> embedded_io::WriteReady for BlockingTx<T> {
-    fn write_ready(&mut self) -> Result<bool, Self::Error> {
-        Ok(self.0.is_tx_empty())
-    }
+#[interrupt]
+fn USART6() {
+    IMU_RX.on_usart(usart(pac::USART6::ptr()), || ndtr(pac::DMA2::ptr(), 1));
 }
 
 #[entry]
@@ -263,7 +154,7 @@ fn main() -> ! {
     ) else {
         panic!("USART1")
     };
-    let Ok(imu) = Serial::new(
+    let Ok(_imu) = Serial::<_, u8>::new(
         dp.USART6,
         (gpioc.pc6, gpioc.pc7),
         serial(config.imu_baud),
@@ -271,9 +162,8 @@ fn main() -> ! {
     ) else {
         panic!("USART6")
     };
-    let (host_tx, host_rx) = host.split();
-    let (gpr_tx, gpr_rx) = gpr.split();
-    let (_imu_tx, imu_rx) = imu.split();
+    let (host_tx, _) = host.split();
+    let (gpr_tx, _) = gpr.split();
     let pulse = PulseTrigger::new(
         gpioa.pa8.into_push_pull_output(),
         cp.SYST.delay(&rcc.clocks),
@@ -289,33 +179,56 @@ fn main() -> ! {
 
     let dma1 = StreamsTuple::new(dp.DMA1, &mut rcc);
     let dma2 = StreamsTuple::new(dp.DMA2, &mut rcc);
-    let buffers = cortex_m::singleton!(: [[u8; RX_BUFFER_LEN]; 3] = [[0; RX_BUFFER_LEN]; 3]);
-    let Some([host_buf, gpr_buf, imu_buf]) = buffers.map(|b| b.each_mut()) else {
-        panic!("buffers made twice")
-    };
-    let mut host_rx = DmaRx::start(dma1.5, DmaChannel::Channel4, host_rx.address(), host_buf);
+    let (usart2, usart1, usart6) = (
+        usart(pac::USART2::ptr()),
+        usart(pac::USART1::ptr()),
+        usart(pac::USART6::ptr()),
+    );
+    let mut host_rx = DmaRx::start(dma1.5, DmaChannel::Channel4, usart2, &HOST_RX);
     let Some(tx_buf) = cortex_m::singleton!(: [u8; MAX_FRAME_LEN] = [0; MAX_FRAME_LEN]) else {
         panic!("buffer made twice")
     };
     let mut host_tx = DmaTx::new(dma1.6, DmaChannel::Channel4, host_tx_address, tx_buf);
-    let mut gpr_rx = DmaRx::start(dma2.2, DmaChannel::Channel4, gpr_rx.address(), gpr_buf);
-    let mut imu_rx = DmaRx::start(dma2.1, DmaChannel::Channel5, imu_rx.address(), imu_buf);
+    let mut gpr_rx = DmaRx::start(dma2.2, DmaChannel::Channel4, usart1, &GPR_RX);
+    let mut imu_rx = DmaRx::start(dma2.1, DmaChannel::Channel5, usart6, &IMU_RX);
+    for irq in [
+        pac::Interrupt::DMA1_STREAM5,
+        pac::Interrupt::DMA2_STREAM2,
+        pac::Interrupt::DMA2_STREAM1,
+        pac::Interrupt::USART2,
+        pac::Interrupt::USART1,
+        pac::Interrupt::USART6,
+    ] {
+        // SAFETY: each handler above touches only its own port and flags.
+        unsafe { cortex_m::peripheral::NVIC::unmask(irq) };
+    }
 
+    let imu_baud = config.imu_baud;
     let mut buf = [0u8; 128];
     loop {
         clock.catch_up();
         let now = clock.now();
-        let n = host_rx.read_available(&mut buf);
-        if n > 0 {
-            sync.on_host_bytes(&buf[..n], now);
+        let host = host_rx.read(&mut buf);
+        if host.len > 0 {
+            sync.on_host_bytes(&buf[..host.len], now);
         }
-        let n = gpr_rx.read_available(&mut buf);
-        if n > 0 {
-            sync.on_gpr_bytes(&buf[..n], now);
+        let gpr = gpr_rx.read(&mut buf);
+        if gpr.len > 0 {
+            sync.on_gpr_bytes(&buf[..gpr.len], now);
         }
-        let n = imu_rx.read_available(&mut buf);
-        if n > 0 {
-            sync.on_imu_bytes(&buf[..n], now);
+        // IMU messages are read when their burst has ended, stamped by its last byte.
+        let (imu, last_byte_tick) = imu_rx.read_bursts(&mut buf, clock, imu_baud);
+        if imu.len > 0 {
+            sync.on_imu_bytes(&buf[..imu.len], last_byte_tick);
+        }
+        let overruns = host_rx.take_overruns() + gpr_rx.take_overruns() + imu_rx.take_overruns();
+        let lost = [host, gpr, imu]
+            .iter()
+            .map(|r: &RingRead| r.lost)
+            .sum::<u64>()
+            + u64::from(overruns);
+        if lost > 0 {
+            sync.on_bytes_lost(lost);
         }
         let reading = encoder.update();
         // A UART error leaves the request unsent; the radar's timeout counts it.

@@ -135,7 +135,7 @@ fn main() -> ! {
         }
         for uart in [&mut host, &mut radar.serial, &mut imu] {
             if uart.take_overrun() {
-                sync.on_uart_overrun();
+                sync.on_bytes_lost(1);
             }
         }
         let n = stimulus.read_available(&mut buf);

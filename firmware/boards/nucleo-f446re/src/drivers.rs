@@ -1,0 +1,303 @@
+//! The NUCLEO-F446RE's drivers: TIM5 as the clock and encoder A's edge capture, TIM2's
+//! encoder mode, USART reception by circular DMA with its interrupts, the host link's DMA
+//! transmitter. The bookkeeping (laps, lost bytes, stamps) is `groundenc_firmware::ring`'s,
+//! tested on the host; this module reads the registers it needs.
+
+use core::cell::{Cell, UnsafeCell};
+use core::sync::atomic::{compiler_fence, AtomicU32, Ordering};
+
+use cortex_m::interrupt::Mutex;
+use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
+use groundenc_firmware::encoder::EncoderTimer;
+use groundenc_firmware::ring::{self, DmaRing, IdleMark, RingRead};
+use groundenc_protocol::MAX_FRAME_LEN;
+use stm32f4xx_hal::dma::traits::Stream;
+use stm32f4xx_hal::dma::{DmaChannel, DmaDirection};
+use stm32f4xx_hal::pac;
+use stm32f4xx_hal::prelude::*;
+use stm32f4xx_hal::qei::Qei;
+use stm32f4xx_hal::serial::TxISR;
+
+/// TIM5's clock: APB1 timers at twice the 42 MHz APB1 clock.
+pub const CLOCK_HZ: u32 = 84_000_000;
+
+/// Bytes of each circular receive buffer. The worst main-loop pass that `cargo xtask bench
+/// firmware` measures is about 30 000 instructions (a GPR reply, four IMU messages and a
+/// frame), 0.3 ms at 168 MHz; a lap of 1024 bytes at 921 600 baud takes 11 ms. A lap
+/// therefore means a stall some 40 times the worst pass, and is counted when it happens.
+pub const RX_BUFFER_LEN: usize = 1024;
+
+/// TIM5, free-running: the board clock, and the capture of encoder A's edges.
+pub struct Tim5;
+
+impl Tim5 {
+    /// Starts TIM5 counting at 84 MHz over 32 bits, capturing both edges on channel 1.
+    pub fn start(tim: &pac::TIM5) -> Self {
+        tim.psc().write(|w| w.psc().set(0));
+        tim.arr().write(|w| w.arr().set(u32::MAX));
+        // Channel 1 captures TI1 on both edges.
+        tim.ccmr1_input().modify(|_, w| w.cc1s().ti1());
+        tim.ccer()
+            .modify(|_, w| w.cc1p().set_bit().cc1np().set_bit().cc1e().set_bit());
+        tim.egr().write(|w| w.ug().set_bit());
+        tim.cr1().modify(|_, w| w.cen().set_bit());
+        Self
+    }
+
+    fn regs() -> &'static pac::tim5::RegisterBlock {
+        // SAFETY: read-only uses of TIM5's counter and capture registers after `start`.
+        unsafe { &*pac::TIM5::ptr() }
+    }
+}
+
+impl HardwareCounter for Tim5 {
+    const BITS: u32 = 32;
+    fn count(&self) -> u32 {
+        Self::regs().cnt().read().bits()
+    }
+}
+
+/// A 32-bit TIM5 reading from the last wrap, as 64-bit ticks (it is at most one wrap old).
+fn extend(clock: &ExtendedClock<Tim5>, count: u32) -> u64 {
+    let now = clock.now();
+    now - u64::from((now as u32).wrapping_sub(count))
+}
+
+/// TIM2 in encoder mode, with TIM5's capture of the last A edge.
+pub struct Encoder<'c> {
+    /// TIM2's quadrature count.
+    pub qei: Qei<pac::TIM2>,
+    /// The board clock.
+    pub clock: &'c ExtendedClock<Tim5>,
+}
+
+impl EncoderTimer for Encoder<'_> {
+    const BITS: u32 = 32;
+    fn count(&mut self) -> u32 {
+        self.qei.count()
+    }
+    fn captured_edge_tick(&mut self) -> Option<u64> {
+        let tim = Tim5::regs();
+        if tim.sr().read().cc1if().bit_is_clear() {
+            return None;
+        }
+        // Reading CCR1 clears the flag.
+        Some(extend(self.clock, tim.ccr1().read().bits()))
+    }
+}
+
+/// One receiving port: the buffer its DMA writes and what its interrupts count.
+///
+/// The buffer is never seen through a Rust reference: the DMA writes it behind the
+/// compiler's back, so every byte is read volatile through a raw pointer.
+pub struct RxPort {
+    buffer: UnsafeCell<[u8; RX_BUFFER_LEN]>,
+    // The DMA's laps: its transfer-complete interrupt is their only writer.
+    laps: AtomicU32,
+    // USART overruns: the USART interrupt is their only writer.
+    overruns: AtomicU32,
+    // (bytes written, TIM5's count) when the line last went idle.
+    idle: Mutex<Cell<Option<(u64, u32)>>>,
+}
+
+// SAFETY: the buffer is written by the DMA only and read by volatile reads; the counters
+// are atomics with one writer each; the idle mark is behind an interrupt-free mutex.
+unsafe impl Sync for RxPort {}
+
+impl RxPort {
+    /// A port with nothing received.
+    pub const fn new() -> Self {
+        Self {
+            buffer: UnsafeCell::new([0; RX_BUFFER_LEN]),
+            laps: AtomicU32::new(0),
+            overruns: AtomicU32::new(0),
+            idle: Mutex::new(Cell::new(None)),
+        }
+    }
+
+    fn byte(&self, i: usize) -> u8 {
+        // SAFETY: `i` is within the buffer (the ring reduces it modulo its length).
+        unsafe { core::ptr::read_volatile(self.buffer.get().cast::<u8>().add(i)) }
+    }
+
+    /// Bytes the DMA has written in all, from its laps and `ndtr` (transfers left).
+    fn written(&self, ndtr: impl Fn() -> u16) -> u64 {
+        let before = self.laps.load(Ordering::Acquire);
+        let position = (RX_BUFFER_LEN - usize::from(ndtr())) % RX_BUFFER_LEN;
+        let after = self.laps.load(Ordering::Acquire);
+        ring::written(before, position, after, RX_BUFFER_LEN)
+    }
+
+    /// From the DMA stream's transfer-complete interrupt: one more lap.
+    pub fn on_lap(&self) {
+        let laps = self.laps.load(Ordering::Relaxed);
+        self.laps.store(laps.wrapping_add(1), Ordering::Release);
+    }
+
+    /// From the USART's interrupt: counts an overrun, marks where the line went idle and
+    /// when, then clears both flags (a read of SR, then of DR).
+    pub fn on_usart(&self, usart: &pac::usart1::RegisterBlock, ndtr: impl Fn() -> u16) {
+        let sr = usart.sr().read();
+        if sr.ore().bit_is_set() {
+            let n = self.overruns.load(Ordering::Relaxed);
+            self.overruns.store(n.wrapping_add(1), Ordering::Release);
+        }
+        if sr.idle().bit_is_set() {
+            let mark = (self.written(ndtr), Tim5.count());
+            cortex_m::interrupt::free(|cs| self.idle.borrow(cs).set(Some(mark)));
+        }
+        let _ = usart.dr().read();
+    }
+}
+
+/// A USART receiver draining its port's circular DMA buffer.
+pub struct DmaRx<S: 'static> {
+    stream: S,
+    port: &'static RxPort,
+    ring: DmaRing<RX_BUFFER_LEN>,
+    overruns_seen: u32,
+}
+
+impl<S: Stream> DmaRx<S> {
+    /// Starts `stream` copying from the USART at `usart` into `port` forever, with the
+    /// transfer-complete interrupt counting its laps; the USART's idle-line and error
+    /// interrupts are enabled (their handler calls [`RxPort::on_usart`]).
+    pub fn start(
+        mut stream: S,
+        channel: DmaChannel,
+        usart: &pac::usart1::RegisterBlock,
+        port: &'static RxPort,
+    ) -> Self {
+        stream.set_channel(channel);
+        stream.set_direction(DmaDirection::PeripheralToMemory);
+        stream.set_peripheral_address(usart.dr().as_ptr() as u32);
+        stream.set_memory_address(port.buffer.get() as u32);
+        stream.set_number_of_transfers(RX_BUFFER_LEN as u16);
+        stream.set_memory_increment(true);
+        stream.set_peripheral_increment(false);
+        stream.set_circular_mode(true);
+        stream.clear_all_flags();
+        stream.listen_transfer_complete();
+        usart.cr1().modify(|_, w| w.idleie().set_bit());
+        usart.cr3().modify(|_, w| w.eie().set_bit());
+        compiler_fence(Ordering::SeqCst);
+        // SAFETY: the stream is configured and the port's buffer lives forever.
+        unsafe { stream.enable() };
+        Self {
+            stream,
+            port,
+            ring: DmaRing::new(),
+            overruns_seen: 0,
+        }
+    }
+
+    fn written(&self) -> u64 {
+        self.port.written(|| self.stream.number_of_transfers())
+    }
+
+    /// Copies the bytes received since the last call into `out`.
+    pub fn read(&mut self, out: &mut [u8]) -> RingRead {
+        let until = self.written();
+        self.ring.read(until, out, |i| self.port.byte(i))
+    }
+
+    /// Copies the bytes up to the end of the last burst (where the line last went idle)
+    /// into `out`; returns what it read and the tick of the last byte read.
+    pub fn read_bursts(
+        &mut self,
+        out: &mut [u8],
+        clock: &ExtendedClock<Tim5>,
+        baud: u32,
+    ) -> (RingRead, u64) {
+        let idle = cortex_m::interrupt::free(|cs| self.port.idle.borrow(cs).get());
+        let mark = idle.map(|(written, count)| IdleMark {
+            written,
+            tick: extend(clock, count),
+        });
+        let char_ticks = u64::from(CLOCK_HZ) * 10 / u64::from(baud.max(1));
+        let (until, tick) = IdleMark::read_until(
+            mark,
+            self.written(),
+            clock.now(),
+            char_ticks,
+            (RX_BUFFER_LEN / 2) as u64,
+        );
+        (self.ring.read(until, out, |i| self.port.byte(i)), tick)
+    }
+
+    /// Overruns counted since the last call.
+    pub fn take_overruns(&mut self) -> u32 {
+        let total = self.port.overruns.load(Ordering::Acquire);
+        let new = total.wrapping_sub(self.overruns_seen);
+        self.overruns_seen = total;
+        new
+    }
+}
+
+/// The host link's transmitter: whole frames by DMA, from a buffer the frame is copied to.
+pub struct DmaTx<S> {
+    stream: S,
+    buffer: &'static mut [u8; MAX_FRAME_LEN],
+}
+
+impl<S: Stream> DmaTx<S> {
+    /// `stream` writing to `peripheral` (a USART's data register) on `channel`.
+    pub fn new(
+        mut stream: S,
+        channel: DmaChannel,
+        peripheral: u32,
+        buffer: &'static mut [u8; MAX_FRAME_LEN],
+    ) -> Self {
+        stream.set_channel(channel);
+        stream.set_direction(DmaDirection::MemoryToPeripheral);
+        stream.set_peripheral_address(peripheral);
+        stream.set_memory_address(buffer.as_ptr() as u32);
+        stream.set_memory_increment(true);
+        stream.set_peripheral_increment(false);
+        stream.set_circular_mode(false);
+        Self { stream, buffer }
+    }
+
+    /// True when the last frame has been handed to the USART.
+    pub fn is_idle(&self) -> bool {
+        !self.stream.is_enabled()
+    }
+
+    /// Starts sending `frame` (at most `MAX_FRAME_LEN` bytes; the caller waits for idle).
+    pub fn send(&mut self, frame: &[u8]) {
+        let n = frame.len().min(MAX_FRAME_LEN);
+        self.buffer[..n].copy_from_slice(&frame[..n]);
+        self.stream.clear_all_flags();
+        self.stream.set_number_of_transfers(n as u16);
+        compiler_fence(Ordering::SeqCst);
+        // SAFETY: the stream is idle and configured, and the buffer lives forever.
+        unsafe { self.stream.enable() };
+    }
+}
+
+/// A USART transmitter that blocks for its first byte, as embedded-io asks.
+pub struct BlockingTx<T>(pub T);
+
+impl<T: embedded_io::ErrorType> embedded_io::ErrorType for BlockingTx<T> {
+    type Error = T::Error;
+}
+
+impl<T: embedded_io::Write> embedded_io::Write for BlockingTx<T> {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        loop {
+            let n = self.0.write(buf)?;
+            if n > 0 || buf.is_empty() {
+                return Ok(n);
+            }
+        }
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        self.0.flush()
+    }
+}
+
+impl<T: embedded_io::Write + TxISR> embedded_io::WriteReady for BlockingTx<T> {
+    fn write_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(self.0.is_tx_empty())
+    }
+}
