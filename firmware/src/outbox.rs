@@ -11,11 +11,15 @@
 use groundenc_protocol::framing::{FrameBuilder, MAX_FRAME_LEN};
 use groundenc_protocol::{
     BoardMessage, DropCounts, EncoderSample, Envelope, GprTrace, ImuIncrement, ImuSample, Stream,
+    TimeSync,
 };
 use heapless::Deque;
 
 /// Replies and status messages waiting.
 pub const CONTROL_QUEUE_LEN: usize = 8;
+/// `TimeSync` replies waiting (a ping's reply is small; a queue of its own takes it out
+/// first without moving the other replies, each the size of a trace).
+pub const TIME_SYNC_QUEUE_LEN: usize = 4;
 /// GPR traces waiting (about 400 bytes each at 201 samples).
 pub const GPR_QUEUE_LEN: usize = 4;
 /// IMU samples waiting (80 ms at 400 Hz), or increments.
@@ -26,6 +30,7 @@ pub const ENCODER_QUEUE_LEN: usize = 32;
 /// The queues.
 pub struct Outbox {
     control: Deque<Envelope<BoardMessage>, CONTROL_QUEUE_LEN>,
+    time_syncs: Deque<Envelope<TimeSync>, TIME_SYNC_QUEUE_LEN>,
     gpr: Deque<Envelope<GprTrace>, GPR_QUEUE_LEN>,
     imu: Deque<Envelope<ImuMessage>, IMU_QUEUE_LEN>,
     encoder: Deque<Envelope<EncoderSample>, ENCODER_QUEUE_LEN>,
@@ -76,6 +81,7 @@ impl Outbox {
     pub const fn new() -> Self {
         Self {
             control: Deque::new(),
+            time_syncs: Deque::new(),
             gpr: Deque::new(),
             imu: Deque::new(),
             encoder: Deque::new(),
@@ -105,7 +111,13 @@ impl Outbox {
     pub fn push_control(&mut self, message: BoardMessage, tick: u64) {
         let seq = self.seq(message.stream());
         self.touch(tick);
-        if push_dropping_oldest(&mut self.control, Envelope { seq, message }) {
+        let dropped = match message {
+            BoardMessage::TimeSync(message) => {
+                push_dropping_oldest(&mut self.time_syncs, Envelope { seq, message })
+            }
+            message => push_dropping_oldest(&mut self.control, Envelope { seq, message }),
+        };
+        if dropped {
             self.dropped.other += 1;
         }
     }
@@ -158,7 +170,11 @@ impl Outbox {
 
     /// Messages waiting.
     pub fn len(&self) -> usize {
-        self.control.len() + self.gpr.len() + self.imu.len() + self.encoder.len()
+        self.time_syncs.len()
+            + self.control.len()
+            + self.gpr.len()
+            + self.imu.len()
+            + self.encoder.len()
     }
 
     /// True when nothing waits.
@@ -175,26 +191,35 @@ impl Outbox {
         self.encoder.clear();
         self.next_seq = [0; Stream::ALL.len()];
         self.dropped = DropCounts::default();
-        self.oldest_tick = self.control.front().map(|_| self.oldest_tick.unwrap_or(0));
+        let replies_wait = !(self.control.is_empty() && self.time_syncs.is_empty());
+        self.oldest_tick = replies_wait.then(|| self.oldest_tick.unwrap_or(0));
     }
 
-    /// Moves waiting messages into `frame`, in priority order, while they fit; a
-    /// `TimeSync` is stamped with `now`, when its frame starts to leave (the host's two-way
-    /// time transfer needs the send time, not the time it was queued).
+    /// Moves waiting messages into `frame`, in priority order, while they fit. A waiting
+    /// `TimeSync` goes first and alone, stamped with `now`, when its frame starts to leave
+    /// (the host's two-way time transfer needs the send time, not the time it was queued):
+    /// only its own short encoding lies between the stamp and its first byte, and it goes
+    /// when the link is idle, not behind a frame still in a UART's FIFO.
     pub fn pack(&mut self, frame: &mut FrameBuilder, now: u64) {
-        for envelope in self.control.iter_mut() {
-            if let BoardMessage::TimeSync(t) = &mut envelope.message {
-                t.board_send_tick = now;
-            }
-        }
-        // Err only says that the frame is full; what did not fit stays queued.
-        let _ = self.pack_while_it_fits(frame);
+        // Err only says that the frame is closed; what did not go in stays queued.
+        let _ = self.pack_while_it_fits(frame, now);
         if self.is_empty() {
             self.oldest_tick = None;
         }
     }
 
-    fn pack_while_it_fits(&mut self, frame: &mut FrameBuilder) -> Result<(), FrameFull> {
+    fn pack_while_it_fits(
+        &mut self,
+        frame: &mut FrameBuilder,
+        now: u64,
+    ) -> Result<(), FrameClosed> {
+        if let Some(Envelope { seq, mut message }) = self.time_syncs.pop_front() {
+            message.board_send_tick = now;
+            let message = BoardMessage::TimeSync(message);
+            // Cannot fail: a TimeSync fits an empty frame.
+            let _ = frame.push(&Envelope { seq, message });
+            return Err(FrameClosed);
+        }
         drain(&mut self.control, frame, |m| m, Some)?;
         drain(&mut self.gpr, frame, BoardMessage::GprTrace, |m| match m {
             BoardMessage::GprTrace(t) => Some(t),
@@ -218,8 +243,9 @@ impl Outbox {
     }
 }
 
-/// The frame has no room for the next message.
-struct FrameFull;
+/// Nothing more goes in this frame: it has no room for the next message, or it carries a
+/// `TimeSync`.
+struct FrameClosed;
 
 /// Moves a queue's messages into `frame` until one does not fit, which goes back to the front.
 /// `wrap` and `unwrap` convert between the queue's type and [`BoardMessage`].
@@ -228,7 +254,7 @@ fn drain<T, const N: usize>(
     frame: &mut FrameBuilder,
     wrap: fn(T) -> BoardMessage,
     unwrap: fn(BoardMessage) -> Option<T>,
-) -> Result<(), FrameFull> {
+) -> Result<(), FrameClosed> {
     while let Some(Envelope { seq, message }) = queue.pop_front() {
         let envelope = Envelope {
             seq,
@@ -239,7 +265,7 @@ fn drain<T, const N: usize>(
                 // Cannot fail: the slot was just freed.
                 let _ = queue.push_front(Envelope { seq, message });
             }
-            return Err(FrameFull);
+            return Err(FrameClosed);
         }
     }
     Ok(())
@@ -409,24 +435,57 @@ mod tests {
         let wire = tx.next_frame(&mut outbox, 1_250, 250).unwrap().to_vec();
         let mut deframer: Deframer = Deframer::new();
         let (frame, _) = deframer.feed(&wire);
-        let first = frame
+        let messages: std::vec::Vec<_> = frame
             .unwrap()
             .unwrap()
             .messages::<Envelope<BoardMessage>>()
-            .next();
-        let Some(Ok(Envelope {
+            .collect();
+        let [Ok(Envelope {
             message: BoardMessage::TimeSync(sent),
             ..
-        })) = first
+        })] = &messages[..]
         else {
-            panic!("the reply first: {first:?}")
+            panic!("the reply alone: {messages:?}")
         };
         assert_eq!(
-            sent,
+            *sent,
             TimeSync {
                 board_send_tick: 1_250,
                 ..reply
             }
+        );
+        // The IMU sample goes in the next frame: the reply's is its own.
+        assert!(tx.next_frame(&mut outbox, 1_250, 250).is_some());
+        assert!(outbox.is_empty());
+    }
+
+    #[test]
+    fn a_time_sync_goes_first_and_alone_ahead_of_other_replies() {
+        let mut outbox = Outbox::new();
+        outbox.push_control(
+            BoardMessage::Ack(groundenc_protocol::Ack { command_seq: 1 }),
+            0,
+        );
+        let reply = TimeSync {
+            ping_seq: 2,
+            host_send_ns: 0,
+            board_receive_tick: 0,
+            board_send_tick: 0,
+        };
+        outbox.push_control(BoardMessage::TimeSync(reply), 0);
+        outbox.push_imu(imu(0), 0);
+        let kinds = |frame: &mut FrameBuilder| -> std::vec::Vec<Stream> {
+            unpack(frame).iter().map(|e| e.message.stream()).collect()
+        };
+        let mut frames = std::vec::Vec::new();
+        while !outbox.is_empty() {
+            let mut frame = FrameBuilder::new();
+            outbox.pack(&mut frame, 7);
+            frames.push(kinds(&mut frame));
+        }
+        assert_eq!(
+            frames,
+            [vec![Stream::TimeSync], vec![Stream::Reply, Stream::Imu]]
         );
     }
 

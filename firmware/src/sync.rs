@@ -284,14 +284,24 @@ impl SensorSync {
         H: embedded_io::Write + embedded_io::WriteReady,
     {
         self.poll_sensors(now, encoder, radar)?;
+        self.transmit(now, host)
+    }
+
+    /// Writes frames to the host as far as its UART takes them, packing the next when one
+    /// is due; `now` is when this is called, which stamps a `TimeSync` (a board whose loop
+    /// does other work first reads its clock again for it).
+    pub fn transmit<H>(&mut self, now: u64, host: &mut H) -> Result<(), PortFault>
+    where
+        H: embedded_io::Write + embedded_io::WriteReady,
+    {
         let flush_ticks = self.flush_ticks();
         self.tx
             .poll(&mut self.outbox, now, flush_ticks, host)
             .map_err(|e| PortFault::Host(e.kind()))
     }
 
-    /// [`SensorSync::poll`] without the host link, for boards that send frames by DMA with
-    /// [`SensorSync::next_frame`].
+    /// [`SensorSync::poll`] without the host link, which [`SensorSync::transmit`] or, for
+    /// boards that send frames by DMA, [`SensorSync::next_frame`] serves.
     pub fn poll_sensors<G, P>(
         &mut self,
         now: u64,

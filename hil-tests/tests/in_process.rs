@@ -211,6 +211,13 @@ fn bad_commands_are_refused_with_their_reason() {
     assert_eq!(
         replies,
         [
+            // A TimeSync goes first and alone; its frame left at the 10 ms flush.
+            &BoardMessage::TimeSync(TimeSync {
+                ping_seq: ping,
+                host_send_ns: 42,
+                board_receive_tick: 0,
+                board_send_tick: u64::from(CLOCK_HZ) / 100
+            }),
             &BoardMessage::Nack(Nack {
                 command_seq: Some(bad),
                 reason: NackReason::InvalidConfig(ConfigField::GprPoints)
@@ -219,13 +226,6 @@ fn bad_commands_are_refused_with_their_reason() {
             &BoardMessage::Nack(Nack {
                 command_seq: Some(busy),
                 reason: NackReason::Busy
-            }),
-            &BoardMessage::TimeSync(TimeSync {
-                ping_seq: ping,
-                host_send_ns: 42,
-                board_receive_tick: 0,
-                // Its frame left at the 10 ms flush.
-                board_send_tick: u64::from(CLOCK_HZ) / 100
             }),
         ]
     );

@@ -768,38 +768,8 @@ fn firmware_figures() -> Result<()> {
         let (flash, ram) = image_size(&root.join(image))?;
         println!("firmware image {image}: flash {flash} B, static RAM {ram} B");
     }
-    let cost_image = root.join(QEMU_IMAGE).with_file_name("cost");
-    let out = Command::new("qemu-system-arm")
-        .args([
-            "-machine",
-            "mps2-an386",
-            "-display",
-            "none",
-            "-monitor",
-            "none",
-        ])
-        .args([
-            "-serial",
-            "null",
-            "-semihosting-config",
-            "enable=on,target=native",
-        ])
-        .args(["-icount", "shift=0", "-kernel"])
-        .arg(&cost_image)
-        .output()
-        .context("cannot run qemu-system-arm (cargo xtask setup)")?;
-    let text = String::from_utf8_lossy(&out.stdout);
-    if !out.status.success() {
-        bail!("the cost image failed ({}): {text}", out.status);
-    }
-    let figure = |name: &str| -> Result<f64> {
-        text.lines()
-            .find_map(|l| l.strip_prefix(&format!("cost.{name} ")))
-            .with_context(|| format!("the cost image printed no {name}"))?
-            .trim()
-            .parse()
-            .with_context(|| format!("{name} is not a number"))
-    };
+    let text = run_qemu_image(&root.join(QEMU_IMAGE).with_file_name("cost"))?;
+    let figure = |name: &str| figure_in(&text, &format!("cost.{name}"));
     // The nominal mix of the link budget, and one frame per 10 ms: with IMU samples, and
     // with the IMU integrated on board into increments at 100 Hz.
     let common = [
@@ -850,7 +820,53 @@ fn firmware_figures() -> Result<()> {
         "  worst-case stack of this workload: {} B",
         figure("stack_bytes")?
     );
+    let stamps = run_qemu_image(&root.join(QEMU_IMAGE).with_file_name("stamps"))?;
+    let stamp = |name: &str| figure_in(&stamps, &format!("stamps.{name}"));
+    println!(
+        "TimeSync send stamps (QEMU -icount): the worst of {} is {:.2} µs from its frame's first byte (goal ≤ 5 µs)",
+        stamp("time_syncs")?,
+        stamp("worst_ns")? / 1e3
+    );
     Ok(())
+}
+
+/// What a measuring image printed on the semihosting console, run in QEMU with
+/// `-icount shift=0` (one instruction a nanosecond of virtual time).
+fn run_qemu_image(image: &Path) -> Result<String> {
+    let out = Command::new("qemu-system-arm")
+        .args([
+            "-machine",
+            "mps2-an386",
+            "-display",
+            "none",
+            "-monitor",
+            "none",
+        ])
+        .args([
+            "-serial",
+            "null",
+            "-semihosting-config",
+            "enable=on,target=native",
+        ])
+        .args(["-icount", "shift=0", "-kernel"])
+        .arg(image)
+        .output()
+        .context("cannot run qemu-system-arm (cargo xtask setup)")?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    if !out.status.success() {
+        bail!("{} failed ({}): {text}", image.display(), out.status);
+    }
+    Ok(text)
+}
+
+/// The number a measuring image printed after `name`.
+fn figure_in(text: &str, name: &str) -> Result<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(&format!("{name} ")))
+        .with_context(|| format!("the image printed no {name}"))?
+        .trim()
+        .parse()
+        .with_context(|| format!("{name} is not a number"))
 }
 
 /// (flash, static RAM) in bytes of an ELF image, from `size -A`.

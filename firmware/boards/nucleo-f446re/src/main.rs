@@ -234,7 +234,8 @@ fn main() -> ! {
         // A UART error leaves the request unsent; the radar's timeout counts it.
         let _ = sync.poll_sensors(now, reading, &mut radar);
         if host_tx.is_idle() {
-            if let Some(frame) = sync.next_frame(now) {
+            // The clock read again: a TimeSync in this frame is stamped as it leaves.
+            if let Some(frame) = sync.next_frame(clock.now()) {
                 host_tx.send(frame);
             }
         }

@@ -142,7 +142,9 @@ fn main() -> ! {
         quitting |= encoder.timer_mut().take(&buf[..n], now);
         let reading = encoder.update();
         // The UARTs cannot fail (their error type is Infallible).
-        let _ = sync.poll(now, reading, &mut radar, &mut host);
+        let _ = sync.poll_sensors(now, reading, &mut radar);
+        // The clock read again: a TimeSync in the next frame is stamped as it leaves.
+        let _ = sync.transmit(clock.now(), &mut host);
         if quitting && sync.is_drained() {
             debug::exit(debug::EXIT_SUCCESS);
         }
