@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use groundenc_dataset::RadarSettings;
 use groundenc_model::dataset::{NamedSequence, PairSet};
-use groundenc_model::evaluation::{evaluate, Errors};
+use groundenc_model::evaluation::{evaluate, Errors, BOOTSTRAP_RESAMPLES};
 use groundenc_model::model::{Model, Progress, TrainConfig};
 use groundenc_model::splits::{splits, Split};
 use std::path::{Path, PathBuf};
@@ -327,6 +327,28 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             share(row.within_2sigma),
             row.false_accepts,
             row.negatives
+        );
+    }
+    println!(
+        "95 % intervals, resampling sequences ({BOOTSTRAP_RESAMPLES} draws): linear over every \
+         revisit, cm; linear and engineered 4–20 over the accepted, cm; coverage; precision:"
+    );
+    let cm =
+        |v: Option<[f64; 2]>| v.map_or("—".to_owned(), |[lo, hi]| format!("{lo:.2}–{hi:.2}"));
+    let pc = |v: Option<[f64; 2]>| {
+        v.map_or("—".to_owned(), |[lo, hi]| {
+            format!("{:.0}–{:.0} %", 100.0 * lo, 100.0 * hi)
+        })
+    };
+    for (name, row) in rows() {
+        let i = &row.intervals_95;
+        println!(
+            "  {name:<10} {:>13} {:>13} {:>13} {:>10} {:>10}",
+            cm(i.rmse_all_linear_cm),
+            cm(i.rmse_accepted_linear_cm),
+            cm(i.rmse_accepted_engineered_window_cm),
+            pc(i.coverage),
+            pc(i.precision_5cm),
         );
     }
     Ok(())

@@ -8,6 +8,8 @@
 
 use std::collections::BTreeMap;
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::dataset::PairSet;
@@ -59,6 +61,80 @@ pub struct Row {
     pub within_1sigma: Option<f64>,
     /// Within two sigma.
     pub within_2sigma: Option<f64>,
+    /// 95 % intervals of the main figures, from resampling the row's sequences.
+    pub intervals_95: Intervals,
+}
+
+/// 95 % intervals from a sequence-level bootstrap: the row's sequences drawn with
+/// replacement [`BOOTSTRAP_RESAMPLES`] times (seeded, so a table is reproducible), each
+/// draw's figure computed over the pairs of the sequences drawn, and the 2.5 and 97.5
+/// percentiles taken. Pairs of one sequence share ground, conditions and a drive, so the
+/// sequence, not the pair, is the unit that varies. `None` with fewer than two sequences.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Intervals {
+    /// Of `rmse_all_cm.linear`.
+    pub rmse_all_linear_cm: Option<[f64; 2]>,
+    /// Of `rmse_accepted_cm.linear`.
+    pub rmse_accepted_linear_cm: Option<[f64; 2]>,
+    /// Of `rmse_accepted_cm.engineered_window`.
+    pub rmse_accepted_engineered_window_cm: Option<[f64; 2]>,
+    /// Of `coverage`.
+    pub coverage: Option<[f64; 2]>,
+    /// Of `precision_5cm`.
+    pub precision_5cm: Option<[f64; 2]>,
+}
+
+/// Resamplings of a bootstrap.
+pub const BOOTSTRAP_RESAMPLES: usize = 1000;
+
+/// The figures [`Intervals`] bounds, of one row.
+fn bootstrapped(row: &Row) -> [Option<f64>; 5] {
+    [
+        row.rmse_all_cm.linear,
+        row.rmse_accepted_cm.linear,
+        row.rmse_accepted_cm.engineered_window,
+        row.coverage,
+        row.precision_5cm,
+    ]
+}
+
+/// The 2.5 and 97.5 percentiles of `values` (nearest rank), if there are any.
+fn interval(mut values: Vec<f64>) -> Option<[f64; 2]> {
+    if values.is_empty() {
+        return None;
+    }
+    values.sort_by(f64::total_cmp);
+    let at = |q: f64| values[((q * values.len() as f64) as usize).min(values.len() - 1)];
+    Some([at(0.025), at(0.975)])
+}
+
+/// The sequence-level bootstrap of `sequences` (each its pairs).
+fn intervals(sequences: &[Vec<&Scored>]) -> Intervals {
+    if sequences.len() < 2 {
+        return Intervals::default();
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut draws: [Vec<f64>; 5] = Default::default();
+    for _ in 0..BOOTSTRAP_RESAMPLES {
+        let drawn: Vec<&Scored> = (0..sequences.len())
+            .flat_map(|_| {
+                sequences[rng.random_range(0..sequences.len())]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        for (figure, draw) in bootstrapped(&point_row(&drawn)).iter().zip(&mut draws) {
+            draw.extend(*figure);
+        }
+    }
+    let [all, accepted, engineered, coverage, precision] = draws.map(interval);
+    Intervals {
+        rmse_all_linear_cm: all,
+        rmse_accepted_linear_cm: accepted,
+        rmse_accepted_engineered_window_cm: engineered,
+        coverage,
+        precision_5cm: precision,
+    }
 }
 
 /// The table.
@@ -115,8 +191,22 @@ fn errors(entries: &[&Scored]) -> Errors {
     }
 }
 
-/// The row of some pairs (revisits and negatives).
-fn row(entries: &[&Scored]) -> Row {
+/// The row of some pairs (revisits and negatives), with the intervals of a bootstrap over
+/// their sequences (`sequence_of` names a pair's).
+fn row<'s>(entries: &[&'s Scored], sequence_of: impl Fn(&Scored) -> &'s str) -> Row {
+    let mut sequences: BTreeMap<&str, Vec<&Scored>> = BTreeMap::new();
+    for &entry in entries {
+        sequences.entry(sequence_of(entry)).or_default().push(entry);
+    }
+    let sequences: Vec<Vec<&Scored>> = sequences.into_values().collect();
+    Row {
+        intervals_95: intervals(&sequences),
+        ..point_row(entries)
+    }
+}
+
+/// The row of some pairs, its intervals left empty.
+fn point_row(entries: &[&Scored]) -> Row {
     let revisits: Vec<&Scored> = entries.iter().copied().filter(|s| s.pair.overlap).collect();
     let accepted: Vec<&Scored> = revisits.iter().copied().filter(|s| s.accepted).collect();
     let errors_m: Vec<(f64, f64)> = accepted
@@ -147,6 +237,7 @@ fn row(entries: &[&Scored]) -> Row {
             .count(),
         within_1sigma: within(1.0),
         within_2sigma: within(2.0),
+        intervals_95: Intervals::default(),
     }
 }
 
@@ -160,14 +251,15 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
             .push(entry);
     }
     let all: Vec<&Scored> = scored.iter().collect();
+    let sequence_of = |s: &Scored| set.submaps[s.pair.a].sequence.as_str();
     Table {
         metric: METRIC,
         split,
         environments: groups
             .into_iter()
-            .map(|(name, entries)| (name, row(&entries)))
+            .map(|(name, entries)| (name, row(&entries, sequence_of)))
             .collect(),
-        combined: row(&all),
+        combined: row(&all, sequence_of),
     }
 }
 
@@ -333,5 +425,38 @@ mod tests {
         assert_eq!(g.within_2sigma, third(2.0));
         // The negatives are no revisits: the errors are over the four revisits.
         assert_eq!(g.accepted, 3);
+    }
+
+    #[test]
+    fn intervals_come_from_resampling_sequences_not_pairs() {
+        let mut garage = |k: usize| GroundSubmap {
+            sequence: format!("garage-{k:02}"),
+            ..submap("garage")
+        };
+        let set = PairSet {
+            submaps: (0..4).map(&mut garage).collect(),
+            pairs: Vec::new(),
+            splits: Default::default(),
+        };
+        // Sequence 0 is 1 cm off on every pair, the others 3, 5 and 7 cm.
+        let entries: Vec<Scored> = (0..4)
+            .flat_map(|k| {
+                let off = 0.01 + 0.02 * k as f64;
+                (0..10).map(move |_| scored(k, 0.5, 0.5 + off, true))
+            })
+            .collect();
+        let table = table(&set, &entries, Split::Validation);
+        let row = table.combined;
+        let [lo, hi] = row.intervals_95.rmse_accepted_linear_cm.unwrap();
+        let point = row.rmse_accepted_cm.linear.unwrap();
+        assert!(lo < point && point < hi, "{lo} < {point} < {hi}");
+        // The spread of four sequences, not of forty pairs: wider than 2 cm.
+        assert!(hi - lo > 2.0 && lo >= 1.0 && hi <= 7.0, "[{lo}, {hi}]");
+        assert_eq!(row.intervals_95.coverage, Some([1.0, 1.0]));
+
+        // One sequence gives no interval.
+        let one = &entries[..10];
+        let table = super::table(&set, one, Split::Validation);
+        assert_eq!(table.combined.intervals_95, Intervals::default());
     }
 }
