@@ -1,8 +1,8 @@
 //! The whole rig, simulated: the firmware's core on a virtual clock with its radar, IMU
 //! and wheel driven by a simulated drive (the forward model's trace where the antenna truly
 //! is when the board asks, the MTi-30's measurements, the encoder's counts), and the host
-//! localizing what the board sent, from its messages and live over the link. Either way it
-//! must localize as the replay of the same drive from its folder.
+//! localizing what the board sent, from its messages and live over the link (clean, and
+//! damaged). Either way it must localize as the replay of the same drive from its folder.
 
 use std::time::Duration;
 
@@ -138,12 +138,14 @@ fn localized(messages: &[Envelope<BoardMessage>]) -> Run {
 
 /// Serves the rig's host link on `port`: the host's bytes go to the board and the board's
 /// come back, 10 ms of virtual time a round (0.1 ms once the drive is over, when `done` is
-/// told, so the stop adds little past the drive); it ends when the host hangs up.
+/// told, so the stop adds little past the drive), each of `faults` done to the first round
+/// at or after its time; it ends when the host hangs up.
 async fn serve(
     rig: &mut VirtualRig<'_>,
     port: DuplexStream,
     drive_s: f64,
     done: tokio::sync::oneshot::Sender<()>,
+    mut faults: &[Fault],
 ) {
     let (mut from_host, mut to_host) = tokio::io::split(port);
     let mut buf = vec![0u8; 4096];
@@ -157,7 +159,14 @@ async fn serve(
         }
         let round_s = if done.is_some() { 0.01 } else { 0.0001 };
         rig.run_until(rig.time_s() + round_s, 100);
-        let wire = rig.take_wire();
+        let mut wire = rig.take_wire();
+        while let Some((&(at_s, fault), rest)) = faults.split_first() {
+            if rig.time_s() < at_s {
+                break;
+            }
+            fault(&mut wire);
+            faults = rest;
+        }
         if to_host.write_all(&wire).await.is_err() {
             return;
         }
@@ -191,7 +200,7 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
         };
         let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
         let drive_s = world.trajectory.duration_s();
-        let (live, ()) = tokio::join!(host, serve(&mut rig, board, drive_s, done_tx));
+        let (live, ()) = tokio::join!(host, serve(&mut rig, board, drive_s, done_tx, &[]));
         live.unwrap()
     });
     assert_eq!(live.ended, Ended::Stopped);
@@ -213,6 +222,91 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
     let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
     assert!(live.run.counts.accepted >= 3, "{:?}", live.run.counts);
+    assert!(
+        ate(&live.run) < ate(&folder) + 0.03,
+        "{} vs {}",
+        ate(&live.run),
+        ate(&folder)
+    );
+}
+
+/// Faults on the link, each at a time into the drive: what they do to the bytes the host
+/// would have had then.
+type Fault = (f64, fn(&mut Vec<u8>));
+
+const LINK_FAULTS: [Fault; 4] = [
+    // Seven bytes lost in the middle of a frame.
+    (5.0, |wire| {
+        let at = wire.len() / 2;
+        wire.drain(at..(at + 7).min(wire.len()));
+    }),
+    // One bit flipped.
+    (10.0, |wire| {
+        let at = wire.len() / 2;
+        if let Some(b) = wire.get_mut(at) {
+            *b ^= 0x10;
+        }
+    }),
+    // A burst of garbage, zeros (frame delimiters) included.
+    (15.0, |wire| {
+        let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
+        let at = wire.len() / 2;
+        wire.splice(at..at, garbage);
+    }),
+    // Everything of a round lost: the cable pulled for 10 ms.
+    (20.0, |wire| wire.clear()),
+];
+
+#[test]
+fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    let config = LiveConfig {
+        configure: configure(),
+        ..LiveConfig::default()
+    };
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let live = runtime.block_on(async {
+        let (host, board) = tokio::io::duplex(64 * 1024);
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+        let (port_in, port_out) = tokio::io::split(host);
+        let stop = async {
+            let _ = done_rx.await;
+        };
+        let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
+        let drive_s = world.trajectory.duration_s();
+        let served = serve(&mut rig, board, drive_s, done_tx, &LINK_FAULTS);
+        let (live, ()) = tokio::join!(host, served);
+        live.unwrap()
+    });
+    assert_eq!(live.ended, Ended::Stopped);
+    // Every fault but the lost round damages a frame (the garbage may make two).
+    let damaged = live.status.damaged_frames;
+    assert!((3..=8).contains(&damaged), "{damaged} damaged frames");
+    // What the damaged frames and the lost round held is lost, and counted by stream.
+    let sent = rig.received.len() as u64;
+    let lost = live.status.lost;
+    assert!(
+        lost > 0 && lost < sent / 50,
+        "{lost} of {sent} messages lost"
+    );
+    // The rest arrived (but for the last milliseconds, after the host stopped reading).
+    let accounted = live.status.messages + lost;
+    assert!(
+        accounted <= sent && accounted + 100 >= sent,
+        "{accounted} of {sent}"
+    );
+    // And it keeps localizing, as well as without the faults.
+    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
+    let end_s = live.run.poses.last().map_or(0.0, |p| p.time_s);
+    assert!(
+        end_s > world.trajectory.duration_s() - 1.0,
+        "poses end at {end_s} s"
+    );
     assert!(
         ate(&live.run) < ate(&folder) + 0.03,
         "{} vs {}",
