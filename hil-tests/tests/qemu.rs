@@ -4,7 +4,8 @@
 //!
 //! Needs the image and `qemu-system-arm`, so it is ignored by a plain `cargo test`;
 //! `cargo xtask test` builds the image and runs it with
-//! `GROUNDENC_QEMU_ELF=… cargo test -p groundenc-hil-tests --test qemu -- --ignored`.
+//! `GROUNDENC_QEMU_ELF=… cargo test -p groundenc-hil-tests --test qemu -- --ignored
+//! --test-threads=1` (one QEMU at a time).
 
 use groundenc_devices::{
     stimulus, synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
@@ -61,6 +62,82 @@ async fn boot(elf: &str, dir: &std::path::Path) -> (tokio::process::Child, Vec<U
     (child, streams)
 }
 
+/// The simulated Noggin, MTi-30 and wheel on the board's UARTs, in real time.
+struct Devices {
+    radar: tokio::task::JoinHandle<u32>,
+    sensors: tokio::task::JoinHandle<(u64, i64, UnixStream, UnixStream)>,
+    stop: tokio::sync::watch::Sender<bool>,
+}
+
+impl Devices {
+    /// The radar answering every request, the IMU at 200 Hz and the wheel at 0.4 m/s from
+    /// `started`.
+    fn start(gpr: UnixStream, imu: UnixStream, stim: UnixStream, started: Instant) -> Self {
+        // The radar: answers every request.
+        let radar = tokio::spawn(async move {
+            let (mut rx, mut tx) = gpr.into_split();
+            let mut noggin = NogginEmulator::new(201, RadarBehaviour::Normal);
+            let mut buf = [0u8; 64];
+            while let Ok(n) = rx.read(&mut buf).await {
+                if n == 0 {
+                    break;
+                }
+                let reply = noggin.receive(&buf[..n], |i| synthetic_trace(201, i));
+                if tx.write_all(&reply).await.is_err() {
+                    break;
+                }
+            }
+            noggin.traces()
+        });
+        // The IMU at 200 Hz, and the wheel at 0.4 m/s, in real time.
+        let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
+        let sensors = tokio::spawn(async move {
+            let (mut imu, mut stim) = (imu, stim);
+            let mut mti = MtiEmulator::new(200);
+            let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
+            // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds (under
+            // 0.6 cm of travel between counts) and keeps the stimulus UART's traffic light.
+            let mut tick = tokio::time::interval(Duration::from_millis(5));
+            loop {
+                tokio::select! {
+                    _ = tick.tick() => {}
+                    _ = stop_rx.changed() => break,
+                }
+                let t = started.elapsed().as_secs_f64();
+                for (_, m) in mti.messages_until(t) {
+                    imu.write_all(&m).await.unwrap();
+                }
+                stim.write_all(&stimulus::count_record(wheel.count(t)))
+                    .await
+                    .unwrap();
+            }
+            stim.write_all(stimulus::QUIT).await.unwrap();
+            // Returned, not dropped: QEMU discards what the guest has not read yet when the
+            // other end hangs up.
+            (
+                mti.sent(),
+                wheel.count(started.elapsed().as_secs_f64()),
+                stim,
+                imu,
+            )
+        });
+
+        Self {
+            radar,
+            sensors,
+            stop,
+        }
+    }
+
+    /// Stops the sensors (the wheel's quit record ends the board's run); the traces the
+    /// radar sent, and what the sensors sent.
+    async fn stop(self) -> (u32, (u64, i64, UnixStream, UnixStream)) {
+        self.stop.send(true).unwrap();
+        let sensors = self.sensors.await.unwrap();
+        (self.radar.await.unwrap(), sensors)
+    }
+}
+
 /// The next message from the board; `None` when the link closed.
 async fn next<R: tokio::io::AsyncRead + Unpin>(
     reader: &mut BoardReader<R>,
@@ -78,7 +155,7 @@ async fn next<R: tokio::io::AsyncRead + Unpin>(
 #[ignore = "needs the board image and QEMU: run by cargo xtask test"]
 async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
     let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
-    let dir = std::env::temp_dir().join(format!("groundenc-hil-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("groundenc-hil-clean-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (mut qemu, mut uarts) = boot(&elf, &dir).await;
     let stim = uarts.pop().unwrap();
@@ -87,55 +164,7 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
     let host = uarts.pop().unwrap();
     let started = Instant::now();
 
-    // The radar: answers every request.
-    let radar = tokio::spawn(async move {
-        let (mut rx, mut tx) = gpr.into_split();
-        let mut noggin = NogginEmulator::new(201, RadarBehaviour::Normal);
-        let mut buf = [0u8; 64];
-        while let Ok(n) = rx.read(&mut buf).await {
-            if n == 0 {
-                break;
-            }
-            let reply = noggin.receive(&buf[..n], |i| synthetic_trace(201, i));
-            if tx.write_all(&reply).await.is_err() {
-                break;
-            }
-        }
-        noggin.traces()
-    });
-    // The IMU at 200 Hz, and the wheel at 0.4 m/s, in real time.
-    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
-    let sensors = tokio::spawn(async move {
-        let (mut imu, mut stim) = (imu, stim);
-        let mut mti = MtiEmulator::new(200);
-        let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
-        // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds (under
-        // 0.6 cm of travel between counts) and keeps the stimulus UART's traffic light.
-        let mut tick = tokio::time::interval(Duration::from_millis(5));
-        loop {
-            tokio::select! {
-                _ = tick.tick() => {}
-                _ = stop_rx.changed() => break,
-            }
-            let t = started.elapsed().as_secs_f64();
-            for (_, m) in mti.messages_until(t) {
-                imu.write_all(&m).await.unwrap();
-            }
-            stim.write_all(&stimulus::count_record(wheel.count(t)))
-                .await
-                .unwrap();
-        }
-        stim.write_all(stimulus::QUIT).await.unwrap();
-        // Returned, not dropped: QEMU discards what the guest has not read yet when the
-        // other end hangs up.
-        (
-            mti.sent(),
-            wheel.count(started.elapsed().as_secs_f64()),
-            stim,
-            imu,
-        )
-    });
-
+    let devices = Devices::start(gpr, imu, stim, started);
     let (host_rx, host_tx) = host.into_split();
     let mut reader = BoardReader::new(host_rx);
     let mut writer = CommandWriter::new(host_tx);
@@ -179,8 +208,7 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
             break;
         }
     }
-    stop_tx.send(true).unwrap();
-    let (imu_sent, final_count, _stim, _imu) = sensors.await.unwrap();
+    let (radar_traces, (imu_sent, final_count, _stim, _imu)) = devices.stop().await;
     // The board answers the quit record once it has worked through the bytes before it.
     let rest = tokio::time::timeout(Duration::from_secs(60), async {
         let mut rest = Vec::new();
@@ -196,7 +224,6 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         .await
         .expect("QEMU exits after the quit record")
         .unwrap();
-    let radar_traces = radar.await.unwrap();
     std::fs::remove_dir_all(&dir).ok();
     assert!(
         status.success(),
@@ -246,6 +273,106 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
     }
     assert!(traces.last().unwrap().encoder_count <= final_count);
     assert_eq!(reader.sequences().total_lost(), 0, "no message lost");
+}
+
+/// A fault on the host link: done to the bytes read once the stream has passed its offset.
+type Fault = (u64, fn(&mut Vec<u8>));
+
+/// Copies the board's host-link bytes from `from` to `to`, doing each of `faults` to the
+/// chunk in which the stream passes its offset.
+async fn damaged_link(
+    mut from: tokio::net::unix::OwnedReadHalf,
+    mut to: tokio::io::DuplexStream,
+    mut faults: &'static [Fault],
+) {
+    let mut buf = vec![0u8; 4096];
+    let mut offset = 0u64;
+    while let Ok(n) = from.read(&mut buf).await {
+        if n == 0 {
+            return;
+        }
+        offset += n as u64;
+        let mut chunk = buf[..n].to_vec();
+        while let Some((&(at, fault), rest)) = faults.split_first() {
+            if offset < at {
+                break;
+            }
+            fault(&mut chunk);
+            faults = rest;
+        }
+        if to.write_all(&chunk).await.is_err() {
+            return;
+        }
+    }
+}
+
+/// Seven bytes dropped, a bit flipped, a burst of garbage, and a whole read lost.
+const LINK_FAULTS: [Fault; 4] = [
+    (20_000, |chunk| {
+        let at = chunk.len() / 2;
+        chunk.drain(at..(at + 7).min(chunk.len()));
+    }),
+    (40_000, |chunk| {
+        let at = chunk.len() / 2;
+        chunk[at] ^= 0x10;
+    }),
+    (60_000, |chunk| {
+        let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
+        let at = chunk.len() / 2;
+        chunk.splice(at..at, garbage);
+    }),
+    (80_000, |chunk| chunk.clear()),
+];
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the board image and QEMU: run by cargo xtask test"]
+async fn the_host_survives_a_damaged_link_counts_every_loss_and_keeps_the_rest() {
+    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
+    let dir = std::env::temp_dir().join(format!("groundenc-hil-faults-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (_qemu, mut uarts) = boot(&elf, &dir).await;
+    let stim = uarts.pop().unwrap();
+    let imu = uarts.pop().unwrap();
+    let gpr = uarts.pop().unwrap();
+    let host = uarts.pop().unwrap();
+    let devices = Devices::start(gpr, imu, stim, Instant::now());
+    let (host_rx, host_tx) = host.into_split();
+    let (damaged_rx, damaged_tx) = tokio::io::duplex(64 * 1024);
+    tokio::spawn(damaged_link(host_rx, damaged_tx, &LINK_FAULTS));
+    let mut reader = BoardReader::new(damaged_rx);
+    let mut writer = CommandWriter::new(host_tx);
+    writer
+        .send(HostMessage::Configure(Configure::default()))
+        .await
+        .unwrap();
+    writer.send(HostMessage::Start).await.unwrap();
+    // Stream past the last fault, and a thousand messages more.
+    let (mut damaged, mut after_faults) = (0, 0);
+    let streaming = Instant::now();
+    while after_faults < 1000 {
+        assert!(
+            streaming.elapsed() < Duration::from_secs(120),
+            "{damaged} damaged, {after_faults} after the faults, {:?}",
+            reader.frame_counts()
+        );
+        let event = tokio::time::timeout(Duration::from_secs(10), reader.next()).await;
+        match event.expect("a frame within 10 s").expect("the link reads") {
+            Some(LinkEvent::Damaged(_)) => damaged += 1,
+            Some(LinkEvent::Message(..)) => {
+                if reader.frame_counts().bytes > 81_000 {
+                    after_faults += 1;
+                }
+            }
+            None => panic!("the link closed"),
+        }
+    }
+    devices.stop().await;
+    std::fs::remove_dir_all(&dir).ok();
+    // Every fault damages a frame (the garbage may make more, a lost read a partial one).
+    assert!((3..=8).contains(&damaged), "{damaged} damaged frames");
+    // What they held is lost and counted by stream; everything after the faults arrives.
+    let lost = reader.sequences().total_lost();
+    assert!((1..200).contains(&lost), "{lost} messages lost");
 }
 
 #[test]

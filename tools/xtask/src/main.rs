@@ -353,7 +353,8 @@ fn test() -> Result<()> {
         run_command(
             cargo()
                 .args(["test", "--package", "groundenc-hil-tests", "--test", "qemu"])
-                .args(["--", "--ignored"])
+                // One QEMU at a time: two would share the cores the devices' real time needs.
+                .args(["--", "--ignored", "--test-threads=1"])
                 .env("GROUNDENC_QEMU_ELF", image),
         )
     })?;
