@@ -1,6 +1,5 @@
 //! The board image in QEMU (mps2-an386) against the simulated Noggin, MTi-30 and wheel, with
-//! the host's own link code on UART0; and the `stamps` image beside it, which checks a
-//! `TimeSync`'s send stamp against its frame's first byte in virtual time.
+//! the host's own link code on UART0, over a clean link and a damaged one.
 //!
 //! Needs the image and `qemu-system-arm`, so it is ignored by a plain `cargo test`;
 //! `cargo xtask test` builds the image and runs it with
@@ -373,45 +372,4 @@ async fn the_host_survives_a_damaged_link_counts_every_loss_and_keeps_the_rest()
     // What they held is lost and counted by stream; everything after the faults arrives.
     let lost = reader.sequences().total_lost();
     assert!((1..200).contains(&lost), "{lost} messages lost");
-}
-
-#[test]
-#[ignore = "needs the stamps image and QEMU: run by cargo xtask test"]
-fn time_sync_stamps_are_within_5_us_of_their_frames_first_byte_in_icount_time() {
-    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
-    let stamps = PathBuf::from(elf).with_file_name("stamps");
-    // One instruction a nanosecond: the board's own work takes its virtual time.
-    let out = std::process::Command::new("qemu-system-arm")
-        .args([
-            "-machine",
-            "mps2-an386",
-            "-display",
-            "none",
-            "-monitor",
-            "none",
-        ])
-        .args([
-            "-serial",
-            "null",
-            "-semihosting-config",
-            "enable=on,target=native",
-        ])
-        .args(["-icount", "shift=0", "-kernel"])
-        .arg(&stamps)
-        .output()
-        .expect("qemu-system-arm on PATH (cargo xtask setup)");
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{}: {text}", stamps.display());
-    let figure = |name: &str| -> u64 {
-        text.lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|v| v.trim().parse().ok())
-            .unwrap_or_else(|| panic!("no {name} in {text}"))
-    };
-    assert_eq!(figure("stamps.time_syncs "), 20);
-    let worst_ns = figure("stamps.worst_ns ");
-    assert!(
-        worst_ns <= 5_000,
-        "worst stamp {worst_ns} ns from its frame's first byte"
-    );
 }

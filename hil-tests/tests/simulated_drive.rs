@@ -9,7 +9,7 @@ use std::time::Duration;
 use groundenc_dataset::RadarSettings;
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
-use groundenc_localizer::live::{localize_live, Ended, LiveConfig};
+use groundenc_localizer::live::{localize_live, Ended, LiveConfig, LiveRun};
 use groundenc_localizer::measurement::{BoardDecoder, BoardUnits};
 use groundenc_localizer::{Localizer, LocalizerConfig, Method, Run};
 use groundenc_protocol::*;
@@ -179,10 +179,9 @@ async fn serve(
     }
 }
 
-#[test]
-fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_trajectory() {
-    let (world, named) = drive();
-    let mut rig = VirtualRig::driving(921_600, &world);
+/// The drive localized live over the rig's host link, as `groundenc live` does over a
+/// serial port, with `faults` done to the link; the host stops at the end of the drive.
+fn live_over(rig: &mut VirtualRig<'_>, world: &Simulated, faults: &[Fault]) -> LiveRun {
     let config = LiveConfig {
         configure: configure(),
         ..LiveConfig::default()
@@ -191,7 +190,7 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
         .enable_all()
         .build()
         .unwrap();
-    let live = runtime.block_on(async {
+    runtime.block_on(async {
         let (host, board) = tokio::io::duplex(64 * 1024);
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
         let (port_in, port_out) = tokio::io::split(host);
@@ -200,9 +199,16 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
         };
         let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
         let drive_s = world.trajectory.duration_s();
-        let (live, ()) = tokio::join!(host, serve(&mut rig, board, drive_s, done_tx, &[]));
+        let (live, ()) = tokio::join!(host, serve(rig, board, drive_s, done_tx, faults));
         live.unwrap()
-    });
+    })
+}
+
+#[test]
+fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_trajectory() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    let live = live_over(&mut rig, &world, &[]);
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!((live.status.lost, live.status.damaged_frames), (0, 0));
     // Live, the host localizes what a replay of the board's own stream gives, but for the
@@ -261,27 +267,7 @@ const LINK_FAULTS: [Fault; 4] = [
 fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
     let (world, named) = drive();
     let mut rig = VirtualRig::driving(921_600, &world);
-    let config = LiveConfig {
-        configure: configure(),
-        ..LiveConfig::default()
-    };
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let live = runtime.block_on(async {
-        let (host, board) = tokio::io::duplex(64 * 1024);
-        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let (port_in, port_out) = tokio::io::split(host);
-        let stop = async {
-            let _ = done_rx.await;
-        };
-        let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
-        let drive_s = world.trajectory.duration_s();
-        let served = serve(&mut rig, board, drive_s, done_tx, &LINK_FAULTS);
-        let (live, ()) = tokio::join!(host, served);
-        live.unwrap()
-    });
+    let live = live_over(&mut rig, &world, &LINK_FAULTS);
     assert_eq!(live.ended, Ended::Stopped);
     // Every fault but the lost round damages a frame (the garbage may make two).
     let damaged = live.status.damaged_frames;

@@ -356,7 +356,12 @@ fn test() -> Result<()> {
                 // One QEMU at a time: two would share the cores the devices' real time needs.
                 .args(["--", "--ignored", "--test-threads=1"])
                 .env("GROUNDENC_QEMU_ELF", image),
-        )
+        )?;
+        let (measured, worst_us) = time_sync_stamps()?;
+        if measured != 20.0 || worst_us > 5.0 {
+            bail!("TimeSync stamps: the worst of {measured} is {worst_us:.2} µs from its frame's first byte (bound 5 µs)");
+        }
+        Ok(())
     })?;
     eprintln!("xtask test: all steps passed");
     for (name, secs) in steps {
@@ -821,14 +826,22 @@ fn firmware_figures() -> Result<()> {
         "  worst-case stack of this workload: {} B",
         figure("stack_bytes")?
     );
-    let stamps = run_qemu_image(&root.join(QEMU_IMAGE).with_file_name("stamps"))?;
-    let stamp = |name: &str| figure_in(&stamps, &format!("stamps.{name}"));
+    let (measured, worst_us) = time_sync_stamps()?;
     println!(
-        "TimeSync send stamps (QEMU -icount): the worst of {} is {:.2} µs from its frame's first byte (goal ≤ 5 µs)",
-        stamp("time_syncs")?,
-        stamp("worst_ns")? / 1e3
+        "TimeSync send stamps (QEMU -icount): the worst of {measured} is {worst_us:.2} µs from its frame's first byte (goal ≤ 5 µs)"
     );
     Ok(())
+}
+
+/// How many `TimeSync` stamps the `stamps` image measured against their frames' first
+/// byte, and the worst, µs.
+fn time_sync_stamps() -> Result<(f64, f64)> {
+    let image = workspace_root()?.join(QEMU_IMAGE).with_file_name("stamps");
+    let text = run_qemu_image(&image)?;
+    Ok((
+        figure_in(&text, "stamps.time_syncs")?,
+        figure_in(&text, "stamps.worst_ns")? / 1e3,
+    ))
 }
 
 /// What a measuring image printed on the semihosting console, run in QEMU with

@@ -1,8 +1,9 @@
 //! The QEMU mps2-an386 board's peripherals and panic handler, shared by the board image
-//! (`main.rs`) and the instruction-cost benchmark (`bin/cost.rs`).
+//! (`main.rs`) and the measuring images (`bin/cost.rs`, `bin/stamps.rs`).
 #![no_std]
 
 pub mod cmsdk;
+pub mod measure;
 
 use cortex_m_semihosting::{debug, hprintln};
 

@@ -12,14 +12,12 @@ use core::convert::Infallible;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use groundenc_board_qemu::cmsdk::DualTimer;
+use groundenc_board_qemu::measure::{command, imu_message};
 use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
 use groundenc_firmware::encoder::EncoderReading;
 use groundenc_firmware::gpr::{reply_len, NoPulse, RadarPort, SAMPLES_OFFSET};
-use groundenc_firmware::imu::{write_mtdata2, ImuReading};
 use groundenc_firmware::sync::SensorSync;
-use groundenc_protocol::{
-    encode_frame, Configure, Envelope, HostMessage, ImuOutput, MAX_FRAME_LEN,
-};
+use groundenc_protocol::{Configure, HostMessage, ImuOutput};
 
 const CLOCK_HZ: u32 = 25_000_000;
 const INSTRUCTIONS_PER_TICK: u64 = 1_000_000_000 / CLOCK_HZ as u64;
@@ -76,13 +74,6 @@ fn instructions<C: HardwareCounter>(clock: &ExtendedClock<C>, from: u64) -> u64 
     (clock.now() - from) * INSTRUCTIONS_PER_TICK
 }
 
-/// Hands `message` to the board as the host link would.
-fn command(sync: &mut SensorSync, seq: u32, message: HostMessage) {
-    let mut wire = [0u8; MAX_FRAME_LEN];
-    let n = encode_frame(&Envelope { seq, message }, &mut wire).unwrap_or(0);
-    sync.on_host_bytes(&wire[..n], 0);
-}
-
 #[entry]
 fn main() -> ! {
     let top = paint_stack();
@@ -99,20 +90,12 @@ fn main() -> ! {
         },
         Sink,
     );
-    command(sync, 0, HostMessage::Start);
+    command(sync, 0, HostMessage::Start, 0);
     let still = EncoderReading::default();
 
-    // IMU: one MTData2 message (acceleration, rate of turn, quaternion, time, status).
-    let imu = ImuReading {
-        tick: 0,
-        accel_mps2: [0.1, 0.2, 9.8],
-        gyro_radps: [0.01, 0.02, 0.03],
-        orientation_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
-        sample_time_fine: Some(1),
-        status: 3,
-    };
+    // IMU: one MTData2 message.
     let mut message = [0u8; 128];
-    let len = write_mtdata2(&imu, &mut message);
+    let len = imu_message(&mut message);
     let t = clock.now();
     for i in 0..REPEAT {
         sync.on_imu_bytes(&message[..len], i);
@@ -180,14 +163,14 @@ fn main() -> ! {
 
     // The same IMU messages integrated into increments at 100 Hz (one per 4 samples at
     // 400 Hz): the cost per message, and 10 ms of the mix packed with one increment.
-    command(sync, 1, HostMessage::Stop);
+    command(sync, 1, HostMessage::Stop, 0);
     let increments = Configure {
         imu_rate_hz: 400,
         imu_output: ImuOutput::Increments { rate_hz: 100 },
         ..Configure::default()
     };
-    command(sync, 2, HostMessage::Configure(increments));
-    command(sync, 3, HostMessage::Start);
+    command(sync, 2, HostMessage::Configure(increments), 0);
+    command(sync, 3, HostMessage::Start, 0);
     let sample_ticks = u64::from(CLOCK_HZ) / 400;
     let t = clock.now();
     for i in 0..REPEAT {

@@ -10,12 +10,10 @@ use core::convert::Infallible;
 use cortex_m_rt::entry;
 use cortex_m_semihosting::{debug, hprintln};
 use groundenc_board_qemu::cmsdk::DualTimer;
+use groundenc_board_qemu::measure::{command, imu_message};
 use groundenc_firmware::clock::ExtendedClock;
-use groundenc_firmware::imu::{write_mtdata2, ImuReading};
 use groundenc_firmware::sync::SensorSync;
-use groundenc_protocol::{
-    encode_frame, BoardMessage, Deframer, Envelope, HostMessage, Ping, MAX_FRAME_LEN,
-};
+use groundenc_protocol::{BoardMessage, Deframer, Envelope, HostMessage, Ping};
 
 const CLOCK_HZ: u32 = 25_000_000;
 const PINGS: u32 = 20;
@@ -48,7 +46,12 @@ impl embedded_io::Write for StampCheck<'_> {
                     {
                         self.time_syncs += 1;
                         let off = t.board_send_tick.abs_diff(started);
-                        hprintln!("DEBUG off {} stamp {} started {}", off, t.board_send_tick, started);
+                        hprintln!(
+                            "DEBUG off {} stamp {} started {}",
+                            off,
+                            t.board_send_tick,
+                            started
+                        );
                         self.worst_ticks = self.worst_ticks.max(off);
                     }
                 }
@@ -70,13 +73,6 @@ impl embedded_io::WriteReady for StampCheck<'_> {
     }
 }
 
-/// Hands `message` to the board as the host link would, at `now`.
-fn command(sync: &mut SensorSync, seq: u32, message: HostMessage, now: u64) {
-    let mut wire = [0u8; MAX_FRAME_LEN];
-    let n = encode_frame(&Envelope { seq, message }, &mut wire).unwrap_or(0);
-    sync.on_host_bytes(&wire[..n], now);
-}
-
 #[entry]
 fn main() -> ! {
     let clock = ExtendedClock::new(DualTimer::start(), CLOCK_HZ);
@@ -86,16 +82,8 @@ fn main() -> ! {
         panic!("no SensorSync");
     };
     command(sync, 0, HostMessage::Start, clock.now());
-    let imu = ImuReading {
-        tick: 0,
-        accel_mps2: [0.1, 0.2, 9.8],
-        gyro_radps: [0.01, 0.02, 0.03],
-        orientation_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
-        sample_time_fine: Some(1),
-        status: 3,
-    };
     let mut message = [0u8; 128];
-    let len = write_mtdata2(&imu, &mut message);
+    let len = imu_message(&mut message);
     let mut link = StampCheck {
         clock: &clock,
         deframer: Deframer::new(),
