@@ -4,7 +4,7 @@
 use anyhow::{Context, Result};
 use groundenc_dataset::{RadarSettings, METADATA_FILE};
 use groundenc_localizer::measurement::{to_sequence, BoardDecoder, BoardUnits};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Options of `groundenc convert`.
 #[derive(clap::Args)]
@@ -16,20 +16,24 @@ pub struct Args {
     output: PathBuf,
 }
 
-/// The units of a recording, which holds no `Configure`: the defaults, and the clock rate
-/// its `Hello` gives.
-pub fn recording_units() -> Result<BoardUnits> {
-    Ok(BoardUnits::new(
-        &groundenc_protocol::Configure::default(),
-        1e6,
-    )?)
+/// The units of a recording: the encoder's from the `Configure` kept beside it (the
+/// default one, said, where there is none), the clock rate from its `Hello`.
+pub fn recording_units(log: &groundenc_link::FrameLog, frames: &Path) -> Result<BoardUnits> {
+    let configure = log.configure.clone().unwrap_or_else(|| {
+        tracing::warn!(
+            "{} is missing: the encoder's units are the default Configure's",
+            groundenc_link::FrameLog::configure_path(frames).display()
+        );
+        groundenc_protocol::Configure::default()
+    });
+    Ok(BoardUnits::new(&configure, 1e6)?)
 }
 
 /// Converts the frame log and says what it kept and what it could not.
 pub fn run(args: &Args) -> Result<()> {
     let log = groundenc_link::FrameLog::read(&args.frames)
         .with_context(|| format!("cannot read the frame log {}", args.frames.display()))?;
-    let mut decoder = BoardDecoder::new(recording_units()?);
+    let mut decoder = BoardDecoder::new(recording_units(&log, &args.frames)?);
     let (sequence, counts) = to_sequence(
         log.messages
             .iter()

@@ -184,7 +184,7 @@ pub struct LocalizeArgs {
 fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
     let log = groundenc_link::FrameLog::read(&args.sequence)
         .with_context(|| format!("cannot read the frame log {}", args.sequence.display()))?;
-    let units = crate::convert::recording_units()?;
+    let units = crate::convert::recording_units(&log, &args.sequence)?;
     let name = method.name();
     let run = localize_frame_log(
         &log,

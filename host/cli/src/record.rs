@@ -1,11 +1,12 @@
 //! `groundenc record --port /dev/ttyACM0 -o run.frames`: the board's link as a frame log,
-//! for `groundenc convert`, `localize` and `inspect`.
+//! for `groundenc convert`, `localize` and `inspect`, and the `Configure` sent, beside it
+//! (`run.configure.json`).
 
 use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
-use groundenc_link::{BoardReader, BoardSession, CommandWriter, StreamEnd};
+use groundenc_link::{BoardReader, BoardSession, CommandWriter, FrameLog, StreamEnd};
 use groundenc_protocol::Stream;
 
 use crate::live::BoardPort;
@@ -35,11 +36,11 @@ pub fn run(args: &Args) -> Result<()> {
             let mut session =
                 BoardSession::new(reader, CommandWriter::new(port_out), Duration::from_secs(3));
             let mut messages = 0u64;
-            // The default `Configure` (at the port's baud): `convert` and `localize` take a
-            // frame log's units from its defaults.
-            session
-                .start(&args.board.configure(), |_| messages += 1)
-                .await?;
+            // Kept beside the frames: `convert` and `localize` take the encoder's units
+            // from it.
+            let configure = args.board.configure();
+            FrameLog::write_configure(&args.output, &configure)?;
+            session.start(&configure, |_| messages += 1).await?;
             let streamed = session
                 .stream_until(args.board.stop(), |_| messages += 1)
                 .await?;

@@ -15,8 +15,8 @@ pub use decoder::LinkDecoder;
 pub use session::{BoardSession, SessionError, StreamEnd, Streamed};
 
 use groundenc_protocol::{
-    encode_frame, BoardMessage, Envelope, FrameError, HostMessage, Incompatible, SequenceEvent,
-    SequenceTracker, MAX_FRAME_LEN,
+    encode_frame, BoardMessage, Configure, Envelope, FrameError, HostMessage, Incompatible,
+    SequenceEvent, SequenceTracker, MAX_FRAME_LEN,
 };
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 
@@ -40,6 +40,15 @@ pub enum LinkError {
     /// The board speaks another dialect.
     #[error("board refused")]
     Incompatible(#[from] Incompatible),
+    /// A recording's `Configure` file does not hold a `Configure`.
+    #[error("{path} does not hold the Configure of its recording")]
+    RecordedConfigure {
+        /// The file.
+        path: String,
+        /// What was wrong with it.
+        #[source]
+        source: serde_json::Error,
+    },
 }
 
 /// Opens a serial port in raw 8N1 mode.
@@ -185,14 +194,45 @@ pub struct FrameLog {
     pub sequences: SequenceTracker,
     /// Bytes and frames seen.
     pub counts: FrameCounts,
+    /// The `Configure` the host sent the board, where the recording kept it (see
+    /// [`FrameLog::configure_path`]): it says how encoder counts become metres.
+    pub configure: Option<Configure>,
 }
 
 impl FrameLog {
-    /// Reads a frame log (the raw bytes of a board link, as `groundenc loopback --record`
-    /// writes them). Damaged frames are listed and skipped; a board of another dialect is
-    /// an error.
+    /// Reads a frame log (the raw bytes of a board link, as `groundenc record` and
+    /// `groundenc loopback --record` write them), and the `Configure` beside it if there is
+    /// one. Damaged frames are listed and skipped; a board of another dialect is an error.
     pub fn read(path: &std::path::Path) -> Result<Self, LinkError> {
-        Self::decode(&std::fs::read(path)?)
+        let mut log = Self::decode(&std::fs::read(path)?)?;
+        let configure_path = Self::configure_path(path);
+        if configure_path.exists() {
+            let text = std::fs::read_to_string(&configure_path)?;
+            let configure =
+                serde_json::from_str(&text).map_err(|source| LinkError::RecordedConfigure {
+                    path: configure_path.display().to_string(),
+                    source,
+                })?;
+            log.configure = Some(configure);
+        }
+        Ok(log)
+    }
+
+    /// Where a recording keeps the `Configure` the host sent (`RUN.frames` →
+    /// `RUN.configure.json`): the frames carry only what the board sent.
+    pub fn configure_path(frames: &std::path::Path) -> std::path::PathBuf {
+        frames.with_extension("configure.json")
+    }
+
+    /// Writes the `Configure` of the recording at `frames` beside it.
+    pub fn write_configure(
+        frames: &std::path::Path,
+        configure: &Configure,
+    ) -> Result<(), LinkError> {
+        // Cannot fail: a Configure is plain data.
+        let text = serde_json::to_string_pretty(configure).unwrap_or_default();
+        std::fs::write(Self::configure_path(frames), text)?;
+        Ok(())
     }
 
     /// Decodes the bytes of a recorded link.

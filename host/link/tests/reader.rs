@@ -178,6 +178,27 @@ fn a_frame_log_reads_back_with_its_damage_and_losses() {
     assert_eq!(log.damaged.len(), 1);
     assert_eq!(log.sequences.counts(Stream::Encoder).lost, 1);
     assert_eq!(log.counts.bytes, bytes.len() as u64);
+    assert_eq!(log.configure, None, "no Configure was kept beside it");
+
+    // The Configure the host sent, kept beside the frames, reads back with them.
+    let sent = Configure {
+        encoder_ppr: 2048,
+        wheel_circumference_m: 0.75,
+        ..Configure::default()
+    };
+    FrameLog::write_configure(&path, &sent).unwrap();
+    let configure_path = FrameLog::configure_path(&path);
+    assert!(configure_path
+        .to_string_lossy()
+        .ends_with(".configure.json"));
+    assert_eq!(FrameLog::read(&path).unwrap().configure, Some(sent));
+    // One that holds no Configure is an error naming the file, not a silent default.
+    std::fs::write(&configure_path, "{\"encoder_ppr\": \"many\"}").unwrap();
+    let err = FrameLog::read(&path).unwrap_err();
+    assert!(matches!(err, LinkError::RecordedConfigure { .. }), "{err}");
+    assert!(err.to_string().contains(".configure.json"), "{err}");
+    std::fs::remove_file(&configure_path).ok();
+    std::fs::remove_file(&path).ok();
 }
 
 /// A board that acknowledges every command, answers `Start` with its `Hello` and five
