@@ -36,11 +36,11 @@ pub fn run(args: &Args) -> Result<()> {
             let mut session =
                 BoardSession::new(reader, CommandWriter::new(port_out), Duration::from_secs(3));
             let mut messages = 0u64;
-            // Kept beside the frames: `convert` and `localize` take the encoder's units
-            // from it.
             let configure = args.board.configure();
-            FrameLog::write_configure(&args.output, &configure)?;
             session.start(&configure, |_| messages += 1).await?;
+            // The board took it: kept beside the frames, for `convert` and `localize` to
+            // take the encoder's units from.
+            FrameLog::write_configure(&args.output, &configure)?;
             let streamed = session
                 .stream_until(args.board.stop(), |_| messages += 1)
                 .await?;
