@@ -20,6 +20,13 @@ use groundenc_sim::sequence::Simulated;
 /// Board clock of the virtual rig, Hz (the QEMU board's too).
 pub const CLOCK_HZ: u32 = 25_000_000;
 
+/// The firmware's core as the board powers on.
+fn powered_on() -> SensorSync {
+    SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ)
+        .expect("names fit")
+        .with_pulse_trigger()
+}
+
 /// A UART with a transmit FIFO that moves bytes at its baud rate (8N1): each byte arrives
 /// at the far end one byte time after the one before it (or after it was written).
 struct VirtualUart {
@@ -127,6 +134,10 @@ pub struct VirtualRig<'w> {
     in_flight: Option<InFlight>,
     imu_in_flight: std::collections::VecDeque<InFlight>,
     now: u64,
+    // When the board last powered on, and the wheel's count then: its clock and its
+    // encoder timer count from there.
+    boot_tick: u64,
+    boot_count: i64,
     deframer: Box<Deframer>,
     next_command_seq: u32,
     /// Everything the host received, in order.
@@ -183,9 +194,7 @@ impl<'w> VirtualRig<'w> {
         imu: MtiEmulator,
         wheel: EncoderStimulus,
     ) -> Self {
-        let sync = SensorSync::new("virtual-rig", env!("CARGO_PKG_VERSION"), CLOCK_HZ)
-            .expect("names fit")
-            .with_pulse_trigger();
+        let sync = powered_on();
         let config = sync.config().clone();
         Self {
             radar: NogginEmulator::new(usize::from(config.gpr_points), behaviour),
@@ -204,6 +213,8 @@ impl<'w> VirtualRig<'w> {
             in_flight: None,
             imu_in_flight: std::collections::VecDeque::new(),
             now: 0,
+            boot_tick: 0,
+            boot_count: 0,
             deframer: Box::new(Deframer::new()),
             next_command_seq: 0,
             received: Vec::new(),
@@ -227,7 +238,22 @@ impl<'w> VirtualRig<'w> {
 
     /// Bytes from the host's side of the link, arriving now.
     pub fn host_bytes(&mut self, bytes: &[u8]) {
-        self.sync.on_host_bytes(bytes, self.now);
+        self.sync.on_host_bytes(bytes, self.board_tick(self.now));
+    }
+
+    /// The board resets now (a watchdog, a brown-out): its core starts again as at power-on
+    /// (its clock and encoder timer from zero, a `Hello`, waiting to be configured), and
+    /// what its host UART had not sent yet is lost.
+    pub fn reboot(&mut self) {
+        self.sync = powered_on();
+        self.boot_tick = self.now;
+        self.boot_count = self.wheel.count(self.time_s());
+        self.host_uart.in_flight.clear();
+    }
+
+    /// A tick of the rig's clock on the board's, which starts at power-on.
+    fn board_tick(&self, tick: u64) -> u64 {
+        tick.saturating_sub(self.boot_tick)
     }
 
     /// The bytes the board sent the host since the last call, as on the wire.
@@ -259,7 +285,7 @@ impl<'w> VirtualRig<'w> {
                 .is_some_and(|m| m.at_tick <= self.now)
             {
                 if let Some(m) = self.imu_in_flight.pop_front() {
-                    self.sync.on_imu_bytes(&m.bytes, m.at_tick);
+                    self.sync.on_imu_bytes(&m.bytes, self.board_tick(m.at_tick));
                 }
             }
             if self
@@ -268,12 +294,14 @@ impl<'w> VirtualRig<'w> {
                 .is_some_and(|f| f.at_tick <= self.now)
             {
                 if let Some(reply) = self.in_flight.take() {
-                    self.sync.on_gpr_bytes(&reply.bytes, self.now);
+                    self.sync
+                        .on_gpr_bytes(&reply.bytes, self.board_tick(self.now));
                 }
             }
+            let board_now = self.board_tick(self.now);
             let encoder = EncoderReading {
-                count: self.wheel.count(t),
-                last_edge_tick: self.now,
+                count: self.wheel.count(t) - self.boot_count,
+                last_edge_tick: board_now,
                 illegal_transitions: 0,
             };
             self.host_uart.now = self.now;
@@ -282,7 +310,7 @@ impl<'w> VirtualRig<'w> {
                 pulse: &mut self.trigger_input,
             };
             self.sync
-                .poll(self.now, encoder, &mut port, &mut self.host_uart)
+                .poll(board_now, encoder, &mut port, &mut self.host_uart)
                 .expect("virtual ports never fail");
             let gpr_port = port.serial;
             if !gpr_port.is_empty() {

@@ -9,7 +9,7 @@
 use groundenc_devices::{
     stimulus, synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
-use groundenc_link::{BoardReader, CommandWriter, LinkEvent};
+use groundenc_link::{BoardReader, BoardSession, CommandWriter, LinkEvent, StreamEnd};
 use groundenc_protocol::*;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -66,6 +66,8 @@ struct Devices {
     radar: tokio::task::JoinHandle<u32>,
     sensors: tokio::task::JoinHandle<(u64, i64, UnixStream, UnixStream)>,
     stop: tokio::sync::watch::Sender<bool>,
+    // Stimulus records to send besides the wheel's counts (a reset).
+    records: tokio::sync::mpsc::UnboundedSender<&'static [u8]>,
 }
 
 impl Devices {
@@ -90,6 +92,7 @@ impl Devices {
         });
         // The IMU at 200 Hz, and the wheel at 0.4 m/s, in real time.
         let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
+        let (records, mut records_rx) = tokio::sync::mpsc::unbounded_channel();
         let sensors = tokio::spawn(async move {
             let (mut imu, mut stim) = (imu, stim);
             let mut mti = MtiEmulator::new(200);
@@ -101,6 +104,10 @@ impl Devices {
                 tokio::select! {
                     _ = tick.tick() => {}
                     _ = stop_rx.changed() => break,
+                    Some(record) = records_rx.recv() => {
+                        stim.write_all(record).await.unwrap();
+                        continue;
+                    }
                 }
                 let t = started.elapsed().as_secs_f64();
                 for (_, m) in mti.messages_until(t) {
@@ -125,7 +132,13 @@ impl Devices {
             radar,
             sensors,
             stop,
+            records,
         }
+    }
+
+    /// Resets the board, as its reset pin would.
+    fn reset_board(&self) {
+        self.records.send(stimulus::RESET).unwrap();
     }
 
     /// Stops the sensors (the wheel's quit record ends the board's run); the traces the
@@ -372,4 +385,58 @@ async fn the_host_survives_a_damaged_link_counts_every_loss_and_keeps_the_rest()
     // What they held is lost and counted by stream; everything after the faults arrives.
     let lost = reader.sequences().total_lost();
     assert!((1..200).contains(&lost), "{lost} messages lost");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "needs the board image and QEMU: run by cargo xtask test"]
+async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
+    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
+    let dir = std::env::temp_dir().join(format!("groundenc-hil-reset-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (_qemu, mut uarts) = boot(&elf, &dir).await;
+    let stim = uarts.pop().unwrap();
+    let imu = uarts.pop().unwrap();
+    let gpr = uarts.pop().unwrap();
+    let host = uarts.pop().unwrap();
+    let devices = Devices::start(gpr, imu, stim, Instant::now());
+    let (host_rx, host_tx) = host.into_split();
+    let mut session = BoardSession::new(
+        BoardReader::new(host_rx),
+        CommandWriter::new(host_tx),
+        Duration::from_secs(20),
+    );
+    session.start(&Configure::default(), |_| {}).await.unwrap();
+    // 300 IMU samples, a reset, and 300 more once the session has started the board again.
+    let (mut before, mut after, mut hellos) = (0, 0, 0);
+    let enough = tokio::sync::Notify::new();
+    let stop = async {
+        enough.notified().await;
+    };
+    let streaming = session.stream_until(stop, |m| match m {
+        BoardMessage::Hello(_) => hellos += 1,
+        BoardMessage::ImuSample(_) if hellos == 0 => {
+            before += 1;
+            if before == 300 {
+                devices.reset_board();
+            }
+        }
+        BoardMessage::ImuSample(_) => {
+            after += 1;
+            if after == 300 {
+                enough.notify_one();
+            }
+        }
+        _ => {}
+    });
+    let streamed = tokio::time::timeout(Duration::from_secs(120), streaming)
+        .await
+        .expect("300 IMU samples each side of the reset within 120 s")
+        .unwrap();
+    devices.stop().await;
+    std::fs::remove_dir_all(&dir).ok();
+    assert_eq!(streamed.ended, StreamEnd::Stopped);
+    assert_eq!(streamed.restarts, 1);
+    // The boot Hello, then the one after the session's Start.
+    assert_eq!(hellos, 2);
+    assert!(after >= 300);
 }

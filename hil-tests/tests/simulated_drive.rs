@@ -164,7 +164,7 @@ async fn serve(
             if rig.time_s() < at_s {
                 break;
             }
-            fault(&mut wire);
+            fault(rig, &mut wire);
             faults = rest;
         }
         if to_host.write_all(&wire).await.is_err() {
@@ -236,31 +236,31 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     );
 }
 
-/// Faults on the link, each at a time into the drive: what they do to the bytes the host
-/// would have had then.
-type Fault = (f64, fn(&mut Vec<u8>));
+/// Faults, each at a time into the drive: what they do to the board, or to the bytes the
+/// host would have had then.
+type Fault = (f64, fn(&mut VirtualRig<'_>, &mut Vec<u8>));
 
 const LINK_FAULTS: [Fault; 4] = [
     // Seven bytes lost in the middle of a frame.
-    (5.0, |wire| {
+    (5.0, |_, wire| {
         let at = wire.len() / 2;
         wire.drain(at..(at + 7).min(wire.len()));
     }),
     // One bit flipped.
-    (10.0, |wire| {
+    (10.0, |_, wire| {
         let at = wire.len() / 2;
         if let Some(b) = wire.get_mut(at) {
             *b ^= 0x10;
         }
     }),
     // A burst of garbage, zeros (frame delimiters) included.
-    (15.0, |wire| {
+    (15.0, |_, wire| {
         let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
         let at = wire.len() / 2;
         wire.splice(at..at, garbage);
     }),
     // Everything of a round lost: the cable pulled for 10 ms.
-    (20.0, |wire| wire.clear()),
+    (20.0, |_, wire| wire.clear()),
 ];
 
 #[test]
@@ -293,6 +293,38 @@ fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
         end_s > world.trajectory.duration_s() - 1.0,
         "poses end at {end_s} s"
     );
+    assert!(
+        ate(&live.run) < ate(&folder) + 0.03,
+        "{} vs {}",
+        ate(&live.run),
+        ate(&folder)
+    );
+}
+
+#[test]
+fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    // A watchdog reset 12 s into the drive.
+    let live = live_over(&mut rig, &world, &[(12.0, |rig, _| rig.reboot())]);
+    assert_eq!(live.ended, Ended::Stopped);
+    assert_eq!(live.status.board_restarts, 1);
+    let counts = &live.run.counts;
+    // One stream: time never goes back, and the wheel is extrapolated across the reboot.
+    assert_eq!(counts.time_backwards, 0, "{counts:?}");
+    assert_eq!(counts.wheel_extrapolated, 1, "{counts:?}");
+    let times: Vec<f64> = live.run.poses.iter().map(|p| p.time_s).collect();
+    assert!(times.windows(2).all(|w| w[0] < w[1]), "{times:?}");
+    // The board's clock restarted; the host's timeline lands the rest of the drive within
+    // the downtime of where it was driven.
+    let end_s = times.last().copied().unwrap_or(0.0);
+    let drive_s = world.trajectory.duration_s();
+    assert!(
+        (end_s - drive_s).abs() < 1.0,
+        "poses end at {end_s} s of a {drive_s} s drive"
+    );
+    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
     assert!(
         ate(&live.run) < ate(&folder) + 0.03,
         "{} vs {}",

@@ -48,6 +48,8 @@ pub fn run(args: &Args) -> Result<()> {
         "imu_without_orientation": counts.without_orientation,
         "imu_orientation_note": "samples without orientation are written as 1,0,0,0",
         "left_out_time_backwards": counts.time_backwards,
+        "board_restarts": decoder.restarts(),
+        "wheel_extrapolated_across_restarts": counts.extrapolated_wheel,
         "damaged_frames": log.damaged.len(),
     });
     let path = args.output.join(METADATA_FILE);
@@ -59,7 +61,7 @@ pub fn run(args: &Args) -> Result<()> {
         .sum();
     println!(
         "{}: {} traces, {} IMU samples, {} wheel readings; {} damaged frames, {} messages lost \
-         by sequence gaps, {} left out as earlier than their stream's last; {}",
+         by sequence gaps, {} left out as earlier than their stream's last, {} board restarts; {}",
         args.frames.display(),
         sequence.gpr.len(),
         sequence.imu.len(),
@@ -67,6 +69,7 @@ pub fn run(args: &Args) -> Result<()> {
         log.damaged.len(),
         lost,
         counts.time_backwards,
+        decoder.restarts(),
         args.output.display()
     );
     Ok(())

@@ -117,7 +117,7 @@ pub fn run(args: &Args) -> Result<()> {
     let s = &live.status;
     println!(
         "{}: {ended} after {:.1} s; {} keyframes, {} loop closures, {} messages ({} lost, {} \
-         damaged frames); {}",
+         damaged frames, {} board restarts); {}",
         args.board.port,
         s.elapsed_s,
         live.run.poses.len(),
@@ -125,6 +125,7 @@ pub fn run(args: &Args) -> Result<()> {
         s.messages,
         s.lost,
         s.damaged_frames,
+        s.board_restarts,
         path.display()
     );
     Ok(())
@@ -152,9 +153,15 @@ fn report(bar: &indicatif::ProgressBar, s: &Status) {
         String::new()
     };
     let line = format!(
-        "{:.0} s: {} keyframes at {at}, {} closures, {} lost, {} damaged, latency ≤ {:.1} ms, \
-         clock {clock}{silent}",
-        s.elapsed_s, s.keyframes, s.closures, s.lost, s.damaged_frames, s.latency_ms_max
+        "{:.0} s: {} keyframes at {at}, {} closures, {} lost, {} damaged, {} restarts, latency \
+         ≤ {:.1} ms, clock {clock}{silent}",
+        s.elapsed_s,
+        s.keyframes,
+        s.closures,
+        s.lost,
+        s.damaged_frames,
+        s.board_restarts,
+        s.latency_ms_max
     );
     if bar.is_hidden() {
         tracing::info!("{line}");

@@ -54,9 +54,10 @@ pub fn run(args: &Args) -> Result<()> {
         StreamEnd::LinkClosed => "the link closed",
     };
     println!(
-        "{}: {ended}; {messages} messages ({lost} lost, {} damaged frames) in {}",
+        "{}: {ended}; {messages} messages ({lost} lost, {} damaged frames, {} board restarts) in {}",
         args.board.port,
         streamed.damaged,
+        streamed.restarts,
         args.output.display()
     );
     Ok(())

@@ -46,6 +46,8 @@ pub struct BoardSession<R, W> {
     pub writer: CommandWriter<W>,
     /// How long the board may take to answer a command.
     pub timeout: Duration,
+    // What the last `start` configured, for a board that restarts mid-stream.
+    configured: Option<Configure>,
 }
 
 impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
@@ -55,6 +57,7 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
             reader,
             writer,
             timeout,
+            configured: None,
         }
     }
 
@@ -66,6 +69,7 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
         configure: &Configure,
         mut other: impl FnMut(BoardMessage),
     ) -> Result<(), SessionError> {
+        self.configured = Some(configure.clone());
         self.command(HostMessage::Stop, "Stop", |_| {}).await?;
         let configure = HostMessage::Configure(configure.clone());
         self.command(configure, "Configure", |_| {}).await?;
@@ -82,6 +86,17 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
             });
         }
         Ok(())
+    }
+
+    /// Starts a board that said `Hello` mid-stream again, as the last [`start`] configured
+    /// it: it rebooted, and a rebooted board waits to be configured. What arrives meanwhile
+    /// goes to `other`.
+    ///
+    /// [`start`]: Self::start
+    pub async fn restart(&mut self, other: impl FnMut(BoardMessage)) -> Result<(), SessionError> {
+        let configure = self.configured.clone().unwrap_or_default();
+        tracing::warn!("the board said Hello mid-stream (it restarted): starting it again");
+        self.start(&configure, other).await
     }
 
     /// Sends a command and waits for its `Ack`; every other message goes to `other`.
@@ -118,31 +133,46 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
     }
 
     /// Reads until `stop` resolves or the link ends, telling `on_message` each message (a
-    /// recording session: the reader's [`BoardReader::record_to`] keeps the bytes), then
-    /// stops the board if the link is still there.
+    /// recording session: the reader's [`BoardReader::record_to`] keeps the bytes), starting
+    /// the board again if it restarts, then stops the board if the link is still there.
     pub async fn stream_until(
         &mut self,
         stop: impl std::future::Future<Output = ()>,
         mut on_message: impl FnMut(BoardMessage),
     ) -> Result<Streamed, SessionError> {
         tokio::pin!(stop);
-        let mut damaged = 0;
+        let (mut damaged, mut restarts) = (0, 0);
         let ended = loop {
-            tokio::select! {
+            let restarted = tokio::select! {
                 biased;
                 _ = &mut stop => break StreamEnd::Stopped,
                 event = self.reader.next() => match event? {
                     None => break StreamEnd::LinkClosed,
-                    Some(LinkEvent::Damaged(_)) => damaged += 1,
-                    Some(LinkEvent::Message(envelope, _)) => on_message(envelope.message),
+                    Some(LinkEvent::Damaged(_)) => {
+                        damaged += 1;
+                        false
+                    }
+                    Some(LinkEvent::Message(envelope, _)) => {
+                        let hello = matches!(envelope.message, BoardMessage::Hello(_));
+                        on_message(envelope.message);
+                        hello
+                    }
                 },
+            };
+            if restarted {
+                restarts += 1;
+                self.restart(&mut on_message).await?;
             }
         };
         if ended == StreamEnd::Stopped {
             self.command(HostMessage::Stop, "Stop", &mut on_message)
                 .await?;
         }
-        Ok(Streamed { ended, damaged })
+        Ok(Streamed {
+            ended,
+            damaged,
+            restarts,
+        })
     }
 }
 
@@ -162,4 +192,6 @@ pub struct Streamed {
     pub ended: StreamEnd,
     /// Frames damaged on the way.
     pub damaged: u64,
+    /// Times the board said `Hello` mid-stream and was started again.
+    pub restarts: u64,
 }

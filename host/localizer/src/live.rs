@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use groundenc_dataset::RadarSettings;
 use groundenc_link::clock::{BoardClock, ClockEstimate, Exchange};
 use groundenc_link::{
-    BoardReader, BoardSession, CommandWriter, FrameCounts, LinkError, LinkEvent, SessionError,
+    BoardReader, BoardSession, CommandWriter, FrameCounts, LinkEvent, SessionError,
 };
 use groundenc_protocol::{BoardMessage, Configure, HostMessage, Ping, SequenceTracker, Stream};
 use tokio::io::{AsyncRead, AsyncWrite};
@@ -77,6 +77,8 @@ pub struct Status {
     pub lost: u64,
     /// Frames that failed their CRC or did not decode.
     pub damaged_frames: u64,
+    /// Times the board said `Hello` mid-stream (it rebooted) and was started again.
+    pub board_restarts: u64,
     /// The longest a measurement took to localize since the last report, ms.
     pub latency_ms_max: f64,
     /// Since the last message, s: a board gone silent shows here.
@@ -138,7 +140,23 @@ where
     );
     let mut live = Live::new(method, config, units);
     link.start(&config.configure, |m| live.take(m, 0)).await?;
-    let ended = live.stream(&mut link, config, stop, &mut on_status).await;
+    tokio::pin!(stop);
+    let ended = loop {
+        match live
+            .stream(&mut link, config, stop.as_mut(), &mut on_status)
+            .await
+        {
+            Streaming::Ended(ended) => break ended,
+            // A rebooted board's stream goes on as one (the decoder's business); a board
+            // that cannot be started again ends the run, with what came before kept.
+            Streaming::BoardRestarted => {
+                live.status.board_restarts += 1;
+                if let Err(e) = link.restart(|m| live.take(m, 0)).await {
+                    break lost(e);
+                }
+            }
+        }
+    };
     // Stopping is best effort: the port may be gone; what arrives meanwhile is localized.
     if ended == Ended::Stopped {
         let _ = link
@@ -148,8 +166,16 @@ where
     Ok(live.finish(&link, ended))
 }
 
+/// Why [`Live::stream`] returned.
+enum Streaming {
+    /// The run is over.
+    Ended(Ended),
+    /// The board said `Hello` mid-stream: it restarted, and waits to be started again.
+    BoardRestarted,
+}
+
 /// The link's end by an error, with its causes (the run before it is kept).
-fn lost(error: LinkError) -> Ended {
+fn lost(error: impl std::error::Error) -> Ended {
     let mut text = error.to_string();
     let mut cause = std::error::Error::source(&error);
     while let Some(c) = cause {
@@ -226,28 +252,28 @@ impl<'m> Live<'m> {
         self.status.latency_ms_max = self.status.latency_ms_max.max(ms);
     }
 
-    /// Streams until `stop` or the link's end, pinging and reporting as it goes.
+    /// Streams until `stop`, the link's end or a board's restart, pinging and reporting as
+    /// it goes.
     async fn stream<R: AsyncRead + Unpin, W: AsyncWrite + Unpin>(
         &mut self,
         link: &mut BoardSession<R, W>,
         config: &LiveConfig,
-        stop: impl Future<Output = ()>,
+        mut stop: std::pin::Pin<&mut impl Future<Output = ()>>,
         on_status: &mut impl FnMut(&Status),
-    ) -> Ended {
+    ) -> Streaming {
         let mut ping = tokio::time::interval(config.ping_interval);
         let mut report = tokio::time::interval(config.status_interval);
         report.tick().await;
-        tokio::pin!(stop);
         loop {
             // `BoardReader::next` is cancel-safe: losing the race to a timer drops nothing.
             tokio::select! {
                 biased;
-                _ = &mut stop => return Ended::Stopped,
+                _ = &mut stop => return Streaming::Ended(Ended::Stopped),
                 _ = ping.tick() => {
                     let host_send_ns = self.host_ns();
                     let ping = HostMessage::Ping(Ping { host_send_ns });
                     if let Err(e) = link.writer.send(ping).await {
-                        return lost(e);
+                        return Streaming::Ended(lost(e));
                     }
                 }
                 _ = report.tick() => {
@@ -256,11 +282,15 @@ impl<'m> Live<'m> {
                     self.status.latency_ms_max = 0.0;
                 }
                 event = link.reader.next() => match event {
-                    Err(e) => return lost(e),
-                    Ok(None) => return Ended::LinkClosed,
+                    Err(e) => return Streaming::Ended(lost(e)),
+                    Ok(None) => return Streaming::Ended(Ended::LinkClosed),
                     Ok(Some(LinkEvent::Damaged(_))) => self.status.damaged_frames += 1,
                     Ok(Some(LinkEvent::Message(envelope, _))) => {
-                        self.take(envelope.message, link.reader.last_frame_len())
+                        let hello = matches!(envelope.message, BoardMessage::Hello(_));
+                        self.take(envelope.message, link.reader.last_frame_len());
+                        if hello {
+                            return Streaming::BoardRestarted;
+                        }
                     }
                 },
             }

@@ -189,6 +189,9 @@ pub struct Counts {
     pub imu_bridged_intervals: u64,
     /// Traces placed without a wheel reading after them (the wheel silent).
     pub traces_without_wheel: u64,
+    /// Wheel readings after a stretch the wheel did not count (a board restarted), their
+    /// travel extrapolated and its uncertainty added to the keyframe interval's.
+    pub wheel_extrapolated: u64,
     /// Keyframes.
     pub keyframes: u64,
     /// Keyframe updates the smoother refused (each named in the log).
@@ -399,6 +402,8 @@ pub struct Localizer<'m> {
     heading_since_keyframe: Rotation3<f64>,
     travel_since_keyframe: Vector3<f64>,
     dead_reckoned_to_m: f64,
+    // The sigma of travel the wheel did not count since the last keyframe, m.
+    uncounted_since_keyframe_m: f64,
     // Keyframes, submaps, closures.
     keyframes: Vec<Keyframe>,
     trace_keyframe: HashMap<u64, usize>,
@@ -460,6 +465,7 @@ impl<'m> Localizer<'m> {
             heading_since_keyframe: Rotation3::identity(),
             travel_since_keyframe: Vector3::zeros(),
             dead_reckoned_to_m: 0.0,
+            uncounted_since_keyframe_m: 0.0,
             keyframes: Vec::new(),
             trace_keyframe: HashMap::new(),
             traces: 0,
@@ -511,7 +517,11 @@ impl<'m> Localizer<'m> {
     fn admit(&mut self, m: Measurement) -> Option<Measurement> {
         let stream = m.stream();
         let finite = match &m {
-            Measurement::Wheel { distance_m, .. } => distance_m.is_finite(),
+            Measurement::Wheel {
+                distance_m,
+                uncounted_m,
+                ..
+            } => distance_m.is_finite() && uncounted_m.is_finite() && *uncounted_m >= 0.0,
             Measurement::Imu {
                 accel_mps2,
                 gyro_radps,
@@ -568,7 +578,15 @@ impl<'m> Localizer<'m> {
                 break;
             }
             match self.held.pop_front().expect("a front") {
-                Measurement::Wheel { time_s, distance_m } => {
+                Measurement::Wheel {
+                    time_s,
+                    distance_m,
+                    uncounted_m,
+                } => {
+                    if uncounted_m > 0.0 {
+                        self.counts.wheel_extrapolated += 1;
+                        self.uncounted_since_keyframe_m += uncounted_m;
+                    }
                     self.wheel_reading(time_s, distance_m, events)
                 }
                 Measurement::Imu {
@@ -584,7 +602,9 @@ impl<'m> Localizer<'m> {
                 }
                 Measurement::Trace { time_s, samples } => {
                     let next = self.held.iter().find_map(|m| match m {
-                        Measurement::Wheel { time_s, distance_m } => Some((*time_s, *distance_m)),
+                        Measurement::Wheel {
+                            time_s, distance_m, ..
+                        } => Some((*time_s, *distance_m)),
                         _ => None,
                     });
                     let at_or_after = next.is_some() || self.wheel.is_some_and(|w| w.0 >= time_s);
@@ -786,6 +806,7 @@ impl<'m> Localizer<'m> {
         ));
         self.heading_since_keyframe = Rotation3::identity();
         self.travel_since_keyframe = Vector3::zeros();
+        self.uncounted_since_keyframe_m = 0.0;
         if let Some(pose) = self.pose(k) {
             events.push(Event::Keyframe {
                 index: k,

@@ -14,6 +14,9 @@ pub enum Measurement {
         time_s: f64,
         /// Distance, m.
         distance_m: f64,
+        /// Travel since the last reading that the wheel did not count, as a sigma, m: 0 but
+        /// after a board restart, across which the distance is extrapolated.
+        uncounted_m: f64,
     },
     /// One IMU sample in the IMU's frame, whose rates hold until the next; or a board's
     /// increment as its mean rates from its start, which integrate to the increment itself.
@@ -69,6 +72,7 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
             Measurement::Wheel {
                 time_s: o.time_s,
                 distance_m: o.distance_m,
+                uncounted_m: 0.0,
             },
         )
     }));
@@ -112,6 +116,8 @@ pub struct ToSequenceCounts {
     pub time_backwards: usize,
     /// IMU samples without an orientation, written as [`NO_ORIENTATION_WXYZ`].
     pub without_orientation: usize,
+    /// Wheel readings extrapolated across a board restart, written as if counted.
+    pub extrapolated_wheel: usize,
 }
 
 /// A stream as a sequence folder's records (the inverse of [`from_sequence`]; a stream has
@@ -128,9 +134,16 @@ pub fn to_sequence(stream: impl IntoIterator<Item = Measurement>) -> (Sequence, 
         }
         last_s[stream] = m.time_s();
         match m {
-            Measurement::Wheel { time_s, distance_m } => sequence
-                .odometry
-                .push(OdometryRecord { time_s, distance_m }),
+            Measurement::Wheel {
+                time_s,
+                distance_m,
+                uncounted_m,
+            } => {
+                counts.extrapolated_wheel += usize::from(uncounted_m > 0.0);
+                sequence
+                    .odometry
+                    .push(OdometryRecord { time_s, distance_m })
+            }
             Measurement::Imu {
                 time_s,
                 accel_mps2,
@@ -203,36 +216,75 @@ impl BoardUnits {
     }
 }
 
+/// How far a cart's speed may stray from what it was, over the few tenths of a second a
+/// board takes to restart, m/s: the sigma of the wheel's extrapolated travel per second.
+pub const RESTART_SPEED_SIGMA_MPS: f64 = 0.2;
+
 /// Board messages (a frame log, or a live link) as measurements: ticks to seconds by the
 /// board's clock rate (a `Hello` in the stream sets it), encoder counts to metres; other
 /// messages give none. Times are the board's clock: a host-side offset is the live link's
 /// business.
+///
+/// A `Hello` after measurements is a board that started again: its count restarts at every
+/// `Start`, and its clock at a reboot. The stream stays one: a rebooted board's time goes on
+/// from the latest time before (it rebooted just after sending that), and the wheel's
+/// distance from the last reading, extrapolated at the speed before over the time it was not
+/// counting, with [`RESTART_SPEED_SIGMA_MPS`] as its uncertainty.
 pub struct BoardDecoder {
     units: BoardUnits,
+    // Added to the board's seconds and metres since its latest start.
+    time_offset_s: f64,
+    distance_offset_m: f64,
+    latest_time_s: f64,
+    // The wheel's readings over the last quarter second (time, distance), for its speed.
+    wheel: std::collections::VecDeque<(f64, f64)>,
+    // A Hello came after measurements: the clock's next reading says whether the board
+    // rebooted, and the wheel's next reading is the first of its new count.
+    clock_restarted: bool,
+    wheel_restarted: bool,
+    restarts: u64,
 }
 
 impl BoardDecoder {
     /// A decoder with these units.
     pub fn new(units: BoardUnits) -> Self {
-        Self { units }
+        Self {
+            units,
+            time_offset_s: 0.0,
+            distance_offset_m: 0.0,
+            latest_time_s: f64::NEG_INFINITY,
+            wheel: std::collections::VecDeque::new(),
+            clock_restarted: false,
+            wheel_restarted: false,
+            restarts: 0,
+        }
+    }
+
+    /// Times the board started again mid-stream (a reboot, or a `Stop` and a `Start`).
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     /// The measurement one message gives, if any.
     pub fn decode(&mut self, message: &BoardMessage) -> Option<Measurement> {
-        let seconds = |tick: u64, units: &BoardUnits| tick as f64 / units.clock_hz;
         match message {
             BoardMessage::Hello(hello) => {
                 if hello.clock_hz > 0 {
                     self.units.clock_hz = f64::from(hello.clock_hz);
                 }
+                if self.latest_time_s.is_finite() {
+                    self.restarts += 1;
+                    self.clock_restarted = true;
+                    self.wheel_restarted = true;
+                }
                 None
             }
-            BoardMessage::EncoderSample(e) => Some(Measurement::Wheel {
-                time_s: seconds(e.tick, &self.units),
-                distance_m: e.count as f64 / self.units.counts_per_m,
-            }),
+            BoardMessage::EncoderSample(e) => {
+                let time_s = self.seconds(e.tick);
+                Some(self.wheel_reading(time_s, e.count as f64 / self.units.counts_per_m))
+            }
             BoardMessage::ImuSample(i) => Some(Measurement::Imu {
-                time_s: seconds(i.tick, &self.units),
+                time_s: self.seconds(i.tick),
                 accel_mps2: i.accel_mps2.map(f64::from),
                 gyro_radps: i.gyro_radps.map(f64::from),
                 orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
@@ -241,7 +293,7 @@ impl BoardDecoder {
                 let interval_s = f64::from(i.interval_ticks) / self.units.clock_hz;
                 let mean = |delta: [f32; 3]| delta.map(|d| f64::from(d) / interval_s);
                 Some(Measurement::Imu {
-                    time_s: seconds(i.start_tick, &self.units),
+                    time_s: self.seconds(i.start_tick),
                     accel_mps2: mean(i.delta_v_mps),
                     gyro_radps: mean(i.delta_theta_rad),
                     orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
@@ -249,10 +301,48 @@ impl BoardDecoder {
             }
             // A trace sent without samples (a trigger pulse's record) has nothing to map.
             BoardMessage::GprTrace(t) if !t.samples.is_empty() => Some(Measurement::Trace {
-                time_s: seconds(t.trigger_tick, &self.units),
+                time_s: self.seconds(t.trigger_tick),
                 samples: t.samples.iter().map(f64::from).collect(),
             }),
             _ => None,
+        }
+    }
+
+    /// A board tick as seconds on the stream's one timeline.
+    fn seconds(&mut self, tick: u64) -> f64 {
+        let board_s = tick as f64 / self.units.clock_hz;
+        if std::mem::take(&mut self.clock_restarted)
+            && board_s + self.time_offset_s < self.latest_time_s
+        {
+            // Its clock went back: it rebooted.
+            self.time_offset_s = self.latest_time_s;
+        }
+        let time_s = board_s + self.time_offset_s;
+        self.latest_time_s = self.latest_time_s.max(time_s);
+        time_s
+    }
+
+    /// A wheel reading of `counted_m` since the board's latest start, at `time_s`.
+    fn wheel_reading(&mut self, time_s: f64, counted_m: f64) -> Measurement {
+        let mut uncounted_m = 0.0;
+        if std::mem::take(&mut self.wheel_restarted) {
+            if let (Some(&(t0, d0)), Some(&(t1, d1))) = (self.wheel.front(), self.wheel.back()) {
+                let speed_mps = if t1 > t0 { (d1 - d0) / (t1 - t0) } else { 0.0 };
+                let uncounted_s = (time_s - t1).max(0.0);
+                self.distance_offset_m = d1 + speed_mps * uncounted_s - counted_m;
+                uncounted_m = RESTART_SPEED_SIGMA_MPS * uncounted_s;
+            }
+            self.wheel.clear();
+        }
+        let distance_m = counted_m + self.distance_offset_m;
+        self.wheel.push_back((time_s, distance_m));
+        while self.wheel.front().is_some_and(|&(t, _)| t < time_s - 0.25) {
+            self.wheel.pop_front();
+        }
+        Measurement::Wheel {
+            time_s,
+            distance_m,
+            uncounted_m,
         }
     }
 }
@@ -304,6 +394,7 @@ mod tests {
         let wheel = |time_s| Measurement::Wheel {
             time_s,
             distance_m: 0.0,
+            uncounted_m: 0.0,
         };
         let imu = Measurement::Imu {
             time_s: 0.5,
@@ -319,9 +410,53 @@ mod tests {
             counts,
             ToSequenceCounts {
                 time_backwards: 1,
-                without_orientation: 1
+                without_orientation: 1,
+                extrapolated_wheel: 0,
             }
         );
+    }
+
+    /// An encoder reading at `tick` of `count`, through `decoder`: (s, m, uncounted m).
+    fn wheel(decoder: &mut BoardDecoder, tick: u64, count: i64) -> (f64, f64, f64) {
+        let sample = BoardMessage::EncoderSample(groundenc_protocol::EncoderSample {
+            tick,
+            count,
+            last_edge_tick: 0,
+            illegal_transitions: 0,
+        });
+        match decoder.decode(&sample) {
+            Some(Measurement::Wheel {
+                time_s,
+                distance_m,
+                uncounted_m,
+            }) => (time_s, distance_m, uncounted_m),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_board_that_reboots_mid_stream_stays_one_stream_its_wheel_extrapolated() {
+        use groundenc_protocol::{Configure, Hello};
+        let mut decoder = BoardDecoder::new(BoardUnits::new(&Configure::default(), 1e6).unwrap());
+        let hello = BoardMessage::Hello(Hello::for_this_build("b", "0", 1_000_000).unwrap());
+        assert_eq!(decoder.decode(&hello), None);
+        // 8192 counts per metre, at 0.5 m/s.
+        assert_eq!(wheel(&mut decoder, 750_000, 3072), (0.75, 0.375, 0.0));
+        assert_eq!(wheel(&mut decoder, 1_000_000, 4096), (1.0, 0.5, 0.0));
+        assert_eq!(decoder.restarts(), 0);
+        // Rebooted: its clock and its count start again; 0.2 s after boot it has counted
+        // 410. Time goes on from the latest before, the distance at the speed before.
+        assert_eq!(decoder.decode(&hello), None);
+        assert_eq!(decoder.restarts(), 1);
+        let (time_s, distance_m, uncounted_m) = wheel(&mut decoder, 200_000, 410);
+        assert!((time_s - 1.2).abs() < 1e-12, "{time_s}");
+        assert!((distance_m - 0.6).abs() < 1e-12, "{distance_m}");
+        assert!((uncounted_m - RESTART_SPEED_SIGMA_MPS * 0.2).abs() < 1e-12);
+        // Later readings count on from there, as counted.
+        let (time_s, distance_m, uncounted_m) = wheel(&mut decoder, 400_000, 1229);
+        assert!((time_s - 1.4).abs() < 1e-12, "{time_s}");
+        assert!((distance_m - (0.6 + 819.0 / 8192.0)).abs() < 1e-12);
+        assert_eq!(uncounted_m, 0.0);
     }
 
     #[test]
@@ -341,7 +476,8 @@ mod tests {
             m,
             Some(Measurement::Wheel {
                 time_s: 2.5,
-                distance_m: 0.5
+                distance_m: 0.5,
+                uncounted_m: 0.0
             })
         );
         let no_wheel = Configure {

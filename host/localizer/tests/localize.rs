@@ -73,6 +73,7 @@ fn damaged(stream: Vec<Measurement>) -> Vec<Measurement> {
                 out.push(Measurement::Wheel {
                     time_s: time_s - 3.0,
                     distance_m: 0.0,
+                    uncounted_m: 0.0,
                 });
                 continue;
             }

@@ -178,6 +178,9 @@ pub mod stimulus {
     /// The record that ends the run.
     pub const QUIT: &[u8] = b"Q\n";
 
+    /// The record that resets the board, as its reset pin would.
+    pub const RESET: &[u8] = b"R\n";
+
     /// The record that sets the counter to `count`.
     pub fn count_record(count: i64) -> Vec<u8> {
         format!("C{}\n", count as i32).into_bytes()

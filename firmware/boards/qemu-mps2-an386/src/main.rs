@@ -10,7 +10,8 @@
 //!
 //! Stimulus records, one per line so that bytes lost at boot cost one record: `C<count>`
 //! sets the encoder timer to a decimal count; `Q` ends the run: the board sends what it
-//! still holds, then exits QEMU (semihosting).
+//! still holds, then exits QEMU (semihosting); `R` resets the board (`SYSRESETREQ`), as a
+//! watchdog would.
 #![no_std]
 #![no_main]
 
@@ -47,6 +48,9 @@ impl StimulusCounter {
             if !self.overlong {
                 match self.line.split_first() {
                     Some((b'Q', [])) => quit = true,
+                    // A reset as a watchdog's or a brown-out's: the whole machine starts
+                    // again from its reset vector.
+                    Some((b'R', [])) => cortex_m::peripheral::SCB::sys_reset(),
                     Some((b'C', digits)) => {
                         if let Some(count) = parse_i32(digits) {
                             self.set(count as u32, now);

@@ -78,7 +78,9 @@ impl Localizer<'_> {
                     (pose_i.compose(&dead_reckoned), vel_i)
                 };
             let interval_s = time_s - previous.time_s;
-            let wheel_sigma = self.config.wheel_sigma_m + self.config.wheel_sigma_per_m * travel;
+            let wheel_sigma = self.config.wheel_sigma_m
+                + self.config.wheel_sigma_per_m * travel
+                + self.uncounted_since_keyframe_m;
             if pim.delta_t() < interval_s - 1e-6 {
                 // The IMU was silent for part of this interval: tie the two states by the
                 // wheel's dead reckoning (the last turn rate held), loosely, and the biases
