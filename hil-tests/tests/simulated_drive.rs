@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use groundenc_dataset::RadarSettings;
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
+use groundenc_link::{Connector, Opened};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::live::{localize_live, Ended, LiveConfig, LiveRun};
 use groundenc_localizer::measurement::{BoardDecoder, BoardUnits};
@@ -136,39 +137,75 @@ fn localized(messages: &[Envelope<BoardMessage>]) -> Run {
     localizer.finish()
 }
 
-/// Serves the rig's host link on `port`: the host's bytes go to the board and the board's
-/// come back, 10 ms of virtual time a round (0.1 ms once the drive is over, when `done` is
-/// told, so the stop adds little past the drive), each of `faults` done to the first round
-/// at or after its time; it ends when the host hangs up.
+/// The host's end of the rig's link: the first one, then each plugged in after an unplug
+/// (waited for, as a port that reappears).
+struct Replugged(tokio::sync::mpsc::UnboundedReceiver<DuplexStream>);
+
+impl Connector for Replugged {
+    type Reader = tokio::io::ReadHalf<DuplexStream>;
+    type Writer = tokio::io::WriteHalf<DuplexStream>;
+    async fn connect(&mut self) -> Opened<Self> {
+        Ok(self.0.recv().await.map(tokio::io::split))
+    }
+}
+
+/// A fresh link between the board and the host, the host's end handed to `host`.
+fn plug_in(host: &tokio::sync::mpsc::UnboundedSender<DuplexStream>) -> DuplexStream {
+    let (host_end, board_end) = tokio::io::duplex(64 * 1024);
+    host.send(host_end)
+        .expect("the host is waiting for its link");
+    board_end
+}
+
+/// Serves the rig's host link, plugged in to `host`: the host's bytes go to the board and
+/// the board's come back, 10 ms of virtual time a round (0.1 ms once the drive is over,
+/// when `done` is told, so the stop adds little past the drive), each of `faults` done at
+/// the first round at or after its time; it ends when the host hangs up.
 async fn serve(
     rig: &mut VirtualRig<'_>,
-    port: DuplexStream,
+    host: tokio::sync::mpsc::UnboundedSender<DuplexStream>,
     drive_s: f64,
     done: tokio::sync::oneshot::Sender<()>,
-    mut faults: &[Fault],
+    mut faults: &[(f64, Fault)],
 ) {
-    let (mut from_host, mut to_host) = tokio::io::split(port);
+    let mut port = Some(plug_in(&host));
+    let mut unplugged_until_s = f64::NEG_INFINITY;
     let mut buf = vec![0u8; 4096];
     let mut done = Some(done);
     loop {
+        if port.is_none() && rig.time_s() >= unplugged_until_s {
+            port = Some(plug_in(&host));
+        }
         // What the host has sent, without waiting for more.
-        match tokio::time::timeout(Duration::ZERO, from_host.read(&mut buf)).await {
-            Ok(Ok(0)) | Ok(Err(_)) => return,
-            Ok(Ok(n)) => rig.host_bytes(&buf[..n]),
-            Err(_) => {}
+        if let Some(p) = &mut port {
+            match tokio::time::timeout(Duration::ZERO, p.read(&mut buf)).await {
+                Ok(Ok(0)) | Ok(Err(_)) => return,
+                Ok(Ok(n)) => rig.host_bytes(&buf[..n]),
+                Err(_) => {}
+            }
         }
         let round_s = if done.is_some() { 0.01 } else { 0.0001 };
         rig.run_until(rig.time_s() + round_s, 100);
         let mut wire = rig.take_wire();
-        while let Some((&(at_s, fault), rest)) = faults.split_first() {
-            if rig.time_s() < at_s {
+        while let Some(((at_s, fault), rest)) = faults.split_first() {
+            if rig.time_s() < *at_s {
                 break;
             }
-            fault(rig, &mut wire);
+            match fault {
+                Fault::Wire(damage) => damage(&mut wire),
+                Fault::Reboot => rig.reboot(),
+                Fault::Unplug { for_s } => {
+                    port = None;
+                    unplugged_until_s = rig.time_s() + for_s;
+                }
+            }
             faults = rest;
         }
-        if to_host.write_all(&wire).await.is_err() {
-            return;
+        // Unplugged, what the board sends goes nowhere.
+        if let Some(p) = &mut port {
+            if p.write_all(&wire).await.is_err() {
+                return;
+            }
         }
         if rig.time_s() >= drive_s + 0.01 {
             if let Some(done) = done.take() {
@@ -180,8 +217,8 @@ async fn serve(
 }
 
 /// The drive localized live over the rig's host link, as `groundenc live` does over a
-/// serial port, with `faults` done to the link; the host stops at the end of the drive.
-fn live_over(rig: &mut VirtualRig<'_>, world: &Simulated, faults: &[Fault]) -> LiveRun {
+/// serial port, with `faults` done on the way; the host stops at the end of the drive.
+fn live_over(rig: &mut VirtualRig<'_>, world: &Simulated, faults: &[(f64, Fault)]) -> LiveRun {
     let config = LiveConfig {
         configure: configure(),
         ..LiveConfig::default()
@@ -191,15 +228,15 @@ fn live_over(rig: &mut VirtualRig<'_>, world: &Simulated, faults: &[Fault]) -> L
         .build()
         .unwrap();
     runtime.block_on(async {
-        let (host, board) = tokio::io::duplex(64 * 1024);
+        let (plugged_tx, plugged_rx) = tokio::sync::mpsc::unbounded_channel();
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let (port_in, port_out) = tokio::io::split(host);
         let stop = async {
             let _ = done_rx.await;
         };
-        let host = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {});
+        let link = Replugged(plugged_rx);
+        let host = localize_live(link, Method::Engineered, &config, stop, |_| {});
         let drive_s = world.trajectory.duration_s();
-        let (live, ()) = tokio::join!(host, serve(rig, board, drive_s, done_tx, faults));
+        let (live, ()) = tokio::join!(host, serve(rig, plugged_tx, drive_s, done_tx, faults));
         live.unwrap()
     })
 }
@@ -236,31 +273,49 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     );
 }
 
-/// Faults, each at a time into the drive: what they do to the board, or to the bytes the
-/// host would have had then.
-type Fault = (f64, fn(&mut VirtualRig<'_>, &mut Vec<u8>));
+/// A fault, done at a time into the drive.
+enum Fault {
+    /// To the bytes the host would have had then.
+    Wire(fn(&mut Vec<u8>)),
+    /// The board resets.
+    Reboot,
+    /// The host's port goes away (a USB adapter unplugged) and comes back so much later.
+    Unplug {
+        /// How long it is gone, s of the drive.
+        for_s: f64,
+    },
+}
 
-const LINK_FAULTS: [Fault; 4] = [
+const LINK_FAULTS: [(f64, Fault); 4] = [
     // Seven bytes lost in the middle of a frame.
-    (5.0, |_, wire| {
-        let at = wire.len() / 2;
-        wire.drain(at..(at + 7).min(wire.len()));
-    }),
+    (
+        5.0,
+        Fault::Wire(|wire| {
+            let at = wire.len() / 2;
+            wire.drain(at..(at + 7).min(wire.len()));
+        }),
+    ),
     // One bit flipped.
-    (10.0, |_, wire| {
-        let at = wire.len() / 2;
-        if let Some(b) = wire.get_mut(at) {
-            *b ^= 0x10;
-        }
-    }),
+    (
+        10.0,
+        Fault::Wire(|wire| {
+            let at = wire.len() / 2;
+            if let Some(b) = wire.get_mut(at) {
+                *b ^= 0x10;
+            }
+        }),
+    ),
     // A burst of garbage, zeros (frame delimiters) included.
-    (15.0, |_, wire| {
-        let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
-        let at = wire.len() / 2;
-        wire.splice(at..at, garbage);
-    }),
+    (
+        15.0,
+        Fault::Wire(|wire| {
+            let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
+            let at = wire.len() / 2;
+            wire.splice(at..at, garbage);
+        }),
+    ),
     // Everything of a round lost: the cable pulled for 10 ms.
-    (20.0, |_, wire| wire.clear()),
+    (20.0, Fault::Wire(|wire| wire.clear())),
 ];
 
 #[test]
@@ -306,7 +361,7 @@ fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() 
     let (world, named) = drive();
     let mut rig = VirtualRig::driving(921_600, &world);
     // A watchdog reset 12 s into the drive.
-    let live = live_over(&mut rig, &world, &[(12.0, |rig, _| rig.reboot())]);
+    let live = live_over(&mut rig, &world, &[(12.0, Fault::Reboot)]);
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!(live.status.board_restarts, 1);
     let counts = &live.run.counts;
@@ -327,6 +382,40 @@ fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() 
     let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
     assert!(
         ate(&live.run) < ate(&folder) + 0.03,
+        "{} vs {}",
+        ate(&live.run),
+        ate(&folder)
+    );
+}
+
+#[test]
+fn a_live_run_whose_port_goes_away_opens_it_again_counts_what_it_missed_and_goes_on() {
+    let (world, named) = drive();
+    let mut rig = VirtualRig::driving(921_600, &world);
+    // The USB adapter unplugged 30 s into the drive (on its long straight leg: in a turn,
+    // the yaw across the gap is the IMU bridge's guess), plugged back in 0.3 s later.
+    let live = live_over(&mut rig, &world, &[(30.0, Fault::Unplug { for_s: 0.3 })]);
+    assert_eq!(live.ended, Ended::Stopped);
+    assert_eq!((live.status.reconnects, live.status.board_restarts), (1, 0));
+    // The board streamed on meanwhile: what it sent is lost and counted by its streams'
+    // gaps (a board sends about 420 messages a second here), and the frame cut by the
+    // unplug is damaged.
+    let lost = live.status.lost;
+    assert!((100..200).contains(&lost), "{lost} messages lost");
+    assert!(live.status.damaged_frames <= 2, "{:?}", live.status);
+    let end_s = live.run.poses.last().map_or(0.0, |p| p.time_s);
+    assert!(
+        end_s > world.trajectory.duration_s() - 1.0,
+        "poses end at {end_s} s"
+    );
+    // It localizes on, but not as well: 19.2 cm of ATE against 13.4 cm without the unplug
+    // (12.8 cm from odometry alone). The 0.3 s lost cut four submaps short, and the IMU
+    // bridge across the gap leaves the yaw loose for the closures after it to bend (open:
+    // docs/localizer.md). Here the bound holds that figure, not the clean run's.
+    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
+    assert!(
+        ate(&live.run) < ate(&folder) + 0.08,
         "{} vs {}",
         ate(&live.run),
         ate(&folder)

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
+use groundenc_link::SerialConnector;
 use groundenc_localizer::ate::write_tum;
 use groundenc_localizer::live::{localize_live, Ended, LiveConfig, Status};
 
@@ -32,13 +33,21 @@ impl BoardPort {
         tokio::io::ReadHalf<tokio_serial::SerialStream>,
         tokio::io::WriteHalf<tokio_serial::SerialStream>,
     )> {
+        let port = groundenc_link::open_serial(&self.connector()?.path, self.baud)?;
+        Ok(tokio::io::split(port))
+    }
+
+    /// The port by its path, to be opened (and opened again after a disconnect).
+    pub fn connector(&self) -> Result<SerialConnector> {
         if let Some(s) = self.seconds {
             if !(s.is_finite() && s > 0.0) {
                 bail!("--seconds must be positive, got {s}");
             }
         }
-        let port = groundenc_link::open_serial(&self.port, self.baud)?;
-        Ok(tokio::io::split(port))
+        Ok(SerialConnector {
+            path: self.port.clone(),
+            baud: self.baud,
+        })
     }
 
     /// The `Configure` the board is sent: the defaults, at this port's baud rate (the
@@ -93,17 +102,14 @@ pub fn run(args: &Args) -> Result<()> {
         .enable_all()
         .build()?;
     let live = runtime.block_on(async {
-        let (port_in, port_out) = args.board.open()?;
+        let connector = args.board.connector()?;
         let stop = args.board.stop();
         let config = LiveConfig {
             configure: args.board.configure(),
             ..LiveConfig::default()
         };
         let bar = status_bar();
-        let live = localize_live(port_in, port_out, method, &config, stop, |s| {
-            report(&bar, s)
-        })
-        .await;
+        let live = localize_live(connector, method, &config, stop, |s| report(&bar, s)).await;
         bar.finish_and_clear();
         anyhow::Ok(live.with_context(|| format!("live localization on {}", args.board.port))?)
     })?;
@@ -117,7 +123,7 @@ pub fn run(args: &Args) -> Result<()> {
     let s = &live.status;
     println!(
         "{}: {ended} after {:.1} s; {} keyframes, {} loop closures, {} messages ({} lost, {} \
-         damaged frames, {} board restarts); {}",
+         damaged frames, {} board restarts, {} reconnects); {}",
         args.board.port,
         s.elapsed_s,
         live.run.poses.len(),
@@ -126,6 +132,7 @@ pub fn run(args: &Args) -> Result<()> {
         s.lost,
         s.damaged_frames,
         s.board_restarts,
+        s.reconnects,
         path.display()
     );
     Ok(())

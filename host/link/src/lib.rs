@@ -51,6 +51,57 @@ pub enum LinkError {
     },
 }
 
+/// Opens the board's link, and opens it again after a disconnect (a USB adapter unplugged
+/// and plugged back in).
+pub trait Connector {
+    /// What the board sends.
+    type Reader: AsyncRead + Unpin;
+    /// What the host sends.
+    type Writer: AsyncWrite + Unpin;
+    /// The link, opened; `Ok(None)` where it can never be opened again (a link handed over
+    /// once), an error where it cannot be now (the port is not back yet).
+    fn connect(&mut self) -> impl std::future::Future<Output = Opened<Self>>;
+}
+
+/// What [`Connector::connect`] gives: the link's two halves, if it can be opened ever again.
+pub type Opened<C> =
+    Result<Option<(<C as Connector>::Reader, <C as Connector>::Writer)>, LinkError>;
+
+/// A serial port by its path: opened again by the same path after a disconnect.
+#[derive(Debug, Clone)]
+pub struct SerialConnector {
+    /// The port, e.g. `/dev/ttyACM0`.
+    pub path: String,
+    /// Its baud rate.
+    pub baud: u32,
+}
+
+impl Connector for SerialConnector {
+    type Reader = tokio::io::ReadHalf<tokio_serial::SerialStream>;
+    type Writer = tokio::io::WriteHalf<tokio_serial::SerialStream>;
+    async fn connect(&mut self) -> Opened<Self> {
+        Ok(Some(tokio::io::split(open_serial(&self.path, self.baud)?)))
+    }
+}
+
+/// A link the caller opened, given once: there is nothing to open again after it ends.
+pub struct OpenedOnce<R, W>(Option<(R, W)>);
+
+impl<R, W> OpenedOnce<R, W> {
+    /// The link's two halves.
+    pub fn new(reader: R, writer: W) -> Self {
+        Self(Some((reader, writer)))
+    }
+}
+
+impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> Connector for OpenedOnce<R, W> {
+    type Reader = R;
+    type Writer = W;
+    async fn connect(&mut self) -> Opened<Self> {
+        Ok(self.0.take())
+    }
+}
+
 /// Opens a serial port in raw 8N1 mode.
 pub fn open_serial(path: &str, baud: u32) -> Result<tokio_serial::SerialStream, LinkError> {
     let builder = tokio_serial::new(path, baud);
@@ -137,6 +188,12 @@ impl<R: AsyncRead + Unpin> BoardReader<R> {
         }
     }
 
+    /// Reads from `port` from now on, a reconnected link: the decoding goes on (a frame
+    /// cut by the disconnect is counted damaged, and the streams' gaps count what was lost).
+    pub fn reconnect(&mut self, port: R) {
+        self.port = port;
+    }
+
     /// Losses and arrivals per stream.
     pub fn sequences(&self) -> &SequenceTracker {
         self.decoder.sequences()
@@ -168,6 +225,11 @@ impl<W: AsyncWrite + Unpin> CommandWriter<W> {
             next_seq: 0,
             wire: vec![0; MAX_FRAME_LEN],
         }
+    }
+
+    /// Writes to `port` from now on, a reconnected link; commands are numbered on.
+    pub fn reconnect(&mut self, port: W) {
+        self.port = port;
     }
 
     /// Frames and sends one command; returns the sequence number the board's reply will name.

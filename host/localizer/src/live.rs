@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 use groundenc_dataset::RadarSettings;
 use groundenc_link::clock::{BoardClock, ClockEstimate, Exchange};
 use groundenc_link::{
-    BoardReader, BoardSession, CommandWriter, FrameCounts, LinkEvent, SessionError,
+    BoardReader, BoardSession, CommandWriter, Connector, FrameCounts, LinkError, LinkEvent,
+    SessionError,
 };
 use groundenc_protocol::{BoardMessage, Configure, HostMessage, Ping, SequenceTracker, Stream};
 use tokio::io::{AsyncRead, AsyncWrite};
@@ -36,6 +37,8 @@ pub struct LiveConfig {
     pub ping_interval: Duration,
     /// Time between status reports.
     pub status_interval: Duration,
+    /// How long a link that went down is tried again before the run ends.
+    pub reconnect_within: Duration,
 }
 
 impl Default for LiveConfig {
@@ -47,6 +50,7 @@ impl Default for LiveConfig {
             answer_timeout: Duration::from_secs(3),
             ping_interval: Duration::from_millis(100),
             status_interval: Duration::from_secs(1),
+            reconnect_within: Duration::from_secs(10),
         }
     }
 }
@@ -60,6 +64,12 @@ pub enum LiveError {
     /// The configuration gives no units.
     #[error(transparent)]
     Units(#[from] UnitsError),
+    /// The link could not be opened.
+    #[error("cannot open the board's link")]
+    Link(#[from] LinkError),
+    /// The connector had no link to give.
+    #[error("the board's link was already used")]
+    NoLink,
 }
 
 /// Where a live run stands.
@@ -79,6 +89,8 @@ pub struct Status {
     pub damaged_frames: u64,
     /// Times the board said `Hello` mid-stream (it rebooted) and was started again.
     pub board_restarts: u64,
+    /// Times the link went down and was opened again.
+    pub reconnects: u64,
     /// The longest a measurement took to localize since the last report, ms.
     pub latency_ms_max: f64,
     /// Since the last message, s: a board gone silent shows here.
@@ -118,21 +130,18 @@ pub struct LiveRun {
     pub ended: Ended,
 }
 
-/// Localizes live from a board on `port_in`/`port_out` until `stop` resolves or the link
-/// ends; `on_status` is told where it stands every `status_interval`.
-pub async fn localize_live<R, W>(
-    port_in: R,
-    port_out: W,
+/// Localizes live from a board on the link `connector` opens until `stop` resolves or the
+/// link ends (and does not come back within `reconnect_within`); `on_status` is told where
+/// it stands every `status_interval`.
+pub async fn localize_live<C: Connector>(
+    mut connector: C,
     method: Method<'_>,
     config: &LiveConfig,
     stop: impl Future<Output = ()>,
     mut on_status: impl FnMut(&Status),
-) -> Result<LiveRun, LiveError>
-where
-    R: AsyncRead + Unpin,
-    W: AsyncWrite + Unpin,
-{
+) -> Result<LiveRun, LiveError> {
     let units = BoardUnits::new(&config.configure, 1e6)?;
+    let (port_in, port_out) = connector.connect().await?.ok_or(LiveError::NoLink)?;
     let mut link = BoardSession::new(
         BoardReader::new(port_in),
         CommandWriter::new(port_out),
@@ -155,6 +164,21 @@ where
                     break lost(e);
                 }
             }
+            // The port went away: it is opened again, and the stream goes on where it is
+            // (what the board sent meanwhile is lost, and counted by its sequence gaps).
+            Streaming::LinkDown(ended) => {
+                let within = config.reconnect_within;
+                match reconnect(&mut connector, within, stop.as_mut()).await {
+                    Reconnect::Opened(port_in, port_out) => {
+                        tracing::info!("the board's link is back");
+                        live.status.reconnects += 1;
+                        link.reader.reconnect(port_in);
+                        link.writer.reconnect(port_out);
+                    }
+                    Reconnect::Stopped => break Ended::Stopped,
+                    Reconnect::GaveUp => break ended,
+                }
+            }
         }
     };
     // Stopping is best effort: the port may be gone; what arrives meanwhile is localized.
@@ -172,6 +196,58 @@ enum Streaming {
     Ended(Ended),
     /// The board said `Hello` mid-stream: it restarted, and waits to be started again.
     BoardRestarted,
+    /// The port closed or failed: it may come back; if not, the run ends so.
+    LinkDown(Ended),
+}
+
+/// What trying to open the link again gave.
+enum Reconnect<C: Connector> {
+    /// It is back.
+    Opened(C::Reader, C::Writer),
+    /// The caller stopped the run meanwhile.
+    Stopped,
+    /// It did not come back in time (or cannot be opened again at all).
+    GaveUp,
+}
+
+/// Opens the link again, every quarter second, for at most `within`.
+async fn reconnect<C: Connector>(
+    connector: &mut C,
+    within: Duration,
+    mut stop: std::pin::Pin<&mut impl Future<Output = ()>>,
+) -> Reconnect<C> {
+    tracing::warn!(
+        "the board's link is down: opening it again for {:.0} s",
+        within.as_secs_f64()
+    );
+    let deadline = tokio::time::Instant::now() + within;
+    loop {
+        tokio::select! {
+            biased;
+            _ = &mut stop => return Reconnect::Stopped,
+            opened = connector.connect() => match opened {
+                Ok(Some((port_in, port_out))) => return Reconnect::Opened(port_in, port_out),
+                Ok(None) => return Reconnect::GaveUp,
+                Err(e) => tracing::debug!("the link is not back yet: {e}"),
+            },
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Reconnect::GaveUp;
+        }
+        tokio::select! {
+            biased;
+            _ = &mut stop => return Reconnect::Stopped,
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {}
+        }
+    }
+}
+
+/// The link's end by `error`: I/O may come back, anything else ends the run.
+fn link_failed(error: LinkError) -> Streaming {
+    match error {
+        LinkError::Io(_) => Streaming::LinkDown(lost(error)),
+        _ => Streaming::Ended(lost(error)),
+    }
 }
 
 /// The link's end by an error, with its causes (the run before it is kept).
@@ -273,7 +349,7 @@ impl<'m> Live<'m> {
                     let host_send_ns = self.host_ns();
                     let ping = HostMessage::Ping(Ping { host_send_ns });
                     if let Err(e) = link.writer.send(ping).await {
-                        return Streaming::Ended(lost(e));
+                        return link_failed(e);
                     }
                 }
                 _ = report.tick() => {
@@ -282,8 +358,8 @@ impl<'m> Live<'m> {
                     self.status.latency_ms_max = 0.0;
                 }
                 event = link.reader.next() => match event {
-                    Err(e) => return Streaming::Ended(lost(e)),
-                    Ok(None) => return Streaming::Ended(Ended::LinkClosed),
+                    Err(e) => return link_failed(e),
+                    Ok(None) => return Streaming::LinkDown(Ended::LinkClosed),
                     Ok(Some(LinkEvent::Damaged(_))) => self.status.damaged_frames += 1,
                     Ok(Some(LinkEvent::Message(envelope, _))) => {
                         let hello = matches!(envelope.message, BoardMessage::Hello(_));

@@ -3,6 +3,7 @@
 //! `localize_live` at the other end. The live run must give the replay's trajectory.
 
 use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_link::OpenedOnce;
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::live::{localize_live, Ended, LiveConfig};
 use groundenc_localizer::measurement::BoardUnits;
@@ -163,7 +164,8 @@ fn a_drive_localized_live_from_the_board_gives_the_replays_trajectory() {
         let stop = async {
             let _ = done_rx.await;
         };
-        let live = localize_live(port_in, port_out, Method::Engineered, &config, stop, |_| {})
+        let link = OpenedOnce::new(port_in, port_out);
+        let live = localize_live(link, Method::Engineered, &config, stop, |_| {})
             .await
             .unwrap();
         board.await.unwrap();
