@@ -89,7 +89,8 @@ pub struct Args {
     output: PathBuf,
 }
 
-/// Localizes live until Ctrl-C (or `--seconds`), then writes `estimate.tum`.
+/// Localizes live until Ctrl-C (or `--seconds`), then writes `estimate.tum` (and
+/// `live.mcap`, written as it goes).
 pub fn run(args: &Args) -> Result<()> {
     if args.method == MethodChoice::Oracle {
         bail!("--method oracle needs the truth, which a live run has not");
@@ -106,6 +107,7 @@ pub fn run(args: &Args) -> Result<()> {
         let stop = args.board.stop();
         let config = LiveConfig {
             configure: args.board.configure(),
+            mcap: Some(args.output.join("live.mcap")),
             ..LiveConfig::default()
         };
         let bar = status_bar();

@@ -9,7 +9,8 @@ use groundenc_localizer::evaluate::{
     duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
     truth_at, EvaluationConfig, NamedSequence,
 };
-use groundenc_localizer::{LearnedModel, LocalizerConfig, Method, Run};
+use groundenc_localizer::measurement::{from_frame_log, from_sequence};
+use groundenc_localizer::{foxglove, LearnedModel, LocalizerConfig, Method, Run};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -196,6 +197,9 @@ fn localize_frames(args: &LocalizeArgs, method: Method) -> Result<()> {
     std::fs::create_dir_all(&args.output)
         .with_context(|| format!("cannot create {}", args.output.display()))?;
     write_tum(&args.output.join("estimate.tum"), &run.poses)?;
+    let mcap = args.output.join("run.mcap");
+    foxglove::write_run(&mcap, from_frame_log(&log, units), &run)
+        .with_context(|| format!("cannot write {}", mcap.display()))?;
     println!(
         "{}: {name}, {} messages ({} damaged frames), {} keyframes, {} loop closures; {}",
         args.sequence.display(),
@@ -258,6 +262,8 @@ fn localize_sequence(
     let out = |file: &str| args.output.join(file);
     write_tum(&out("estimate.tum"), &run.poses)?;
     write_tum(&out("odometry.tum"), &odometry.poses)?;
+    foxglove::write_run(&out("run.mcap"), from_sequence(&sequence.sequence), &run)
+        .with_context(|| format!("cannot write {}", out("run.mcap").display()))?;
     let ates = if has_truth {
         write_tum(&out("truth.tum"), &truth_at(sequence, &run.poses))?;
         let (a, o) = (run_ate(sequence, &run)?, run_ate(sequence, &odometry)?);

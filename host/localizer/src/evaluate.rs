@@ -17,7 +17,7 @@ use crate::localizer::{
     Closure, ClosureStatus, Counts, GroundTruth, LearnedModel, Localizer, LocalizerConfig, Method,
     Run,
 };
-use crate::measurement::{from_sequence, BoardDecoder, BoardUnits};
+use crate::measurement::{from_frame_log, from_sequence, BoardUnits};
 
 /// The methods, in the order reports list them.
 pub const METHODS: [&str; 4] = ["odometry", "engineered", "learned", "oracle"];
@@ -62,13 +62,8 @@ pub fn localize_frame_log(
     method: Method,
     config: &LocalizerConfig,
 ) -> Run {
-    let mut decoder = BoardDecoder::new(units);
     let mut localizer = Localizer::new(*config, method, radar);
-    for m in log
-        .messages
-        .iter()
-        .filter_map(|e| decoder.decode(&e.message))
-    {
+    for m in from_frame_log(log, units) {
         localizer.push(m);
     }
     localizer.finish()

@@ -2,10 +2,11 @@
 //!
 //! The product the other crates exist for. A [`Localizer`] takes one time-ordered stream
 //! of [`Measurement`]s (wheel distance, IMU sample, GPR trace) from any source (a sequence
-//! folder, a board's frame log; the live port is to come), cuts submaps as the rig drives, finds its
-//! own loop closures ([`closures`]), and fuses everything in iSAM2: one update per
-//! keyframe. [`ate`] measures the result as evo does; [`evaluate`] runs every method on
-//! folders of sequences, as the paper's evaluation.
+//! folder, a board's frame log, the board's port live: [`live`]), cuts submaps as the rig
+//! drives, finds its own loop closures ([`closures`]), and fuses everything in iSAM2: one
+//! update per keyframe. [`ate`] measures the result as evo does; [`evaluate`] runs every
+//! method on folders of sequences, as the paper's evaluation; [`foxglove`] writes a run as
+//! MCAP to look at in Foxglove.
 //!
 //! The learned GPR method needs the default cargo feature `learned` (libtorch); without it
 //! [`LearnedModel`] has no values and the localizer runs odometry, engineered and oracle.
@@ -22,6 +23,7 @@
 pub mod ate;
 pub mod closures;
 pub mod evaluate;
+pub mod foxglove;
 pub mod live;
 pub mod localizer;
 pub mod measurement;

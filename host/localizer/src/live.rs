@@ -19,6 +19,7 @@ use groundenc_protocol::{BoardMessage, Configure, HostMessage, Ping, SequenceTra
 use tokio::io::{AsyncRead, AsyncWrite};
 
 use crate::ate::StampedPose;
+use crate::foxglove::{McapLog, McapLogError};
 use crate::localizer::{Event, Localizer, LocalizerConfig, Method, Run};
 use crate::measurement::{BoardDecoder, BoardUnits, UnitsError};
 
@@ -39,6 +40,8 @@ pub struct LiveConfig {
     pub status_interval: Duration,
     /// How long a link that went down is tried again before the run ends.
     pub reconnect_within: Duration,
+    /// Where to write the run as MCAP as it goes, if anywhere ([`crate::foxglove`]).
+    pub mcap: Option<std::path::PathBuf>,
 }
 
 impl Default for LiveConfig {
@@ -51,6 +54,7 @@ impl Default for LiveConfig {
             ping_interval: Duration::from_millis(100),
             status_interval: Duration::from_secs(1),
             reconnect_within: Duration::from_secs(10),
+            mcap: None,
         }
     }
 }
@@ -70,6 +74,9 @@ pub enum LiveError {
     /// The connector had no link to give.
     #[error("the board's link was already used")]
     NoLink,
+    /// The MCAP file could not be created.
+    #[error(transparent)]
+    Mcap(#[from] McapLogError),
 }
 
 /// Where a live run stands.
@@ -147,7 +154,8 @@ pub async fn localize_live<C: Connector>(
         CommandWriter::new(port_out),
         config.answer_timeout,
     );
-    let mut live = Live::new(method, config, units);
+    let mcap = config.mcap.as_deref().map(McapLog::create).transpose()?;
+    let mut live = Live::new(method, config, units, mcap);
     link.start(&config.configure, |m| live.take(m, 0)).await?;
     tokio::pin!(stop);
     let ended = loop {
@@ -271,12 +279,20 @@ struct Live<'m> {
     host_baud: u32,
     last_message: Instant,
     status: Status,
+    // The run as MCAP, as it goes (dropped, with a warning, if writing it fails).
+    mcap: Option<McapLog<std::io::BufWriter<std::fs::File>>>,
 }
 
 impl<'m> Live<'m> {
-    fn new(method: Method<'m>, config: &LiveConfig, units: BoardUnits) -> Self {
+    fn new(
+        method: Method<'m>,
+        config: &LiveConfig,
+        units: BoardUnits,
+        mcap: Option<McapLog<std::io::BufWriter<std::fs::File>>>,
+    ) -> Self {
         let now = Instant::now();
         Self {
+            mcap,
             localizer: Localizer::new(config.localizer, method, config.radar),
             decoder: BoardDecoder::new(units),
             clock: None,
@@ -314,10 +330,12 @@ impl<'m> Live<'m> {
         let Some(measurement) = self.decoder.decode(&message) else {
             return;
         };
+        self.log(|log| log.measurement(&measurement));
         let started = Instant::now();
         for event in self.localizer.push(measurement) {
             match event {
                 Event::Keyframe { pose, .. } => {
+                    self.log(|log| log.pose(&pose));
                     self.status.keyframes += 1;
                     self.status.latest_pose = Some(pose);
                 }
@@ -381,15 +399,32 @@ impl<'m> Live<'m> {
         self.status.silent_s = self.last_message.elapsed().as_secs_f64();
     }
 
-    /// The smoothed run and everything counted.
+    /// Writes to the MCAP log, if there is one; one that fails is closed, said once.
+    fn log(
+        &mut self,
+        write: impl FnOnce(&mut McapLog<std::io::BufWriter<std::fs::File>>) -> Result<(), McapLogError>,
+    ) {
+        if let Some(log) = &mut self.mcap {
+            if let Err(e) = write(log) {
+                tracing::warn!("the MCAP log stops here: {e}");
+                self.mcap = None;
+            }
+        }
+    }
+
+    /// The smoothed run and everything counted (and the MCAP log closed with it).
     fn finish<R: AsyncRead + Unpin, W>(
         mut self,
         link: &BoardSession<R, W>,
         ended: Ended,
     ) -> LiveRun {
         self.refresh(link);
+        let run = self.localizer.finish();
+        if let Some(Err(e)) = self.mcap.map(|log| log.finish(&run)) {
+            tracing::warn!("the MCAP log was not closed: {e}");
+        }
         LiveRun {
-            run: self.localizer.finish(),
+            run,
             status: self.status,
             clock: self.clock.unwrap_or_else(|| BoardClock::new(1e6)),
             sequences: link.reader.sequences().clone(),

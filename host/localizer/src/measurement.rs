@@ -216,6 +216,15 @@ impl BoardUnits {
     }
 }
 
+/// A board's frame log as measurements, in `units`.
+pub fn from_frame_log(log: &groundenc_link::FrameLog, units: BoardUnits) -> Vec<Measurement> {
+    let mut decoder = BoardDecoder::new(units);
+    log.messages
+        .iter()
+        .filter_map(|e| decoder.decode(&e.message))
+        .collect()
+}
+
 /// How far a cart's speed may stray from what it was, over the few tenths of a second a
 /// board takes to restart, m/s: the sigma of the wheel's extrapolated travel per second.
 pub const RESTART_SPEED_SIGMA_MPS: f64 = 0.2;

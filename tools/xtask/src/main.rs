@@ -215,6 +215,11 @@ fn setup() -> Result<()> {
             "unpacked libtorch {TORCH_VERSION} (CPU) into {LIBTORCH_DIR}"
         ));
     }
+    if install_mcap_reader()? {
+        did.push(format!(
+            "unpacked the MCAP reader {MCAP_READER} into {MCAP_READER_DIR}"
+        ));
+    }
     if did.is_empty() {
         eprintln!("xtask setup: nothing to do, everything is installed");
     } else {
@@ -293,6 +298,45 @@ for name in sorted(os.listdir(wheels)):
             .arg(dir.join("lib/libtorch.so")),
     )?;
     std::fs::write(&stamp, TORCH_VERSION).context("cannot write libtorch's version stamp")?;
+    std::fs::remove_dir_all(&wheels).ok();
+    Ok(true)
+}
+
+/// Foxglove's own MCAP reader (pure Python), which the tests read groundenc's MCAP files
+/// with: another implementation than the writer's.
+const MCAP_READER: &str = "mcap==1.6.0";
+/// Where it is unpacked, relative to the workspace: a `PYTHONPATH` entry.
+const MCAP_READER_DIR: &str = "target/python";
+
+/// Unpacks the MCAP reader from its PyPI wheel, once; true if it did.
+fn install_mcap_reader() -> Result<bool> {
+    let root = workspace_root()?;
+    let dir = root.join(MCAP_READER_DIR);
+    let stamp = dir.join("groundenc-mcap-version");
+    if std::fs::read_to_string(&stamp).is_ok_and(|v| v.trim() == MCAP_READER) {
+        return Ok(false);
+    }
+    let wheels = root.join("target/python-wheels");
+    run_command(
+        Command::new("python3")
+            .args(["-m", "pip", "download", "--no-deps", "--quiet", "--dest"])
+            .arg(&wheels)
+            .arg(MCAP_READER),
+    )?;
+    let unpack = r#"
+import os, sys, zipfile
+wheels, out = sys.argv[1], sys.argv[2]
+for name in os.listdir(wheels):
+    if name.startswith("mcap-") and name.endswith(".whl"):
+        zipfile.ZipFile(os.path.join(wheels, name)).extractall(out)
+"#;
+    run_command(
+        Command::new("python3")
+            .args(["-c", unpack])
+            .arg(&wheels)
+            .arg(&dir),
+    )?;
+    std::fs::write(&stamp, MCAP_READER).context("cannot write the MCAP reader's version stamp")?;
     std::fs::remove_dir_all(&wheels).ok();
     Ok(true)
 }
