@@ -2,8 +2,11 @@
 //!
 //! [`VirtualRig`] runs the firmware's core in-process on a virtual clock, wired to the
 //! simulated Noggin, MTi-30 and wheel of `groundenc-devices` and to a host UART of a given
-//! baud rate, and collects what the host receives. The QEMU tests (`tests/qemu.rs`) run the
-//! real board image with the same devices over sockets.
+//! baud rate, and collects what the host receives; [`drive`] drives it by a simulated drive
+//! and localizes it live. The QEMU tests (`tests/qemu.rs`) run the real board image with the
+//! same devices over sockets.
+
+pub mod drive;
 
 use groundenc_devices::{
     synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,

@@ -4,44 +4,15 @@
 //! localizing what the board sent, from its messages and live over the link (clean, and
 //! damaged). Either way it must localize as the replay of the same drive from its folder.
 
-use std::time::Duration;
-
 use groundenc_dataset::RadarSettings;
+use groundenc_hil_tests::drive::{configure, factory_l, live_over, Fault};
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
-use groundenc_link::{Connector, Opened};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
-use groundenc_localizer::live::{localize_live, Ended, LiveConfig, LiveRun};
+use groundenc_localizer::live::Ended;
 use groundenc_localizer::measurement::{BoardDecoder, BoardUnits};
 use groundenc_localizer::{Localizer, LocalizerConfig, Method, Run};
 use groundenc_protocol::*;
-use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig, Simulated};
-use groundenc_sim::trajectory::PathKind;
-use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
-
-/// A drive no setting was chosen on, and the same drive as a sequence folder would hold it.
-fn drive() -> (Simulated, NamedSequence) {
-    let world = simulate(&SequenceConfig::new(
-        Environment::Factory,
-        PathKind::LShape,
-        7301,
-    ));
-    let named = NamedSequence {
-        name: "factory-l-shape-7301".into(),
-        environment: "factory".into(),
-        sequence: world.sequence.clone(),
-        radar: RadarSettings::NOGGIN_500,
-    };
-    (world, named)
-}
-
-/// Traces at 20 Hz, as the simulated rig's Noggin (the board's default is by distance).
-fn configure() -> Configure {
-    Configure {
-        trace_trigger: TraceTrigger::Periodic { rate_hz: 20.0 },
-        ..Configure::default()
-    }
-}
+use groundenc_sim::sequence::Simulated;
 
 /// The ATE of a run through the board beside the replay's, which it must be within 1 cm of.
 fn assert_as_replayed(named: &NamedSequence, through_the_board: &Run) {
@@ -85,7 +56,7 @@ fn count(rig: &VirtualRig, pick: fn(&BoardMessage) -> bool) -> usize {
 
 #[test]
 fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
-    let (world, named) = drive();
+    let (world, named) = factory_l();
     let rig = through_the_board(&world, configure());
     let traces = count(&rig, |m| matches!(m, BoardMessage::GprTrace(_)));
     let expected = (20.0 * world.trajectory.duration_s()) as usize;
@@ -137,115 +108,11 @@ fn localized(messages: &[Envelope<BoardMessage>]) -> Run {
     localizer.finish()
 }
 
-/// The host's end of the rig's link: the first one, then each plugged in after an unplug
-/// (waited for, as a port that reappears).
-struct Replugged(tokio::sync::mpsc::UnboundedReceiver<DuplexStream>);
-
-impl Connector for Replugged {
-    type Reader = tokio::io::ReadHalf<DuplexStream>;
-    type Writer = tokio::io::WriteHalf<DuplexStream>;
-    async fn connect(&mut self) -> Opened<Self> {
-        Ok(self.0.recv().await.map(tokio::io::split))
-    }
-}
-
-/// A fresh link between the board and the host, the host's end handed to `host`.
-fn plug_in(host: &tokio::sync::mpsc::UnboundedSender<DuplexStream>) -> DuplexStream {
-    let (host_end, board_end) = tokio::io::duplex(64 * 1024);
-    host.send(host_end)
-        .expect("the host is waiting for its link");
-    board_end
-}
-
-/// Serves the rig's host link, plugged in to `host`: the host's bytes go to the board and
-/// the board's come back, 10 ms of virtual time a round (0.1 ms once the drive is over,
-/// when `done` is told, so the stop adds little past the drive), each of `faults` done at
-/// the first round at or after its time; it ends when the host hangs up.
-async fn serve(
-    rig: &mut VirtualRig<'_>,
-    host: tokio::sync::mpsc::UnboundedSender<DuplexStream>,
-    drive_s: f64,
-    done: tokio::sync::oneshot::Sender<()>,
-    mut faults: &[(f64, Fault)],
-) {
-    let mut port = Some(plug_in(&host));
-    let mut unplugged_until_s = f64::NEG_INFINITY;
-    let mut buf = vec![0u8; 4096];
-    let mut done = Some(done);
-    loop {
-        if port.is_none() && rig.time_s() >= unplugged_until_s {
-            port = Some(plug_in(&host));
-        }
-        // What the host has sent, without waiting for more.
-        if let Some(p) = &mut port {
-            match tokio::time::timeout(Duration::ZERO, p.read(&mut buf)).await {
-                Ok(Ok(0)) | Ok(Err(_)) => return,
-                Ok(Ok(n)) => rig.host_bytes(&buf[..n]),
-                Err(_) => {}
-            }
-        }
-        let round_s = if done.is_some() { 0.01 } else { 0.0001 };
-        rig.run_until(rig.time_s() + round_s, 100);
-        let mut wire = rig.take_wire();
-        while let Some(((at_s, fault), rest)) = faults.split_first() {
-            if rig.time_s() < *at_s {
-                break;
-            }
-            match fault {
-                Fault::Wire(damage) => damage(&mut wire),
-                Fault::Reboot => rig.reboot(),
-                Fault::Unplug { for_s } => {
-                    port = None;
-                    unplugged_until_s = rig.time_s() + for_s;
-                }
-            }
-            faults = rest;
-        }
-        // Unplugged, what the board sends goes nowhere.
-        if let Some(p) = &mut port {
-            if p.write_all(&wire).await.is_err() {
-                return;
-            }
-        }
-        if rig.time_s() >= drive_s + 0.01 {
-            if let Some(done) = done.take() {
-                let _ = done.send(());
-            }
-        }
-        tokio::task::yield_now().await;
-    }
-}
-
-/// The drive localized live over the rig's host link, as `groundenc live` does over a
-/// serial port, with `faults` done on the way; the host stops at the end of the drive.
-fn live_over(rig: &mut VirtualRig<'_>, world: &Simulated, faults: &[(f64, Fault)]) -> LiveRun {
-    let config = LiveConfig {
-        configure: configure(),
-        ..LiveConfig::default()
-    };
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    runtime.block_on(async {
-        let (plugged_tx, plugged_rx) = tokio::sync::mpsc::unbounded_channel();
-        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let stop = async {
-            let _ = done_rx.await;
-        };
-        let link = Replugged(plugged_rx);
-        let host = localize_live(link, Method::Engineered, &config, stop, |_| {});
-        let drive_s = world.trajectory.duration_s();
-        let (live, ()) = tokio::join!(host, serve(rig, plugged_tx, drive_s, done_tx, faults));
-        live.unwrap()
-    })
-}
-
 #[test]
 fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_trajectory() {
-    let (world, named) = drive();
+    let (world, named) = factory_l();
     let mut rig = VirtualRig::driving(921_600, &world);
-    let live = live_over(&mut rig, &world, &[]);
+    let live = live_over(&mut rig, &world, Method::Engineered, &[]);
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!((live.status.lost, live.status.damaged_frames), (0, 0));
     // Live, the host localizes what a replay of the board's own stream gives, but for the
@@ -271,19 +138,6 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
         ate(&live.run),
         ate(&folder)
     );
-}
-
-/// A fault, done at a time into the drive.
-enum Fault {
-    /// To the bytes the host would have had then.
-    Wire(fn(&mut Vec<u8>)),
-    /// The board resets.
-    Reboot,
-    /// The host's port goes away (a USB adapter unplugged) and comes back so much later.
-    Unplug {
-        /// How long it is gone, s of the drive.
-        for_s: f64,
-    },
 }
 
 const LINK_FAULTS: [(f64, Fault); 4] = [
@@ -320,9 +174,9 @@ const LINK_FAULTS: [(f64, Fault); 4] = [
 
 #[test]
 fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
-    let (world, named) = drive();
+    let (world, named) = factory_l();
     let mut rig = VirtualRig::driving(921_600, &world);
-    let live = live_over(&mut rig, &world, &LINK_FAULTS);
+    let live = live_over(&mut rig, &world, Method::Engineered, &LINK_FAULTS);
     assert_eq!(live.ended, Ended::Stopped);
     // Every fault but the lost round damages a frame (the garbage may make two).
     let damaged = live.status.damaged_frames;
@@ -358,10 +212,15 @@ fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
 
 #[test]
 fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() {
-    let (world, named) = drive();
+    let (world, named) = factory_l();
     let mut rig = VirtualRig::driving(921_600, &world);
     // A watchdog reset 12 s into the drive.
-    let live = live_over(&mut rig, &world, &[(12.0, Fault::Reboot)]);
+    let live = live_over(
+        &mut rig,
+        &world,
+        Method::Engineered,
+        &[(12.0, Fault::Reboot)],
+    );
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!(live.status.board_restarts, 1);
     let counts = &live.run.counts;
@@ -390,11 +249,16 @@ fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() 
 
 #[test]
 fn a_live_run_whose_port_goes_away_opens_it_again_counts_what_it_missed_and_goes_on() {
-    let (world, named) = drive();
+    let (world, named) = factory_l();
     let mut rig = VirtualRig::driving(921_600, &world);
     // The USB adapter unplugged 30 s into the drive (on its long straight leg: in a turn,
     // the yaw across the gap is the IMU bridge's guess), plugged back in 0.3 s later.
-    let live = live_over(&mut rig, &world, &[(30.0, Fault::Unplug { for_s: 0.3 })]);
+    let live = live_over(
+        &mut rig,
+        &world,
+        Method::Engineered,
+        &[(30.0, Fault::Unplug { for_s: 0.3 })],
+    );
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!((live.status.reconnects, live.status.board_restarts), (1, 0));
     // The board streamed on meanwhile: what it sent is lost and counted by its streams'

@@ -73,6 +73,9 @@ enum Bench {
     /// The localizer replaying the simulated suite: speed against real time, per-keyframe
     /// latency and the model's share.
     Localizer,
+    /// Live localization in the in-process HIL run: per-keyframe latency beside the
+    /// keyframe period.
+    Live,
 }
 
 #[derive(Subcommand)]
@@ -583,6 +586,15 @@ fn bench(only: &[Bench]) -> Result<()> {
     }
     if wanted(Bench::Localizer) {
         localizer_figures()?;
+    }
+    if wanted(Bench::Live) {
+        run_command(cargo().args([
+            "bench",
+            "--package",
+            "groundenc-hil-tests",
+            "--bench",
+            "live",
+        ]))?;
     }
     Ok(())
 }
