@@ -72,8 +72,9 @@ struct Devices {
 
 impl Devices {
     /// The radar answering every request, the IMU at 200 Hz and the wheel at 0.4 m/s from
-    /// `started`.
-    fn start(gpr: UnixStream, imu: UnixStream, stim: UnixStream, started: Instant) -> Self {
+    /// now.
+    fn start(gpr: UnixStream, imu: UnixStream, stim: UnixStream) -> Self {
+        let started = Instant::now();
         // The radar: answers every request.
         let radar = tokio::spawn(async move {
             let (mut rx, mut tx) = gpr.into_split();
@@ -150,6 +151,21 @@ impl Devices {
     }
 }
 
+/// The board image booted in QEMU (`GROUNDENC_QEMU_ELF`), its sockets in a scratch folder
+/// named for `run`, the devices started on its UARTs: QEMU, the folder and the devices,
+/// and the host link.
+async fn booted(run: &str) -> (tokio::process::Child, PathBuf, Devices, UnixStream) {
+    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
+    let dir = std::env::temp_dir().join(format!("groundenc-hil-{run}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (qemu, mut uarts) = boot(&elf, &dir).await;
+    let stim = uarts.pop().unwrap();
+    let imu = uarts.pop().unwrap();
+    let gpr = uarts.pop().unwrap();
+    let host = uarts.pop().unwrap();
+    (qemu, dir, Devices::start(gpr, imu, stim), host)
+}
+
 /// The next message from the board; `None` when the link closed.
 async fn next<R: tokio::io::AsyncRead + Unpin>(
     reader: &mut BoardReader<R>,
@@ -166,17 +182,7 @@ async fn next<R: tokio::io::AsyncRead + Unpin>(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs the board image and QEMU: run by cargo xtask test"]
 async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
-    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
-    let dir = std::env::temp_dir().join(format!("groundenc-hil-clean-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (mut qemu, mut uarts) = boot(&elf, &dir).await;
-    let stim = uarts.pop().unwrap();
-    let imu = uarts.pop().unwrap();
-    let gpr = uarts.pop().unwrap();
-    let host = uarts.pop().unwrap();
-    let started = Instant::now();
-
-    let devices = Devices::start(gpr, imu, stim, started);
+    let (mut qemu, dir, devices, host) = booted("clean").await;
     let (host_rx, host_tx) = host.into_split();
     let mut reader = BoardReader::new(host_rx);
     let mut writer = CommandWriter::new(host_tx);
@@ -339,15 +345,7 @@ const LINK_FAULTS: [Fault; 4] = [
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs the board image and QEMU: run by cargo xtask test"]
 async fn the_host_survives_a_damaged_link_counts_every_loss_and_keeps_the_rest() {
-    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
-    let dir = std::env::temp_dir().join(format!("groundenc-hil-faults-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (_qemu, mut uarts) = boot(&elf, &dir).await;
-    let stim = uarts.pop().unwrap();
-    let imu = uarts.pop().unwrap();
-    let gpr = uarts.pop().unwrap();
-    let host = uarts.pop().unwrap();
-    let devices = Devices::start(gpr, imu, stim, Instant::now());
+    let (_qemu, dir, devices, host) = booted("faults").await;
     let (host_rx, host_tx) = host.into_split();
     let (damaged_rx, damaged_tx) = tokio::io::duplex(64 * 1024);
     tokio::spawn(damaged_link(host_rx, damaged_tx, &LINK_FAULTS));
@@ -390,15 +388,7 @@ async fn the_host_survives_a_damaged_link_counts_every_loss_and_keeps_the_rest()
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "needs the board image and QEMU: run by cargo xtask test"]
 async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
-    let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
-    let dir = std::env::temp_dir().join(format!("groundenc-hil-reset-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let (_qemu, mut uarts) = boot(&elf, &dir).await;
-    let stim = uarts.pop().unwrap();
-    let imu = uarts.pop().unwrap();
-    let gpr = uarts.pop().unwrap();
-    let host = uarts.pop().unwrap();
-    let devices = Devices::start(gpr, imu, stim, Instant::now());
+    let (_qemu, dir, devices, host) = booted("reset").await;
     let (host_rx, host_tx) = host.into_split();
     let mut session = BoardSession::new(
         BoardReader::new(host_rx),

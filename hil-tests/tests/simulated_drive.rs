@@ -35,6 +35,17 @@ fn assert_as_replayed(named: &NamedSequence, through_the_board: &Run) {
     );
 }
 
+/// A live run's ATE within `within_m` of the engineered replay of the drive's folder.
+fn assert_localizes_as_the_folder(named: &NamedSequence, live: &Run, within_m: f64) {
+    let ate = |run| run_ate(named, run).unwrap().stats.rmse_m;
+    let folder = localize(named, Method::Engineered, &LocalizerConfig::default());
+    let (live_m, folder_m) = (ate(live), ate(&folder));
+    assert!(
+        live_m < folder_m + within_m,
+        "live {live_m:.4} m, the folder's replay {folder_m:.4} m"
+    );
+}
+
 /// The drive through the firmware's core configured so, and what the host received.
 fn through_the_board(world: &Simulated, configure: Configure) -> VirtualRig<'_> {
     let mut rig = VirtualRig::driving(921_600, world);
@@ -129,15 +140,8 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
     }
     // The board started some tens of ms into the drive (the handshake takes its time), so
     // against the folder's replay, which starts at 0, only the same quality is asked.
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
     assert!(live.run.counts.accepted >= 3, "{:?}", live.run.counts);
-    assert!(
-        ate(&live.run) < ate(&folder) + 0.03,
-        "{} vs {}",
-        ate(&live.run),
-        ate(&folder)
-    );
+    assert_localizes_as_the_folder(&named, &live.run, 0.03);
 }
 
 const LINK_FAULTS: [(f64, Fault); 4] = [
@@ -195,19 +199,12 @@ fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
         "{accounted} of {sent}"
     );
     // And it keeps localizing, as well as without the faults.
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
     let end_s = live.run.poses.last().map_or(0.0, |p| p.time_s);
     assert!(
         end_s > world.trajectory.duration_s() - 1.0,
         "poses end at {end_s} s"
     );
-    assert!(
-        ate(&live.run) < ate(&folder) + 0.03,
-        "{} vs {}",
-        ate(&live.run),
-        ate(&folder)
-    );
+    assert_localizes_as_the_folder(&named, &live.run, 0.03);
 }
 
 #[test]
@@ -237,14 +234,7 @@ fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() 
         (end_s - drive_s).abs() < 1.0,
         "poses end at {end_s} s of a {drive_s} s drive"
     );
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
-    assert!(
-        ate(&live.run) < ate(&folder) + 0.03,
-        "{} vs {}",
-        ate(&live.run),
-        ate(&folder)
-    );
+    assert_localizes_as_the_folder(&named, &live.run, 0.03);
 }
 
 #[test]
@@ -276,12 +266,5 @@ fn a_live_run_whose_port_goes_away_opens_it_again_counts_what_it_missed_and_goes
     // (12.8 cm from odometry alone). The 0.3 s lost cut four submaps short, and the IMU
     // bridge across the gap leaves the yaw loose for the closures after it to bend (open:
     // docs/localizer.md). Here the bound holds that figure, not the clean run's.
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let folder = localize(&named, Method::Engineered, &LocalizerConfig::default());
-    assert!(
-        ate(&live.run) < ate(&folder) + 0.08,
-        "{} vs {}",
-        ate(&live.run),
-        ate(&folder)
-    );
+    assert_localizes_as_the_folder(&named, &live.run, 0.08);
 }

@@ -248,22 +248,6 @@ const LIBTORCH_DIR: &str = "target/libtorch";
 /// (The CUDA libraries `libtorch_cuda*` are left out: `tch` then links its CPU stub. Where
 /// a GPU and the CUDA wheel exist, point `LIBTORCH` at a full libtorch instead.)
 fn install_libtorch() -> Result<bool> {
-    let root = workspace_root()?;
-    let dir = root.join(LIBTORCH_DIR);
-    let stamp = dir.join("groundenc-torch-version");
-    if std::fs::read_to_string(&stamp).is_ok_and(|v| v.trim() == TORCH_VERSION) {
-        return Ok(false);
-    }
-    let wheels = root.join("target/libtorch-wheels");
-    run_command(
-        Command::new("python3")
-            .args(["-m", "pip", "download", "--no-deps", "--quiet", "--dest"])
-            .arg(&wheels)
-            .args(TORCH_WHEELS),
-    )?;
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot clear {}", dir.display()))?;
-    }
     // Only the headers and the CPU libraries, flattened into include/ and lib/.
     let unpack = r#"
 import os, sys, zipfile
@@ -287,22 +271,16 @@ for name in sorted(os.listdir(wheels)):
             with z.open(entry) as src, open(target, "wb") as dst:
                 dst.write(src.read())
 "#;
-    run_command(
-        Command::new("python3")
-            .args(["-c", unpack])
-            .arg(&wheels)
-            .arg(&dir),
-    )?;
-    // libtorch.so only gathers the CPU and CUDA libraries; without the latter it must not
-    // ask for it.
-    run_command(
-        Command::new("patchelf")
-            .args(["--remove-needed", "libtorch_cuda.so"])
-            .arg(dir.join("lib/libtorch.so")),
-    )?;
-    std::fs::write(&stamp, TORCH_VERSION).context("cannot write libtorch's version stamp")?;
-    std::fs::remove_dir_all(&wheels).ok();
-    Ok(true)
+    let dir = workspace_root()?.join(LIBTORCH_DIR);
+    from_pypi(&dir, TORCH_VERSION, TORCH_WHEELS, unpack, |dir| {
+        // libtorch.so only gathers the CPU and CUDA libraries; without the latter it must
+        // not ask for it.
+        run_command(
+            Command::new("patchelf")
+                .args(["--remove-needed", "libtorch_cuda.so"])
+                .arg(dir.join("lib/libtorch.so")),
+        )
+    })
 }
 
 /// Foxglove's own MCAP reader (pure Python), which the tests read groundenc's MCAP files
@@ -313,19 +291,6 @@ const MCAP_READER_DIR: &str = "target/python";
 
 /// Unpacks the MCAP reader from its PyPI wheel, once; true if it did.
 fn install_mcap_reader() -> Result<bool> {
-    let root = workspace_root()?;
-    let dir = root.join(MCAP_READER_DIR);
-    let stamp = dir.join("groundenc-mcap-version");
-    if std::fs::read_to_string(&stamp).is_ok_and(|v| v.trim() == MCAP_READER) {
-        return Ok(false);
-    }
-    let wheels = root.join("target/python-wheels");
-    run_command(
-        Command::new("python3")
-            .args(["-m", "pip", "download", "--no-deps", "--quiet", "--dest"])
-            .arg(&wheels)
-            .arg(MCAP_READER),
-    )?;
     let unpack = r#"
 import os, sys, zipfile
 wheels, out = sys.argv[1], sys.argv[2]
@@ -333,14 +298,43 @@ for name in os.listdir(wheels):
     if name.startswith("mcap-") and name.endswith(".whl"):
         zipfile.ZipFile(os.path.join(wheels, name)).extractall(out)
 "#;
+    let dir = workspace_root()?.join(MCAP_READER_DIR);
+    from_pypi(&dir, MCAP_READER, &[MCAP_READER], unpack, |_| Ok(()))
+}
+
+/// Downloads `wheels` from PyPI and has `unpack` (Python, given the wheels' folder and
+/// `dir`) fill a cleared `dir`, then `finish` it; once per `version`, which a stamp in `dir`
+/// keeps. True if it did.
+fn from_pypi(
+    dir: &Path,
+    version: &str,
+    wheels: &[&str],
+    unpack: &str,
+    finish: impl FnOnce(&Path) -> Result<()>,
+) -> Result<bool> {
+    let stamp = dir.join("groundenc-version");
+    if std::fs::read_to_string(&stamp).is_ok_and(|v| v.trim() == version) {
+        return Ok(false);
+    }
+    let downloaded = dir.with_extension("wheels");
+    run_command(
+        Command::new("python3")
+            .args(["-m", "pip", "download", "--no-deps", "--quiet", "--dest"])
+            .arg(&downloaded)
+            .args(wheels),
+    )?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
     run_command(
         Command::new("python3")
             .args(["-c", unpack])
-            .arg(&wheels)
-            .arg(&dir),
+            .arg(&downloaded)
+            .arg(dir),
     )?;
-    std::fs::write(&stamp, MCAP_READER).context("cannot write the MCAP reader's version stamp")?;
-    std::fs::remove_dir_all(&wheels).ok();
+    finish(dir)?;
+    std::fs::write(&stamp, version).with_context(|| format!("cannot write {}", stamp.display()))?;
+    std::fs::remove_dir_all(&downloaded).ok();
     Ok(true)
 }
 
