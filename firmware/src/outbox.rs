@@ -287,12 +287,14 @@ impl Default for Transmitter {
 }
 
 impl Transmitter {
-    /// An idle transmitter.
+    /// A transmitter at power-on, its first byte a frame delimiter: it ends whatever frame
+    /// the host was receiving when the board reset (that one is counted damaged there), so
+    /// that the boot `Hello` arrives whole.
     pub const fn new() -> Self {
         Self {
             frame: FrameBuilder::new(),
             wire: [0; MAX_FRAME_LEN],
-            len: 0,
+            len: 1,
             sent: 0,
             frames_sent: 0,
         }
@@ -346,7 +348,8 @@ impl Transmitter {
                 break;
             }
             self.sent += n;
-            if self.is_idle() {
+            // A frame is never one byte: that is the power-on delimiter.
+            if self.is_idle() && self.len > 1 {
                 self.frames_sent = self.frames_sent.wrapping_add(1);
             }
         }
@@ -359,9 +362,11 @@ impl Transmitter {
         if !self.pack_if_due(outbox, now, flush_ticks) {
             return None;
         }
+        if self.len > 1 {
+            self.frames_sent = self.frames_sent.wrapping_add(1);
+        }
         let frame = &self.wire[self.sent..self.len];
         self.sent = self.len;
-        self.frames_sent = self.frames_sent.wrapping_add(1);
         Some(frame)
     }
 }
@@ -389,6 +394,45 @@ mod tests {
             encoder_count: 0,
             samples: TraceSamples::from_samples(&[7; 201]).unwrap(),
         }
+    }
+
+    /// A transmitter past its power-on delimiter, which is sent alone and is no frame.
+    fn powered_on() -> Transmitter {
+        let mut tx = Transmitter::new();
+        assert_eq!(tx.next_frame(&mut Outbox::new(), 0, 10), Some(&[0u8][..]));
+        assert_eq!(tx.frames_sent(), 0);
+        tx
+    }
+
+    #[test]
+    fn a_board_powering_on_ends_the_frame_its_reset_cut_before_its_hello() {
+        // The host had half a frame when the board reset: the delimiter ends it (damaged),
+        // and the boot Hello after it arrives whole.
+        let mut outbox = Outbox::new();
+        let hello = groundenc_protocol::Hello::for_this_build("b", "0", 1_000).unwrap();
+        outbox.push_control(BoardMessage::Hello(hello), 0);
+        let mut tx = Transmitter::new();
+        let mut uart = SlowUart {
+            room: 512,
+            free: 512,
+            out: std::vec::Vec::new(),
+        };
+        tx.poll(&mut outbox, 0, 0, &mut uart).unwrap();
+        tx.poll(&mut outbox, 0, 0, &mut uart).unwrap();
+        let mut wire = std::vec![0x21, 0x05, 0x33, 0x07];
+        wire.extend(&uart.out);
+        let mut deframer: Deframer = Deframer::new();
+        let (cut, rest) = deframer.feed(&wire);
+        assert!(cut.unwrap().is_err(), "the cut frame is damaged");
+        let (hello, _) = deframer.feed(rest);
+        let messages: std::vec::Vec<Envelope<BoardMessage>> = hello
+            .unwrap()
+            .unwrap()
+            .messages()
+            .map(Result::unwrap)
+            .collect();
+        assert!(matches!(messages[0].message, BoardMessage::Hello(_)));
+        assert_eq!(tx.frames_sent(), 1);
     }
 
     fn unpack(frame: &mut FrameBuilder) -> std::vec::Vec<Envelope<BoardMessage>> {
@@ -429,7 +473,7 @@ mod tests {
         };
         outbox.push_control(BoardMessage::TimeSync(reply.clone()), 1_000);
         outbox.push_imu(imu(1_000), 1_000);
-        let mut tx = Transmitter::new();
+        let mut tx = powered_on();
         // Queued at 1 000; the frame is due 250 ticks later and leaves then.
         assert!(tx.next_frame(&mut outbox, 1_200, 250).is_none());
         let wire = tx.next_frame(&mut outbox, 1_250, 250).unwrap().to_vec();
@@ -541,7 +585,7 @@ mod tests {
     #[test]
     fn the_transmitter_waits_for_the_flush_interval_then_drains_as_the_uart_allows() {
         let mut outbox = Outbox::new();
-        let mut tx = Transmitter::new();
+        let mut tx = powered_on();
         let mut uart = SlowUart {
             room: 16,
             free: 16,
@@ -570,7 +614,7 @@ mod tests {
     #[test]
     fn a_dma_transmitter_takes_whole_frames_when_due() {
         let mut outbox = Outbox::new();
-        let mut tx = Transmitter::new();
+        let mut tx = powered_on();
         assert!(tx.next_frame(&mut outbox, 0, 10).is_none(), "nothing waits");
         outbox.push_imu(imu(100), 100);
         assert!(tx.next_frame(&mut outbox, 105, 10).is_none(), "not due yet");
