@@ -399,7 +399,7 @@ mod tests {
     }
 
     #[test]
-    fn a_stream_whose_time_goes_back_keeps_its_order_and_counts_what_it_leaves_out() {
+    fn a_stream_whose_time_goes_back_keeps_its_order_and_counts_what_it_could_not_keep() {
         let wheel = |time_s| Measurement::Wheel {
             time_s,
             distance_m: 0.0,
@@ -411,16 +411,22 @@ mod tests {
             gyro_radps: [0.0; 3],
             orientation_wxyz: None,
         };
-        let (sequence, counts) = to_sequence([wheel(1.0), imu, wheel(0.2), wheel(1.5)]);
+        let across_a_restart = Measurement::Wheel {
+            time_s: 2.0,
+            distance_m: 0.1,
+            uncounted_m: 0.04,
+        };
+        let (sequence, counts) =
+            to_sequence([wheel(1.0), imu, wheel(0.2), wheel(1.5), across_a_restart]);
         let times: Vec<f64> = sequence.odometry.iter().map(|o| o.time_s).collect();
-        assert_eq!(times, [1.0, 1.5]);
+        assert_eq!(times, [1.0, 1.5, 2.0]);
         assert_eq!(sequence.imu[0].orientation_wxyz, NO_ORIENTATION_WXYZ);
         assert_eq!(
             counts,
             ToSequenceCounts {
                 time_backwards: 1,
                 without_orientation: 1,
-                extrapolated_wheel: 0,
+                extrapolated_wheel: 1,
             }
         );
     }
