@@ -8,7 +8,7 @@ use groundenc_dataset::RadarSettings;
 use groundenc_hil_tests::drive::{configure, factory_l, live_over, Fault};
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
-use groundenc_localizer::live::Ended;
+use groundenc_localizer::live::{Ended, LiveRun};
 use groundenc_localizer::measurement::{BoardDecoder, BoardUnits};
 use groundenc_localizer::{Localizer, LocalizerConfig, Method, Run};
 use groundenc_protocol::*;
@@ -207,18 +207,24 @@ fn a_live_run_survives_a_damaged_link_counts_its_losses_and_keeps_localizing() {
     assert_localizes_as_the_folder(&named, &live.run, 0.03);
 }
 
-#[test]
-fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() {
+/// The factory L driven through the rig and localized live with `faults` done on the
+/// way, stopped by the host at the end of the drive.
+fn live_with(faults: &[(f64, Fault)]) -> (Simulated, NamedSequence, LiveRun) {
     let (world, named) = factory_l();
-    let mut rig = VirtualRig::driving(921_600, &world);
-    // A watchdog reset 12 s into the drive.
     let live = live_over(
-        &mut rig,
+        &mut VirtualRig::driving(921_600, &world),
         &world,
         Method::Engineered,
-        &[(12.0, Fault::Reboot)],
+        faults,
     );
     assert_eq!(live.ended, Ended::Stopped);
+    (world, named, live)
+}
+
+#[test]
+fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() {
+    // A watchdog reset 12 s into the drive.
+    let (world, named, live) = live_with(&[(12.0, Fault::Reboot)]);
     assert_eq!(live.status.board_restarts, 1);
     let counts = &live.run.counts;
     // One stream: time never goes back, and the wheel is extrapolated across the reboot.
@@ -239,17 +245,9 @@ fn a_board_that_reboots_mid_drive_is_started_again_and_the_run_goes_on_as_one() 
 
 #[test]
 fn a_live_run_whose_port_goes_away_opens_it_again_counts_what_it_missed_and_goes_on() {
-    let (world, named) = factory_l();
-    let mut rig = VirtualRig::driving(921_600, &world);
     // The USB adapter unplugged 30 s into the drive (on its long straight leg: in a turn,
     // the yaw across the gap is the IMU bridge's guess), plugged back in 0.3 s later.
-    let live = live_over(
-        &mut rig,
-        &world,
-        Method::Engineered,
-        &[(30.0, Fault::Unplug { for_s: 0.3 })],
-    );
-    assert_eq!(live.ended, Ended::Stopped);
+    let (world, named, live) = live_with(&[(30.0, Fault::Unplug { for_s: 0.3 })]);
     assert_eq!((live.status.reconnects, live.status.board_restarts), (1, 0));
     // The board streamed on meanwhile: what it sent is lost and counted by its streams'
     // gaps (a board sends about 420 messages a second here), and the frame cut by the
