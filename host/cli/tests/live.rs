@@ -27,8 +27,20 @@ fn a_missing_port_and_a_silent_board_are_clear_errors() {
     let (_board, host) = tokio_serial::SerialStream::pair().unwrap();
     let port = host.name().expect("a pseudo-terminal's path");
     let started = std::time::Instant::now();
-    let out = common::run(["live", "--port", &port, "--method", "odometry"]);
+    let output = std::env::temp_dir().join(format!("groundenc-silent-{}", std::process::id()));
+    let out = common::run([
+        "live",
+        "--port",
+        &port,
+        "--method",
+        "odometry",
+        "-o",
+        output.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
+    // A run that never started leaves no MCAP log.
+    assert!(!output.join("live.mcap").exists());
+    std::fs::remove_dir_all(&output).ok();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains("the board did not answer Stop within 3 s"),

@@ -154,9 +154,10 @@ pub async fn localize_live<C: Connector>(
         CommandWriter::new(port_out),
         config.answer_timeout,
     );
-    let mcap = config.mcap.as_deref().map(McapLog::create).transpose()?;
-    let mut live = Live::new(method, config, units, mcap);
+    let mut live = Live::new(method, config, units);
     link.start(&config.configure, |m| live.take(m, 0)).await?;
+    // Once the board has started: a run that never did leaves no file.
+    live.mcap = config.mcap.as_deref().map(McapLog::create).transpose()?;
     tokio::pin!(stop);
     let ended = loop {
         match live
@@ -284,15 +285,10 @@ struct Live<'m> {
 }
 
 impl<'m> Live<'m> {
-    fn new(
-        method: Method<'m>,
-        config: &LiveConfig,
-        units: BoardUnits,
-        mcap: Option<McapLog<std::io::BufWriter<std::fs::File>>>,
-    ) -> Self {
+    fn new(method: Method<'m>, config: &LiveConfig, units: BoardUnits) -> Self {
         let now = Instant::now();
         Self {
-            mcap,
+            mcap: None,
             localizer: Localizer::new(config.localizer, method, config.radar),
             decoder: BoardDecoder::new(units),
             clock: None,
