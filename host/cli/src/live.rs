@@ -33,8 +33,10 @@ impl BoardPort {
         tokio::io::ReadHalf<tokio_serial::SerialStream>,
         tokio::io::WriteHalf<tokio_serial::SerialStream>,
     )> {
-        let port = groundenc_link::open_serial(&self.connector()?.path, self.baud)?;
-        Ok(tokio::io::split(port))
+        let port = self.connector()?;
+        Ok(tokio::io::split(groundenc_link::open_serial(
+            &port.path, port.baud,
+        )?))
     }
 
     /// The port by its path, to be opened (and opened again after a disconnect).

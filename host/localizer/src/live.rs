@@ -281,8 +281,11 @@ struct Live<'m> {
     last_message: Instant,
     status: Status,
     // The run as MCAP, as it goes (dropped, with a warning, if writing it fails).
-    mcap: Option<McapLog<std::io::BufWriter<std::fs::File>>>,
+    mcap: Option<LiveLog>,
 }
+
+/// The live run's MCAP file.
+type LiveLog = McapLog<std::io::BufWriter<std::fs::File>>;
 
 impl<'m> Live<'m> {
     fn new(method: Method<'m>, config: &LiveConfig, units: BoardUnits) -> Self {
@@ -396,10 +399,7 @@ impl<'m> Live<'m> {
     }
 
     /// Writes to the MCAP log, if there is one; one that fails is closed, said once.
-    fn log(
-        &mut self,
-        write: impl FnOnce(&mut McapLog<std::io::BufWriter<std::fs::File>>) -> Result<(), McapLogError>,
-    ) {
+    fn log(&mut self, write: impl FnOnce(&mut LiveLog) -> Result<(), McapLogError>) {
         if let Some(log) = &mut self.mcap {
             if let Err(e) = write(log) {
                 tracing::warn!("the MCAP log stops here: {e}");
