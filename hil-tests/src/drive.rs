@@ -54,6 +54,29 @@ pub enum Fault {
     },
 }
 
+/// Seven bytes lost in the middle of the bytes.
+pub fn drop_seven_bytes(wire: &mut Vec<u8>) {
+    let at = wire.len() / 2;
+    wire.drain(at..(at + 7).min(wire.len()));
+}
+
+/// One bit flipped in the middle of the bytes.
+// A `Fault::Wire`, whose others change the length.
+#[allow(clippy::ptr_arg)]
+pub fn flip_a_bit(wire: &mut Vec<u8>) {
+    let at = wire.len() / 2;
+    if let Some(b) = wire.get_mut(at) {
+        *b ^= 0x10;
+    }
+}
+
+/// A burst of 200 bytes of garbage, zeros (frame delimiters) included, in the middle.
+pub fn add_garbage(wire: &mut Vec<u8>) {
+    let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
+    let at = wire.len() / 2;
+    wire.splice(at..at, garbage);
+}
+
 /// The host's end of the rig's link: the first one, then each plugged in after an unplug
 /// (waited for, as a port that reappears).
 struct Replugged(tokio::sync::mpsc::UnboundedReceiver<DuplexStream>);

@@ -7,6 +7,8 @@
 //! same devices over sockets.
 
 pub mod drive;
+pub mod qemu;
+pub mod scenarios;
 
 use groundenc_devices::{
     synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
@@ -14,8 +16,10 @@ use groundenc_devices::{
 use groundenc_firmware::encoder::EncoderReading;
 use groundenc_firmware::gpr::{Pulse, RadarPort};
 use groundenc_firmware::sync::SensorSync;
+use groundenc_link::clock::{BoardClock, Exchange};
+use groundenc_link::{LinkDecoder, LinkEvent};
 use groundenc_protocol::{
-    encode_frame, BoardMessage, Configure, Deframer, Envelope, HostMessage, SequenceTracker,
+    encode_frame, BoardMessage, Configure, Deframer, Envelope, HostMessage, Ping, SequenceTracker,
     MAX_FRAME_LEN,
 };
 use groundenc_sim::sequence::Simulated;
@@ -378,4 +382,47 @@ impl<'w> VirtualRig<'w> {
     ) -> impl Iterator<Item = &'a T> + 'a {
         self.received.iter().filter_map(move |e| pick(&e.message))
     }
+}
+
+/// The host's clock is the rig's, this far ahead of the board's zero.
+const HOST_AHEAD_NS: u64 = 7_250_000_000;
+
+/// The host's estimate of the board's clock after a minute of pings among the nominal
+/// traffic, each reply stamped by the firmware as its frame leaves and read by the host's
+/// own decoder, less the virtual rig's truth, µs.
+pub fn board_clock_error_after_a_minute_us() -> f64 {
+    let mut rig = VirtualRig::new(921_600, RadarBehaviour::Normal, vec![(0.0, 0.4)]);
+    rig.command(HostMessage::Configure(Configure::default()));
+    rig.command(HostMessage::Start);
+    let host_ns = |rig: &VirtualRig| (rig.time_s() * 1e9) as u64 + HOST_AHEAD_NS;
+    let mut decoder = LinkDecoder::new();
+    let mut clock = BoardClock::new(f64::from(CLOCK_HZ));
+    let mut next_ping_s = 0.1;
+    while rig.time_s() < 60.0 {
+        if rig.time_s() >= next_ping_s {
+            let ping = Ping {
+                host_send_ns: host_ns(&rig),
+            };
+            rig.command(HostMessage::Ping(ping));
+            next_ping_s += 0.1;
+        }
+        rig.run_until(rig.time_s() + 20e-6, 20);
+        decoder.feed(&rig.take_wire());
+        while let Some(event) = decoder.next_event() {
+            if let Ok(LinkEvent::Message(envelope, _)) = event {
+                if let BoardMessage::TimeSync(reply) = envelope.message {
+                    let frame = decoder.last_frame_len();
+                    let exchange = Exchange::new(&reply, host_ns(&rig), frame, 921_600);
+                    // A refused exchange is counted by the clock and changes nothing.
+                    let _ = clock.observe(exchange);
+                }
+            }
+        }
+    }
+    let tick = (rig.time_s() * f64::from(CLOCK_HZ)) as u64;
+    let truth_ns = tick as f64 / f64::from(CLOCK_HZ) * 1e9 + HOST_AHEAD_NS as f64;
+    // No estimate (no ping answered) is an infinite error.
+    clock
+        .host_ns(tick)
+        .map_or(f64::INFINITY, |ns| (ns - truth_ns) / 1e3)
 }

@@ -9,57 +9,14 @@
 use groundenc_devices::{
     stimulus, synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
+use groundenc_hil_tests::drive::{add_garbage, drop_seven_bytes, flip_a_bit};
+use groundenc_hil_tests::qemu::boot;
 use groundenc_link::{BoardReader, BoardSession, CommandWriter, LinkEvent, StreamEnd};
 use groundenc_protocol::*;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
-use tokio::net::{UnixListener, UnixStream};
-
-/// QEMU with the board image, its four UARTs connected to sockets this harness listens on.
-async fn boot(elf: &str, dir: &std::path::Path) -> (tokio::process::Child, Vec<UnixStream>) {
-    let paths: Vec<PathBuf> = (0..4).map(|i| dir.join(format!("uart{i}.sock"))).collect();
-    let listeners: Vec<UnixListener> = paths
-        .iter()
-        .map(|p| UnixListener::bind(p).expect("bind socket"))
-        .collect();
-    let mut qemu = tokio::process::Command::new("qemu-system-arm");
-    qemu.args([
-        "-machine",
-        "mps2-an386",
-        "-display",
-        "none",
-        "-monitor",
-        "none",
-    ])
-    .args([
-        "-semihosting-config",
-        "enable=on,target=native",
-        "-kernel",
-        elf,
-    ])
-    .kill_on_drop(true);
-    for (i, p) in paths.iter().enumerate() {
-        qemu.arg("-chardev")
-            .arg(format!("socket,id=u{i},path={}", p.display()))
-            .arg("-serial")
-            .arg(format!("chardev:u{i}"));
-    }
-    let child = qemu
-        .spawn()
-        .expect("qemu-system-arm on PATH (cargo xtask setup)");
-    let mut streams = Vec::new();
-    for l in listeners {
-        let accepted = tokio::time::timeout(Duration::from_secs(20), l.accept()).await;
-        streams.push(
-            accepted
-                .expect("QEMU connects its UARTs")
-                .expect("accept")
-                .0,
-        );
-    }
-    (child, streams)
-}
+use tokio::net::UnixStream;
 
 /// The simulated Noggin, MTi-30 and wheel on the board's UARTs, in real time.
 struct Devices {
@@ -158,12 +115,11 @@ async fn booted(run: &str) -> (tokio::process::Child, PathBuf, Devices, UnixStre
     let elf = std::env::var("GROUNDENC_QEMU_ELF").expect("GROUNDENC_QEMU_ELF names the image");
     let dir = std::env::temp_dir().join(format!("groundenc-hil-{run}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let (qemu, mut uarts) = boot(&elf, &dir).await;
-    let stim = uarts.pop().unwrap();
-    let imu = uarts.pop().unwrap();
-    let gpr = uarts.pop().unwrap();
-    let host = uarts.pop().unwrap();
-    (qemu, dir, Devices::start(gpr, imu, stim), host)
+    let (qemu, uarts) = boot(elf.as_ref(), &dir)
+        .await
+        .expect("QEMU boots the image");
+    let devices = Devices::start(uarts.gpr, uarts.imu, uarts.stimulus);
+    (qemu, dir, devices, uarts.host)
 }
 
 /// The next message from the board; `None` when the link closed.
@@ -326,19 +282,9 @@ async fn damaged_link(
 
 /// Seven bytes dropped, a bit flipped, a burst of garbage, and a whole read lost.
 const LINK_FAULTS: [Fault; 4] = [
-    (20_000, |chunk| {
-        let at = chunk.len() / 2;
-        chunk.drain(at..(at + 7).min(chunk.len()));
-    }),
-    (40_000, |chunk| {
-        let at = chunk.len() / 2;
-        chunk[at] ^= 0x10;
-    }),
-    (60_000, |chunk| {
-        let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
-        let at = chunk.len() / 2;
-        chunk.splice(at..at, garbage);
-    }),
+    (20_000, drop_seven_bytes),
+    (40_000, flip_a_bit),
+    (60_000, add_garbage),
     (80_000, |chunk| chunk.clear()),
 ];
 

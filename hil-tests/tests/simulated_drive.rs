@@ -5,7 +5,9 @@
 //! damaged). Either way it must localize as the replay of the same drive from its folder.
 
 use groundenc_dataset::RadarSettings;
-use groundenc_hil_tests::drive::{configure, factory_l, live_over, Fault};
+use groundenc_hil_tests::drive::{
+    add_garbage, configure, drop_seven_bytes, factory_l, flip_a_bit, live_over, Fault,
+};
 use groundenc_hil_tests::{VirtualRig, CLOCK_HZ};
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::live::{Ended, LiveRun};
@@ -145,33 +147,9 @@ fn a_simulated_drive_localized_live_over_the_boards_link_gives_the_replays_traje
 }
 
 const LINK_FAULTS: [(f64, Fault); 4] = [
-    // Seven bytes lost in the middle of a frame.
-    (
-        5.0,
-        Fault::Wire(|wire| {
-            let at = wire.len() / 2;
-            wire.drain(at..(at + 7).min(wire.len()));
-        }),
-    ),
-    // One bit flipped.
-    (
-        10.0,
-        Fault::Wire(|wire| {
-            let at = wire.len() / 2;
-            if let Some(b) = wire.get_mut(at) {
-                *b ^= 0x10;
-            }
-        }),
-    ),
-    // A burst of garbage, zeros (frame delimiters) included.
-    (
-        15.0,
-        Fault::Wire(|wire| {
-            let garbage: Vec<u8> = (0..200u32).map(|i| (i * 37 % 251) as u8).collect();
-            let at = wire.len() / 2;
-            wire.splice(at..at, garbage);
-        }),
-    ),
+    (5.0, Fault::Wire(drop_seven_bytes)),
+    (10.0, Fault::Wire(flip_a_bit)),
+    (15.0, Fault::Wire(add_garbage)),
     // Everything of a round lost: the cable pulled for 10 ms.
     (20.0, Fault::Wire(|wire| wire.clear())),
 ];

@@ -95,6 +95,16 @@ enum Task {
         #[arg(value_enum)]
         only: Vec<Bench>,
     },
+    /// Run the long QEMU scenarios: the simulated drive localized live through the board
+    /// image, clean and with each link fault; ends with one JSON line.
+    Hil {
+        /// Cores to keep busy meanwhile, to show the runs do not depend on the host's speed.
+        #[arg(long, default_value_t = 0)]
+        busy: usize,
+        /// Only the scenarios of these names.
+        #[arg(long)]
+        only: Vec<String>,
+    },
     /// Fuzz a parser (needs the nightly toolchain).
     Fuzz {
         /// Which target.
@@ -130,6 +140,7 @@ fn run_task(task: Task) -> Result<()> {
         Task::Demo => demo(),
         Task::Firmware => firmware(),
         Task::Bench { only } => bench(&only),
+        Task::Hil { busy, only } => hil(busy, &only),
         Task::Fuzz { target, seconds } => fuzz(target, seconds),
     }
 }
@@ -409,6 +420,24 @@ fn test() -> Result<()> {
         eprintln!("  {name:<10} {secs:>7.1} s");
     }
     Ok(())
+}
+
+/// The QEMU scenarios (`hil-tests/src/scenarios.rs`), built in release: the host's
+/// per-keyframe latency is one of their figures.
+fn hil(busy: usize, only: &[String]) -> Result<()> {
+    setup()?;
+    firmware()?;
+    let image = workspace_root()?.join(QEMU_IMAGE);
+    let mut command = cargo();
+    command
+        .args(["run", "--release", "--package", "groundenc-hil-tests"])
+        .args(["--bin", "groundenc-hil", "--", "--elf"])
+        .arg(image)
+        .args(["--busy", &busy.to_string()]);
+    for name in only {
+        command.args(["--only", name]);
+    }
+    run_command(&mut command)
 }
 
 /// The crates with the learned model behind a feature, built, linted and tested without it
