@@ -647,9 +647,9 @@ mod tests {
     fn a_tally_counts_streams_as_the_host_does_and_stops_at_the_acks_frame() {
         let hello = Hello::for_this_build("qemu", "0", 25_000_000).unwrap();
         let mut wire = frame(0, BoardMessage::Hello(hello));
-        // The drive started 2 s into the board's time; the second sample came 1 ms late.
+        // The drive started 2 s into the board's time; the sample 10 ms later came 1 ms late.
         wire.extend(imu(0, 50_000_000, 0));
-        wire.extend(imu(2, 50_050_000, 100));
+        wire.extend(imu(2, 50_275_000, 100));
         wire.extend(frame(0, BoardMessage::Ack(Ack { command_seq: 7 })));
         let after = imu(3, 50_100_000, 200);
         wire.extend(&after);

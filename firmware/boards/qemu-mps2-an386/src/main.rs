@@ -15,10 +15,10 @@
 #![no_std]
 #![no_main]
 
-use cortex_m_rt::entry;
-use cortex_m_semihosting::debug;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m::peripheral::{NVIC, SCB, SYST};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::debug;
 use groundenc_board_qemu::cmsdk::{DualTimer, Irq, Uart, UART_BASES, UART_RX_IRQS};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
@@ -170,7 +170,10 @@ fn main() -> ! {
     let mut imu = Uart::new(UART_BASES[2], config.imu_baud, CLOCK_HZ);
     let mut stimulus = Uart::new(UART_BASES[3], 115_200, CLOCK_HZ);
     let mut encoder = HardwareEncoder::new(StimulusCounter::default());
-    let wake = Wake::start(core.SYST, [&mut host, &mut radar.serial, &mut imu, &mut stimulus]);
+    let wake = Wake::start(
+        core.SYST,
+        [&mut host, &mut radar.serial, &mut imu, &mut stimulus],
+    );
     let mut quitting = false;
     let mut buf = [0u8; 64];
     loop {
