@@ -23,10 +23,9 @@ pub struct Scenario {
 
 /// How far a QEMU run's ATE may be above the replay's, m: a bound on gross failures, not
 /// on quality. Through QEMU the board triggers the radar on its own clock, at phases that
-/// differ from run to run, and stamps the IMU up to some 15 ms late (QEMU hands a UART one
-/// byte per turn of its I/O loop); the closures accepted change with them, and seven
-/// nominal runs on an idle machine gave 9 to 22 cm against the replay's 13.4 cm
-/// (docs/firmware.md).
+/// differ from run to run, and stamps the IMU late by as long as QEMU takes to hand it the
+/// bytes; the closures accepted change with both, and nominal runs on an idle machine gave
+/// 8 to 22 cm against the replay's 13.4 cm (docs/firmware.md).
 const ATE_WITHIN_M: f64 = 0.10;
 
 /// The scenarios, clean first.

@@ -12,6 +12,9 @@
 //! sets the encoder timer to a decimal count; `Q` ends the run: the board sends what it
 //! still holds, then exits QEMU (semihosting); `R` resets the board (`SYSRESETREQ`), as a
 //! watchdog would.
+//!
+//! Between events the core sleeps in `wfi` (see `Wake`), as a real board would to save
+//! power; in QEMU that leaves the host's cores to the devices and the host.
 #![no_std]
 #![no_main]
 
