@@ -7,8 +7,9 @@
 //! Pacing: without `-icount`, QEMU's virtual clock (the board's timers) runs with the
 //! host's, so the devices keep the drive's time by the host's clock, and the board stamps
 //! each byte as it reads it. A loaded host delays bytes; it cannot reorder them or lose
-//! them (QEMU's UARTs hold the socket until the board has read the byte before), so what
-//! the board sends stays whole and in order, and the assertions hold whatever the pacing.
+//! them (QEMU's UARTs hold the socket until the board has read the byte before), so the
+//! counts of what was sent, lost and read hold whatever the pacing. The stamps, and the
+//! localization with them, do not (docs/firmware.md).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};

@@ -25,7 +25,7 @@ pub struct Scenario {
 /// on quality. Through QEMU the board triggers the radar on its own clock, at phases that
 /// differ from run to run, and stamps the IMU late by as long as QEMU takes to hand it the
 /// bytes; the closures accepted change with both, and nominal runs on an idle machine gave
-/// 8 to 22 cm against the replay's 13.4 cm (docs/firmware.md).
+/// 8 to 29 cm against the replay's 13.4 cm (docs/firmware.md).
 const ATE_WITHIN_M: f64 = 0.10;
 
 /// The scenarios, clean first.
@@ -86,7 +86,7 @@ pub struct HilReport {
     pub time_offset_error_us: f64,
     /// The nominal scenario's ATE, m.
     pub live_ate_m: f64,
-    /// The same drive replayed from its folder, m.
+    /// The same drive replayed from its folder by the same method, m.
     pub replay_ate_m: f64,
     /// The folder replayed by odometry alone (IMU and wheel), m: what the GPR adds.
     pub odometry_ate_m: f64,
@@ -182,11 +182,30 @@ fn judge(
     report
 }
 
-/// Runs `scenarios` through the board image `elf`, telling `on_scenario` what each
-/// showed as it ends.
+/// The GPR methods the scenarios can localize with (the learned one needs a model loaded).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HilMethod {
+    /// IMU and wheel only: the run's timing alone, without the closures' choices.
+    Odometry,
+    /// The engineered correlation model.
+    Engineered,
+}
+
+impl HilMethod {
+    fn method(self) -> Method<'static> {
+        match self {
+            HilMethod::Odometry => Method::Odometry,
+            HilMethod::Engineered => Method::Engineered,
+        }
+    }
+}
+
+/// Runs `scenarios` through the board image `elf`, localizing by `method`, telling
+/// `on_scenario` what each showed as it ends.
 pub fn run_scenarios(
     elf: &Path,
     scenarios: &[Scenario],
+    method: HilMethod,
     mut on_scenario: impl FnMut(&ScenarioReport),
 ) -> Result<HilReport, QemuError> {
     let (world, named) = factory_l();
@@ -194,11 +213,11 @@ pub fn run_scenarios(
         let run = localize(&named, method, &LocalizerConfig::default());
         run_ate(&named, &run).map_or(f64::NAN, |a| a.stats.rmse_m)
     };
-    let (replay_ate_m, odometry_ate_m) = (replayed(Method::Engineered), replayed(Method::Odometry));
+    let (replay_ate_m, odometry_ate_m) = (replayed(method.method()), replayed(Method::Odometry));
     let mut reports = Vec::new();
     let mut nominal = None;
     for scenario in scenarios {
-        let drive = live_through_qemu(elf, &world, Method::Engineered, &scenario.faults)?;
+        let drive = live_through_qemu(elf, &world, method.method(), &scenario.faults)?;
         let report = judge(scenario, &named, &drive, replay_ate_m);
         on_scenario(&report);
         if scenario.faults.is_empty() {

@@ -7,7 +7,7 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::Parser;
-use groundenc_hil_tests::scenarios::{run_scenarios, scenarios};
+use groundenc_hil_tests::scenarios::{run_scenarios, scenarios, HilMethod};
 
 /// The QEMU scenarios: the factory L driven live through the board image, each judged by
 /// what it lost, what it counted and how well it localized.
@@ -23,6 +23,9 @@ struct Args {
     /// disconnect, reset).
     #[arg(long)]
     only: Vec<String>,
+    /// How the host localizes.
+    #[arg(long, value_enum, default_value_t = HilMethod::Engineered)]
+    method: HilMethod,
 }
 
 fn main() -> ExitCode {
@@ -44,7 +47,7 @@ fn main() -> ExitCode {
                 }
             });
         }
-        let outcome = run_scenarios(&args.elf, &chosen, |r| {
+        let outcome = run_scenarios(&args.elf, &chosen, args.method, |r| {
             let verdict = if r.passed { "passed" } else { "FAILED" };
             println!(
                 "{:<14} {verdict}: ATE {:.3} m; IMU stamped {:.1} ms late at p99, QEMU {:.2} cores; {} damaged frames, {} messages lost and {} dropped on the board ({} counted), {} intact frames lost, {} reconnects, {} board restarts{}",

@@ -13,17 +13,11 @@ const DUAL_TIMER_BASE: usize = 0x4000_2000;
 const DATA: usize = 0x00;
 const STATE: usize = 0x04;
 const CTRL: usize = 0x08;
-const INTCLEAR: usize = 0x0C;
 const BAUDDIV: usize = 0x10;
 const STATE_TX_FULL: u32 = 1 << 0;
 const STATE_RX_FULL: u32 = 1 << 1;
 const STATE_RX_OVERRUN: u32 = 1 << 3;
 const CTRL_TX_RX_ENABLE: u32 = 0b11;
-const CTRL_RX_INTERRUPT: u32 = 1 << 3;
-const INTCLEAR_TX_RX: u32 = 0b11;
-
-/// Each UART's receive interrupt line on mps2-an386.
-pub const UART_RX_IRQS: [u16; 4] = [0, 2, 4, 18];
 
 fn read(addr: usize) -> u32 {
     // SAFETY: `addr` is one of this module's MMIO registers, always mapped on mps2-an386.
@@ -65,17 +59,6 @@ impl Uart {
             write(self.base + STATE, STATE_RX_OVERRUN);
         }
         overrun
-    }
-
-    /// Raises its receive interrupt line for each byte received: a wake-up for a core
-    /// waiting in `wfi`.
-    pub fn interrupt_on_receive(&mut self) {
-        write(self.base + CTRL, CTRL_TX_RX_ENABLE | CTRL_RX_INTERRUPT);
-    }
-
-    /// Lowers its interrupt lines.
-    pub fn clear_interrupts(&mut self) {
-        write(self.base + INTCLEAR, INTCLEAR_TX_RX);
     }
 
     fn tx_full(&self) -> bool {
@@ -139,16 +122,5 @@ impl HardwareCounter for DualTimer {
     /// The down-counter turned into an up-counter.
     fn count(&self) -> u32 {
         u32::MAX - read(VALUE)
-    }
-}
-
-/// An interrupt line of the board, by its number.
-#[derive(Clone, Copy)]
-pub struct Irq(pub u16);
-
-// SAFETY: the numbers are mps2-an386's external interrupt lines, all below its 32.
-unsafe impl cortex_m::interrupt::InterruptNumber for Irq {
-    fn number(self) -> u16 {
-        self.0
     }
 }

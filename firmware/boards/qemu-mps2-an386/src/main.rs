@@ -12,17 +12,12 @@
 //! sets the encoder timer to a decimal count; `Q` ends the run: the board sends what it
 //! still holds, then exits QEMU (semihosting); `R` resets the board (`SYSRESETREQ`), as a
 //! watchdog would.
-//!
-//! Between events the core sleeps in `wfi` (see `Wake`), as a real board would to save
-//! power; in QEMU that leaves the host's cores to the devices and the host.
 #![no_std]
 #![no_main]
 
-use cortex_m::peripheral::syst::SystClkSource;
-use cortex_m::peripheral::{NVIC, SCB, SYST};
 use cortex_m_rt::entry;
 use cortex_m_semihosting::debug;
-use groundenc_board_qemu::cmsdk::{DualTimer, Irq, Uart, UART_BASES, UART_RX_IRQS};
+use groundenc_board_qemu::cmsdk::{DualTimer, Uart, UART_BASES};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::{EncoderTimer, HardwareEncoder};
 use groundenc_firmware::gpr::{NoPulse, RadarPort};
@@ -107,56 +102,8 @@ impl EncoderTimer for StimulusCounter {
     }
 }
 
-/// Sleeping between events: with nothing left to send, the core waits in `wfi` for a byte
-/// on a UART or a 1 kHz tick (the firmware's timeouts and periodic work), instead of
-/// spinning. Interrupts stay masked and have no handlers: a pending one wakes `wfi` all
-/// the same. In QEMU a spinning guest takes a whole host core from the devices and the host.
-struct Wake;
-
-impl Wake {
-    /// Starts the tick and opens the UARTs' receive lines.
-    fn start(mut syst: SYST, uarts: [&mut Uart; 4]) -> Self {
-        cortex_m::interrupt::disable();
-        syst.set_clock_source(SystClkSource::Core);
-        syst.set_reload(CLOCK_HZ / 1_000 - 1);
-        syst.clear_current();
-        syst.enable_interrupt();
-        syst.enable_counter();
-        for uart in uarts {
-            uart.interrupt_on_receive();
-        }
-        for irq in Self::lines() {
-            // SAFETY: interrupts are masked (PRIMASK): an unmasked line only wakes `wfi`.
-            unsafe { NVIC::unmask(irq) };
-        }
-        Self
-    }
-
-    /// The UARTs' receive lines.
-    fn lines() -> impl Iterator<Item = Irq> {
-        UART_RX_IRQS.into_iter().map(Irq)
-    }
-
-    /// Forgets the wake-ups so far: what happens after this wakes the next `sleep`.
-    fn arm(&self, uarts: [&mut Uart; 4]) {
-        for uart in uarts {
-            uart.clear_interrupts();
-        }
-        for irq in Self::lines() {
-            NVIC::unpend(irq);
-        }
-        SCB::clear_pendst();
-    }
-
-    /// Waits for a wake-up since the last `arm`.
-    fn sleep(&self) {
-        cortex_m::asm::wfi();
-    }
-}
-
 #[entry]
 fn main() -> ! {
-    let core = cortex_m::Peripherals::take().expect("the core's peripherals, once");
     let clock = ExtendedClock::new(DualTimer::start(), CLOCK_HZ);
     let sync = cortex_m::singleton!(: Option<SensorSync> =
         SensorSync::new("qemu-mps2-an386", env!("CARGO_PKG_VERSION"), CLOCK_HZ));
@@ -173,32 +120,23 @@ fn main() -> ! {
     let mut imu = Uart::new(UART_BASES[2], config.imu_baud, CLOCK_HZ);
     let mut stimulus = Uart::new(UART_BASES[3], 115_200, CLOCK_HZ);
     let mut encoder = HardwareEncoder::new(StimulusCounter::default());
-    let wake = Wake::start(
-        core.SYST,
-        [&mut host, &mut radar.serial, &mut imu, &mut stimulus],
-    );
     let mut quitting = false;
     let mut buf = [0u8; 64];
     loop {
-        wake.arm([&mut host, &mut radar.serial, &mut imu, &mut stimulus]);
         clock.catch_up();
         let now = clock.now();
-        let mut received = 0;
         let n = host.read_available(&mut buf);
         if n > 0 {
             sync.on_host_bytes(&buf[..n], now);
         }
-        received += n;
         let n = radar.serial.read_available(&mut buf);
         if n > 0 {
             sync.on_gpr_bytes(&buf[..n], now);
         }
-        received += n;
         let n = imu.read_available(&mut buf);
         if n > 0 {
             sync.on_imu_bytes(&buf[..n], now);
         }
-        received += n;
         for uart in [&mut host, &mut radar.serial, &mut imu] {
             if uart.take_overrun() {
                 sync.on_bytes_lost(1);
@@ -206,7 +144,6 @@ fn main() -> ! {
         }
         let n = stimulus.read_available(&mut buf);
         quitting |= encoder.timer_mut().take(&buf[..n], now);
-        received += n;
         let reading = encoder.update();
         // The UARTs cannot fail (their error type is Infallible).
         let _ = sync.poll_sensors(now, reading, &mut radar);
@@ -214,10 +151,6 @@ fn main() -> ! {
         let _ = sync.transmit(clock.now(), &mut host);
         if quitting && sync.is_drained() {
             debug::exit(debug::EXIT_SUCCESS);
-        }
-        // A UART that had bytes may have more now, and frames still queued go out first.
-        if received == 0 && sync.is_drained() {
-            wake.sleep();
         }
     }
 }
