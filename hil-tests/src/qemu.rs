@@ -65,6 +65,9 @@ pub struct Uarts {
     pub stimulus: UnixStream,
 }
 
+/// The board's machine, with no display and no monitor, as QEMU's arguments.
+const HEADLESS_AN386: &str = "-machine mps2-an386 -display none -monitor none";
+
 /// QEMU running the board image `elf`, its UARTs on sockets in `dir` (killed when dropped).
 pub async fn boot(elf: &Path, dir: &Path) -> Result<(tokio::process::Child, Uarts), QemuError> {
     let paths: Vec<PathBuf> = (0..4).map(|i| dir.join(format!("uart{i}.sock"))).collect();
@@ -73,17 +76,10 @@ pub async fn boot(elf: &Path, dir: &Path) -> Result<(tokio::process::Child, Uart
         .map(UnixListener::bind)
         .collect::<Result<Vec<_>, _>>()?;
     let mut qemu = tokio::process::Command::new("qemu-system-arm");
-    qemu.args([
-        "-machine",
-        "mps2-an386",
-        "-display",
-        "none",
-        "-monitor",
-        "none",
-    ])
-    .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
-    .arg(elf)
-    .kill_on_drop(true);
+    qemu.args(HEADLESS_AN386.split(' '))
+        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .arg(elf)
+        .kill_on_drop(true);
     for (i, p) in paths.iter().enumerate() {
         qemu.arg("-chardev")
             .arg(format!("socket,id=u{i},path={}", p.display()))
