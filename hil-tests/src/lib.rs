@@ -108,7 +108,7 @@ impl Pulse for &mut TriggerInput {
 }
 
 /// Ticks that `len` bytes take on a UART at `baud` (8N1).
-fn transmission_ticks(len: usize, baud: u32) -> u64 {
+pub(crate) fn transmission_ticks(len: usize, baud: u32) -> u64 {
     len as u64 * 10 * u64::from(CLOCK_HZ) / u64::from(baud)
 }
 
@@ -181,17 +181,16 @@ impl<'w> VirtualRig<'w> {
     /// the antenna truly is a latency after each request, the IMU sends what the simulated
     /// MTi-30 measured, and the wheel turns as the simulated encoder counted.
     pub fn driving(host_baud: u32, world: &'w Simulated) -> Self {
-        let config = Configure::default();
-        let odometry = world.sequence.odometry.iter();
-        let wheel = EncoderStimulus::following(
-            config.encoder_ppr,
-            f64::from(config.wheel_circumference_m),
-            odometry.map(|o| (o.time_s, o.distance_m)).collect(),
-        );
         let imu = MtiEmulator::replaying(world.sequence.imu.clone());
         let mut radar = world.radar();
         let traces = Box::new(move |_, request_s| radar.trace(request_s));
-        VirtualRig::with_devices(host_baud, RadarBehaviour::Normal, traces, imu, wheel)
+        VirtualRig::with_devices(
+            host_baud,
+            RadarBehaviour::Normal,
+            traces,
+            imu,
+            wheel_of(world),
+        )
     }
 
     fn with_devices(
@@ -382,6 +381,18 @@ impl<'w> VirtualRig<'w> {
     ) -> impl Iterator<Item = &'a T> + 'a {
         self.received.iter().filter_map(move |e| pick(&e.message))
     }
+}
+
+/// The wheel as the simulated encoder counted on `world`'s drive, on the board's default
+/// wheel geometry.
+pub(crate) fn wheel_of(world: &Simulated) -> EncoderStimulus {
+    let config = Configure::default();
+    let odometry = world.sequence.odometry.iter();
+    EncoderStimulus::following(
+        config.encoder_ppr,
+        f64::from(config.wheel_circumference_m),
+        odometry.map(|o| (o.time_s, o.distance_m)).collect(),
+    )
 }
 
 /// The host's clock is the rig's, this far ahead of the board's zero.

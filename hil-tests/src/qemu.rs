@@ -29,6 +29,7 @@ use tokio::net::{UnixListener, UnixStream};
 use tokio_serial::SerialStream;
 
 use crate::drive::{configure, Fault};
+use crate::{transmission_ticks, wheel_of};
 
 /// Why a QEMU run could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -364,6 +365,7 @@ struct Devices<'w> {
     imu: MtiEmulator,
     wheel: EncoderStimulus,
     noggin: NogginEmulator,
+    gpr_baud: u32,
     radar: Radar<'w>,
     // Replies the radar has yet to send, with the drive time each has arrived by.
     replies: VecDeque<(f64, Vec<u8>)>,
@@ -381,8 +383,9 @@ struct Devices<'w> {
     sent: Tally,
     written: Tally,
     read: Tally,
-    // The board's bytes since the last round.
+    // The board's bytes since the last round, and the host's commands' frames.
     outgoing: Vec<u8>,
+    commands: Box<Deframer>,
 }
 
 /// Rounds of the devices, of the host's clock.
@@ -400,16 +403,12 @@ const CLOCK_HZ: f64 = crate::CLOCK_HZ as f64;
 impl<'w> Devices<'w> {
     fn new(world: &'w Simulated, faults: &'w [(f64, Fault)]) -> Self {
         let config = configure();
-        let odometry = world.sequence.odometry.iter();
         Self {
             world,
             imu: MtiEmulator::replaying(world.sequence.imu.clone()),
-            wheel: EncoderStimulus::following(
-                config.encoder_ppr,
-                f64::from(config.wheel_circumference_m),
-                odometry.map(|o| (o.time_s, o.distance_m)).collect(),
-            ),
+            wheel: wheel_of(world),
             noggin: NogginEmulator::new(usize::from(config.gpr_points), RadarBehaviour::Normal),
+            gpr_baud: config.gpr_baud,
             radar: world.radar(),
             replies: VecDeque::new(),
             boot_count: 0,
@@ -423,6 +422,7 @@ impl<'w> Devices<'w> {
             written: Tally::default(),
             read: Tally::default(),
             outgoing: Vec::new(),
+            commands: Box::new(Deframer::new()),
         }
     }
 
@@ -498,11 +498,9 @@ impl<'w> Devices<'w> {
     /// The host's commands to the board: a Start starts the drive, a Stop after it ends
     /// the counting at its Ack.
     fn commands(&mut self, bytes: &[u8]) {
-        // Host frames are small and come whole in a read, but a deframer keeps any cut.
-        let mut deframer: Deframer = Deframer::new();
         let mut rest = bytes;
         while !rest.is_empty() {
-            let (event, remaining) = deframer.feed(rest);
+            let (event, remaining) = self.commands.feed(rest);
             rest = remaining;
             let Some(Ok(frame)) = event else { continue };
             for command in frame.messages::<Envelope<HostMessage>>().flatten() {
@@ -521,7 +519,7 @@ impl<'w> Devices<'w> {
     }
 
     /// The radar takes the board's bytes; each trace's reply is sent once the radar has
-    /// sampled it and its bytes have crossed the radar's 115 200-baud line.
+    /// sampled it and its bytes have crossed the radar's line.
     fn radar_request(&mut self, bytes: &[u8]) {
         let t = self.drive_s();
         let (radar, mut ready_s) = (&mut self.radar, t);
@@ -531,7 +529,7 @@ impl<'w> Devices<'w> {
             samples
         });
         if !reply.is_empty() {
-            let line_s = reply.len() as f64 * 10.0 / 115_200.0;
+            let line_s = transmission_ticks(reply.len(), self.gpr_baud) as f64 / CLOCK_HZ;
             self.replies.push_back((ready_s.max(t) + line_s, reply));
         }
     }
