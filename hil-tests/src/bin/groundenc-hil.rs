@@ -30,6 +30,13 @@ struct Args {
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    // The host's warnings (gaps bridged, restarts, links lost) on stderr; `RUST_LOG` for more.
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let chosen: Vec<_> = scenarios()
         .into_iter()
         .filter(|s| args.only.is_empty() || args.only.iter().any(|o| o == s.name))
