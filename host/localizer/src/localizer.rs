@@ -196,6 +196,9 @@ pub struct Counts {
     pub keyframes: u64,
     /// Keyframe updates the smoother refused (each named in the log).
     pub update_failures: u64,
+    /// Updates whose relinearisation the smoother skipped (the moved points left the
+    /// system indeterminate), each named in the log.
+    pub relinearizations_skipped: u64,
     /// Submaps kept.
     pub submaps: u64,
     /// Stretches rejected by the submap rules, by reason.
@@ -322,6 +325,8 @@ struct Keyframe {
     time_s: f64,
     distance_m: f64,
     odometer_m: f64,
+    // The IMU's own orientation (its filter's) then, where a sample was close enough.
+    reported_orientation: Option<UnitQuaternion<f64>>,
 }
 
 struct KeptSubmap {
@@ -396,8 +401,8 @@ pub struct Localizer<'m> {
     last_imu_time_s: f64,
     integrated_until_s: f64,
     gravity_sum: Vector3<f64>,
-    // The IMU's own orientation (its filter's) at the last sample before the first keyframe.
-    reported_attitude: Option<UnitQuaternion<f64>>,
+    // The IMU's own orientation (its filter's) at its latest sample that reported one.
+    reported_orientation: Option<(f64, UnitQuaternion<f64>)>,
     pim: Option<PreintegratedCombinedMeasurements>,
     heading_since_keyframe: Rotation3<f64>,
     travel_since_keyframe: Vector3<f64>,
@@ -460,7 +465,7 @@ impl<'m> Localizer<'m> {
             last_imu_time_s: f64::NAN,
             integrated_until_s: f64::NAN,
             gravity_sum: Vector3::zeros(),
-            reported_attitude: None,
+            reported_orientation: None,
             pim: None,
             heading_since_keyframe: Rotation3::identity(),
             travel_since_keyframe: Vector3::zeros(),
@@ -595,10 +600,8 @@ impl<'m> Localizer<'m> {
                     gyro_radps,
                     orientation_wxyz,
                 } => {
-                    if self.keyframes.is_empty() {
-                        self.reported_attitude = orientation_wxyz.and_then(attitude_of);
-                    }
-                    self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into())
+                    let orientation = orientation_wxyz.and_then(attitude_of);
+                    self.imu_sample(time_s, accel_mps2.into(), gyro_radps.into(), orientation)
                 }
                 Measurement::Trace { time_s, samples } => {
                     let next = self.held.iter().find_map(|m| match m {
@@ -630,23 +633,90 @@ impl<'m> Localizer<'m> {
         }
     }
 
-    fn imu_sample(&mut self, time_s: f64, accel: Vector3<f64>, gyro: Vector3<f64>) {
-        if time_s - self.last_imu_time_s > self.config.imu_gap_s {
+    fn imu_sample(
+        &mut self,
+        time_s: f64,
+        accel: Vector3<f64>,
+        gyro: Vector3<f64>,
+        orientation: Option<UnitQuaternion<f64>>,
+    ) {
+        let gap = time_s - self.last_imu_time_s > self.config.imu_gap_s;
+        if let Some(q) = orientation {
+            self.reported_orientation = Some((time_s, q));
+        }
+        if gap {
             self.counts.imu_gaps += 1;
             tracing::warn!(
                 "IMU gap of {:.3} s before {time_s:.3} s",
                 time_s - self.last_imu_time_s
             );
+            if let Some(after) = orientation {
+                self.turn_across_gap(time_s, after);
+            }
         }
         if self.last_imu.is_none() {
             self.integrated_until_s = time_s;
         }
         self.integrate_to(time_s);
+        if gap || self.last_imu.is_none() {
+            self.hold_back_to_keyframe(time_s, accel, gyro);
+        }
         if self.keyframes.is_empty() {
             self.gravity_sum += accel;
         }
         self.last_imu = Some((accel, gyro));
         self.last_imu_time_s = time_s;
+    }
+
+    /// The first sample after a silence stands for the moments before it too, back to the
+    /// keyframe just made, if that is within `imu_gap_s`: the stream and the wheel that
+    /// resume together do not leave a keyframe interval a few ms short (and bridged).
+    fn hold_back_to_keyframe(&mut self, time_s: f64, accel: Vector3<f64>, gyro: Vector3<f64>) {
+        let Some(keyframe_s) = self.keyframes.last().map(|k| k.time_s) else {
+            return;
+        };
+        let dt = time_s - keyframe_s;
+        if let Some(pim) = &mut self.pim {
+            if dt > 0.0 && dt <= self.config.imu_gap_s && pim.delta_t() == 0.0 {
+                if let Err(e) = pim.integrate(accel, gyro, dt) {
+                    tracing::warn!("IMU sample not held back to its keyframe: {e}");
+                }
+            }
+        }
+    }
+
+    /// The IMU's own orientation at `time_s`: its latest sample's, if within `imu_gap_s`.
+    fn reported_orientation_at(&self, time_s: f64) -> Option<UnitQuaternion<f64>> {
+        self.reported_orientation
+            .filter(|&(t, _)| (t - time_s).abs() <= self.config.imu_gap_s)
+            .map(|(_, q)| q)
+    }
+
+    /// The first sample after a gap reported `after`: the keyframe the wheel made just
+    /// before it (within `imu_gap_s`), in the gap, could not know how the cart turned
+    /// meanwhile, and the last rate held is a poor guess through a turn's start or end; the
+    /// IMU's own filter says, from the latest keyframe that knew its orientation. The
+    /// factor goes in with the next update.
+    fn turn_across_gap(&mut self, time_s: f64, after: UnitQuaternion<f64>) {
+        let Some(b) = self.keyframes.len().checked_sub(1) else {
+            return;
+        };
+        let keyframe = &mut self.keyframes[b];
+        if keyframe.reported_orientation.is_some()
+            || time_s - keyframe.time_s > self.config.imu_gap_s
+        {
+            return;
+        }
+        keyframe.reported_orientation = Some(after);
+        let before = self.keyframes[..b]
+            .iter()
+            .enumerate()
+            .rev()
+            .find_map(|(a, k)| k.reported_orientation.map(|q| (a, q)));
+        if let Some((a, before)) = before {
+            self.pending_factors
+                .extend(keyframes::turn_across_gap(a, b, before, after));
+        }
     }
 
     /// Integrates the last IMU sample, held, up to `time_s`, but for no longer than
@@ -779,10 +849,19 @@ impl<'m> Localizer<'m> {
         if result.is_ok() {
             self.closures_entered(events);
         }
-        if let Err(e) = result {
-            self.counts.update_failures += 1;
-            tracing::warn!("keyframe at {time_s:.3} s refused by the smoother: {e}");
-            return None;
+        match result {
+            Err(e) => {
+                self.counts.update_failures += 1;
+                tracing::warn!("keyframe at {time_s:.3} s refused by the smoother: {e}");
+                return None;
+            }
+            Ok(report) if report.relinearization_skipped => {
+                self.counts.relinearizations_skipped += 1;
+                tracing::warn!(
+                    "keyframe {k}: relinearising left the system indeterminate; skipped"
+                );
+            }
+            Ok(_) => {}
         }
         if let (Some(previous), Some(pim)) = (self.keyframes.last(), &self.pim) {
             if pim.delta_t() < time_s - previous.time_s - 1e-6 {
@@ -794,6 +873,7 @@ impl<'m> Localizer<'m> {
             time_s,
             distance_m,
             odometer_m,
+            reported_orientation: self.reported_orientation_at(time_s),
         });
         self.counts.keyframes += 1;
         let bias = self.bias(k).unwrap_or(ImuBias {

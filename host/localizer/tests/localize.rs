@@ -199,3 +199,67 @@ fn the_first_keyframe_takes_roll_and_pitch_from_the_imus_own_orientation() {
         "roll {roll}, pitch {pitch}"
     );
 }
+
+/// The stream with the wheel silent over `lost_s` and the IMU 10 ms longer (a board down,
+/// whose streams come back one after the other), and the IMU's own orientation kept or not.
+fn silent(
+    stream: &[Measurement],
+    lost_s: std::ops::Range<f64>,
+    orientation: bool,
+) -> Vec<Measurement> {
+    let imu_lost_s = lost_s.start..lost_s.end + 0.01;
+    stream
+        .iter()
+        .filter(|m| match m {
+            Measurement::Trace { .. } => true,
+            Measurement::Imu { .. } => !imu_lost_s.contains(&m.time_s()),
+            Measurement::Wheel { .. } => !lost_s.contains(&m.time_s()),
+        })
+        .cloned()
+        .map(|m| match m {
+            Measurement::Imu {
+                time_s,
+                accel_mps2,
+                gyro_radps,
+                ..
+            } if !orientation => Measurement::Imu {
+                time_s,
+                accel_mps2,
+                gyro_radps,
+                orientation_wxyz: None,
+            },
+            m => m,
+        })
+        .collect()
+}
+
+#[test]
+fn a_second_lost_in_a_turn_is_bridged_by_the_imus_own_orientation() {
+    // The factory L turns at 0.7 rad/s from 12 to 14 s, and ends its turn by 14.2 s: the
+    // last rate held through the stretch lost would turn on.
+    let sequence = simulated(Environment::Factory, PathKind::LShape, 7301);
+    let config = LocalizerConfig::default();
+    let stream = from_sequence(&sequence.sequence);
+    let run = |stream: Vec<Measurement>| {
+        let mut localizer = Localizer::new(config, Method::Odometry, sequence.radar);
+        for m in stream {
+            localizer.push(m);
+        }
+        let run = localizer.finish();
+        let ate = run_ate(&sequence, &run).unwrap().stats.rmse_m;
+        (run.counts, ate)
+    };
+    let (_, clean) = run(stream.clone());
+    let (counts, reported) = run(silent(&stream, 13.6..14.8, true));
+    let (_, held) = run(silent(&stream, 13.6..14.8, false));
+    eprintln!("clean {clean:.3} m, orientation {reported:.3} m, held rate {held:.3} m");
+    // The interval the board was down in, and no other: the first sample after stands for
+    // the few ms back to the keyframe the wheel made just before it.
+    assert_eq!(counts.imu_bridged_intervals, 1, "{counts:?}");
+    assert_eq!(counts.update_failures, 0, "{counts:?}");
+    assert!(
+        reported < clean + 0.03,
+        "{reported:.3} m vs clean {clean:.3} m"
+    );
+    assert!(reported < 0.5 * held, "{reported:.3} m vs held {held:.3} m");
+}

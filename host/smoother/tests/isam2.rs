@@ -353,3 +353,65 @@ fn bad_updates_are_refused_whole_and_the_smoother_goes_on() {
     let (graph, initial) = whole(30);
     assert_near_batch_optimum(&graph, &initial, &isam, 1e-2);
 }
+
+/// An error whose Jacobian vanishes where one Gauss-Newton step from zero lands:
+/// `[v.x − v.x³/3 − 1, v.y, v.z]` on a velocity (the step from 0 is 1, where `1 − v.x²` is 0).
+struct FlatAtTheStep {
+    keys: [Key; 1],
+    noise: NoiseModel,
+}
+
+impl groundenc_smoother::factors::Factor for FlatAtTheStep {
+    fn keys(&self) -> &[Key] {
+        &self.keys
+    }
+    fn dim(&self) -> usize {
+        3
+    }
+    fn noise(&self) -> &NoiseModel {
+        &self.noise
+    }
+    fn evaluate(
+        &self,
+        values: &Values,
+    ) -> Result<(nalgebra::DVector<f64>, Vec<DMatrix<f64>>), groundenc_smoother::factors::FactorError>
+    {
+        let Some(Variable::Velocity(v)) = values.get(self.keys[0]) else {
+            panic!("the test gives a velocity");
+        };
+        let error = nalgebra::DVector::from_vec(vec![v.x - v.x.powi(3) / 3.0 - 1.0, v.y, v.z]);
+        let jacobian = DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            1.0 - v.x * v.x,
+            1.0,
+            1.0,
+        ]));
+        Ok((error, vec![jacobian]))
+    }
+}
+
+#[test]
+fn a_relinearisation_that_leaves_the_system_indeterminate_is_skipped_not_fatal() {
+    let v = Key::symbol('v', 0);
+    let mut isam = Isam2::new(Isam2Params {
+        relinearize_skip: 1,
+        ..Isam2Params::default()
+    });
+    let mut graph = FactorGraph::new();
+    graph
+        .add(FlatAtTheStep {
+            keys: [v],
+            noise: NoiseModel::isotropic(3, 1.0).unwrap(),
+        })
+        .unwrap();
+    let mut values = Values::new();
+    values.insert(v, Variable::Velocity(nalgebra::Vector3::zeros()));
+    let first = isam.update(graph, values).unwrap();
+    assert!(!first.relinearization_skipped);
+    // The step is 1 in x: relinearising there leaves x unconstrained.
+    let second = isam.update(FactorGraph::new(), Values::new()).unwrap();
+    assert!(second.relinearization_skipped);
+    let Some(Variable::Velocity(estimate)) = isam.estimate(v) else {
+        panic!("a velocity");
+    };
+    assert!((estimate.x - 1.0).abs() < 1e-12, "{estimate}");
+}

@@ -16,7 +16,7 @@ impl Localizer<'_> {
         let speed = self.wheel_speed(time_s, distance_m);
         let sigmas = |s: &[f64]| NoiseModel::diagonal(s).expect("positive sigmas");
         if k == 0 {
-            let pose = Pose3::new(self.initial_attitude(), Vector3::zeros());
+            let pose = Pose3::new(self.initial_attitude(time_s), Vector3::zeros());
             let velocity = pose.rot * Vector3::new(speed, 0.0, 0.0);
             let bias = ImuBias {
                 accel: Vector3::zeros(),
@@ -177,11 +177,11 @@ impl Localizer<'_> {
         graph
     }
 
-    /// Roll and pitch from the IMU's own orientation (its filter's) before the first
-    /// keyframe, else from the mean specific force then (gravity only at rest: a cart that
-    /// starts at speed reads an impulse); yaw zero.
-    fn initial_attitude(&self) -> UnitQuaternion<f64> {
-        if let Some(q) = self.reported_attitude {
+    /// Roll and pitch from the IMU's own orientation (its filter's) at the first keyframe,
+    /// `time_s`, else from the mean specific force before it (gravity only at rest: a cart
+    /// that starts at speed reads an impulse); yaw zero.
+    fn initial_attitude(&self, time_s: f64) -> UnitQuaternion<f64> {
+        if let Some(q) = self.reported_orientation_at(time_s) {
             let (roll, pitch, _) = q.euler_angles();
             return UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
         }
@@ -201,6 +201,34 @@ impl Localizer<'_> {
             _ => 0.0,
         }
     }
+}
+
+/// The sigma of the turn between two of the IMU's own orientations a gap apart, per axis,
+/// rad: the MTi-30's filter holds roll and pitch to 0.2-0.5 degrees and yaw to about 1
+/// (its datasheet), and over a gap of a second or two most of that error is common to both.
+const REPORTED_TURN_SIGMA_RAD: f64 = 0.01;
+
+/// The IMU's own turn across a gap, as a factor between the keyframes on either side:
+/// `before` and `after` are its orientations at `a` and `b`; the travel is left to the
+/// bridge (a sigma of a kilometre).
+pub(super) fn turn_across_gap(
+    a: usize,
+    b: usize,
+    before: UnitQuaternion<f64>,
+    after: UnitQuaternion<f64>,
+) -> FactorGraph {
+    let mut graph = FactorGraph::new();
+    let s = REPORTED_TURN_SIGMA_RAD;
+    add(
+        &mut graph,
+        BetweenFactor::new(
+            pose_key(a),
+            pose_key(b),
+            Pose3::new(before.inverse() * after, Vector3::zeros()),
+            NoiseModel::diagonal(&[s, s, s, 1e3, 1e3, 1e3]).expect("positive sigmas"),
+        ),
+    );
+    graph
 }
 
 /// Adds a factor the keyframe logic built: its keys are distinct and its noise has its

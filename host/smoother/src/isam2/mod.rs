@@ -123,6 +123,9 @@ pub struct UpdateReport {
     pub cliques: usize,
     /// Cliques whose step was recomputed.
     pub back_substituted: usize,
+    /// The relinearisation due in this update was skipped: at the moved points the system
+    /// was indeterminate, so the update went on at the old ones.
+    pub relinearization_skipped: bool,
 }
 
 /// The incremental smoother.
@@ -225,8 +228,20 @@ impl Isam2 {
         checkpoint: Checkpoint,
         relinearize: Relinearize,
     ) -> Result<UpdateReport, Isam2Error> {
-        self.recalculate(&checkpoint, relinearize)
-            .inspect_err(|_| self.rollback(checkpoint))
+        let result = match self.recalculate(&checkpoint, relinearize) {
+            // A Jacobian can lose rank at a moved point (a rotation error near pi, a robust
+            // kernel's weight gone to zero): the new factors still go in, linearised where
+            // the old ones were, rather than the whole update being refused, and every later
+            // one with it, since the same variables would move again.
+            Err(Isam2Error::Indeterminate(_)) if relinearize != Relinearize::None => self
+                .recalculate(&checkpoint, Relinearize::None)
+                .map(|report| UpdateReport {
+                    relinearization_skipped: true,
+                    ..report
+                }),
+            other => other,
+        };
+        result.inspect_err(|_| self.rollback(checkpoint))
     }
 
     /// Refuses bad input before anything changes.
@@ -524,6 +539,7 @@ impl Isam2 {
             reeliminated: order.len(),
             cliques: self.cliques.len() - self.free.len(),
             back_substituted,
+            relinearization_skipped: false,
         })
     }
 
