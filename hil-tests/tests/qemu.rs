@@ -99,12 +99,17 @@ impl Devices {
         self.records.send(stimulus::RESET).unwrap();
     }
 
-    /// Stops the sensors (the wheel's quit record ends the board's run); the traces the
-    /// radar sent, and what the sensors sent.
-    async fn stop(self) -> (u32, (u64, i64, UnixStream, UnixStream)) {
+    /// Stops the sensors (the wheel's quit record ends the board's run): the radar, which
+    /// counts its traces until the board exits and its line closes (the board first sends
+    /// what it holds, so its host link must be read meanwhile), and what the sensors sent.
+    async fn stop(
+        self,
+    ) -> (
+        tokio::task::JoinHandle<u32>,
+        (u64, i64, UnixStream, UnixStream),
+    ) {
         self.stop.send(true).unwrap();
-        let sensors = self.sensors.await.unwrap();
-        (self.radar.await.unwrap(), sensors)
+        (self.radar, self.sensors.await.unwrap())
     }
 }
 
@@ -182,7 +187,7 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
             break;
         }
     }
-    let (radar_traces, (imu_sent, final_count, _stim, _imu)) = devices.stop().await;
+    let (radar, (imu_sent, final_count, _stim, _imu)) = devices.stop().await;
     // The board answers the quit record once it has worked through the bytes before it.
     let rest = tokio::time::timeout(Duration::from_secs(60), async {
         let mut rest = Vec::new();
@@ -194,6 +199,10 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         rest
     });
     received.extend(rest.await.expect("the link closes when the board exits"));
+    let radar_traces = tokio::time::timeout(Duration::from_secs(10), radar)
+        .await
+        .expect("the radar's line closes when the board exits")
+        .unwrap();
     let status = tokio::time::timeout(Duration::from_secs(10), qemu.wait())
         .await
         .expect("QEMU exits after the quit record")
