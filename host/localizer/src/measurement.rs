@@ -232,7 +232,9 @@ pub const RESTART_SPEED_SIGMA_MPS: f64 = 0.2;
 /// Board messages (a frame log, or a live link) as measurements: ticks to seconds by the
 /// board's clock rate (a `Hello` in the stream sets it), encoder counts to metres; other
 /// messages give none. Times are the board's clock: a host-side offset is the live link's
-/// business.
+/// business. IMU samples that carry the IMU's own sample time are timed by that clock,
+/// placed on the board's by the least delayed stamps, so a backlog on the IMU's line does
+/// not make them late.
 ///
 /// A `Hello` after measurements is a board that started again: its count restarts at every
 /// `Start`, and its clock at a reboot. The stream stays one: a rebooted board's time goes on
@@ -252,6 +254,57 @@ pub struct BoardDecoder {
     clock_restarted: bool,
     wheel_restarted: bool,
     restarts: u64,
+    imu_clock: Option<ImuClock>,
+}
+
+/// Ticks per second of the IMU's own sample clock (XSENS SampleTimeFine).
+const IMU_CLOCK_HZ: f64 = 10_000.0;
+
+/// How fast the IMU's clock and the board's may drift apart, s/s: twice what two crystals
+/// of ±50 ppm each can reach.
+const IMU_CLOCK_DRIFT: f64 = 2e-4;
+
+/// A step of the IMU's clock longer than this is not a step but the IMU restarting, s.
+const IMU_CLOCK_JUMP_S: f64 = 60.0;
+
+/// The IMU's own sample clock placed on the stream's timeline. The board stamps a sample
+/// when its bytes arrive, which a backlog on the IMU's UART (a stalled main loop, a board
+/// that was rebooting) delays by up to seconds; the IMU's clock does not. Each sample's
+/// stamp minus its IMU time is the offset plus its delay, so the least seen is the offset
+/// plus the least delay, and it may rise at the clocks' drift only.
+#[derive(Debug, Clone, Copy)]
+struct ImuClock {
+    last_fine: u32,
+    imu_s: f64,
+    offset_s: f64,
+    // The latest time given: a sample less delayed than any before lowers the offset, and
+    // must not take the stream back in time.
+    last_s: f64,
+}
+
+impl ImuClock {
+    fn new(fine: u32, stamped_s: f64) -> Self {
+        Self {
+            last_fine: fine,
+            imu_s: 0.0,
+            offset_s: stamped_s,
+            last_s: stamped_s,
+        }
+    }
+
+    /// The time on the stream's timeline of a sample at IMU time `fine`, stamped at
+    /// `stamped_s`; `None` when the IMU's clock jumped (it restarted) and must be placed anew.
+    fn place(&mut self, fine: u32, stamped_s: f64) -> Option<f64> {
+        let step_s = f64::from(fine.wrapping_sub(self.last_fine)) / IMU_CLOCK_HZ;
+        if step_s > IMU_CLOCK_JUMP_S {
+            return None;
+        }
+        self.last_fine = fine;
+        self.imu_s += step_s;
+        self.offset_s = (stamped_s - self.imu_s).min(self.offset_s + IMU_CLOCK_DRIFT * step_s);
+        self.last_s = self.last_s.max(self.imu_s + self.offset_s);
+        Some(self.last_s)
+    }
 }
 
 impl BoardDecoder {
@@ -266,6 +319,7 @@ impl BoardDecoder {
             clock_restarted: false,
             wheel_restarted: false,
             restarts: 0,
+            imu_clock: None,
         }
     }
 
@@ -293,7 +347,7 @@ impl BoardDecoder {
                 Some(self.wheel_reading(time_s, e.count as f64 / self.units.counts_per_m))
             }
             BoardMessage::ImuSample(i) => Some(Measurement::Imu {
-                time_s: self.seconds(i.tick),
+                time_s: self.imu_seconds(i.tick, i.device_time),
                 accel_mps2: i.accel_mps2.map(f64::from),
                 gyro_radps: i.gyro_radps.map(f64::from),
                 orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
@@ -329,6 +383,22 @@ impl BoardDecoder {
         let time_s = board_s + self.time_offset_s;
         self.latest_time_s = self.latest_time_s.max(time_s);
         time_s
+    }
+
+    /// An IMU sample's time: by the IMU's own clock where it reports one, placed by the
+    /// board's stamps ([`ImuClock`]), else its stamp.
+    fn imu_seconds(&mut self, tick: u64, device_time: Option<u32>) -> f64 {
+        let stamped_s = self.seconds(tick);
+        let Some(fine) = device_time else {
+            return stamped_s;
+        };
+        let clock = self
+            .imu_clock
+            .get_or_insert_with(|| ImuClock::new(fine, stamped_s));
+        clock.place(fine, stamped_s).unwrap_or_else(|| {
+            *clock = ImuClock::new(fine, stamped_s);
+            stamped_s
+        })
     }
 
     /// A wheel reading of `counted_m` since the board's latest start, at `time_s`.
@@ -472,6 +542,50 @@ mod tests {
         assert!((time_s - 1.4).abs() < 1e-12, "{time_s}");
         assert!((distance_m - (0.6 + 819.0 / 8192.0)).abs() < 1e-12);
         assert_eq!(uncounted_m, 0.0);
+    }
+
+    /// An IMU sample stamped at board `tick`, taken at the IMU's `fine` time.
+    fn imu_at(decoder: &mut BoardDecoder, tick: u64, fine: u32) -> f64 {
+        let sample = BoardMessage::ImuSample(groundenc_protocol::ImuSample {
+            tick,
+            accel_mps2: [0.0, 0.0, 9.81],
+            gyro_radps: [0.0; 3],
+            orientation_wxyz: None,
+            device_time: Some(fine),
+            status: 0,
+        });
+        decoder.decode(&sample).expect("a sample").time_s()
+    }
+
+    #[test]
+    fn imu_samples_are_timed_by_the_imus_own_clock_through_a_backlog_and_its_wrap() {
+        let units = BoardUnits::new(&groundenc_protocol::Configure::default(), 1e6).unwrap();
+        let mut decoder = BoardDecoder::new(units);
+        // 200 Hz for 20 s, the IMU's clock wrapping after 1 s; the board 50 ppm fast. Each
+        // sample arrives 0.7 ms after it was taken, but from 5 s a second's backlog builds
+        // (the board stalled) and drains over the next 4 s.
+        let start_fine = u32::MAX - 10_000;
+        for i in 0..4000u32 {
+            let true_s = f64::from(i) * 0.005;
+            let backlog_s = match true_s {
+                t if (5.0..6.0).contains(&t) => t - 5.0,
+                t if (6.0..10.0).contains(&t) => 1.0 - (t - 6.0) / 4.0,
+                _ => 0.0,
+            };
+            let stamped_s = (true_s + 0.0007 + backlog_s) * (1.0 + 50e-6);
+            let fine = start_fine.wrapping_add(i * 50);
+            let time_s = imu_at(&mut decoder, (stamped_s * 1e6).round() as u64, fine);
+            // Placed within the least delay and the drift allowed over the backlog's 5 s,
+            // not a second late.
+            let error_s = time_s - true_s * (1.0 + 50e-6);
+            let bound_s = 0.0007 + IMU_CLOCK_DRIFT * 5.0 + 1e-6;
+            assert!(
+                (0.0..bound_s).contains(&error_s),
+                "sample {i}: {error_s} s off"
+            );
+        }
+        // The IMU restarted (its clock went back): the next sample is placed by its stamp.
+        assert_eq!(imu_at(&mut decoder, 21_000_000, 0), 21.0);
     }
 
     #[test]
