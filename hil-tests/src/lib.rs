@@ -398,10 +398,19 @@ pub(crate) fn wheel_of(world: &Simulated) -> EncoderStimulus {
 /// The host's clock is the rig's, this far ahead of the board's zero.
 const HOST_AHEAD_NS: u64 = 7_250_000_000;
 
+/// The host's estimate of the board's clock after a minute of pings.
+#[derive(Debug, Clone, Copy)]
+pub struct ClockAfterAMinute {
+    /// The estimate less the virtual rig's truth, µs (infinite with no estimate).
+    pub error_us: f64,
+    /// Exchanges the estimate was fitted through.
+    pub exchanges_fitted: usize,
+}
+
 /// The host's estimate of the board's clock after a minute of pings among the nominal
 /// traffic, each reply stamped by the firmware as its frame leaves and read by the host's
-/// own decoder, less the virtual rig's truth, µs.
-pub fn board_clock_error_after_a_minute_us() -> f64 {
+/// own decoder, against the virtual rig's truth.
+pub fn board_clock_after_a_minute() -> ClockAfterAMinute {
     let mut rig = VirtualRig::new(921_600, RadarBehaviour::Normal, vec![(0.0, 0.4)]);
     rig.command(HostMessage::Configure(Configure::default()));
     rig.command(HostMessage::Start);
@@ -432,8 +441,11 @@ pub fn board_clock_error_after_a_minute_us() -> f64 {
     }
     let tick = (rig.time_s() * f64::from(CLOCK_HZ)) as u64;
     let truth_ns = tick as f64 / f64::from(CLOCK_HZ) * 1e9 + HOST_AHEAD_NS as f64;
-    // No estimate (no ping answered) is an infinite error.
-    clock
-        .host_ns(tick)
-        .map_or(f64::INFINITY, |ns| (ns - truth_ns) / 1e3)
+    ClockAfterAMinute {
+        // No estimate (no ping answered) is an infinite error.
+        error_us: clock
+            .host_ns(tick)
+            .map_or(f64::INFINITY, |ns| (ns - truth_ns) / 1e3),
+        exchanges_fitted: clock.estimate().map_or(0, |e| e.exchanges_fitted),
+    }
 }

@@ -229,7 +229,7 @@ pub fn run_scenarios(
     let (live_ate_m, latency_ms_p99) = nominal.unwrap_or((f64::NAN, f64::NAN));
     Ok(HilReport {
         scenarios: reports,
-        time_offset_error_us: crate::board_clock_error_after_a_minute_us(),
+        time_offset_error_us: crate::board_clock_after_a_minute().error_us,
         live_ate_m,
         replay_ate_m,
         odometry_ate_m,

@@ -104,6 +104,9 @@ enum Task {
         /// Only the scenarios of these names.
         #[arg(long)]
         only: Vec<String>,
+        /// How the host localizes (`odometry` or `engineered`, the default).
+        #[arg(long)]
+        method: Option<String>,
     },
     /// Fuzz a parser (needs the nightly toolchain).
     Fuzz {
@@ -140,7 +143,7 @@ fn run_task(task: Task) -> Result<()> {
         Task::Demo => demo(),
         Task::Firmware => firmware(),
         Task::Bench { only } => bench(&only),
-        Task::Hil { busy, only } => hil(busy, &only),
+        Task::Hil { busy, only, method } => hil(busy, &only, method.as_deref()),
         Task::Fuzz { target, seconds } => fuzz(target, seconds),
     }
 }
@@ -424,7 +427,7 @@ fn test() -> Result<()> {
 
 /// The QEMU scenarios (`hil-tests/src/scenarios.rs`), built in release: the host's
 /// per-keyframe latency is one of their figures.
-fn hil(busy: usize, only: &[String]) -> Result<()> {
+fn hil(busy: usize, only: &[String], method: Option<&str>) -> Result<()> {
     setup()?;
     firmware()?;
     let image = workspace_root()?.join(QEMU_IMAGE);
@@ -436,6 +439,9 @@ fn hil(busy: usize, only: &[String]) -> Result<()> {
         .args(["--busy", &busy.to_string()]);
     for name in only {
         command.args(["--only", name]);
+    }
+    if let Some(method) = method {
+        command.args(["--method", method]);
     }
     run_command(&mut command)
 }
