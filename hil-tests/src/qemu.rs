@@ -508,7 +508,9 @@ impl<'w> Devices<'w> {
                     HostMessage::Start if self.drive_zero.is_none() => {
                         self.drive_zero = Some(Instant::now());
                     }
-                    HostMessage::Stop if self.drive_over => {
+                    // The first Stop's: the host may send it again, unanswered, and takes the
+                    // first Ack that comes.
+                    HostMessage::Stop if self.drive_over && self.sent.until_ack_of.is_none() => {
                         self.sent.until_ack_of = Some(command.seq);
                         self.written.until_ack_of = Some(command.seq);
                     }

@@ -8,6 +8,9 @@ use tokio::io::{AsyncRead, AsyncWrite};
 
 use crate::{BoardReader, CommandWriter, LinkError, LinkEvent};
 
+/// Times a `Stop` or `Configure` is sent again within its timeout when unanswered.
+const RESENDS: usize = 2;
+
 /// Why a command did not go through.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionError {
@@ -99,32 +102,67 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
         self.start(&configure, other).await
     }
 
-    /// Sends a command and waits for its `Ack`; every other message goes to `other`.
+    /// Sends a command and waits for its `Ack`; every other message goes to `other`. A
+    /// `Stop` or `Configure` unanswered for a third of the timeout is sent again (its frame
+    /// lost on the line, or the board still booting), and an `Ack` to any copy answers it;
+    /// a `Start` is sent once, since a second would start the streams again.
     pub async fn command(
         &mut self,
         message: HostMessage,
         name: &'static str,
         mut other: impl FnMut(BoardMessage),
     ) -> Result<(), SessionError> {
-        let seq = self.writer.send(message).await?;
+        let copies = match message {
+            HostMessage::Stop | HostMessage::Configure(_) => RESENDS + 1,
+            _ => 1,
+        };
         let deadline = tokio::time::Instant::now() + self.timeout;
-        loop {
-            let event = tokio::time::timeout_at(deadline, self.reader.next())
-                .await
-                .map_err(|_| SessionError::NoAnswer {
+        let wait = self.timeout / u32::try_from(copies).unwrap_or(1);
+        let mut sent = Vec::with_capacity(copies);
+        while sent.len() < copies {
+            if !sent.is_empty() {
+                tracing::debug!("{name} unanswered: sent again");
+            }
+            sent.push(self.writer.send(message.clone()).await?);
+            let until = match sent.len() == copies {
+                true => deadline,
+                false => (tokio::time::Instant::now() + wait).min(deadline),
+            };
+            if let Some(answer) = self.answer(name, &sent, until, &mut other).await? {
+                return answer.map_err(|reason| SessionError::Refused {
                     command: name,
-                    timeout_s: self.timeout.as_secs_f64(),
-                })?;
+                    reason,
+                });
+            }
+        }
+        Err(SessionError::NoAnswer {
+            command: name,
+            timeout_s: self.timeout.as_secs_f64(),
+        })
+    }
+
+    /// The board's answer to command `name`, sent as the commands numbered `sent`, by
+    /// `until`: `None` if none came; every other message goes to `other`.
+    async fn answer(
+        &mut self,
+        name: &'static str,
+        sent: &[u32],
+        until: tokio::time::Instant,
+        other: &mut impl FnMut(BoardMessage),
+    ) -> Result<Option<Result<(), NackReason>>, SessionError> {
+        loop {
+            let Ok(event) = tokio::time::timeout_at(until, self.reader.next()).await else {
+                return Ok(None);
+            };
             match event? {
                 None => return Err(SessionError::Closed(name)),
                 Some(LinkEvent::Damaged(_)) => {}
                 Some(LinkEvent::Message(envelope, _)) => match envelope.message {
-                    BoardMessage::Ack(a) if a.command_seq == seq => return Ok(()),
-                    BoardMessage::Nack(n) if n.command_seq == Some(seq) => {
-                        return Err(SessionError::Refused {
-                            command: name,
-                            reason: n.reason,
-                        })
+                    BoardMessage::Ack(a) if sent.contains(&a.command_seq) => {
+                        return Ok(Some(Ok(())))
+                    }
+                    BoardMessage::Nack(n) if n.command_seq.is_some_and(|s| sent.contains(&s)) => {
+                        return Ok(Some(Err(n.reason)))
                     }
                     message => other(message),
                 },

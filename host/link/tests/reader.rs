@@ -201,11 +201,13 @@ fn a_frame_log_reads_back_with_its_damage_and_losses() {
     std::fs::remove_file(&path).ok();
 }
 
-/// A board that acknowledges every command, answers `Start` with its `Hello` and five
-/// encoder samples, tells `started`, and hangs up after the next `Stop`.
+/// A board that never hears its first `lost` commands (their frames lost on the line),
+/// acknowledges every other, answers `Start` with its `Hello` and five encoder samples,
+/// tells `started`, and hangs up after the next `Stop`.
 async fn scripted_board(
     mut port: tokio::io::DuplexStream,
     started: tokio::sync::oneshot::Sender<()>,
+    mut lost: usize,
 ) {
     let mut deframer: Box<Deframer> = Box::default();
     let mut buf = vec![0u8; 256];
@@ -222,6 +224,10 @@ async fn scripted_board(
                 .messages::<Envelope<HostMessage>>()
                 .map(Result::unwrap)
             {
+                if lost > 0 {
+                    lost -= 1;
+                    continue;
+                }
                 let ack = Envelope {
                     seq: reply_seq,
                     message: BoardMessage::Ack(Ack {
@@ -270,7 +276,7 @@ impl std::io::Write for Shared {
 async fn a_session_starts_the_board_records_its_link_and_stops_it() {
     let (host, board) = tokio::io::duplex(4096);
     let (started_tx, started_rx) = tokio::sync::oneshot::channel();
-    let board = tokio::spawn(scripted_board(board, started_tx));
+    let board = tokio::spawn(scripted_board(board, started_tx, 0));
     let (port_in, port_out) = tokio::io::split(host);
     let mut reader = BoardReader::new(port_in);
     let recording = Shared::default();
@@ -301,4 +307,28 @@ async fn a_session_starts_the_board_records_its_link_and_stops_it() {
     assert!(log.damaged.is_empty());
     assert_eq!(log.sequences.counts(Stream::Encoder).received, 5);
     assert!(matches!(log.messages[0].message, BoardMessage::Ack(_)));
+}
+
+#[tokio::test]
+async fn a_stop_whose_frame_was_lost_is_sent_again_within_its_timeout() {
+    let (host, board) = tokio::io::duplex(4096);
+    let (started_tx, started_rx) = tokio::sync::oneshot::channel();
+    let board = tokio::spawn(scripted_board(board, started_tx, 1));
+    let (port_in, port_out) = tokio::io::split(host);
+    let timeout = std::time::Duration::from_secs(3);
+    let mut session = BoardSession::new(
+        BoardReader::new(port_in),
+        CommandWriter::new(port_out),
+        timeout,
+    );
+    let began = std::time::Instant::now();
+    session.start(&Configure::default(), |_| {}).await.unwrap();
+    // The second Stop went after a third of the timeout and was answered, well before it.
+    assert!(began.elapsed() < timeout * 2 / 3, "{:?}", began.elapsed());
+    started_rx.await.unwrap();
+    session
+        .command(HostMessage::Stop, "Stop", |_| {})
+        .await
+        .unwrap();
+    board.await.unwrap();
 }
