@@ -272,20 +272,30 @@ impl std::io::Write for Shared {
     }
 }
 
+/// A session over the host's end of a duplex link.
+fn session_over(
+    host: tokio::io::DuplexStream,
+    timeout: std::time::Duration,
+) -> BoardSession<
+    tokio::io::ReadHalf<tokio::io::DuplexStream>,
+    tokio::io::WriteHalf<tokio::io::DuplexStream>,
+> {
+    let (port_in, port_out) = tokio::io::split(host);
+    BoardSession::new(
+        BoardReader::new(port_in),
+        CommandWriter::new(port_out),
+        timeout,
+    )
+}
+
 #[tokio::test]
 async fn a_session_starts_the_board_records_its_link_and_stops_it() {
     let (host, board) = tokio::io::duplex(4096);
     let (started_tx, started_rx) = tokio::sync::oneshot::channel();
     let board = tokio::spawn(scripted_board(board, started_tx, 0));
-    let (port_in, port_out) = tokio::io::split(host);
-    let mut reader = BoardReader::new(port_in);
     let recording = Shared::default();
-    reader.record_to(Box::new(recording.clone()));
-    let mut session = BoardSession::new(
-        reader,
-        CommandWriter::new(port_out),
-        std::time::Duration::from_secs(2),
-    );
+    let mut session = session_over(host, std::time::Duration::from_secs(2));
+    session.reader.record_to(Box::new(recording.clone()));
     let mut seen = Vec::new();
     session
         .start(&Configure::default(), |m| seen.push(m))
@@ -314,13 +324,8 @@ async fn a_stop_whose_frame_was_lost_is_sent_again_within_its_timeout() {
     let (host, board) = tokio::io::duplex(4096);
     let (started_tx, started_rx) = tokio::sync::oneshot::channel();
     let board = tokio::spawn(scripted_board(board, started_tx, 1));
-    let (port_in, port_out) = tokio::io::split(host);
     let timeout = std::time::Duration::from_secs(3);
-    let mut session = BoardSession::new(
-        BoardReader::new(port_in),
-        CommandWriter::new(port_out),
-        timeout,
-    );
+    let mut session = session_over(host, timeout);
     let began = std::time::Instant::now();
     session.start(&Configure::default(), |_| {}).await.unwrap();
     // The second Stop went after a third of the timeout and was answered, well before it.
