@@ -127,7 +127,7 @@ pub fn run(args: &Args) -> Result<()> {
     let s = &live.status;
     println!(
         "{}: {ended} after {:.1} s; {} keyframes, {} loop closures, {} messages ({} lost, {} \
-         damaged frames, {} board restarts, {} reconnects); {}",
+         damaged frames, {} board restarts, {} silent restarts, {} reconnects); {}",
         args.board.port,
         s.elapsed_s,
         live.run.poses.len(),
@@ -136,6 +136,7 @@ pub fn run(args: &Args) -> Result<()> {
         s.lost,
         s.damaged_frames,
         s.board_restarts,
+        s.silent_restarts,
         s.reconnects,
         path.display()
     );
@@ -171,7 +172,7 @@ fn report(bar: &indicatif::ProgressBar, s: &Status) {
         s.closures,
         s.lost,
         s.damaged_frames,
-        s.board_restarts,
+        s.board_restarts + s.silent_restarts,
         s.latency_ms_max
     );
     if bar.is_hidden() {

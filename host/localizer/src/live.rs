@@ -40,6 +40,9 @@ pub struct LiveConfig {
     pub status_interval: Duration,
     /// How long a link that went down is tried again before the run ends.
     pub reconnect_within: Duration,
+    /// A board silent this long on an open link (its `Start` lost, its firmware stuck) is
+    /// started again; checked at each status report.
+    pub restart_silent_after: Duration,
     /// Where to write the run as MCAP as it goes, if anywhere ([`crate::foxglove`]).
     pub mcap: Option<std::path::PathBuf>,
 }
@@ -54,6 +57,7 @@ impl Default for LiveConfig {
             ping_interval: Duration::from_millis(100),
             status_interval: Duration::from_secs(1),
             reconnect_within: Duration::from_secs(10),
+            restart_silent_after: Duration::from_secs(3),
             mcap: None,
         }
     }
@@ -96,11 +100,14 @@ pub struct Status {
     pub damaged_frames: u64,
     /// Times the board said `Hello` mid-stream (it rebooted) and was started again.
     pub board_restarts: u64,
+    /// Times the board fell silent on an open link and was started again.
+    pub silent_restarts: u64,
     /// Times the link went down and was opened again.
     pub reconnects: u64,
     /// The longest a measurement took to localize since the last report, ms.
     pub latency_ms_max: f64,
-    /// Since the last message, s: a board gone silent shows here.
+    /// Since the last measurement (or the start), s: a board gone silent shows here, even
+    /// one that still answers pings.
     pub silent_s: f64,
     /// The latest keyframe's pose, as estimated when it was made.
     pub latest_pose: Option<StampedPose>,
@@ -173,6 +180,19 @@ pub async fn localize_live<C: Connector>(
                     break lost(e);
                 }
             }
+            // A silent board is started again; one that does not answer ends the run with
+            // a clear error, instead of a run that waits forever.
+            Streaming::Silent => {
+                tracing::warn!(
+                    "the board has been silent for {:.1} s: starting it again",
+                    live.status.silent_s
+                );
+                live.status.silent_restarts += 1;
+                live.last_measurement = Instant::now();
+                if let Err(e) = link.start(&config.configure, |m| live.take(m, 0)).await {
+                    break lost(e);
+                }
+            }
             // The port went away: it is opened again, and the stream goes on where it is
             // (what the board sent meanwhile is lost, and counted by its sequence gaps).
             Streaming::LinkDown(ended) => {
@@ -205,6 +225,8 @@ enum Streaming {
     Ended(Ended),
     /// The board said `Hello` mid-stream: it restarted, and waits to be started again.
     BoardRestarted,
+    /// The board has sent nothing for `restart_silent_after`.
+    Silent,
     /// The port closed or failed: it may come back; if not, the run ends so.
     LinkDown(Ended),
 }
@@ -278,7 +300,7 @@ struct Live<'m> {
     clock: Option<BoardClock>,
     host_zero: Instant,
     host_baud: u32,
-    last_message: Instant,
+    last_measurement: Instant,
     status: Status,
     // The run as MCAP, as it goes (dropped, with a warning, if writing it fails).
     mcap: Option<LiveLog>,
@@ -297,7 +319,7 @@ impl<'m> Live<'m> {
             clock: None,
             host_zero: now,
             host_baud: config.configure.host_baud,
-            last_message: now,
+            last_measurement: now,
             status: Status::default(),
         }
     }
@@ -310,7 +332,6 @@ impl<'m> Live<'m> {
     /// One message from the board, which came in a frame of `frame_len` bytes (0 where it
     /// does not matter: only a `TimeSync` needs it).
     fn take(&mut self, message: BoardMessage, frame_len: usize) {
-        self.last_message = Instant::now();
         self.status.messages += 1;
         match &message {
             BoardMessage::Hello(hello) => {
@@ -329,6 +350,7 @@ impl<'m> Live<'m> {
         let Some(measurement) = self.decoder.decode(&message) else {
             return;
         };
+        self.last_measurement = Instant::now();
         self.log(|log| log.measurement(&measurement));
         let started = Instant::now();
         for event in self.localizer.push(measurement) {
@@ -373,6 +395,9 @@ impl<'m> Live<'m> {
                     self.refresh(link);
                     on_status(&self.status);
                     self.status.latency_ms_max = 0.0;
+                    if self.status.silent_s > config.restart_silent_after.as_secs_f64() {
+                        return Streaming::Silent;
+                    }
                 }
                 event = link.reader.next() => match event {
                     Err(e) => return link_failed(e),
@@ -395,7 +420,7 @@ impl<'m> Live<'m> {
         let sequences = link.reader.sequences();
         self.status.lost = Stream::ALL.iter().map(|&s| sequences.counts(s).lost).sum();
         self.status.elapsed_s = self.host_zero.elapsed().as_secs_f64();
-        self.status.silent_s = self.last_message.elapsed().as_secs_f64();
+        self.status.silent_s = self.last_measurement.elapsed().as_secs_f64();
     }
 
     /// Writes to the MCAP log, if there is one; one that fails is closed, said once.

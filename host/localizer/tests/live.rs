@@ -68,11 +68,13 @@ fn board_messages(s: &Sequence, counts_per_m: f64) -> Vec<(u64, BoardMessage)> {
 }
 
 /// A board on `port`: acknowledges commands, answers pings, and after `Start` sends its
-/// `Hello` and the drive's frames; it ends when the host stops it.
+/// `Hello` and the drive's frames, but after its first `silent_starts` starts nothing more
+/// (as if stuck); it ends when the host stops it after the drive.
 async fn board(
     mut port: DuplexStream,
     messages: Vec<(u64, BoardMessage)>,
     done: tokio::sync::oneshot::Sender<()>,
+    mut silent_starts: usize,
 ) {
     let mut seqs = [0u32; 8];
     let mut envelope = move |message: BoardMessage| {
@@ -120,12 +122,17 @@ async fn board(
                             (0, envelope(BoardMessage::Hello(hello))),
                             (0, envelope(ack)),
                         ];
-                        let drive = messages.take().unwrap_or_default();
+                        let drive = match silent_starts {
+                            0 => messages.take().unwrap_or_default(),
+                            _ => Vec::new(),
+                        };
                         frames.extend(drive.into_iter().map(|(t, m)| (t, envelope(m))));
                         for frame in pack_frames(frames, CLOCK_HZ, 0.01) {
                             port.write_all(&frame.wire).await.unwrap();
                         }
-                        if let Some(done) = done.take() {
+                        if silent_starts > 0 {
+                            silent_starts -= 1;
+                        } else if let Some(done) = done.take() {
                             let _ = done.send(());
                         }
                     }
@@ -159,7 +166,7 @@ fn a_drive_localized_live_from_the_board_gives_the_replays_trajectory() {
     let live = runtime.block_on(async {
         let (host, board_end) = tokio::io::duplex(64 * 1024);
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let board = tokio::spawn(board(board_end, messages, done_tx));
+        let board = tokio::spawn(board(board_end, messages, done_tx, 0));
         let (port_in, port_out) = tokio::io::split(host);
         let stop = async {
             let _ = done_rx.await;
@@ -191,4 +198,44 @@ fn a_drive_localized_live_from_the_board_gives_the_replays_trajectory() {
     // tested against the firmware in hil-tests' time_sync.)
     let clock = live.clock.estimate().expect("TimeSync replies");
     assert!(clock.exchanges_fitted >= 2, "{clock:?}");
+}
+
+#[test]
+fn a_board_silent_after_its_start_is_started_again() {
+    let sequence = simulated();
+    let config = LiveConfig {
+        restart_silent_after: std::time::Duration::from_millis(300),
+        status_interval: std::time::Duration::from_millis(100),
+        ..LiveConfig::default()
+    };
+    let units = BoardUnits::new(&config.configure, f64::from(CLOCK_HZ)).unwrap();
+    let messages = board_messages(&sequence.sequence, units.counts_per_m);
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let live = runtime.block_on(async {
+        let (host, board_end) = tokio::io::duplex(64 * 1024);
+        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
+        let board = tokio::spawn(board(board_end, messages, done_tx, 1));
+        let (port_in, port_out) = tokio::io::split(host);
+        // Stopped when the drive has been sent, or after 20 s if the board was never
+        // started again.
+        let stop = async {
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(20), done_rx).await;
+        };
+        let link = OpenedOnce::new(port_in, port_out);
+        let live = localize_live(link, Method::Odometry, &config, stop, |_| {})
+            .await
+            .unwrap();
+        board.abort();
+        live
+    });
+    assert_eq!(live.ended, Ended::Stopped);
+    assert_eq!(live.status.silent_restarts, 1);
+    assert_eq!(live.status.board_restarts, 0);
+    // The drive after the second start, whole.
+    let replay = localize(&sequence, Method::Odometry, &LocalizerConfig::default());
+    let (a, b) = (live.run.poses.len(), replay.poses.len());
+    assert!(a.abs_diff(b) <= 2, "{a} live vs {b} replayed keyframes");
 }
