@@ -153,31 +153,47 @@ async fn board(
     }
 }
 
-#[test]
-fn a_drive_localized_live_from_the_board_gives_the_replays_trajectory() {
-    let sequence = simulated();
-    let config = LiveConfig::default();
+/// The drive localized live by `method` from the board above, silent after its first
+/// `silent_starts` starts; stopped once the drive has been sent, or after 20 s.
+fn drive_live(
+    sequence: &NamedSequence,
+    config: &LiveConfig,
+    method: Method<'_>,
+    silent_starts: usize,
+) -> groundenc_localizer::live::LiveRun {
     let units = BoardUnits::new(&config.configure, f64::from(CLOCK_HZ)).unwrap();
     let messages = board_messages(&sequence.sequence, units.counts_per_m);
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
-    let live = runtime.block_on(async {
+    runtime.block_on(async {
         let (host, board_end) = tokio::io::duplex(64 * 1024);
         let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let board = tokio::spawn(board(board_end, messages, done_tx, 0));
+        let board = tokio::spawn(board(board_end, messages, done_tx, silent_starts));
         let (port_in, port_out) = tokio::io::split(host);
         let stop = async {
-            let _ = done_rx.await;
+            let _ = tokio::time::timeout(std::time::Duration::from_secs(20), done_rx).await;
         };
         let link = OpenedOnce::new(port_in, port_out);
-        let live = localize_live(link, Method::Engineered, &config, stop, |_| {})
+        let live = localize_live(link, method, config, stop, |_| {})
             .await
             .unwrap();
-        board.await.unwrap();
+        // A board that never got the drive out waits on: its panics still count.
+        board.abort();
+        match board.await {
+            Err(e) if e.is_cancelled() => {}
+            finished => finished.unwrap(),
+        }
         live
-    });
+    })
+}
+
+#[test]
+fn a_drive_localized_live_from_the_board_gives_the_replays_trajectory() {
+    let sequence = simulated();
+    let config = LiveConfig::default();
+    let live = drive_live(&sequence, &config, Method::Engineered, 0);
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!(live.status.damaged_frames, 0, "{:?}", live.frames);
     assert_eq!(live.status.lost, 0);
@@ -208,29 +224,7 @@ fn a_board_silent_after_its_start_is_started_again() {
         status_interval: std::time::Duration::from_millis(100),
         ..LiveConfig::default()
     };
-    let units = BoardUnits::new(&config.configure, f64::from(CLOCK_HZ)).unwrap();
-    let messages = board_messages(&sequence.sequence, units.counts_per_m);
-    let runtime = tokio::runtime::Builder::new_current_thread()
-        .enable_all()
-        .build()
-        .unwrap();
-    let live = runtime.block_on(async {
-        let (host, board_end) = tokio::io::duplex(64 * 1024);
-        let (done_tx, done_rx) = tokio::sync::oneshot::channel();
-        let board = tokio::spawn(board(board_end, messages, done_tx, 1));
-        let (port_in, port_out) = tokio::io::split(host);
-        // Stopped when the drive has been sent, or after 20 s if the board was never
-        // started again.
-        let stop = async {
-            let _ = tokio::time::timeout(std::time::Duration::from_secs(20), done_rx).await;
-        };
-        let link = OpenedOnce::new(port_in, port_out);
-        let live = localize_live(link, Method::Odometry, &config, stop, |_| {})
-            .await
-            .unwrap();
-        board.abort();
-        live
-    });
+    let live = drive_live(&sequence, &config, Method::Odometry, 1);
     assert_eq!(live.ended, Ended::Stopped);
     assert_eq!(live.status.silent_restarts, 1);
     assert_eq!(live.status.board_restarts, 0);
