@@ -9,7 +9,7 @@ use tokio::io::{AsyncRead, AsyncWrite};
 use crate::{BoardReader, CommandWriter, LinkError, LinkEvent};
 
 /// Times a `Stop` or `Configure` is sent again within its timeout when unanswered.
-const RESENDS: usize = 2;
+const RESENDS: u32 = 2;
 
 /// Why a command did not go through.
 #[derive(Debug, thiserror::Error)]
@@ -112,21 +112,22 @@ impl<R: AsyncRead + Unpin, W: AsyncWrite + Unpin> BoardSession<R, W> {
         name: &'static str,
         mut other: impl FnMut(BoardMessage),
     ) -> Result<(), SessionError> {
-        let copies = match message {
+        let copies: u32 = match message {
             HostMessage::Stop | HostMessage::Configure(_) => RESENDS + 1,
             _ => 1,
         };
         let deadline = tokio::time::Instant::now() + self.timeout;
-        let wait = self.timeout / u32::try_from(copies).unwrap_or(1);
-        let mut sent = Vec::with_capacity(copies);
-        while sent.len() < copies {
+        let wait = self.timeout / copies;
+        let mut sent = Vec::new();
+        while sent.len() < copies as usize {
             if !sent.is_empty() {
                 tracing::debug!("{name} unanswered: sent again");
             }
             sent.push(self.writer.send(message.clone()).await?);
-            let until = match sent.len() == copies {
-                true => deadline,
-                false => (tokio::time::Instant::now() + wait).min(deadline),
+            let until = if sent.len() == copies as usize {
+                deadline
+            } else {
+                (tokio::time::Instant::now() + wait).min(deadline)
             };
             if let Some(answer) = self.answer(name, &sent, until, &mut other).await? {
                 return answer.map_err(|reason| SessionError::Refused {
