@@ -5,6 +5,7 @@ mod between;
 mod body_velocity;
 mod combined_imu;
 mod ground_offset;
+mod marginal;
 mod prior;
 
 pub use along_track::AlongTrackFactor;
@@ -12,6 +13,7 @@ pub use between::BetweenFactor;
 pub use body_velocity::BodyVelocityFactor;
 pub use combined_imu::CombinedImuFactor;
 pub use ground_offset::GroundOffsetFactor;
+pub use marginal::MarginalFactor;
 pub use prior::PriorFactor;
 
 use nalgebra::{DMatrix, DVector};

@@ -331,7 +331,30 @@ fn eliminate_clique(
     })
 }
 
+/// Eliminates `frontals` from `factors` (which involve only them and `rest`) and returns
+/// what is left on `rest`: the factors' marginal.
+pub(crate) fn marginal_of(
+    frontals: Vec<usize>,
+    rest: Vec<usize>,
+    dims: &[usize],
+    factors: &[&HessianFactor],
+    scratch: &mut Scratch,
+) -> Result<HessianFactor, Indeterminate> {
+    eliminate_clique(frontals, rest, NONE, dims, factors, &mut scratch.work).map(|c| c.marginal)
+}
+
 impl Clique {
+    /// Drops the first `count` frontals, `p(F₁, F₂ | S) → p(F₂ | S)`: the conditional's last
+    /// rows are `F₂`'s alone, and its marginal on the separator is unchanged.
+    pub fn drop_leading_frontals(&mut self, count: usize, dims: &[usize]) {
+        let rows: usize = self.frontals[..count].iter().map(|&v| dims[v]).sum();
+        let (nf, ns) = (self.l.nrows(), self.s.ncols());
+        self.l = self.l.sub(rows..nf, rows..nf);
+        self.s = self.s.sub(rows..nf, 0..ns);
+        self.d.drain(..rows);
+        self.frontals.drain(..count);
+    }
+
     /// The frontal variables' step given the separator's, `δ_F = L⁻ᵀ (d - S δ_S)`, into
     /// `step`. (By hand: the blocks are a few rows, too small for a kernel call to pay.)
     pub fn solve(&self, delta: &[DVector<f64>], step: &mut Vec<f64>) {

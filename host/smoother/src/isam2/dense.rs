@@ -38,9 +38,19 @@ impl Dense {
         }
     }
 
+    /// A copy of the block `rows × cols`.
+    pub fn sub(&self, rows: Range<usize>, cols: Range<usize>) -> Self {
+        Self::block(&self.data, self.rows, rows, cols)
+    }
+
     /// Rows.
     pub fn nrows(&self) -> usize {
         self.rows
+    }
+
+    /// Columns.
+    pub fn ncols(&self) -> usize {
+        self.cols
     }
 
     /// Column `j`.

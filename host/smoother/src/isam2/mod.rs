@@ -11,6 +11,7 @@
 mod bayes_tree;
 mod dense;
 mod hessian;
+mod marginalize;
 mod ordering;
 
 use std::collections::HashMap;
@@ -24,6 +25,7 @@ use crate::values::{Key, Values};
 use crate::variables::Variable;
 use bayes_tree::{clear_positions, eliminate, Clique, Indeterminate, Scratch, NONE};
 use hessian::HessianFactor;
+pub use marginalize::MarginalizationReport;
 
 /// Why an update was refused. The smoother is left as it was before the update.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -292,17 +294,22 @@ impl Isam2 {
             self.theta.insert(key, *value);
         }
         for factor in factors.into_factors() {
-            let id = self.factors.len();
-            let vars: Vec<usize> = factor.keys().iter().map(|k| self.slots[k]).collect();
-            for &v in &vars {
-                self.var_factors[v].push(id);
-            }
-            self.factor_vars.push(vars);
-            self.factors.push(factor);
-            self.linear.push(None);
+            self.push_factor(factor);
         }
         self.scratch.grow(self.keys.len());
         checkpoint
+    }
+
+    /// Appends a factor on variables the smoother has (linearised when eliminated).
+    fn push_factor(&mut self, factor: Box<dyn Factor>) {
+        let id = self.factors.len();
+        let vars: Vec<usize> = factor.keys().iter().map(|k| self.slots[k]).collect();
+        for &v in &vars {
+            self.var_factors[v].push(id);
+        }
+        self.factor_vars.push(vars);
+        self.factors.push(factor);
+        self.linear.push(None);
     }
 
     /// Undoes a failed update.
@@ -334,11 +341,12 @@ impl Isam2 {
     ) -> Result<UpdateReport, Isam2Error> {
         let n = self.keys.len();
         let mut marked = vec![false; n];
-        let mut constrained = vec![false; n];
+        // The new factors' variables are ordered last.
+        let mut group = vec![1; n];
         for vars in &self.factor_vars[checkpoint.factors..] {
             for &v in vars {
                 marked[v] = true;
-                constrained[v] = true;
+                group[v] = 2;
             }
         }
         // Fluid relinearisation: the variables whose step outgrew the threshold, and every
@@ -354,20 +362,31 @@ impl Isam2 {
                     .iter()
                     .any(|&x| x != 0.0 && x.abs() >= threshold)
                 {
-                    let value = self.theta.get(self.keys[v]).expect("slot has a value");
-                    relinearized.push((v, *value));
+                    relinearized.push(v);
                 }
             }
         }
-        // Restored if the re-elimination fails.
-        let mut undo = Vec::with_capacity(relinearized.len());
-        for &(v, value) in &relinearized {
+        let undo = self.move_to_estimate(&relinearized, &mut marked);
+        let result = self.reeliminate(checkpoint, &marked, &group, relinearized.len());
+        if result.is_err() {
+            self.restore(undo);
+        }
+        result
+    }
+
+    /// Relinearises `vars` at their estimates and marks every variable that shares a factor
+    /// with one. Returns what [`Isam2::restore`] needs to undo it.
+    fn move_to_estimate(
+        &mut self,
+        vars: &[usize],
+        marked: &mut [bool],
+    ) -> Vec<(usize, Variable, DVector<f64>)> {
+        let mut undo = Vec::with_capacity(vars.len());
+        for &v in vars {
+            let value = *self.theta.get(self.keys[v]).expect("slot has a value");
             let moved = value.retract(self.delta[v].as_slice());
-            undo.push((
-                v,
-                value,
-                std::mem::replace(&mut self.delta[v], DVector::zeros(self.dims[v])),
-            ));
+            let delta = std::mem::replace(&mut self.delta[v], DVector::zeros(self.dims[v]));
+            undo.push((v, value, delta));
             self.theta.insert(self.keys[v], moved);
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
@@ -376,24 +395,25 @@ impl Isam2 {
                 }
             }
         }
-        let result = self.reeliminate(checkpoint, &marked, &constrained, relinearized.len());
-        if result.is_err() {
-            for (v, value, delta) in undo {
-                self.theta.insert(self.keys[v], value);
-                self.delta[v] = delta;
-                for &f in &self.var_factors[v] {
-                    self.linear[f] = None;
-                }
+        undo
+    }
+
+    /// Puts back the linearisation points and steps a failed re-elimination moved.
+    fn restore(&mut self, undo: Vec<(usize, Variable, DVector<f64>)>) {
+        for (v, value, delta) in undo {
+            self.theta.insert(self.keys[v], value);
+            self.delta[v] = delta;
+            for &f in &self.var_factors[v] {
+                self.linear[f] = None;
             }
         }
-        result
     }
 
     fn reeliminate(
         &mut self,
         checkpoint: &Checkpoint,
         marked: &[bool],
-        constrained: &[bool],
+        group: &[u8],
         relinearized: usize,
     ) -> Result<UpdateReport, Isam2Error> {
         // The top: every clique holding a marked variable, and the path to its root.
@@ -434,27 +454,7 @@ impl Isam2 {
             }
         }
         for &f in &inside {
-            if self.linear[f].is_none() {
-                let linear = self.factors[f].linearize(&self.theta)?;
-                let shaped = linear.jacobians.len() == self.factor_vars[f].len()
-                    && linear
-                        .jacobians
-                        .iter()
-                        .zip(&self.factor_vars[f])
-                        .all(|(j, &v)| {
-                            j.nrows() == linear.error.len() && j.ncols() == self.dims[v]
-                        });
-                if !shaped {
-                    return Err(Isam2Error::BadLinearization(linear.keys[0]));
-                }
-                if !linear.is_finite() {
-                    return Err(Isam2Error::NotFinite(linear.non_finite_key(&self.theta)));
-                }
-                self.linear[f] = Some(HessianFactor::from_linear(
-                    &linear,
-                    self.factor_vars[f].clone(),
-                ));
-            }
+            self.linearize(f)?;
         }
         let pool: Vec<&HessianFactor> = inside
             .iter()
@@ -474,9 +474,9 @@ impl Isam2 {
         for &v in &affected {
             self.scratch.index[v] = NONE;
         }
-        let last: Vec<bool> = affected.iter().map(|&v| constrained[v]).collect();
+        let groups: Vec<u8> = affected.iter().map(|&v| group[v]).collect();
         let order: Vec<usize> =
-            ordering::constrained_minimum_degree(affected.len(), &local_vars, &starts, &last)
+            ordering::constrained_minimum_degree(affected.len(), &local_vars, &starts, &groups)
                 .into_iter()
                 .map(|i| affected[i])
                 .collect();
@@ -541,6 +541,81 @@ impl Isam2 {
             back_substituted,
             relinearization_skipped: false,
         })
+    }
+
+    /// Linearises factor `f` at theta, unless its linearisation there is kept.
+    fn linearize(&mut self, f: usize) -> Result<(), Isam2Error> {
+        if self.linear[f].is_some() {
+            return Ok(());
+        }
+        let linear = self.factors[f].linearize(&self.theta)?;
+        let shaped = linear.jacobians.len() == self.factor_vars[f].len()
+            && linear
+                .jacobians
+                .iter()
+                .zip(&self.factor_vars[f])
+                .all(|(j, &v)| j.nrows() == linear.error.len() && j.ncols() == self.dims[v]);
+        if !shaped {
+            return Err(Isam2Error::BadLinearization(linear.keys[0]));
+        }
+        if !linear.is_finite() {
+            return Err(Isam2Error::NotFinite(linear.non_finite_key(&self.theta)));
+        }
+        self.linear[f] = Some(HessianFactor::from_linear(
+            &linear,
+            self.factor_vars[f].clone(),
+        ));
+        Ok(())
+    }
+
+    /// Removes the dead variables and factors, renumbering the slots of the rest, so that
+    /// memory follows what the smoother holds. The dead must no longer be in the tree.
+    fn compact(&mut self, dead_var: &[bool], dead_factor: &[bool]) {
+        let renumber = |dead: &[bool]| {
+            let mut next = 0;
+            dead.iter()
+                .map(|&d| {
+                    let id = if d { NONE } else { next };
+                    next += usize::from(!d);
+                    id
+                })
+                .collect::<Vec<usize>>()
+        };
+        let (var, factor) = (renumber(dead_var), renumber(dead_factor));
+        let alive = |v: &usize| *v != NONE;
+        for (v, key) in self.keys.iter().enumerate() {
+            if dead_var[v] {
+                self.slots.remove(key);
+                self.theta.remove(*key);
+            }
+        }
+        retain_by(&mut self.keys, dead_var);
+        retain_by(&mut self.dims, dead_var);
+        retain_by(&mut self.relinearize_threshold, dead_var);
+        retain_by(&mut self.delta, dead_var);
+        retain_by(&mut self.var_clique, dead_var);
+        retain_by(&mut self.var_factors, dead_var);
+        for list in &mut self.var_factors {
+            *list = list.iter().map(|&f| factor[f]).filter(alive).collect();
+        }
+        for (slot, key) in self.keys.iter().enumerate() {
+            self.slots.insert(*key, slot);
+        }
+        retain_by(&mut self.factors, dead_factor);
+        retain_by(&mut self.factor_vars, dead_factor);
+        retain_by(&mut self.linear, dead_factor);
+        let renumbered = |vars: &mut Vec<usize>| vars.iter_mut().for_each(|v| *v = var[*v]);
+        for vars in &mut self.factor_vars {
+            renumbered(vars);
+        }
+        for linear in self.linear.iter_mut().flatten() {
+            renumbered(&mut linear.vars);
+        }
+        for clique in self.cliques.iter_mut().flatten() {
+            renumbered(&mut clique.frontals);
+            renumbered(&mut clique.separator);
+            renumbered(&mut clique.marginal.vars);
+        }
     }
 
     fn allocate(&mut self) -> usize {
@@ -808,6 +883,15 @@ impl Joint {
         });
         self.vars = vars;
     }
+}
+
+/// Keeps the entries of `items` that are not `dead`.
+fn retain_by<T>(items: &mut Vec<T>, dead: &[bool]) {
+    let mut i = 0;
+    items.retain(|_| {
+        i += 1;
+        !dead[i - 1]
+    });
 }
 
 /// Writes a clique's frontal step (stacked in frontal order) into `delta`.

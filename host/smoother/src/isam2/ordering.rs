@@ -1,18 +1,19 @@
-//! The elimination ordering of the re-eliminated top: minimum degree, with the variables of
-//! the newest factors constrained to come last (so that the next update's top stays small).
+//! The elimination ordering of the re-eliminated top: minimum degree within groups, the
+//! variables of the newest factors last (so that the next update's top stays small) and those
+//! about to be marginalised first (so that they end at the bottom of the tree).
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 /// Orders `n` variables (local indices) connected by factors (factor `k`'s variables are
-/// `vars[starts[k]..starts[k + 1]]`): every variable with `last[v]` comes after all others;
-/// within each group the variable of least degree in the elimination graph goes first,
-/// ties to the lower index.
+/// `vars[starts[k]..starts[k + 1]]`): a variable of a lower `group[v]` comes before every
+/// one of a higher; within a group the variable of least degree in the elimination graph
+/// goes first, ties to the lower index.
 pub(crate) fn constrained_minimum_degree(
     n: usize,
     vars: &[usize],
     starts: &[usize],
-    last: &[bool],
+    group: &[u8],
 ) -> Vec<usize> {
     let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); n];
     for k in 0..starts.len().saturating_sub(1) {
@@ -25,8 +26,8 @@ pub(crate) fn constrained_minimum_degree(
         list.sort_unstable();
         list.dedup();
     }
-    let mut heap: BinaryHeap<Reverse<(bool, usize, usize)>> = (0..n)
-        .map(|v| Reverse((last[v], adjacency[v].len(), v)))
+    let mut heap: BinaryHeap<Reverse<(u8, usize, usize)>> = (0..n)
+        .map(|v| Reverse((group[v], adjacency[v].len(), v)))
         .collect();
     let mut eliminated = vec![false; n];
     // `seen[w] == stamp`: w is already in the list being extended.
@@ -51,7 +52,7 @@ pub(crate) fn constrained_minimum_degree(
                     list.push(w);
                 }
             }
-            heap.push(Reverse((last[u], list.len(), u)));
+            heap.push(Reverse((group[u], list.len(), u)));
         }
     }
     order
@@ -62,20 +63,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_chain_is_eliminated_from_its_ends_and_constrained_variables_come_last() {
+    fn a_chain_is_eliminated_from_its_ends_and_groups_keep_their_order() {
         // 0 - 1 - 2 - 3 - 4, with 4 and 3 constrained.
         let edges = [0, 1, 1, 2, 2, 3, 3, 4];
-        let last = [false, false, false, true, true];
-        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &last);
+        let group = [1, 1, 1, 2, 2];
+        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &group);
         assert_eq!(order.len(), 5);
         assert_eq!(order[3..], [3, 4]);
         assert_eq!(order[0], 0, "the free end has degree 1");
+        let group = [1, 1, 0, 1, 1];
+        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &group);
+        assert_eq!(
+            order[0], 2,
+            "the first group comes first, whatever its degree"
+        );
     }
 
     #[test]
     fn a_star_eliminates_its_leaves_before_its_hub() {
         let edges = [0, 1, 0, 2, 0, 3, 0, 4];
-        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &[false; 5]);
+        let order = constrained_minimum_degree(5, &edges, &[0, 2, 4, 6, 8], &[1; 5]);
         assert_eq!(order[..3], [1, 2, 3]);
         // Once three leaves are gone the hub and the last leaf tie at degree 1.
         assert_eq!(order[3], 0);
