@@ -68,12 +68,6 @@ pub struct FixedLagParams {
     pub smoother: Isam2Params,
     /// How far behind the newest variable the window reaches, s.
     pub lag_s: f64,
-    /// Leaving variables and their neighbours whose step exceeds this (tangent units) are
-    /// relinearised before the marginal is made, so that it is made at their estimate.
-    /// `f64::INFINITY` makes it where they were linearised, as GTSAM does: cheaper (no
-    /// re-elimination when they are at the bottom of the tree), but a poor first guess then
-    /// stays in the marginal.
-    pub marginal_relinearize_threshold: f64,
 }
 
 impl Default for FixedLagParams {
@@ -81,7 +75,6 @@ impl Default for FixedLagParams {
         Self {
             smoother: Isam2Params::default(),
             lag_s: 10.0,
-            marginal_relinearize_threshold: 0.001,
         }
     }
 }
@@ -146,9 +139,7 @@ impl FixedLagSmoother {
             .map(|&(key, time_s)| self.leaving(key, time_s))
             .collect::<Result<Vec<_>, _>>()?;
         let keys: Vec<Key> = old.iter().map(|(k, _)| *k).collect();
-        let marginalization = self
-            .smoother
-            .marginalize(&keys, self.params.marginal_relinearize_threshold)?;
+        let marginalization = self.smoother.marginalize(&keys)?;
         self.stamps.retain(|(k, _)| !keys.contains(k));
         for key in &keys {
             self.keep_covariance.remove(key);

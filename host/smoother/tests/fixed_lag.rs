@@ -58,10 +58,9 @@ fn vector(value: Variable) -> Vector3<f64> {
     }
 }
 
-fn params(lag_s: f64, marginal_relinearize_threshold: f64) -> FixedLagParams {
+fn params(lag_s: f64) -> FixedLagParams {
     FixedLagParams {
         lag_s,
-        marginal_relinearize_threshold,
         ..FixedLagParams::default()
     }
 }
@@ -69,60 +68,48 @@ fn params(lag_s: f64, marginal_relinearize_threshold: f64) -> FixedLagParams {
 #[test]
 fn on_a_linear_chain_the_window_is_the_full_smoother_to_round_off() {
     let mut full = Isam2::new(Isam2Params::default());
-    // Marginals made at the estimate, and (as GTSAM) at the linearisation point: on a
-    // linear problem both are exact.
-    let mut windows = [
-        FixedLagSmoother::new(params(10.0, 0.001)),
-        FixedLagSmoother::new(params(10.0, f64::INFINITY)),
-    ];
-    let (mut at_the_bottom, mut sunk) = ([0; 2], [0; 2]);
+    let mut window = FixedLagSmoother::new(params(10.0));
+    let (mut at_the_bottom, mut sunk) = (0, 0);
     for i in 0..300 {
         let (graph, values) = linear_step(i);
         full.update(graph, values).unwrap();
-        let theirs = full.calculate_best_estimate();
-        let covariance = full.marginal_covariance(v(i)).unwrap();
-        for (w, window) in windows.iter_mut().enumerate() {
-            let (graph, values) = linear_step(i);
-            let report = window.update(graph, values, &[(v(i), i as f64)]).unwrap();
-            if report.marginalization.variables > 0 {
-                assert_eq!(report.marginalized.len(), 1);
-                assert_eq!(report.marginalized[0].key, v(i - 11));
-                if report.marginalization.reeliminated == 0 {
-                    at_the_bottom[w] += 1;
-                } else {
-                    sunk[w] += 1;
-                }
+        let (graph, values) = linear_step(i);
+        let report = window.update(graph, values, &[(v(i), i as f64)]).unwrap();
+        if report.marginalization.variables > 0 {
+            assert_eq!(report.marginalized.len(), 1);
+            assert_eq!(report.marginalized[0].key, v(i - 11));
+            if report.marginalization.reeliminated == 0 {
+                at_the_bottom += 1;
+            } else {
+                sunk += 1;
             }
-            let smoother = window.smoother();
-            assert!(
-                smoother.len() <= 11,
-                "{} variables at step {i}",
-                smoother.len()
-            );
-            assert!(
-                smoother.factor_count() <= 16,
-                "{} factors",
-                smoother.factor_count()
-            );
-            for (key, value) in smoother.calculate_best_estimate().iter() {
-                let gap = (vector(*value) - vector(*theirs.get(key).unwrap())).norm();
-                assert!(gap < 1e-9, "{key} off by {gap} at step {i}");
-            }
-            let ours = smoother.marginal_covariance(v(i)).unwrap();
-            assert!((ours - &covariance).abs().max() < 1e-9 * covariance.abs().max());
         }
+        let smoother = window.smoother();
+        assert!(
+            smoother.len() <= 11,
+            "{} variables at step {i}",
+            smoother.len()
+        );
+        assert!(
+            smoother.factor_count() <= 16,
+            "{} factors",
+            smoother.factor_count()
+        );
+        let theirs = full.calculate_best_estimate();
+        for (key, value) in smoother.calculate_best_estimate().iter() {
+            let gap = (vector(*value) - vector(*theirs.get(key).unwrap())).norm();
+            assert!(gap < 1e-9, "{key} off by {gap} at step {i}");
+        }
+        let (ours, theirs) = (
+            smoother.marginal_covariance(v(i)).unwrap(),
+            full.marginal_covariance(v(i)).unwrap(),
+        );
+        assert!((ours - &theirs).abs().max() < 1e-9 * theirs.abs().max());
     }
-    // Made at the estimate, a marginal re-eliminates the window more often: wherever the
-    // step was not negligible.
-    // At the linearisation point both ways out are taken: straight from the bottom of the
-    // tree, and sunk there first after a loop closure reordered the window.
-    assert!(
-        at_the_bottom[1] > 100,
-        "{} from the bottom",
-        at_the_bottom[1]
-    );
-    assert!(sunk[1] > 10, "{} sunk first", sunk[1]);
-    assert!(sunk[0] > sunk[1], "{sunk:?}");
+    // Both ways out are taken: straight from the bottom of the tree, and sunk there first
+    // after a loop closure reordered the window.
+    assert!(at_the_bottom > 100, "{at_the_bottom} from the bottom");
+    assert!(sunk > 10, "{sunk} sunk first");
 }
 
 fn x(i: u64) -> Key {
@@ -185,15 +172,19 @@ fn pose(value: Option<Variable>) -> Pose2 {
     }
 }
 
-/// The newest 12 poses' worst distance from the batch optimum of the whole drive, for full
-/// iSAM2 and for fixed-lag windows with each marginal relinearisation threshold.
-fn drive(thresholds: &[f64]) -> (f64, Vec<f64>) {
+#[test]
+fn on_a_nonlinear_drive_the_window_stays_at_the_optimum() {
     let n = 400;
-    let mut full = Isam2::new(Isam2Params::default());
-    let mut windows: Vec<FixedLagSmoother> = thresholds
-        .iter()
-        .map(|&t| FixedLagSmoother::new(params(12.0, t)))
-        .collect();
+    let tight = Isam2Params {
+        relinearize_skip: 1,
+        relinearize_threshold: groundenc_smoother::isam2::RelinearizationThresholds::all(0.01),
+        ..Isam2Params::default()
+    };
+    let mut full = Isam2::new(tight);
+    let mut window = FixedLagSmoother::new(FixedLagParams {
+        smoother: tight,
+        lag_s: 12.0,
+    });
     let (mut all, mut initial) = (FactorGraph::new(), Values::new());
     for i in 0..n {
         let previous = (i > 0).then(|| pose(full.estimate(x(i - 1))));
@@ -204,11 +195,9 @@ fn drive(thresholds: &[f64]) -> (f64, Vec<f64>) {
         }
         let (graph, values) = planar_step(i, previous);
         full.update(graph, values).unwrap();
-        for window in &mut windows {
-            let (graph, values) = planar_step(i, previous);
-            window.update(graph, values, &[(x(i), i as f64)]).unwrap();
-            assert!(window.smoother().len() <= 13);
-        }
+        let (graph, values) = planar_step(i, previous);
+        window.update(graph, values, &[(x(i), i as f64)]).unwrap();
+        assert!(window.smoother().len() <= 13);
     }
     let optimum = optimize(&all, &initial, Method::GaussNewton, StoppingRule::default())
         .unwrap()
@@ -220,35 +209,22 @@ fn drive(thresholds: &[f64]) -> (f64, Vec<f64>) {
             })
             .fold(0.0, f64::max)
     };
-    let windows = windows
-        .iter()
-        .map(|w| worst(&w.smoother().calculate_best_estimate()))
-        .collect();
-    (worst(&full.calculate_best_estimate()), windows)
-}
-
-#[test]
-fn on_a_nonlinear_drive_marginals_made_at_the_estimate_stay_at_the_optimum() {
-    let (full, windows) = drive(&[0.001, f64::INFINITY]);
-    // Guesses 0.3 m and 0.15 rad off, relinearised only past 0.1: made at the estimate the
-    // window is as close to the optimum of the whole drive as full iSAM2 is (1.1 and
-    // 1.4 mm); made where the variables were linearised, it drifts (8 cm).
-    assert!(full < 2e-3, "full iSAM2 {full} m from the optimum");
-    assert!(
-        windows[0] < 2e-3,
-        "the window {} m from the optimum",
-        windows[0]
+    let (full, window) = (
+        worst(&full.calculate_best_estimate()),
+        worst(&window.smoother().calculate_best_estimate()),
     );
+    // With the rig's tight relinearisation both are 0.08 mm from the optimum of the whole
+    // drive, the window as close as full iSAM2.
+    assert!(full < 1e-3, "full iSAM2 {full} m from the optimum");
     assert!(
-        windows[1] > 10.0 * windows[0],
-        "at the linearisation point {} m",
-        windows[1]
+        window < full + 1e-6,
+        "the window {window} m from the optimum"
     );
 }
 
 #[test]
 fn bad_input_is_refused_and_changes_nothing() {
-    let mut window = FixedLagSmoother::new(params(10.0, 0.001));
+    let mut window = FixedLagSmoother::new(params(10.0));
     let (graph, values) = linear_step(0);
     assert_eq!(
         window.update(graph, values, &[]),
@@ -266,15 +242,93 @@ fn bad_input_is_refused_and_changes_nothing() {
     let (graph, values) = linear_step(0);
     full.update(graph, values).unwrap();
     assert_eq!(
-        full.marginalize(&[v(0), v(1)], 0.0),
+        full.marginalize(&[v(0), v(1)]),
         Err(Isam2Error::UnknownVariable(v(1)))
     );
     assert_eq!(full.len(), 1);
     // Everything may go: the smoother is then empty, and takes a new start.
-    full.marginalize(&[v(0)], 0.0).unwrap();
+    full.marginalize(&[v(0)]).unwrap();
     assert!(full.is_empty());
     assert_eq!(full.factor_count(), 0);
     let (graph, values) = linear_step(0);
     full.update(graph, values).unwrap();
     assert_eq!(full.len(), 1);
+}
+
+#[path = "../benches/long_run/drive.rs"]
+#[allow(dead_code)]
+mod drive;
+
+#[test]
+fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() {
+    // Relinearisation off: both smoothers solve the same linear system, so the window must
+    // be the full smoother's to round-off through every keyframe's marginalisation, with
+    // pose, velocity and bias variables, IMU, wheel and velocity factors.
+    let fixed = Isam2Params {
+        relinearize_threshold: groundenc_smoother::isam2::RelinearizationThresholds::all(
+            f64::INFINITY,
+        ),
+        ..Isam2Params::default()
+    };
+    let keyframes = 60;
+    let mut full = Isam2::new(fixed);
+    let mut window = FixedLagSmoother::new(FixedLagParams {
+        smoother: fixed,
+        lag_s: 10.0,
+    });
+    let mut d = drive::Drive::new(7);
+    let mut window_drive = drive::Drive::new(7);
+    let mut worst = (0.0_f64, 0.0_f64);
+    let mut marginalized = 0;
+    for k in 0..keyframes {
+        let previous = (k > 0).then(|| {
+            match (
+                full.estimate(drive::x(k - 1)),
+                full.estimate(Key::symbol('v', k - 1)),
+                full.estimate(Key::symbol('b', k - 1)),
+            ) {
+                (
+                    Some(Variable::Pose3(p)),
+                    Some(Variable::Velocity(v)),
+                    Some(Variable::ImuBias(b)),
+                ) => (p, v, b),
+                other => panic!("keyframe {} is not in the smoother: {other:?}", k - 1),
+            }
+        });
+        let keyframe = d.next(previous);
+        full.update(keyframe.factors, keyframe.values).unwrap();
+        let keyframe = window_drive.next(previous);
+        let stamps: Vec<(Key, f64)> = keyframe
+            .values
+            .iter()
+            .map(|(key, _)| (key, keyframe.time_s))
+            .collect();
+        let report = window
+            .update(keyframe.factors, keyframe.values, &stamps)
+            .unwrap();
+        marginalized += report.marginalization.variables;
+        let (w, f) = (&window, &full);
+        assert!(
+            w.smoother().len() <= 3 * 21,
+            "{} variables",
+            w.smoother().len()
+        );
+        let (ours, theirs) = (w.smoother().estimate(drive::x(k)), f.estimate(drive::x(k)));
+        let (Some(Variable::Pose3(ours)), Some(Variable::Pose3(theirs))) = (ours, theirs) else {
+            panic!("no pose {k}");
+        };
+        let (ca, cb) = (
+            w.smoother().marginal_covariance(drive::x(k)).unwrap(),
+            f.marginal_covariance(drive::x(k)).unwrap(),
+        );
+        worst.0 = worst.0.max((ours.t - theirs.t).norm());
+        worst.1 = worst.1.max((ca - &cb).abs().max() / cb.abs().max());
+    }
+    assert_eq!(marginalized, 3 * (keyframes as usize - 21));
+    assert!(
+        worst.0 < 1e-9,
+        "the newest pose {} m from the full smoother's",
+        worst.0
+    );
+    assert!(worst.1 < 1e-9, "its covariance {} off (relative)", worst.1);
 }

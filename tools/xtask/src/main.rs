@@ -780,7 +780,80 @@ fn smoother_figures() -> Result<()> {
             );
         }
     }
-    incremental_figures(&peers, &ours_bin, &shared, &optimum)
+    incremental_figures(&peers, &ours_bin, &shared, &optimum)?;
+    long_run_figures()
+}
+
+/// A simulated hour of keyframes through full iSAM2 and the fixed-lag smoother, one process
+/// each (so that resident memory is its own): per-update time and memory over the hour.
+fn long_run_figures() -> Result<()> {
+    println!("a simulated hour (keyframes every 0.5 s with IMU, wheel and body-velocity factors; 8 loop closures a lap after the first), thread CPU time per update, resident memory; fixed-lag window 30 s");
+    println!(
+        "  {:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8}",
+        "smoother",
+        "updates",
+        "ms median/p99/max",
+        "median ms 1st/last 10",
+        "RSS MiB 10/60 min",
+        "variables",
+        "ATE m"
+    );
+    let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let mut flat = Vec::new();
+    for smoother in ["full", "fixed-lag"] {
+        let lines = json_lines(cargo().args([
+            "bench",
+            "--quiet",
+            "--package",
+            "groundenc-smoother",
+            "--bench",
+            "long_run",
+            "--",
+            "--smoother",
+            smoother,
+            "--minutes",
+            "60",
+        ]))?;
+        let summary = lines
+            .iter()
+            .find(|l| l["summary"] == true)
+            .context("the long run printed no summary")?;
+        println!(
+            "  {smoother:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8.3}",
+            num(summary, "keyframes"),
+            format!(
+                "{:.2}/{:.2}/{:.1}",
+                num(summary, "update_ms_median"),
+                num(summary, "update_ms_p99"),
+                num(summary, "update_ms_max")
+            ),
+            format!(
+                "{:.2}/{:.2}",
+                num(summary, "first_10_min_median_ms"),
+                num(summary, "last_10_min_median_ms")
+            ),
+            format!(
+                "{:.1}/{:.1}",
+                num(summary, "rss_mib_at_10_min"),
+                num(summary, "rss_mib_at_end")
+            ),
+            num(summary, "variables_at_end"),
+            num(summary, "ate_m"),
+        );
+        flat.push((
+            smoother,
+            num(summary, "last_10_min_median_ms") / num(summary, "first_10_min_median_ms"),
+            num(summary, "rss_mib_at_end") / num(summary, "rss_mib_at_10_min"),
+        ));
+    }
+    for (smoother, time, memory) in flat {
+        let met = time <= 1.2 && memory <= 1.1;
+        println!(
+            "  {smoother}: last 10 minutes' median update {time:.2}x the first's, memory at 60 min {memory:.2}x at 10 min: flat (<= 1.2x time, <= 1.1x memory) {}",
+            if met { "yes" } else { "no" }
+        );
+    }
+    Ok(())
 }
 
 /// iSAM2, one pose per update, ours beside GTSAM's (once each: GTSAM's take minutes).

@@ -155,6 +155,37 @@ mod tests {
         let moved = f.error(&values).unwrap() - f.error(&at_origin).unwrap();
         assert!((moved - quadratic).abs() < 1e-12, "{moved} vs {quadratic}");
         assert_jacobians_match(&f, &values);
+        let far = DVector::from_fn(9, |i, _| 0.3 * (i as f64 - 4.0));
+        let mut values_far = Values::new();
+        values_far.insert(
+            a,
+            Variable::Pose3(origin_a.retract(&Vector6::from_column_slice(&far.as_slice()[..6]))),
+        );
+        values_far.insert(
+            b,
+            Variable::Velocity(origin_b + Vector3::from_column_slice(&far.as_slice()[6..])),
+        );
+        assert_jacobians_match(&f, &values_far);
+        let bias = ImuBias {
+            accel: Vector3::new(0.1, 0.2, 0.3),
+            gyro: Vector3::new(0.01, 0.02, 0.03),
+        };
+        let fb = MarginalFactor::from_information(
+            vec![a],
+            vec![Variable::ImuBias(bias)],
+            DMatrix::identity(6, 6),
+            &DVector::zeros(6),
+        )
+        .unwrap();
+        let mut vb = Values::new();
+        vb.insert(
+            a,
+            Variable::ImuBias(ImuBias {
+                accel: Vector3::new(0.5, 0.2, 0.3),
+                gyro: Vector3::new(0.01, 0.22, 0.03),
+            }),
+        );
+        assert_jacobians_match(&fb, &vb);
         assert!(MarginalFactor::from_information(
             vec![b],
             vec![Variable::Velocity(origin_b)],

@@ -38,15 +38,11 @@ struct Trim {
 impl Isam2 {
     /// Marginalises `keys` out of the smoother: they and every factor on them are removed,
     /// and the Gaussian those factors put on the remaining variables stays as
-    /// [`MarginalFactor`]s, fixed at the linearisation point. The leaving variables and
-    /// their neighbours whose step exceeds `relinearize_above` (tangent units) are first
-    /// relinearised, so that the marginal is made at their estimate (`f64::INFINITY`: never,
-    /// as GTSAM). On error nothing is marginalised.
-    pub fn marginalize(
-        &mut self,
-        keys: &[Key],
-        relinearize_above: f64,
-    ) -> Result<MarginalizationReport, Isam2Error> {
+    /// [`MarginalFactor`]s, fixed at the linearisation point (as GTSAM: made at the latest
+    /// estimate instead, the marginals of an IMU chain claim yaw and position information
+    /// the measurements do not hold, and the window drifts by metres). The estimate of what
+    /// remains does not change. On error nothing is marginalised.
+    pub fn marginalize(&mut self, keys: &[Key]) -> Result<MarginalizationReport, Isam2Error> {
         let mut leaving = vec![false; self.keys.len()];
         for key in keys {
             let &v = self
@@ -55,24 +51,10 @@ impl Isam2 {
                 .ok_or(Isam2Error::UnknownVariable(*key))?;
             leaving[v] = true;
         }
-        // A marginal is made at the linearisation point, and one made where the leaving
-        // variables or their neighbours were first guessed carries that guess's error for
-        // ever: move them to their estimates first.
-        let mut near = leaving.clone();
-        for v in (0..leaving.len()).filter(|&v| leaving[v]) {
-            for &f in &self.var_factors[v] {
-                for &u in &self.factor_vars[f] {
-                    near[u] = true;
-                }
-            }
-        }
-        let stale: Vec<usize> = (0..leaving.len())
-            .filter(|&v| near[v] && self.delta[v].iter().any(|x| x.abs() > relinearize_above))
-            .collect();
-        let reeliminated = if stale.is_empty() && self.at_the_bottom(&leaving) {
+        let reeliminated = if self.at_the_bottom(&leaving) {
             0
         } else {
-            self.sink(&leaving, &stale)?
+            self.sink(&leaving)?
         };
         let (kept, trims) = self.marginals(&leaving)?;
         let marginals: Vec<HessianFactor> = kept
@@ -140,9 +122,8 @@ impl Isam2 {
     /// Re-eliminates the cliques that hold leaving variables (their subtrees too, which may
     /// hold them in their separators) and the paths to the roots, the leaving variables
     /// ordered first, so that they end at the bottom. Returns how many were re-eliminated.
-    fn sink(&mut self, leaving: &[bool], stale: &[usize]) -> Result<usize, Isam2Error> {
+    fn sink(&mut self, leaving: &[bool]) -> Result<usize, Isam2Error> {
         let mut marked = leaving.to_vec();
-        let undo = self.move_to_estimate(stale, &mut marked);
         let mut stack = self.cliques_of(leaving);
         while let Some(c) = stack.pop() {
             let clique = self.clique(c);
@@ -156,13 +137,9 @@ impl Isam2 {
             variables: self.keys.len(),
             factors: self.factors.len(),
         };
-        match self.reeliminate(&nothing_new, &marked, &group, stale.len()) {
-            Ok(report) => Ok(report.reeliminated),
-            Err(e) => {
-                self.restore(undo);
-                Err(e)
-            }
-        }
+        Ok(self
+            .reeliminate(&nothing_new, &marked, &group, 0)?
+            .reeliminated)
     }
 
     /// What the leaving variables' factors leave on the rest: the cached marginal of each
