@@ -211,10 +211,12 @@ fn main() {
     let mut drive = Drive::new(7);
     let (mut all_ms, mut minute_ms) = (Vec::new(), Vec::new());
     let (mut closures, mut as_priors, mut rss_at) = (0, 0, Vec::new());
-    // The truth of the poses still in the smoother, and the squared errors of those that
-    // left (scored as they leave, so that the bench's own memory stays flat too).
+    // The truth of the poses still to score, and the squared errors of the poses that
+    // left (as they leave, so that the bench's own memory stays flat too). Every pose is
+    // also scored as a live run would report it: the estimate one lag after it was made.
     let mut truth = std::collections::BTreeMap::new();
-    let mut squared_m2 = 0.0;
+    let (mut squared_m2, mut at_lag_m2) = (0.0, 0.0);
+    let lag_keyframes = (args.lag_s / KEYFRAME_INTERVAL_S).floor() as u64 + 1;
     for k in 0..keyframes {
         let previous = (k > 0).then(|| smoother.latest(k - 1));
         let keyframe = drive.next(previous);
@@ -227,6 +229,12 @@ fn main() {
         for (k, pose) in update.left {
             let t = truth.remove(&k).expect("a pose leaves once");
             squared_m2 += (pose.t - t.t).norm_squared();
+            at_lag_m2 += (pose.t - t.t).norm_squared();
+        }
+        if let (Smoother::Full(s), Some(past)) = (&smoother, k.checked_sub(lag_keyframes)) {
+            if let Some(Variable::Pose3(p)) = s.estimate(x(past)) {
+                at_lag_m2 += (p.t - truth[&past].t).norm_squared();
+            }
         }
         all_ms.push(ms);
         minute_ms.push(ms);
@@ -260,11 +268,17 @@ fn main() {
     }
     for (k, t) in &truth {
         match smoother.isam2().estimate(x(*k)) {
-            Some(Variable::Pose3(p)) => squared_m2 += (p.t - t.t).norm_squared(),
+            Some(Variable::Pose3(p)) => {
+                squared_m2 += (p.t - t.t).norm_squared();
+                if *k + lag_keyframes >= keyframes {
+                    at_lag_m2 += (p.t - t.t).norm_squared();
+                }
+            }
             _ => panic!("keyframe {k} has no pose"),
         }
     }
     let ate_m = (squared_m2 / keyframes as f64).sqrt();
+    let ate_at_lag_m = (at_lag_m2 / keyframes as f64).sqrt();
     let (median, p99, max) = stats(&all_ms);
     let ten = (10 * per_minute).min(keyframes) as usize;
     let median_of = |ms: &[f64]| stats(ms).0;
@@ -280,7 +294,7 @@ fn main() {
             "rss_mib_at_10_min": rss_at.get(9).copied().unwrap_or(f64::NAN),
             "rss_mib_at_end": rss_at.last().copied().unwrap_or(f64::NAN),
             "variables_at_end": smoother.isam2().len(),
-            "ate_m": ate_m,
+            "ate_m": ate_m, "ate_at_lag_m": ate_at_lag_m,
         })
     );
 }

@@ -49,6 +49,11 @@ impl Factor for BodyVelocityFactor {
         &self.noise
     }
 
+    fn body_velocities(&self) -> Vec<(Key, Key)> {
+        let [pose, velocity] = self.keys;
+        vec![(velocity, pose)]
+    }
+
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let pose: Pose3 = value_of(values, self.keys[0])?;
         let v: Vector3<f64> = value_of(values, self.keys[1])?;

@@ -58,6 +58,11 @@ impl Factor for CombinedImuFactor {
         &self.noise
     }
 
+    fn body_velocities(&self) -> Vec<(Key, Key)> {
+        let [pose_i, vel_i, pose_j, vel_j, _, _] = self.keys;
+        vec![(vel_i, pose_i), (vel_j, pose_j)]
+    }
+
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let [ki, kvi, kj, kvj, kbi, kbj] = self.keys;
         let (xi, xj): (Pose3, Pose3) = (value_of(values, ki)?, value_of(values, kj)?);

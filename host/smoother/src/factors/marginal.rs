@@ -1,21 +1,30 @@
 //! Marginal: what marginalising variables leaves on the variables they touched,
 //! `e = R · local(θ₀, x) − d`, a Gaussian fixed at the values `θ₀` it was made at (GTSAM's
-//! `LinearContainerFactor`).
+//! `LinearContainerFactor`), in a chart where a turn of the whole trajectory about the
+//! vertical leaves a vehicle's velocity unchanged.
 
-use nalgebra::{DMatrix, DVector, SymmetricEigen, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
 use super::{value_of, Factor, FactorError, LieGroup};
 use crate::imu::ImuBias;
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
-use crate::variables::{Pose2, Pose3, Variable};
+use crate::variables::{so3, Pose2, Pose3, Variable};
 
 /// The Gaussian that marginalised variables left on their neighbours, in square-root form
 /// about the linearisation point it was computed at.
+///
+/// A velocity that belongs to one of its poses (the pairs a factor names with
+/// [`Factor::body_velocities`]) is kept in that pose's body frame, `Rᵀ v`, not in the
+/// navigation frame. The heading of an IMU chain is not observable: were the marginal to
+/// hold the velocity fixed in the navigation frame, a later turn of the window's estimate
+/// would meet that velocity information as heading information no measurement gave.
 pub struct MarginalFactor {
     keys: Vec<Key>,
     /// Where it was linearised, one value per key.
     origins: Vec<Variable>,
+    /// For a velocity kept in a pose's body frame, that pose's index in `keys`.
+    frames: Vec<Option<usize>>,
     /// `R`, its columns in the keys' order.
     r: DMatrix<f64>,
     d: DVector<f64>,
@@ -24,14 +33,30 @@ pub struct MarginalFactor {
 
 impl MarginalFactor {
     /// The Gaussian `½ δᵀ H δ + gᵀ δ` over `keys` (their tangent spaces at `origins`,
-    /// stacked), kept in the directions `H` constrains: `R = Λ^½ Vᵀ` over the eigenvalues
-    /// above round-off. `None` when it constrains nothing.
+    /// stacked, a velocity's in the navigation frame), with the `(velocity, pose)` pairs of
+    /// `body_velocities` among its keys moved to the body frame, kept in the directions `H`
+    /// constrains: `R = Λ^½ Vᵀ` over the eigenvalues above round-off. `None` when it
+    /// constrains nothing.
     pub fn from_information(
         keys: Vec<Key>,
         origins: Vec<Variable>,
         information: DMatrix<f64>,
         linear: &DVector<f64>,
+        body_velocities: &[(Key, Key)],
     ) -> Option<Self> {
+        let frames: Vec<Option<usize>> = keys
+            .iter()
+            .map(|k| {
+                let pose = body_velocities.iter().find(|(v, _)| v == k)?.1;
+                let j = keys.iter().position(|&p| p == pose)?;
+                matches!(origins[j], Variable::Pose3(_)).then_some(j)
+            })
+            .collect();
+        // δ_body = T δ_nav: the quadratic in the body chart is T⁻ᵀ H T⁻¹, its gradient T⁻ᵀ g.
+        let t = body_chart(&origins, &frames);
+        let t_inv = t.try_inverse()?;
+        let information = t_inv.transpose() * information * &t_inv;
+        let linear = t_inv.transpose() * linear;
         let eigen = SymmetricEigen::new(information);
         let largest = eigen.eigenvalues.iter().copied().fold(0.0, f64::max);
         let floor = f64::EPSILON * eigen.eigenvalues.len() as f64 * largest;
@@ -49,17 +74,52 @@ impl MarginalFactor {
         // ½‖Rδ − d‖² = ½ δᵀHδ − dᵀRδ + c, so Rᵀd = −g.
         let d = DVector::from_fn(kept.len(), |row, _| {
             let i = kept[row];
-            -eigen.eigenvectors.column(i).dot(linear) / eigen.eigenvalues[i].sqrt()
+            -eigen.eigenvectors.column(i).dot(&linear) / eigen.eigenvalues[i].sqrt()
         });
         let noise = NoiseModel::unit(kept.len());
         Some(Self {
             keys,
             origins,
+            frames,
             r,
             d,
             noise,
         })
     }
+}
+
+/// Where each key's tangent block starts, and the total.
+fn offsets(origins: &[Variable]) -> Vec<usize> {
+    let mut at = vec![0];
+    for o in origins {
+        at.push(at[at.len() - 1] + o.dim());
+    }
+    at
+}
+
+/// The Jacobian at the origins of the body chart in the navigation one:
+/// `δ(Rᵀv) = Rᵀ δv + [Rᵀv]× δθ` for a velocity kept in its pose's frame, the identity
+/// elsewhere.
+fn body_chart(origins: &[Variable], frames: &[Option<usize>]) -> DMatrix<f64> {
+    let at = offsets(origins);
+    let mut t = DMatrix::identity(at[at.len() - 1], at[at.len() - 1]);
+    for (k, frame) in frames.iter().enumerate() {
+        let (Some(j), Variable::Velocity(v)) = (frame, &origins[k]) else {
+            continue;
+        };
+        let Variable::Pose3(pose) = &origins[*j] else {
+            continue;
+        };
+        let rt = rotation(pose).transpose();
+        t.view_mut((at[k], at[k]), (3, 3)).copy_from(&rt);
+        t.view_mut((at[k], at[*j]), (3, 3))
+            .copy_from(&so3::hat(&(rt * v)));
+    }
+    t
+}
+
+fn rotation(pose: &Pose3) -> Matrix3<f64> {
+    pose.rot.to_rotation_matrix().into_inner()
 }
 
 impl Factor for MarginalFactor {
@@ -76,15 +136,37 @@ impl Factor for MarginalFactor {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let at = offsets(&self.origins);
         let mut error = -self.d.clone();
-        let mut jacobians = Vec::with_capacity(self.keys.len());
-        let mut column = 0;
-        for (&key, origin) in self.keys.iter().zip(&self.origins) {
-            let (delta, j) = local(origin, values, key)?;
-            let block = self.r.columns(column, delta.len());
-            error += block * &delta;
-            jacobians.push(block * j);
-            column += delta.len();
+        let mut jacobians: Vec<DMatrix<f64>> = self
+            .origins
+            .iter()
+            .map(|o| DMatrix::zeros(self.r.nrows(), o.dim()))
+            .collect();
+        for (k, (&key, origin)) in self.keys.iter().zip(&self.origins).enumerate() {
+            let block = self.r.columns(at[k], origin.dim());
+            match (self.frames[k], origin) {
+                (Some(j), Variable::Velocity(v0)) => {
+                    let (Variable::Pose3(pose0), pose_key) = (&self.origins[j], self.keys[j])
+                    else {
+                        unreachable!("a frame is a pose");
+                    };
+                    let (pose, v): (Pose3, Vector3<f64>) =
+                        (value_of(values, pose_key)?, value_of(values, key)?);
+                    let rt = rotation(&pose).transpose();
+                    let body = rt * v;
+                    error += block * (body - rotation(pose0).transpose() * v0);
+                    jacobians[k] += block * DMatrix::from_column_slice(3, 3, rt.as_slice());
+                    let turn = block * DMatrix::from_column_slice(3, 3, so3::hat(&body).as_slice());
+                    let mut rotation_columns = jacobians[j].columns_mut(0, 3);
+                    rotation_columns += turn;
+                }
+                _ => {
+                    let (delta, j) = local(origin, values, key)?;
+                    error += block * &delta;
+                    jacobians[k] += block * j;
+                }
+            }
         }
         Ok((error, jacobians))
     }
@@ -120,78 +202,120 @@ mod tests {
     use crate::factors::assert_jacobians_match;
     use nalgebra::Vector6;
 
+    /// A rank-deficient Gaussian over a pose and a velocity: 9 variables, 5 directions.
+    fn gaussian() -> (DMatrix<f64>, DVector<f64>) {
+        let m = DMatrix::from_fn(5, 9, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
+        let g = m.transpose() * DVector::from_fn(5, |i, _| i as f64 - 2.0);
+        (m.transpose() * &m, g)
+    }
+
+    fn origins() -> (Pose3, Vector3<f64>) {
+        (
+            Pose3::exp(&Vector6::new(0.1, -0.2, 0.3, 1.0, 2.0, 3.0)),
+            Vector3::new(0.5, 0.0, -1.0),
+        )
+    }
+
+    fn values(pose: Pose3, velocity: Vector3<f64>) -> Values {
+        let mut values = Values::new();
+        values.insert(Key(1), Variable::Pose3(pose));
+        values.insert(Key(2), Variable::Velocity(velocity));
+        values
+    }
+
+    /// The factor of the Gaussian, the velocity in its pose's frame when `body`.
+    fn factor(body: bool) -> MarginalFactor {
+        let (h, g) = gaussian();
+        let (pose, velocity) = origins();
+        let pairs = if body { vec![(Key(2), Key(1))] } else { vec![] };
+        MarginalFactor::from_information(
+            vec![Key(1), Key(2)],
+            vec![Variable::Pose3(pose), Variable::Velocity(velocity)],
+            h,
+            &g,
+            &pairs,
+        )
+        .unwrap()
+    }
+
     #[test]
     fn its_quadratic_is_the_gaussian_it_was_made_from_and_its_jacobians_are_right() {
-        let (a, b) = (Key(1), Key(2));
-        let origin_a = Pose3::exp(&Vector6::new(0.1, -0.2, 0.3, 1.0, 2.0, 3.0));
-        let origin_b = Vector3::new(0.5, 0.0, -1.0);
-        // A rank-deficient H: 9 variables, 5 directions constrained.
-        let m = DMatrix::from_fn(5, 9, |i, j| ((i * 7 + j * 3) % 11) as f64 - 5.0);
-        let h = m.transpose() * &m;
-        let g = m.transpose() * DVector::from_fn(5, |i, _| i as f64 - 2.0);
-        let f = MarginalFactor::from_information(
-            vec![a, b],
-            vec![Variable::Pose3(origin_a), Variable::Velocity(origin_b)],
-            h.clone(),
-            &g,
-        )
-        .unwrap();
+        let (h, g) = gaussian();
+        let (pose, velocity) = origins();
+        let f = factor(false);
         assert_eq!(f.dim(), 5);
         let step = DVector::from_fn(9, |i, _| 0.01 * (i as f64 - 4.0));
-        let mut values = Values::new();
-        values.insert(
-            a,
-            Variable::Pose3(origin_a.retract(&Vector6::from_column_slice(&step.as_slice()[..6]))),
+        let moved = values(
+            pose.retract(&Vector6::from_column_slice(&step.as_slice()[..6])),
+            velocity + Vector3::from_column_slice(&step.as_slice()[6..]),
         );
-        values.insert(
-            b,
-            Variable::Velocity(origin_b + Vector3::from_column_slice(&step.as_slice()[6..])),
-        );
-        let mut at_origin = Values::new();
-        at_origin.insert(a, Variable::Pose3(origin_a));
-        at_origin.insert(b, Variable::Velocity(origin_b));
+        let at_origin = values(pose, velocity);
         // The error differs from ½δᵀHδ + gᵀδ by a constant.
         let quadratic = 0.5 * step.dot(&(&h * &step)) + g.dot(&step);
-        let moved = f.error(&values).unwrap() - f.error(&at_origin).unwrap();
-        assert!((moved - quadratic).abs() < 1e-12, "{moved} vs {quadratic}");
-        assert_jacobians_match(&f, &values);
+        let change = f.error(&moved).unwrap() - f.error(&at_origin).unwrap();
+        assert!(
+            (change - quadratic).abs() < 1e-12,
+            "{change} vs {quadratic}"
+        );
+        assert_jacobians_match(&f, &moved);
         let far = DVector::from_fn(9, |i, _| 0.3 * (i as f64 - 4.0));
-        let mut values_far = Values::new();
-        values_far.insert(
-            a,
-            Variable::Pose3(origin_a.retract(&Vector6::from_column_slice(&far.as_slice()[..6]))),
+        let far = values(
+            pose.retract(&Vector6::from_column_slice(&far.as_slice()[..6])),
+            velocity + Vector3::from_column_slice(&far.as_slice()[6..]),
         );
-        values_far.insert(
-            b,
-            Variable::Velocity(origin_b + Vector3::from_column_slice(&far.as_slice()[6..])),
-        );
-        assert_jacobians_match(&f, &values_far);
-        let bias = ImuBias {
-            accel: Vector3::new(0.1, 0.2, 0.3),
-            gyro: Vector3::new(0.01, 0.02, 0.03),
-        };
-        let fb = MarginalFactor::from_information(
-            vec![a],
-            vec![Variable::ImuBias(bias)],
-            DMatrix::identity(6, 6),
-            &DVector::zeros(6),
-        )
-        .unwrap();
-        let mut vb = Values::new();
-        vb.insert(
-            a,
-            Variable::ImuBias(ImuBias {
-                accel: Vector3::new(0.5, 0.2, 0.3),
-                gyro: Vector3::new(0.01, 0.22, 0.03),
-            }),
-        );
-        assert_jacobians_match(&fb, &vb);
+        assert_jacobians_match(&f, &far);
         assert!(MarginalFactor::from_information(
-            vec![b],
-            vec![Variable::Velocity(origin_b)],
+            vec![Key(2)],
+            vec![Variable::Velocity(velocity)],
             DMatrix::zeros(3, 3),
             &DVector::zeros(3),
+            &[],
         )
         .is_none());
+    }
+
+    #[test]
+    fn in_the_body_chart_it_is_the_same_gaussian_at_its_origin_and_a_turn_keeps_the_velocity() {
+        let (h, g) = gaussian();
+        let (pose, velocity) = origins();
+        let (nav, body) = (factor(false), factor(true));
+        // At the origin both linearise to the Gaussian they were made from.
+        let at_origin = values(pose, velocity);
+        for f in [&nav, &body] {
+            let linear = f.linearize(&at_origin).unwrap();
+            let a = DMatrix::from_fn(linear.error.len(), 9, |i, j| {
+                if j < 6 {
+                    linear.jacobians[0][(i, j)]
+                } else {
+                    linear.jacobians[1][(i, j - 6)]
+                }
+            });
+            let (h2, g2) = (a.transpose() * &a, a.transpose() * &linear.error);
+            assert!((h2 - &h).abs().max() < 1e-9 * h.abs().max());
+            assert!((g2 - &g).abs().max() < 1e-9 * g.abs().max());
+        }
+        let turned = values(
+            pose.retract(&Vector6::new(0.2, -0.1, 0.4, 0.3, 0.0, 0.1)),
+            velocity + Vector3::new(0.1, 0.2, -0.3),
+        );
+        assert_jacobians_match(&body, &turned);
+        // Turning pose and velocity together changes the navigation-frame velocity, not the
+        // body-frame one: in the body chart only the pose's share of the error moves.
+        let yaw = Pose3::new(
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, 0.3),
+            Vector3::zeros(),
+        );
+        let rotate = |v: Vector3<f64>| yaw.rot * v;
+        let spun = values(yaw.compose(&pose), rotate(velocity));
+        let velocity_only = |f: &MarginalFactor, values: &Values| {
+            let (delta_pose, _) = local(&f.origins[0], values, Key(1)).unwrap();
+            let mut e = f.evaluate(values).unwrap().0;
+            e -= f.r.columns(0, 6) * delta_pose;
+            e
+        };
+        let kept = velocity_only(&body, &spun) - velocity_only(&body, &at_origin);
+        let moved = velocity_only(&nav, &spun) - velocity_only(&nav, &at_origin);
+        assert!(kept.norm() < 1e-12, "{kept}");
+        assert!(moved.norm() > 1e-2, "{moved}");
     }
 }

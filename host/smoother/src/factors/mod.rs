@@ -135,6 +135,12 @@ pub trait Factor: Send + Sync {
         Ok(self.noise().loss(&self.error_vector(values)?))
     }
 
+    /// The velocities among its variables that belong to one of its poses, as
+    /// `(velocity, pose)`: a marginal keeps such a velocity in its pose's body frame.
+    fn body_velocities(&self) -> Vec<(Key, Key)> {
+        Vec::new()
+    }
+
     /// The whitened linearisation at `values`.
     fn linearize(&self, values: &Values) -> Result<LinearFactor, FactorError> {
         let (mut error, mut jacobians) = self.evaluate(values)?;

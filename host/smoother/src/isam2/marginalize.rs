@@ -67,9 +67,13 @@ impl Isam2 {
             .iter()
             .map(|vars| vars.iter().any(|&v| leaving[v]))
             .collect();
+        let body_velocities: Vec<(Key, Key)> = (0..self.factors.len())
+            .filter(|&f| dead_factor[f])
+            .flat_map(|f| self.factors[f].body_velocities())
+            .collect();
         let new_factors: Vec<MarginalFactor> = marginals
             .iter()
-            .filter_map(|m| self.marginal_factor(m))
+            .filter_map(|m| self.marginal_factor(m, &body_velocities))
             .collect();
         let report = MarginalizationReport {
             variables: leaving.iter().filter(|&&g| g).count(),
@@ -242,7 +246,11 @@ impl Isam2 {
     }
 
     /// A marginal on slots as a factor on keys, fixed at theta.
-    fn marginal_factor(&self, marginal: &HessianFactor) -> Option<MarginalFactor> {
+    fn marginal_factor(
+        &self,
+        marginal: &HessianFactor,
+        body_velocities: &[(Key, Key)],
+    ) -> Option<MarginalFactor> {
         let n = marginal.linear.len();
         if n == 0 {
             return None;
@@ -254,6 +262,6 @@ impl Isam2 {
             .iter()
             .map(|&k| *self.theta.get(k).expect("a variable has a value"))
             .collect();
-        MarginalFactor::from_information(keys, origins, information, &linear)
+        MarginalFactor::from_information(keys, origins, information, &linear, body_velocities)
     }
 }
