@@ -332,3 +332,74 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
     );
     assert!(worst.1 < 1e-9, "its covariance {} off (relative)", worst.1);
 }
+
+/// The newest pose's yaw sigma after `keyframes` of the long run's drive, each keyframe
+/// predicted from the smoother's own estimate, through full iSAM2 (`lag_s` `None`) or a
+/// window.
+fn yaw_sigma_after(keyframes: u64, lag_s: Option<f64>) -> f64 {
+    let params = Isam2Params {
+        relinearize_skip: 1,
+        relinearize_threshold: groundenc_smoother::isam2::RelinearizationThresholds {
+            pose2: 0.01,
+            pose3: 0.01,
+            velocity: 0.01,
+            imu_bias: 0.001,
+        },
+        ..Isam2Params::default()
+    };
+    let mut full = Isam2::new(params);
+    let mut window = lag_s.map(|lag_s| {
+        FixedLagSmoother::new(FixedLagParams {
+            smoother: params,
+            lag_s,
+        })
+    });
+    let mut d = drive::Drive::new(7);
+    for k in 0..keyframes {
+        let s = window.as_ref().map_or(&full, |w| w.smoother());
+        let previous = (k > 0).then(|| {
+            match (
+                s.estimate(drive::x(k - 1)),
+                s.estimate(Key::symbol('v', k - 1)),
+                s.estimate(Key::symbol('b', k - 1)),
+            ) {
+                (
+                    Some(Variable::Pose3(p)),
+                    Some(Variable::Velocity(v)),
+                    Some(Variable::ImuBias(b)),
+                ) => (p, v, b),
+                other => panic!("keyframe {} is not in the smoother: {other:?}", k - 1),
+            }
+        });
+        let keyframe = d.next(previous);
+        match &mut window {
+            Some(w) => {
+                let stamps: Vec<(Key, f64)> = keyframe
+                    .values
+                    .iter()
+                    .map(|(key, _)| (key, keyframe.time_s))
+                    .collect();
+                w.update(keyframe.factors, keyframe.values, &stamps)
+                    .unwrap();
+            }
+            None => {
+                full.update(keyframe.factors, keyframe.values).unwrap();
+            }
+        }
+    }
+    let s = window.as_ref().map_or(&full, |w| w.smoother());
+    s.marginal_covariance(drive::x(keyframes - 1)).unwrap()[(2, 2)].sqrt()
+}
+
+#[test]
+fn on_the_rigs_imu_chain_the_window_is_as_unsure_of_its_heading_as_full_isam2() {
+    // Nothing measures the heading: two minutes in, full iSAM2 puts its sigma at 0.60 rad.
+    // A marginal that kept the velocity in the navigation frame made the window claim
+    // 0.30 rad; kept in the body frame, the window agrees with full iSAM2.
+    let (full, window) = (yaw_sigma_after(240, None), yaw_sigma_after(240, Some(30.0)));
+    assert!(full > 0.5, "full iSAM2's yaw sigma {full} rad");
+    assert!(
+        (window / full - 1.0).abs() < 0.05,
+        "the window's {window} rad against {full}"
+    );
+}

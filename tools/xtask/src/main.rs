@@ -796,7 +796,7 @@ fn long_run_figures() -> Result<()> {
         "median ms 1st/last 10",
         "RSS MiB 10/60 min",
         "variables",
-        "ATE m"
+        "ATE m, final / at the lag"
     );
     let num = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
     let mut flat = Vec::new();
@@ -819,7 +819,7 @@ fn long_run_figures() -> Result<()> {
             .find(|l| l["summary"] == true)
             .context("the long run printed no summary")?;
         println!(
-            "  {smoother:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8.3}",
+            "  {smoother:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8.3} / {:.3}",
             num(summary, "keyframes"),
             format!(
                 "{:.2}/{:.2}/{:.1}",
@@ -839,6 +839,7 @@ fn long_run_figures() -> Result<()> {
             ),
             num(summary, "variables_at_end"),
             num(summary, "ate_m"),
+            num(summary, "ate_at_lag_m"),
         );
         flat.push((
             smoother,

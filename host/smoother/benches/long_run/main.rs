@@ -243,18 +243,20 @@ fn main() {
             let rss = rss_mib();
             rss_at.push(rss);
             let s = smoother.isam2();
-            // How sure the smoother is of the newest heading (yaw is the rotation's third
-            // tangent component of a level cart).
-            let yaw_sigma_rad = s
-                .marginal_covariance(x(k))
-                .map_or(f64::NAN, |c| c[(2, 2)].sqrt());
+            // How sure the smoother is of the newest heading and position (yaw is the
+            // rotation's third tangent component of a level cart).
+            let covariance = s.marginal_covariance(x(k)).ok();
+            let yaw_sigma_rad = covariance.as_ref().map_or(f64::NAN, |c| c[(2, 2)].sqrt());
+            let horizontal_sigma_m = covariance
+                .as_ref()
+                .map_or(f64::NAN, |c| (c[(3, 3)] + c[(4, 4)]).sqrt());
             println!(
                 "{}",
                 json!({
                     "smoother": name, "minute": (k + 1) / per_minute,
                     "variables": s.len(), "factors": s.factor_count(), "cliques": s.clique_count(),
                     "update_ms_median": median, "update_ms_p99": p99, "update_ms_max": max,
-                    "rss_mib": rss, "yaw_sigma_rad": yaw_sigma_rad,
+                    "rss_mib": rss, "yaw_sigma_rad": yaw_sigma_rad, "horizontal_sigma_m": horizontal_sigma_m,
                 })
             );
             eprintln!(
