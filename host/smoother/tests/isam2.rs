@@ -4,7 +4,9 @@
 
 use groundenc_smoother::factors::{BetweenFactor, PriorFactor};
 use groundenc_smoother::g2o::G2oProblem;
-use groundenc_smoother::isam2::{Isam2, Isam2Error, Isam2Params, RelinearizationThresholds};
+use groundenc_smoother::isam2::{
+    FactorId, Isam2, Isam2Error, Isam2Params, RelinearizationThresholds,
+};
 use groundenc_smoother::linear::Ordering;
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
@@ -414,4 +416,135 @@ fn a_relinearisation_that_leaves_the_system_indeterminate_is_skipped_not_fatal()
         panic!("a velocity");
     };
     assert!((estimate.x - 1.0).abs() < 1e-12, "{estimate}");
+}
+
+#[test]
+fn a_removed_loop_closure_leaves_the_estimate_of_a_smoother_that_never_had_it() {
+    let false_closure = || {
+        BetweenFactor::new(
+            x(5),
+            x(30),
+            Pose2::new(7.0, 0.0, 0.0),
+            NoiseModel::diagonal(&[0.05, 0.05, 0.02]).unwrap(),
+        )
+    };
+    let (mut with, mut without) = (
+        Isam2::new(Isam2Params::default()),
+        Isam2::new(Isam2Params::default()),
+    );
+    let mut false_id = None;
+    let mut gap_while_in = 0.0_f64;
+    let gap = |a: &Isam2, b: &Isam2| {
+        let (a, b) = (a.calculate_best_estimate(), b.calculate_best_estimate());
+        a.iter()
+            .map(|(k, v)| match (v, b.get(k)) {
+                (Variable::Pose2(p), Some(Variable::Pose2(q))) => (p.t - q.t).norm(),
+                _ => panic!("poses"),
+            })
+            .fold(0.0, f64::max)
+    };
+    for (i, ((mut factors, values), (theirs, their_values))) in square_drive(120)
+        .into_iter()
+        .zip(square_drive(120))
+        .enumerate()
+    {
+        if i == 60 {
+            let n = factors.len() as u64;
+            factors.add(false_closure()).unwrap();
+            let report = with.update(factors, values).unwrap();
+            false_id = Some(FactorId(report.first_factor.0 + n));
+        } else {
+            with.update(factors, values).unwrap();
+        }
+        without.update(theirs, their_values).unwrap();
+        if i == 79 {
+            gap_while_in = gap(&with, &without);
+            with.remove_factors(&[false_id.unwrap()]).unwrap();
+        }
+    }
+    for _ in 0..4 {
+        with.relinearize_all().unwrap();
+        without.relinearize_all().unwrap();
+    }
+    assert!(
+        gap_while_in > 0.5,
+        "the false closure moved the poses by {gap_while_in} m"
+    );
+    let after = gap(&with, &without);
+    assert!(
+        after < 1e-6,
+        "{after} m from the smoother that never had it"
+    );
+    assert_eq!(with.factor_count(), without.factor_count());
+    // Gone is gone; and removing the only prior would leave the drive free, so it is
+    // refused and nothing changes.
+    let false_id = false_id.unwrap();
+    assert_eq!(
+        with.remove_factors(&[false_id]),
+        Err(Isam2Error::UnknownFactor(false_id))
+    );
+    let before = with.calculate_estimate();
+    assert!(matches!(
+        with.remove_factors(&[FactorId(0)]),
+        Err(Isam2Error::Indeterminate(_))
+    ));
+    assert_eq!(with.calculate_estimate(), before);
+    assert_eq!(with.factor_count(), without.factor_count());
+}
+
+#[test]
+fn on_a_linear_chain_a_removal_is_exact_at_once() {
+    // Between factors on 3-vectors are linear: one elimination is the optimum, so the
+    // estimate straight after the removal must be the one without the factor.
+    let v = |i: u64| Key::symbol('v', i);
+    let noise = || NoiseModel::isotropic(3, 0.1).unwrap();
+    let step = |i: u64, closure: bool| {
+        let mut graph = FactorGraph::new();
+        if i == 0 {
+            graph
+                .add(PriorFactor::new(v(0), nalgebra::Vector3::zeros(), noise()))
+                .unwrap();
+        } else {
+            let z = nalgebra::Vector3::new(1.0, 0.1 * (i as f64).sin(), 0.0);
+            graph
+                .add(BetweenFactor::new(v(i - 1), v(i), z, noise()))
+                .unwrap();
+        }
+        if closure {
+            let wrong = nalgebra::Vector3::new(0.0, 5.0, 0.0);
+            graph
+                .add(BetweenFactor::new(v(2), v(i), wrong, noise()))
+                .unwrap();
+        }
+        let mut values = Values::new();
+        values.insert(v(i), Variable::Velocity(nalgebra::Vector3::zeros()));
+        (graph, values)
+    };
+    let (mut with, mut without) = (
+        Isam2::new(Isam2Params::default()),
+        Isam2::new(Isam2Params::default()),
+    );
+    let mut wrong = FactorId(0);
+    for i in 0..30 {
+        let (graph, values) = step(i, i == 12);
+        let n = graph.len() as u64;
+        let report = with.update(graph, values).unwrap();
+        if i == 12 {
+            wrong = FactorId(report.first_factor.0 + n - 1);
+        }
+        let (graph, values) = step(i, false);
+        without.update(graph, values).unwrap();
+    }
+    let gap = |a: &Isam2, b: &Isam2| {
+        let (a, b) = (a.calculate_best_estimate(), b.calculate_best_estimate());
+        a.iter()
+            .map(|(k, x)| match (x, b.get(k)) {
+                (Variable::Velocity(p), Some(Variable::Velocity(q))) => (p - q).norm(),
+                _ => panic!("vectors"),
+            })
+            .fold(0.0, f64::max)
+    };
+    assert!(gap(&with, &without) > 1.0);
+    with.remove_factors(&[wrong]).unwrap();
+    assert!(gap(&with, &without) < 1e-9, "{} off", gap(&with, &without));
 }

@@ -9,7 +9,7 @@
 
 use super::bayes_tree::{marginal_of, Indeterminate, NONE};
 use super::hessian::HessianFactor;
-use super::{live, Checkpoint, Isam2, Isam2Error};
+use super::{live, Isam2, Isam2Error};
 use crate::factors::MarginalFactor;
 use crate::values::Key;
 
@@ -137,12 +137,9 @@ impl Isam2 {
             stack.extend_from_slice(&clique.children);
         }
         let group: Vec<u8> = leaving.iter().map(|&g| if g { 0 } else { 1 }).collect();
-        let nothing_new = Checkpoint {
-            variables: self.keys.len(),
-            factors: self.factors.len(),
-        };
+        let nothing_new = self.checkpoint();
         Ok(self
-            .reeliminate(&nothing_new, &marked, &group, 0)?
+            .reeliminate(&nothing_new, &marked, &group, 0, &[])?
             .reeliminated)
     }
 

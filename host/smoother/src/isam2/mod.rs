@@ -56,7 +56,16 @@ pub enum Isam2Error {
     /// A query names a variable the smoother does not have.
     #[error("variable {0} is not in the smoother")]
     UnknownVariable(Key),
+    /// A removal names a factor the smoother does not have.
+    #[error("factor {} is not in the smoother", .0 .0)]
+    UnknownFactor(FactorId),
 }
+
+/// A factor's handle in the smoother: given in order as factors are added (an update's
+/// factors take consecutive ids from [`UpdateReport::first_factor`]) and kept while others
+/// are removed or marginalised.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct FactorId(pub u64);
 
 /// Relinearisation thresholds per variable type: a variable is relinearised when any
 /// component of its step exceeds its type's threshold (tangent units: rad, m, m/s).
@@ -128,6 +137,8 @@ pub struct UpdateReport {
     /// The relinearisation due in this update was skipped: at the moved points the system
     /// was indeterminate, so the update went on at the old ones.
     pub relinearization_skipped: bool,
+    /// The id of the first factor the update added; the others follow in their order.
+    pub first_factor: FactorId,
 }
 
 /// The incremental smoother.
@@ -145,6 +156,8 @@ pub struct Isam2 {
     var_clique: Vec<usize>,
     /// Factors, their variables (slots), and their linearisation at `theta` when current.
     factors: Vec<Box<dyn Factor>>,
+    factor_ids: Vec<FactorId>,
+    next_factor_id: u64,
     factor_vars: Vec<Vec<usize>>,
     linear: Vec<Option<HessianFactor>>,
     /// The Bayes tree: an arena of cliques, its free slots and roots.
@@ -170,6 +183,7 @@ enum Relinearize {
 struct Checkpoint {
     variables: usize,
     factors: usize,
+    next_factor_id: u64,
 }
 
 impl Isam2 {
@@ -186,6 +200,8 @@ impl Isam2 {
             var_factors: Vec::new(),
             var_clique: Vec::new(),
             factors: Vec::new(),
+            factor_ids: Vec::new(),
+            next_factor_id: 0,
             factor_vars: Vec::new(),
             linear: Vec::new(),
             cliques: Vec::new(),
@@ -278,10 +294,7 @@ impl Isam2 {
 
     /// Appends the new variables and factors (linearised later, when eliminated).
     fn add(&mut self, factors: FactorGraph, values: Values) -> Checkpoint {
-        let checkpoint = Checkpoint {
-            variables: self.keys.len(),
-            factors: self.factors.len(),
-        };
+        let checkpoint = self.checkpoint();
         for (key, value) in values.iter() {
             self.slots.insert(key, self.keys.len());
             self.keys.push(key);
@@ -300,6 +313,15 @@ impl Isam2 {
         checkpoint
     }
 
+    /// Where an update starts: what a failed one truncates back to.
+    fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            variables: self.keys.len(),
+            factors: self.factors.len(),
+            next_factor_id: self.next_factor_id,
+        }
+    }
+
     /// Appends a factor on variables the smoother has (linearised when eliminated).
     fn push_factor(&mut self, factor: Box<dyn Factor>) {
         let id = self.factors.len();
@@ -309,6 +331,8 @@ impl Isam2 {
         }
         self.factor_vars.push(vars);
         self.factors.push(factor);
+        self.factor_ids.push(FactorId(self.next_factor_id));
+        self.next_factor_id += 1;
         self.linear.push(None);
     }
 
@@ -330,6 +354,8 @@ impl Isam2 {
         }
         self.factors.truncate(checkpoint.factors);
         self.factor_vars.truncate(checkpoint.factors);
+        self.factor_ids.truncate(checkpoint.factors);
+        self.next_factor_id = checkpoint.next_factor_id;
         self.linear.truncate(checkpoint.factors);
     }
 
@@ -367,7 +393,7 @@ impl Isam2 {
             }
         }
         let undo = self.move_to_estimate(&relinearized, &mut marked);
-        let result = self.reeliminate(checkpoint, &marked, &group, relinearized.len());
+        let result = self.reeliminate(checkpoint, &marked, &group, relinearized.len(), &[]);
         if result.is_err() {
             self.restore(undo);
         }
@@ -415,6 +441,7 @@ impl Isam2 {
         marked: &[bool],
         group: &[u8],
         relinearized: usize,
+        excluded: &[usize],
     ) -> Result<UpdateReport, Isam2Error> {
         // The top: every clique holding a marked variable, and the path to its root.
         let mut removed = Vec::new();
@@ -442,9 +469,12 @@ impl Isam2 {
             .flat_map(|&c| self.clique(c).children.iter().copied())
             .filter(|&c| !is_removed[c])
             .collect();
-        // The factors wholly inside the top, linearised at theta.
+        // The factors wholly inside the top, linearised at theta, less those being removed.
         let mut inside = Vec::new();
         let mut seen = vec![false; self.factors.len()];
+        for &f in excluded {
+            seen[f] = true;
+        }
         for &v in &affected {
             for &f in &self.var_factors[v] {
                 if !seen[f] && self.factor_vars[f].iter().all(|&u| is_affected[u]) {
@@ -540,7 +570,40 @@ impl Isam2 {
             cliques: self.cliques.len() - self.free.len(),
             back_substituted,
             relinearization_skipped: false,
+            first_factor: FactorId(checkpoint.next_factor_id),
         })
+    }
+
+    /// Removes the factors `ids` and re-eliminates the part of the tree they were in (as
+    /// GTSAM's `removeFactorIndices`): a loop closure found false after all, say. A
+    /// removal that would leave a variable unconstrained is refused, and then nothing
+    /// changes.
+    pub fn remove_factors(&mut self, ids: &[FactorId]) -> Result<UpdateReport, Isam2Error> {
+        let mut gone = Vec::with_capacity(ids.len());
+        for &id in ids {
+            let f = self
+                .factor_ids
+                .binary_search(&id)
+                .map_err(|_| Isam2Error::UnknownFactor(id))?;
+            gone.push(f);
+        }
+        gone.sort_unstable();
+        gone.dedup();
+        let n = self.keys.len();
+        let mut marked = vec![false; n];
+        for &f in &gone {
+            for &v in &self.factor_vars[f] {
+                marked[v] = true;
+            }
+        }
+        let nothing_new = self.checkpoint();
+        let report = self.reeliminate(&nothing_new, &marked, &vec![1; n], 0, &gone)?;
+        let mut dead_factor = vec![false; self.factors.len()];
+        for &f in &gone {
+            dead_factor[f] = true;
+        }
+        self.compact(&vec![false; n], &dead_factor);
+        Ok(report)
     }
 
     /// Linearises factor `f` at theta, unless its linearisation there is kept.
@@ -602,6 +665,7 @@ impl Isam2 {
             self.slots.insert(*key, slot);
         }
         retain_by(&mut self.factors, dead_factor);
+        retain_by(&mut self.factor_ids, dead_factor);
         retain_by(&mut self.factor_vars, dead_factor);
         retain_by(&mut self.linear, dead_factor);
         let renumbered = |vars: &mut Vec<usize>| vars.iter_mut().for_each(|v| *v = var[*v]);
