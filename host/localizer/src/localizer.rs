@@ -34,7 +34,7 @@ use groundenc_smoother::factors::{
 use groundenc_smoother::imu::{
     ImuBias, NavState, PreintegratedCombinedMeasurements, PreintegrationParams,
 };
-use groundenc_smoother::isam2::{Isam2, Isam2Params, RelinearizationThresholds};
+use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::{NoiseModel, RobustKernel};
 use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
 use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
@@ -443,16 +443,7 @@ impl<'m> Localizer<'m> {
             method,
             radar,
             truth: None,
-            isam: Isam2::new(Isam2Params {
-                relinearize_skip: 1,
-                relinearize_threshold: RelinearizationThresholds {
-                    pose2: 0.01,
-                    pose3: 0.01,
-                    velocity: 0.01,
-                    imu_bias: 0.001,
-                },
-                ..Isam2Params::default()
-            }),
+            isam: Isam2::new(Isam2Params::for_imu_chains()),
             params,
             held: VecDeque::new(),
             last_time_s: [f64::NEG_INFINITY; 3],

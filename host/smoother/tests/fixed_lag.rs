@@ -281,20 +281,7 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
     let mut worst = (0.0_f64, 0.0_f64);
     let mut marginalized = 0;
     for k in 0..keyframes {
-        let previous = (k > 0).then(|| {
-            match (
-                full.estimate(drive::x(k - 1)),
-                full.estimate(Key::symbol('v', k - 1)),
-                full.estimate(Key::symbol('b', k - 1)),
-            ) {
-                (
-                    Some(Variable::Pose3(p)),
-                    Some(Variable::Velocity(v)),
-                    Some(Variable::ImuBias(b)),
-                ) => (p, v, b),
-                other => panic!("keyframe {} is not in the smoother: {other:?}", k - 1),
-            }
-        });
+        let previous = (k > 0).then(|| drive::state(&full, k - 1));
         let keyframe = d.next(previous);
         full.update(keyframe.factors, keyframe.values).unwrap();
         let keyframe = window_drive.next(previous);
@@ -337,16 +324,7 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
 /// predicted from the smoother's own estimate, through full iSAM2 (`lag_s` `None`) or a
 /// window.
 fn yaw_sigma_after(keyframes: u64, lag_s: Option<f64>) -> f64 {
-    let params = Isam2Params {
-        relinearize_skip: 1,
-        relinearize_threshold: groundenc_smoother::isam2::RelinearizationThresholds {
-            pose2: 0.01,
-            pose3: 0.01,
-            velocity: 0.01,
-            imu_bias: 0.001,
-        },
-        ..Isam2Params::default()
-    };
+    let params = Isam2Params::for_imu_chains();
     let mut full = Isam2::new(params);
     let mut window = lag_s.map(|lag_s| {
         FixedLagSmoother::new(FixedLagParams {
@@ -357,20 +335,7 @@ fn yaw_sigma_after(keyframes: u64, lag_s: Option<f64>) -> f64 {
     let mut d = drive::Drive::new(7);
     for k in 0..keyframes {
         let s = window.as_ref().map_or(&full, |w| w.smoother());
-        let previous = (k > 0).then(|| {
-            match (
-                s.estimate(drive::x(k - 1)),
-                s.estimate(Key::symbol('v', k - 1)),
-                s.estimate(Key::symbol('b', k - 1)),
-            ) {
-                (
-                    Some(Variable::Pose3(p)),
-                    Some(Variable::Velocity(v)),
-                    Some(Variable::ImuBias(b)),
-                ) => (p, v, b),
-                other => panic!("keyframe {} is not in the smoother: {other:?}", k - 1),
-            }
-        });
+        let previous = (k > 0).then(|| drive::state(s, k - 1));
         let keyframe = d.next(previous);
         match &mut window {
             Some(w) => {

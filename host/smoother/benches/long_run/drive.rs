@@ -10,6 +10,7 @@ use groundenc_smoother::factors::{
 use groundenc_smoother::imu::{
     ImuBias, NavState, PreintegratedCombinedMeasurements, PreintegrationParams,
 };
+use groundenc_smoother::isam2::Isam2;
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
 use nalgebra::{Matrix6, Rotation3, UnitQuaternion, Vector3, Vector6};
@@ -46,6 +47,21 @@ fn v(k: u64) -> Key {
 }
 fn b(k: u64) -> Key {
     Key::symbol('b', k)
+}
+
+/// Keyframe `k`'s estimate in `smoother`: pose, velocity and bias, from which the next
+/// keyframe is predicted. Panics when the smoother does not hold them.
+pub fn state(smoother: &Isam2, k: u64) -> (Pose3, Vector3<f64>, ImuBias) {
+    match (
+        smoother.estimate(x(k)),
+        smoother.estimate(v(k)),
+        smoother.estimate(b(k)),
+    ) {
+        (Some(Variable::Pose3(p)), Some(Variable::Velocity(v)), Some(Variable::ImuBias(b))) => {
+            (p, v, b)
+        }
+        other => panic!("keyframe {k} is not in the smoother: {other:?}"),
+    }
 }
 
 /// A loop closure: keyframe `to`'s pose relative to an earlier keyframe `from`'s.

@@ -16,7 +16,7 @@ use groundenc_smoother::fixed_lag::{
     closure_prior, FixedLagParams, FixedLagSmoother, Marginalized,
 };
 use groundenc_smoother::imu::ImuBias;
-use groundenc_smoother::isam2::{Isam2, Isam2Params, RelinearizationThresholds};
+use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::{Key, Pose3, Variable};
 use nalgebra::Vector3;
 use serde_json::json;
@@ -43,20 +43,6 @@ struct Args {
     /// cargo bench passes this.
     #[arg(long, hide = true)]
     bench: bool,
-}
-
-/// The localizer's iSAM2 settings.
-fn isam2_params() -> Isam2Params {
-    Isam2Params {
-        relinearize_skip: 1,
-        relinearize_threshold: RelinearizationThresholds {
-            pose2: 0.01,
-            pose3: 0.01,
-            velocity: 0.01,
-            imu_bias: 0.001,
-        },
-        ..Isam2Params::default()
-    }
 }
 
 enum Smoother {
@@ -86,17 +72,7 @@ impl Smoother {
 
     /// The last keyframe's pose, velocity and bias, for the next prediction.
     fn latest(&self, k: u64) -> (Pose3, Vector3<f64>, ImuBias) {
-        let s = self.isam2();
-        match (
-            s.estimate(x(k)),
-            s.estimate(Key::symbol('v', k)),
-            s.estimate(Key::symbol('b', k)),
-        ) {
-            (Some(Variable::Pose3(p)), Some(Variable::Velocity(v)), Some(Variable::ImuBias(b))) => {
-                (p, v, b)
-            }
-            _ => panic!("keyframe {k} is in the smoother"),
-        }
+        drive::state(self.isam2(), k)
     }
 
     /// Adds one keyframe and its closure.
@@ -197,10 +173,10 @@ fn main() {
         Which::FixedLag => "fixed-lag",
     };
     let mut smoother = match args.smoother {
-        Which::Full => Smoother::Full(Isam2::new(isam2_params())),
+        Which::Full => Smoother::Full(Isam2::new(Isam2Params::for_imu_chains())),
         Which::FixedLag => Smoother::FixedLag {
             smoother: FixedLagSmoother::new(FixedLagParams {
-                smoother: isam2_params(),
+                smoother: Isam2Params::for_imu_chains(),
                 lag_s: args.lag_s,
             }),
             anchors: HashMap::new(),

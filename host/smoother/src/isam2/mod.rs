@@ -113,6 +113,24 @@ pub struct Isam2Params {
     pub wildfire_threshold: f64,
 }
 
+impl Isam2Params {
+    /// Tight relinearisation, every update, for IMU chains (the localizer's): with GTSAM's
+    /// defaults (0.1, every 10th update) the simulated drive of `benches/long_run`
+    /// diverges within 30 s, its rotation and bias linearised too far from the estimate.
+    pub fn for_imu_chains() -> Self {
+        Self {
+            relinearize_skip: 1,
+            relinearize_threshold: RelinearizationThresholds {
+                pose2: 0.01,
+                pose3: 0.01,
+                velocity: 0.01,
+                imu_bias: 0.001,
+            },
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for Isam2Params {
     fn default() -> Self {
         Self {
