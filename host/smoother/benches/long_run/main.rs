@@ -13,7 +13,7 @@ use clap::{Parser, ValueEnum};
 use cpu_time::ThreadTime;
 use drive::{x, Drive, Keyframe, KEYFRAME_INTERVAL_S};
 use groundenc_smoother::fixed_lag::{
-    closure_prior, FixedLagParams, FixedLagSmoother, Marginalized,
+    closure_prior, FixedLagError, FixedLagParams, FixedLagSmoother, Marginalized,
 };
 use groundenc_smoother::imu::ImuBias;
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
@@ -40,6 +40,10 @@ struct Args {
     /// The fixed-lag smoother's window, s.
     #[arg(long, default_value_t = 30.0)]
     lag_s: f64,
+    /// GTSAM's iSAM2 defaults (relinearise past 0.1, every 10th update) instead of the
+    /// localizer's.
+    #[arg(long)]
+    gtsam_defaults: bool,
     /// cargo bench passes this.
     #[arg(long, hide = true)]
     bench: bool,
@@ -76,7 +80,7 @@ impl Smoother {
     }
 
     /// Adds one keyframe and its closure.
-    fn update(&mut self, keyframe: Keyframe) -> Update {
+    fn update(&mut self, keyframe: Keyframe) -> Result<Update, FixedLagError> {
         let Keyframe {
             k,
             time_s,
@@ -91,11 +95,11 @@ impl Smoother {
                 if let Some(c) = closure {
                     factors.add(c.factor()).expect("a closure factor");
                 }
-                s.update(factors, values).expect("an update");
-                Update {
+                s.update(factors, values)?;
+                Ok(Update {
                     closure_as_prior: false,
                     left: Vec::new(),
-                }
+                })
             }
             Smoother::FixedLag { smoother, anchors } => {
                 let mut as_prior = false;
@@ -115,9 +119,7 @@ impl Smoother {
                     smoother.keep_covariance(x(k));
                 }
                 let stamps: Vec<(Key, f64)> = values.iter().map(|(key, _)| (key, time_s)).collect();
-                let report = smoother
-                    .update(factors, values, &stamps)
-                    .expect("an update");
+                let report = smoother.update(factors, values, &stamps)?;
                 let mut left = Vec::new();
                 for m in report.marginalized {
                     if let Variable::Pose3(p) = m.estimate {
@@ -127,10 +129,10 @@ impl Smoother {
                         anchors.insert(m.key, m);
                     }
                 }
-                Update {
+                Ok(Update {
                     closure_as_prior: as_prior,
                     left,
-                }
+                })
             }
         }
     }
@@ -166,17 +168,22 @@ fn rss_mib() -> f64 {
         .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
-fn main() {
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
     let name = match args.smoother {
         Which::Full => "full",
         Which::FixedLag => "fixed-lag",
     };
+    let params = if args.gtsam_defaults {
+        Isam2Params::default()
+    } else {
+        Isam2Params::for_imu_chains()
+    };
     let mut smoother = match args.smoother {
-        Which::Full => Smoother::Full(Isam2::new(Isam2Params::for_imu_chains())),
+        Which::Full => Smoother::Full(Isam2::new(params)),
         Which::FixedLag => Smoother::FixedLag {
             smoother: FixedLagSmoother::new(FixedLagParams {
-                smoother: Isam2Params::for_imu_chains(),
+                smoother: params,
                 lag_s: args.lag_s,
             }),
             anchors: HashMap::new(),
@@ -199,7 +206,16 @@ fn main() {
         closures += usize::from(keyframe.closure.is_some());
         truth.insert(k, keyframe.truth);
         let started = ThreadTime::now();
-        let update = smoother.update(keyframe);
+        let update = match smoother.update(keyframe) {
+            Ok(update) => update,
+            Err(e) => {
+                eprintln!(
+                    "error: {name}: keyframe {k} ({:.1} s): {e}",
+                    k as f64 * KEYFRAME_INTERVAL_S
+                );
+                return std::process::ExitCode::FAILURE;
+            }
+        };
         let ms = started.elapsed().as_secs_f64() * 1e3;
         as_priors += usize::from(update.closure_as_prior);
         for (k, pose) in update.left {
@@ -275,4 +291,5 @@ fn main() {
             "ate_m": ate_m, "ate_at_lag_m": ate_at_lag_m,
         })
     );
+    std::process::ExitCode::SUCCESS
 }
