@@ -122,11 +122,12 @@ impl FixedLagSmoother {
         let update = self.smoother.update(factors, values)?;
         self.stamps.extend(new);
         let newest = self.stamps.iter().map(|(_, t)| *t).fold(f64::MIN, f64::max);
+        let oldest_kept_s = newest - self.params.lag_s;
         let old: Vec<(Key, f64)> = self
             .stamps
             .iter()
             .copied()
-            .filter(|(_, t)| *t < newest - self.params.lag_s)
+            .filter(|(_, t)| *t < oldest_kept_s)
             .collect();
         if old.is_empty() {
             return Ok(FixedLagReport {
@@ -140,7 +141,7 @@ impl FixedLagSmoother {
             .collect::<Result<Vec<_>, _>>()?;
         let keys: Vec<Key> = old.iter().map(|(k, _)| *k).collect();
         let marginalization = self.smoother.marginalize(&keys)?;
-        self.stamps.retain(|(k, _)| !keys.contains(k));
+        self.stamps.retain(|(_, t)| *t >= oldest_kept_s);
         for key in &keys {
             self.keep_covariance.remove(key);
         }

@@ -26,6 +26,8 @@ const IMU_DT_S: f64 = 0.01;
 const PER_KEYFRAME: usize = 50;
 /// Keyframes apart.
 pub const KEYFRAME_INTERVAL_S: f64 = IMU_DT_S * PER_KEYFRAME as f64;
+/// One lap: both straights and both turns.
+const LAP_M: f64 = 2.0 * STRAIGHT_M + 2.0 * std::f64::consts::PI * RADIUS_M;
 const SPOTS_PER_LAP: usize = 8;
 const GRAVITY_MPS2: f64 = 9.81;
 /// The localizer's IMU densities (the MTi-30's): accel, gyro, integration, bias walks.
@@ -157,8 +159,7 @@ impl Drive {
 
     /// The yaw rate where the cart is on the lap, rad/s.
     fn yaw_rate(&self) -> f64 {
-        let lap = 2.0 * STRAIGHT_M + 2.0 * std::f64::consts::PI * RADIUS_M;
-        let s = self.s_m.rem_euclid(lap);
+        let s = self.s_m.rem_euclid(LAP_M);
         let half = STRAIGHT_M + std::f64::consts::PI * RADIUS_M;
         let on_turn = (STRAIGHT_M..half).contains(&s) || s >= half + STRAIGHT_M;
         if on_turn {
@@ -310,8 +311,7 @@ impl Drive {
     /// A closure when keyframe `k` is the first past a spot on a later lap; whether it is
     /// the first lap's keyframe at a spot.
     fn at_a_spot(&mut self, k: u64, truth: &Pose3) -> (Option<Closure>, bool) {
-        let lap = 2.0 * STRAIGHT_M + 2.0 * std::f64::consts::PI * RADIUS_M;
-        let spacing = lap / SPOTS_PER_LAP as f64;
+        let spacing = LAP_M / SPOTS_PER_LAP as f64;
         let before = self.s_m - SPEED_MPS * KEYFRAME_INTERVAL_S;
         let spot = (self.s_m / spacing).floor();
         if k == 0 {
@@ -328,17 +328,10 @@ impl Drive {
         }
         let (from, anchor) = self.spots[index % SPOTS_PER_LAP];
         let [rot_sigma, t_sigma] = CLOSURE_SIGMAS;
-        let noise = Vector6::from_fn(|i, _| {
-            let sigma = if i < 3 { rot_sigma } else { t_sigma };
-            Normal::new(0.0, sigma)
-                .expect("a sigma")
-                .sample(&mut self.rng)
-        });
+        let sigmas = Vector6::from_fn(|i, _| if i < 3 { rot_sigma } else { t_sigma });
+        let noise = sigmas.map(|sigma| self.gaussian(sigma));
         let z = anchor.between(truth).retract(&noise);
-        let covariance = Matrix6::from_diagonal(&Vector6::from_fn(|i, _| {
-            let sigma = if i < 3 { rot_sigma } else { t_sigma };
-            sigma * sigma
-        }));
+        let covariance = Matrix6::from_diagonal(&sigmas.component_mul(&sigmas));
         (
             Some(Closure {
                 from,

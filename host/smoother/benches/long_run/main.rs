@@ -15,10 +15,8 @@ use drive::{x, Drive, Keyframe, KEYFRAME_INTERVAL_S};
 use groundenc_smoother::fixed_lag::{
     closure_prior, FixedLagError, FixedLagParams, FixedLagSmoother, Marginalized,
 };
-use groundenc_smoother::imu::ImuBias;
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::{Key, Pose3, Variable};
-use nalgebra::Vector3;
 use serde_json::json;
 
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
@@ -72,11 +70,6 @@ impl Smoother {
             Smoother::Full(s) => s,
             Smoother::FixedLag { smoother, .. } => smoother.smoother(),
         }
-    }
-
-    /// The last keyframe's pose, velocity and bias, for the next prediction.
-    fn latest(&self, k: u64) -> (Pose3, Vector3<f64>, ImuBias) {
-        drive::state(self.isam2(), k)
     }
 
     /// Adds one keyframe and its closure.
@@ -201,7 +194,7 @@ fn main() -> std::process::ExitCode {
     let (mut squared_m2, mut at_lag_m2) = (0.0, 0.0);
     let lag_keyframes = (args.lag_s / KEYFRAME_INTERVAL_S).floor() as u64 + 1;
     for k in 0..keyframes {
-        let previous = (k > 0).then(|| smoother.latest(k - 1));
+        let previous = (k > 0).then(|| drive::state(smoother.isam2(), k - 1));
         let keyframe = drive.next(previous);
         closures += usize::from(keyframe.closure.is_some());
         truth.insert(k, keyframe.truth);

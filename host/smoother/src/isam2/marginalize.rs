@@ -38,10 +38,9 @@ struct Trim {
 impl Isam2 {
     /// Marginalises `keys` out of the smoother: they and every factor on them are removed,
     /// and the Gaussian those factors put on the remaining variables stays as
-    /// [`MarginalFactor`]s, fixed at the linearisation point (as GTSAM: made at the latest
-    /// estimate instead, the marginals of an IMU chain claim yaw and position information
-    /// the measurements do not hold, and the window drifts by metres). The estimate of what
-    /// remains does not change. On error nothing is marginalised.
+    /// [`MarginalFactor`]s, fixed at the linearisation point, as GTSAM (made at the latest
+    /// estimate instead, they did worse on the IMU chain: `docs/smoother.md`). The estimate
+    /// of what remains does not change. On error nothing is marginalised.
     pub fn marginalize(&mut self, keys: &[Key]) -> Result<MarginalizationReport, Isam2Error> {
         let mut leaving = vec![false; self.keys.len()];
         for key in keys {
@@ -222,10 +221,10 @@ impl Isam2 {
     /// Drops the wholly leaving cliques and the leaving rows of the trimmed ones.
     fn drop_cliques(&mut self, leaving: &[bool], trims: &[Trim]) {
         for trim in trims {
-            let dims = std::mem::take(&mut self.dims);
-            self.clique_mut(trim.clique)
-                .drop_leading_frontals(trim.leaving, &dims);
-            self.dims = dims;
+            self.cliques[trim.clique]
+                .as_mut()
+                .expect("a live clique")
+                .drop_leading_frontals(trim.leaving, &self.dims);
         }
         for c in self.cliques_of(leaving) {
             if self.clique(c).frontals.iter().any(|&v| !leaving[v]) {

@@ -115,8 +115,8 @@ pub struct Isam2Params {
 
 impl Isam2Params {
     /// Tight relinearisation, every update, for IMU chains (the localizer's): with GTSAM's
-    /// defaults (0.1, every 10th update) the simulated drive of `benches/long_run`
-    /// diverges within 30 s, its rotation and bias linearised too far from the estimate.
+    /// defaults (0.1, every 10th update) the simulated drive of `benches/long_run` fails at
+    /// 34 s, its update refused as indeterminate (`--gtsam-defaults`).
     pub fn for_imu_chains() -> Self {
         Self {
             relinearize_skip: 1,
