@@ -353,12 +353,16 @@ async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
     session.start(&Configure::default(), |_| {}).await.unwrap();
     // 300 IMU samples, a reset, and 300 more once the session has started the board again.
     let (mut before, mut after, mut hellos) = (0, 0, 0);
+    let mut hello_at = Vec::new();
     let enough = tokio::sync::Notify::new();
     let stop = async {
         enough.notified().await;
     };
     let streaming = session.stream_until(stop, |m| match m {
-        BoardMessage::Hello(_) => hellos += 1,
+        BoardMessage::Hello(_) => {
+            hellos += 1;
+            hello_at.push(Instant::now());
+        }
         BoardMessage::ImuSample(_) if hellos == 0 => {
             before += 1;
             if before == 300 {
@@ -384,4 +388,12 @@ async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
     // The boot Hello, then the one after the session's Start.
     assert_eq!(hellos, 2);
     assert!(after >= 300);
+    // Stopped, configured and started again at once: each command answered at its first
+    // send. (QEMU's UART took no input after a reset until its model was read, so the
+    // restart waited about a second while the IMU's bytes queued, then arrived late.)
+    let restart = hello_at[1] - hello_at[0];
+    assert!(
+        restart < Duration::from_millis(400),
+        "restarted in {restart:?}"
+    );
 }

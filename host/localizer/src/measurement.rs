@@ -335,7 +335,9 @@ impl BoardDecoder {
                 if hello.clock_hz > 0 {
                     self.units.clock_hz = f64::from(hello.clock_hz);
                 }
-                if self.latest_time_s.is_finite() {
+                // A rebooted board says Hello at boot and again at the host's Start: one
+                // restart, since no measurement came between.
+                if self.latest_time_s.is_finite() && !self.clock_restarted {
                     self.restarts += 1;
                     self.clock_restarted = true;
                     self.wheel_restarted = true;
@@ -531,6 +533,9 @@ mod tests {
         assert_eq!(decoder.restarts(), 0);
         // Rebooted: its clock and its count start again; 0.2 s after boot it has counted
         // 410. Time goes on from the latest before, the distance at the speed before.
+        assert_eq!(decoder.decode(&hello), None);
+        assert_eq!(decoder.restarts(), 1);
+        // Its Hello at the host's Start is the same restart.
         assert_eq!(decoder.decode(&hello), None);
         assert_eq!(decoder.restarts(), 1);
         let (time_s, distance_m, uncounted_m) = wheel(&mut decoder, 200_000, 410);

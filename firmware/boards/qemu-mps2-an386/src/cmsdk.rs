@@ -39,6 +39,9 @@ impl Uart {
     pub fn new(base: usize, baud: u32, clock_hz: u32) -> Self {
         write(base + BAUDDIV, (clock_hz / baud).max(16));
         write(base + CTRL, CTRL_TX_RX_ENABLE);
+        // A read of DATA is what tells QEMU's model the UART takes input again: enabling
+        // it does not, and after a reset the host's bytes would wait for QEMU's next timer.
+        let _ = read(base + DATA);
         Self { base }
     }
 
