@@ -64,45 +64,59 @@ impl Ordering {
     }
 }
 
-/// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
-/// same order), then every diagonal entry once more for damping.
-fn for_each_entry(
+/// Where each factor's Jacobian blocks go in δ: `(offset, dim)` per key, factor by factor,
+/// resolved once so that refilling the matrix needs no lookup.
+fn block_positions(
     ordering: &Ordering,
     factors: &[LinearFactor],
+) -> Result<Vec<(usize, usize)>, LinearError> {
+    factors
+        .iter()
+        .flat_map(|lf| lf.keys.iter())
+        .map(|&k| ordering.get(k).ok_or(LinearError::UnknownKey(k)))
+        .collect()
+}
+
+/// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
+/// same order), then every diagonal entry once more for damping. Each entry is a dot product
+/// of two Jacobian columns (column-major, so each a contiguous slice).
+fn for_each_entry(
+    positions: &[(usize, usize)],
+    factors: &[LinearFactor],
+    total_dim: usize,
     lambda: f64,
     mut entry: impl FnMut(usize, usize, f64),
-) -> Result<(), LinearError> {
-    let mut block = nalgebra::DMatrix::zeros(0, 0);
+) {
+    let mut at = 0;
     for lf in factors {
-        for (a, &ka) in lf.keys.iter().enumerate() {
-            let (oa, da) = ordering.get(ka).ok_or(LinearError::UnknownKey(ka))?;
-            for (b, &kb) in lf.keys.iter().enumerate() {
-                let (ob, db) = ordering.get(kb).ok_or(LinearError::UnknownKey(kb))?;
+        let blocks = &positions[at..at + lf.keys.len()];
+        at += lf.keys.len();
+        for (ja, &(oa, da)) in lf.jacobians.iter().zip(blocks) {
+            for (jb, &(ob, db)) in lf.jacobians.iter().zip(blocks) {
                 if ob > oa {
                     continue;
                 }
-                block.resize_mut(da, db, 0.0);
-                block.gemm_tr(1.0, &lf.jacobians[a], &lf.jacobians[b], 0.0);
-                for i in 0..da {
-                    for j in 0..db {
-                        if oa == ob && j > i {
-                            continue;
-                        }
-                        entry(oa + i, ob + j, block[(i, j)]);
+                for j in 0..db {
+                    let cb = jb.column(j);
+                    let first = if oa == ob { j } else { 0 };
+                    for i in first..da {
+                        entry(oa + i, ob + j, ja.column(i).dot(&cb));
                     }
                 }
             }
         }
     }
-    for i in 0..ordering.total_dim() {
+    for i in 0..total_dim {
         entry(i, i, lambda);
     }
-    Ok(())
 }
 
 /// The normal equations of one graph structure, with their symbolic factorisation.
 pub struct NormalEquations {
     ordering: Ordering,
+    // The factors' keys and their blocks' places in δ, as `new` found them.
+    keys: Vec<Key>,
+    positions: Vec<(usize, usize)>,
     // The matrix, its pattern fixed; each entry visited lands at `slots[k]` of its values.
     matrix: SparseColMat<usize, f64>,
     slots: Vec<usize>,
@@ -116,10 +130,11 @@ impl NormalEquations {
     /// Analyses the structure of `factors` (linearised anywhere: only their keys matter).
     pub fn new(ordering: Ordering, factors: &[LinearFactor]) -> Result<Self, LinearError> {
         let n = ordering.total_dim();
+        let positions = block_positions(&ordering, factors)?;
         let mut pairs = Vec::new();
-        for_each_entry(&ordering, factors, 0.0, |i, j, _| {
+        for_each_entry(&positions, factors, n, 0.0, |i, j, _| {
             pairs.push(Pair::new(i, j))
-        })?;
+        });
         let (pattern, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
             .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
         // Where each visited entry lives among the values (rows are sorted in each column).
@@ -154,6 +169,11 @@ impl NormalEquations {
         let nnz = pattern.row_idx().len();
         Ok(Self {
             ordering,
+            keys: factors
+                .iter()
+                .flat_map(|lf| lf.keys.iter().copied())
+                .collect(),
+            positions,
             matrix: SparseColMat::new(pattern, vec![0.0; nnz]),
             slots,
             factor: vec![0.0; symbolic.len_val()],
@@ -167,20 +187,27 @@ impl NormalEquations {
         &self.ordering
     }
 
-    /// Solves `(AᵀA + λI) δ = -Aᵀb` for factors linearised at the current values.
+    /// Solves `(AᵀA + λI) δ = -Aᵀb` for factors linearised at the current values: the
+    /// factors `new` analysed, in its order (others are refused).
     pub fn solve(
         &mut self,
         factors: &[LinearFactor],
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
+        let keys = factors.iter().flat_map(|lf| lf.keys.iter().copied());
+        if !keys.eq(self.keys.iter().copied()) {
+            return Err(LinearError::Sparse(
+                "the factors are not those the system was built for".into(),
+            ));
+        }
         let n = self.ordering.total_dim();
         let (values, slots) = (self.matrix.val_mut(), &self.slots);
         values.fill(0.0);
         let mut k = 0;
-        for_each_entry(&self.ordering, factors, lambda, |_, _, v| {
+        for_each_entry(&self.positions, factors, n, lambda, |_, _, v| {
             values[slots[k]] += v;
             k += 1;
-        })?;
+        });
         let par = faer::get_global_parallelism();
         let llt = self
             .symbolic
@@ -195,13 +222,12 @@ impl NormalEquations {
             )
             .map_err(|_| LinearError::NotPositiveDefinite)?;
         let mut rhs = Col::<f64>::zeros(n);
-        for lf in factors {
-            for (a, &key) in lf.keys.iter().enumerate() {
-                let (offset, dim) = self.ordering.get(key).ok_or(LinearError::UnknownKey(key))?;
-                let g = lf.jacobians[a].transpose() * &lf.error;
-                for i in 0..dim {
-                    rhs[offset + i] -= g[i];
-                }
+        let blocks = factors
+            .iter()
+            .flat_map(|lf| lf.jacobians.iter().map(move |j| (j, &lf.error)));
+        for ((jacobian, error), &(offset, dim)) in blocks.zip(&self.positions) {
+            for i in 0..dim {
+                rhs[offset + i] -= jacobian.column(i).dot(error);
             }
         }
         llt.solve_in_place_with_conj(

@@ -155,9 +155,12 @@ impl NoiseModel {
     /// Whitens an error and its Jacobians in place; a robust model also scales both by the
     /// square root of the kernel's weight (GTSAM's reweighting).
     pub fn whiten_system(&self, error: &mut DVector<f64>, jacobians: &mut [DMatrix<f64>]) {
-        *error = &self.sqrt_information * &*error;
+        self.whiten_in_place(error.as_mut_slice());
         for j in jacobians.iter_mut() {
-            *j = &self.sqrt_information * &*j;
+            let rows = j.nrows();
+            for column in j.as_mut_slice().chunks_exact_mut(rows) {
+                self.whiten_in_place(column);
+            }
         }
         if let Some(kernel) = self.robust {
             let w = kernel.weight(error.norm()).sqrt();
@@ -165,6 +168,20 @@ impl NoiseModel {
             for j in jacobians.iter_mut() {
                 *j *= w;
             }
+        }
+    }
+
+    /// `R v` in place, allocating nothing, column by column of the upper-triangular `R`:
+    /// column k adds `v[k]`'s share to the results above it and starts result k, and
+    /// `v[k]` is still unchanged when it is reached.
+    fn whiten_in_place(&self, v: &mut [f64]) {
+        let (n, r) = (v.len(), self.sqrt_information.as_slice());
+        for k in 0..n {
+            let (column, v_k) = (&r[k * n..=k * n + k], v[k]);
+            for (v_i, r_ik) in v[..k].iter_mut().zip(column) {
+                *v_i += r_ik * v_k;
+            }
+            v[k] = column[k] * v_k;
         }
     }
 }
@@ -182,6 +199,19 @@ mod tests {
         let expected = 0.5 * (e.transpose() * cov.clone().try_inverse().unwrap() * &e)[(0, 0)];
         assert!((a.loss(&e) - expected).abs() < 1e-12);
         assert!((b.loss(&e) - expected).abs() < 1e-12);
+    }
+
+    #[test]
+    fn whitening_a_system_in_place_is_the_square_root_information_times_it() {
+        let cov = DMatrix::from_row_slice(3, 3, &[4.0, 1.0, 0.5, 1.0, 2.0, -0.3, 0.5, -0.3, 1.0]);
+        let model = NoiseModel::from_covariance(cov).unwrap();
+        let e = DVector::from_column_slice(&[1.0, -2.0, 0.5]);
+        let j = DMatrix::from_fn(3, 2, |i, c| (i + 2 * c) as f64 - 1.5);
+        let (mut we, mut wj) = (e.clone(), [j.clone()]);
+        model.whiten_system(&mut we, &mut wj);
+        assert!((we - model.whiten(&e)).abs().max() < 1e-12);
+        let expected = &model.sqrt_information * &j;
+        assert!((&wj[0] - expected).abs().max() < 1e-12);
     }
 
     #[test]

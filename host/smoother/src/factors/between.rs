@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{value_of, Factor, FactorError, LieGroup};
+use super::{value_of, Dense, Factor, FactorError, LieGroup};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 
@@ -45,11 +45,12 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
     fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
         let x1: G = value_of(values, self.keys[0])?;
         let x2: G = value_of(values, self.keys[1])?;
-        Ok(self
+        let e = self
             .measured
             .inverse()
             .compose(&x1.inverse().compose(&x2))
-            .log())
+            .log();
+        Ok(e.dynamic_vector())
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
@@ -59,8 +60,8 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
         let e = self.measured.inverse().compose(&relative).log();
         let jr_inv = G::right_jacobian_inverse(&e);
         // Perturbing x₁ on the right moves the relative pose by -Ad(relative⁻¹) δ₁.
-        let j1 = -(&jr_inv * relative.inverse().adjoint());
-        Ok((e, vec![j1, jr_inv]))
+        let j1 = -(jr_inv * relative.inverse().adjoint());
+        Ok((e.dynamic_vector(), vec![j1.dynamic(), jr_inv.dynamic()]))
     }
 }
 

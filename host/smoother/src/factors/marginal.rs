@@ -5,7 +5,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
-use super::{value_of, Factor, FactorError, LieGroup};
+use super::{value_of, Dense, Factor, FactorError, LieGroup};
 use crate::imu::ImuBias;
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
@@ -186,7 +186,7 @@ fn local(
         let x: G = value_of(values, key)?;
         let delta = origin.inverse().compose(&x).log();
         let j = G::right_jacobian_inverse(&delta);
-        Ok((delta, j))
+        Ok((delta.dynamic_vector(), j.dynamic()))
     }
     match origin {
         Variable::Pose2(p) => of::<Pose2>(p, values, key),

@@ -16,7 +16,9 @@ pub use ground_offset::GroundOffsetFactor;
 pub use marginal::MarginalFactor;
 pub use prior::PriorFactor;
 
-use nalgebra::{DMatrix, DVector};
+use std::ops::{Mul, Neg};
+
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
@@ -153,104 +155,104 @@ pub trait Factor: Send + Sync {
     }
 }
 
-/// The Lie-group operations the pose factors need, for Pose2 and Pose3 alike.
+/// The Lie-group operations the pose factors need, for Pose2 and Pose3 alike, at fixed size
+/// (a factor's maths allocates nothing until its result).
 pub trait LieGroup: Copy + Send + Sync + 'static {
     /// Tangent dimension.
     const DIM: usize;
     /// Name, for errors.
     const NAME: &'static str;
+    /// A tangent vector.
+    type Tangent: Dense;
+    /// A linear map of the tangent space (an adjoint, a Jacobian).
+    type TangentMap: Dense + Mul<Output = Self::TangentMap> + Neg<Output = Self::TangentMap>;
     /// `self · other`.
     fn compose(&self, other: &Self) -> Self;
     /// `self⁻¹`.
     fn inverse(&self) -> Self;
     /// Logarithm map.
-    fn log(&self) -> DVector<f64>;
+    fn log(&self) -> Self::Tangent;
     /// Adjoint matrix.
-    fn adjoint(&self) -> DMatrix<f64>;
+    fn adjoint(&self) -> Self::TangentMap;
     /// Inverse right Jacobian at tangent `xi`.
-    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64>;
+    fn right_jacobian_inverse(xi: &Self::Tangent) -> Self::TangentMap;
     /// The value of this type stored in `variable`.
     fn from_variable(variable: &Variable) -> Option<Self>;
 }
 
-fn dmatrix<const R: usize, const C: usize>(m: &nalgebra::SMatrix<f64, R, C>) -> DMatrix<f64> {
-    DMatrix::from_column_slice(R, C, m.as_slice())
+/// A fixed-size matrix or vector, stored by a [`LinearFactor`] as a dynamic one.
+pub trait Dense: Copy {
+    /// As a dynamic matrix.
+    fn dynamic(&self) -> DMatrix<f64>;
+    /// Its entries, column-major, as a dynamic vector.
+    fn dynamic_vector(&self) -> DVector<f64>;
 }
 
-impl LieGroup for Pose2 {
-    const DIM: usize = 3;
-    const NAME: &'static str = "Pose2";
-    fn compose(&self, other: &Self) -> Self {
-        Pose2::compose(self, other)
+impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
+    fn dynamic(&self) -> DMatrix<f64> {
+        DMatrix::from_column_slice(R, C, self.as_slice())
     }
-    fn inverse(&self) -> Self {
-        Pose2::inverse(self)
-    }
-    fn log(&self) -> DVector<f64> {
-        DVector::from_column_slice(Pose2::log(self).as_slice())
-    }
-    fn adjoint(&self) -> DMatrix<f64> {
-        dmatrix(&Pose2::adjoint(self))
-    }
-    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64> {
-        dmatrix(&Pose2::right_jacobian_inverse(
-            &nalgebra::Vector3::from_column_slice(xi.as_slice()),
-        ))
-    }
-    fn from_variable(variable: &Variable) -> Option<Self> {
-        match variable {
-            Variable::Pose2(p) => Some(*p),
-            _ => None,
-        }
+    fn dynamic_vector(&self) -> DVector<f64> {
+        DVector::from_column_slice(self.as_slice())
     }
 }
 
-impl LieGroup for Pose3 {
-    const DIM: usize = 6;
-    const NAME: &'static str = "Pose3";
-    fn compose(&self, other: &Self) -> Self {
-        Pose3::compose(self, other)
-    }
-    fn inverse(&self) -> Self {
-        Pose3::inverse(self)
-    }
-    fn log(&self) -> DVector<f64> {
-        DVector::from_column_slice(Pose3::log(self).as_slice())
-    }
-    fn adjoint(&self) -> DMatrix<f64> {
-        dmatrix(&Pose3::adjoint(self))
-    }
-    fn right_jacobian_inverse(xi: &DVector<f64>) -> DMatrix<f64> {
-        dmatrix(&Pose3::right_jacobian_inverse(
-            &nalgebra::Vector6::from_column_slice(xi.as_slice()),
-        ))
-    }
-    fn from_variable(variable: &Variable) -> Option<Self> {
-        match variable {
-            Variable::Pose3(p) => Some(*p),
-            _ => None,
+/// Implements [`LieGroup`] for a type with its own (inherent) group operations.
+macro_rules! lie_group {
+    ($type:ty, $dim:literal, $name:literal, $variant:ident, $tangent:ty, $map:ty) => {
+        impl LieGroup for $type {
+            const DIM: usize = $dim;
+            const NAME: &'static str = $name;
+            type Tangent = $tangent;
+            type TangentMap = $map;
+            fn compose(&self, other: &Self) -> Self {
+                <$type>::compose(self, other)
+            }
+            fn inverse(&self) -> Self {
+                <$type>::inverse(self)
+            }
+            fn log(&self) -> $tangent {
+                <$type>::log(self)
+            }
+            fn adjoint(&self) -> $map {
+                <$type>::adjoint(self)
+            }
+            fn right_jacobian_inverse(xi: &$tangent) -> $map {
+                <$type>::right_jacobian_inverse(xi)
+            }
+            fn from_variable(variable: &Variable) -> Option<Self> {
+                match variable {
+                    Variable::$variant(p) => Some(*p),
+                    _ => None,
+                }
+            }
         }
-    }
+    };
 }
+
+lie_group!(Pose2, 3, "Pose2", Pose2, Vector3<f64>, Matrix3<f64>);
+lie_group!(Pose3, 6, "Pose3", Pose3, Vector6<f64>, Matrix6<f64>);
 
 /// Velocities are a vector space: composition adds, every Jacobian is the identity.
-impl LieGroup for nalgebra::Vector3<f64> {
+impl LieGroup for Vector3<f64> {
     const DIM: usize = 3;
     const NAME: &'static str = "Velocity";
+    type Tangent = Vector3<f64>;
+    type TangentMap = Matrix3<f64>;
     fn compose(&self, other: &Self) -> Self {
         self + other
     }
     fn inverse(&self) -> Self {
         -self
     }
-    fn log(&self) -> DVector<f64> {
-        DVector::from_column_slice(self.as_slice())
+    fn log(&self) -> Vector3<f64> {
+        *self
     }
-    fn adjoint(&self) -> DMatrix<f64> {
-        DMatrix::identity(3, 3)
+    fn adjoint(&self) -> Matrix3<f64> {
+        Matrix3::identity()
     }
-    fn right_jacobian_inverse(_: &DVector<f64>) -> DMatrix<f64> {
-        DMatrix::identity(3, 3)
+    fn right_jacobian_inverse(_: &Vector3<f64>) -> Matrix3<f64> {
+        Matrix3::identity()
     }
     fn from_variable(variable: &Variable) -> Option<Self> {
         match variable {
@@ -264,6 +266,8 @@ impl LieGroup for nalgebra::Vector3<f64> {
 impl LieGroup for crate::imu::ImuBias {
     const DIM: usize = 6;
     const NAME: &'static str = "ImuBias";
+    type Tangent = Vector6<f64>;
+    type TangentMap = Matrix6<f64>;
     fn compose(&self, other: &Self) -> Self {
         Self {
             accel: self.accel + other.accel,
@@ -276,14 +280,14 @@ impl LieGroup for crate::imu::ImuBias {
             gyro: -self.gyro,
         }
     }
-    fn log(&self) -> DVector<f64> {
-        DVector::from_iterator(6, self.accel.iter().chain(self.gyro.iter()).copied())
+    fn log(&self) -> Vector6<f64> {
+        Vector6::from_iterator(self.accel.iter().chain(self.gyro.iter()).copied())
     }
-    fn adjoint(&self) -> DMatrix<f64> {
-        DMatrix::identity(6, 6)
+    fn adjoint(&self) -> Matrix6<f64> {
+        Matrix6::identity()
     }
-    fn right_jacobian_inverse(_: &DVector<f64>) -> DMatrix<f64> {
-        DMatrix::identity(6, 6)
+    fn right_jacobian_inverse(_: &Vector6<f64>) -> Matrix6<f64> {
+        Matrix6::identity()
     }
     fn from_variable(variable: &Variable) -> Option<Self> {
         match variable {

@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{value_of, Factor, FactorError, LieGroup};
+use super::{value_of, Dense, Factor, FactorError, LieGroup};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 
@@ -39,14 +39,14 @@ impl<G: LieGroup> Factor for PriorFactor<G> {
 
     fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
         let x: G = value_of(values, self.keys[0])?;
-        Ok(self.prior.inverse().compose(&x).log())
+        Ok(self.prior.inverse().compose(&x).log().dynamic_vector())
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let x: G = value_of(values, self.keys[0])?;
         let e = self.prior.inverse().compose(&x).log();
         let j = G::right_jacobian_inverse(&e);
-        Ok((e, vec![j]))
+        Ok((e.dynamic_vector(), vec![j.dynamic()]))
     }
 }
 
