@@ -2,17 +2,19 @@
 //!
 //! The sparsity pattern depends only on which variables each factor touches, so it, its
 //! fill-reducing (AMD) ordering and its symbolic Cholesky factorisation are computed once per
-//! graph; each iteration only refills the numbers and factorises them.
+//! graph, from the graph of its variables rather than of their scalars; each iteration only
+//! refills the numbers and factorises them.
 
 use std::collections::HashMap;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::perm::PermRef;
 use faer::prelude::*;
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
 };
-use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::{amd, SupernodalThreshold};
 use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 use faer::{Conj, Side};
 use nalgebra::DVector;
@@ -111,6 +113,91 @@ fn for_each_entry(
     }
 }
 
+/// Which variables share a factor: the lower triangle of a symmetric pattern over the
+/// variables in δ's order, each with itself. A variable's entries share their pattern, so
+/// the scalar system's pattern and ordering follow from this one, at a 36th of the work
+/// for poses in 3-D.
+struct VariableGraph {
+    // Each variable's (offset, dim) in δ, by offset.
+    variables: Vec<(usize, usize)>,
+    pattern: SymbolicSparseColMat<usize>,
+}
+
+impl VariableGraph {
+    fn new(
+        ordering: &Ordering,
+        factors: &[LinearFactor],
+        positions: &[(usize, usize)],
+    ) -> Result<Self, LinearError> {
+        let mut variables: Vec<(usize, usize)> = ordering.offsets.values().copied().collect();
+        variables.sort_unstable();
+        let index = |offset: usize| variables.partition_point(|&(o, _)| o < offset);
+        let mut pairs: Vec<_> = (0..variables.len()).map(|v| Pair::new(v, v)).collect();
+        let mut at = 0;
+        for lf in factors {
+            let blocks = &positions[at..at + lf.keys.len()];
+            at += lf.keys.len();
+            for &(oa, _) in blocks {
+                for &(ob, _) in blocks.iter().filter(|&&(ob, _)| ob <= oa) {
+                    pairs.push(Pair::new(index(oa), index(ob)));
+                }
+            }
+        }
+        let m = variables.len();
+        let (pattern, _) = SymbolicSparseColMat::try_new_from_indices(m, m, &pairs)
+            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        Ok(Self { variables, pattern })
+    }
+
+    /// The variables sharing a factor with variable `v`, from `v` on.
+    fn below(&self, v: usize) -> &[usize] {
+        let (col_ptr, row_idx) = (self.pattern.col_ptr(), self.pattern.row_idx());
+        &row_idx[col_ptr[v]..col_ptr[v + 1]]
+    }
+
+    /// The lower triangle of `AᵀA`'s pattern, `n` by `n`: every entry of each pair's block.
+    fn scalar_pattern(&self, n: usize) -> SymbolicSparseColMat<usize> {
+        let (mut col_ptr, mut row_idx) = (vec![0], Vec::new());
+        for (b, &(_, db)) in self.variables.iter().enumerate() {
+            for j in 0..db {
+                for &a in self.below(b) {
+                    let (oa, da) = self.variables[a];
+                    let first = if a == b { j } else { 0 };
+                    row_idx.extend(oa + first..oa + da);
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+        SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx)
+    }
+
+    /// The fill-reducing ordering of δ, by AMD on the variables, each variable's entries
+    /// kept together: (forward, from new position to old; inverse).
+    fn amd(&self, n: usize) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
+        let m = self.variables.len();
+        let (mut order, mut order_inv) = (vec![0usize; m], vec![0usize; m]);
+        let nnz = self.pattern.row_idx().len();
+        let mut scratch = MemBuffer::new(amd::order_scratch::<usize>(m, nnz));
+        amd::order(
+            &mut order,
+            &mut order_inv,
+            self.pattern.as_ref(),
+            amd::Control::default(),
+            MemStack::new(&mut scratch),
+        )
+        .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let mut forward = Vec::with_capacity(n);
+        for &(offset, dim) in order.iter().map(|&v| &self.variables[v]) {
+            forward.extend(offset..offset + dim);
+        }
+        let mut inverse = vec![0; n];
+        for (new, &old) in forward.iter().enumerate() {
+            inverse[old] = new;
+        }
+        Ok((forward, inverse))
+    }
+}
+
 /// The normal equations of one graph structure, with their symbolic factorisation.
 pub struct NormalEquations {
     ordering: Ordering,
@@ -131,32 +218,26 @@ impl NormalEquations {
     pub fn new(ordering: Ordering, factors: &[LinearFactor]) -> Result<Self, LinearError> {
         let n = ordering.total_dim();
         let positions = block_positions(&ordering, factors)?;
-        let mut pairs = Vec::new();
-        for_each_entry(&positions, factors, n, 0.0, |i, j, _| {
-            pairs.push(Pair::new(i, j))
-        });
-        let (pattern, _) = SymbolicSparseColMat::try_new_from_indices(n, n, &pairs)
-            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let graph = VariableGraph::new(&ordering, factors, &positions)?;
+        let pattern = graph.scalar_pattern(n);
         // Where each visited entry lives among the values (rows are sorted in each column).
         let (col_ptr, row_idx) = (pattern.col_ptr(), pattern.row_idx());
-        let slots = pairs
-            .iter()
-            .map(|p| {
-                let (start, end) = (col_ptr[p.col], col_ptr[p.col + 1]);
-                let offset = row_idx[start..end].binary_search(&p.row).unwrap_or(0);
-                start + offset
-            })
-            .collect();
+        let mut slots = Vec::new();
+        for_each_entry(&positions, factors, n, 0.0, |i, j, _| {
+            let (start, end) = (col_ptr[j], col_ptr[j + 1]);
+            slots.push(start + row_idx[start..end].binary_search(&i).unwrap_or(0));
+        });
         // Pose graphs are chains of 3×3 or 6×6 blocks: the supernodal factorisation's dense
         // kernels beat the simplicial one that faer's heuristic picks for such sparse factors.
         let params = CholeskySymbolicParams {
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
             ..Default::default()
         };
+        let (forward, inverse) = graph.amd(n)?;
         let symbolic = factorize_symbolic_cholesky(
             pattern.as_ref(),
             Side::Lower,
-            SymmetricOrdering::Amd,
+            SymmetricOrdering::Custom(PermRef::new_checked(&forward, &inverse, n)),
             params,
         )
         .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
