@@ -12,9 +12,15 @@ fn groundenc(args: &[&str]) -> Value {
     serde_json::from_slice(&common::stdout(common::run(args))).unwrap()
 }
 
+/// `eval-model --json` on the test split, run once for the tests that read it.
+fn test_split_table() -> &'static Value {
+    static TABLE: std::sync::OnceLock<Value> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| groundenc(&["eval-model", "--json"]))
+}
+
 #[test]
 fn eval_model_prints_the_table_of_every_model_per_environment() {
-    let table = groundenc(&["eval-model", "--json"]);
+    let table = test_split_table();
     assert!(table["metric"].as_str().unwrap().contains("RMSE"));
     let models = [
         "engineered",
@@ -64,6 +70,83 @@ fn eval_model_prints_the_table_of_every_model_per_environment() {
         judged.iter().any(|s| s == "factory-l-shape-9303-over-9302"),
         "{judged:?}"
     );
+}
+
+/// The first `count` numbers in `text` after `before`.
+fn numbers_after(text: &str, before: &str, count: usize) -> Vec<f64> {
+    let at = text
+        .find(before)
+        .unwrap_or_else(|| panic!("README: no {before:?}"))
+        + before.len();
+    text[at..]
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .filter_map(|w| w.trim_end_matches('.').parse().ok())
+        .take(count)
+        .collect()
+}
+
+/// The cells of the README's table row that starts with `label`, as numbers.
+fn row_of(readme: &str, label: &str) -> Vec<f64> {
+    let line = readme
+        .lines()
+        .find(|l| l.starts_with(label))
+        .unwrap_or_else(|| panic!("README: no row {label:?}"));
+    line.split('|')
+        .skip(2)
+        .filter(|c| !c.trim().is_empty())
+        .map(|c| c.trim().trim_matches('*').parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn the_readmes_test_split_figures_are_what_eval_model_prints() {
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    let combined = &test_split_table()["combined"];
+    let models = [
+        "engineered",
+        "engineered_window",
+        "zeroth",
+        "linear",
+        "nonlinear",
+    ];
+    // Printed to 0.01 cm and 1 %: a change beyond the rounding fails here.
+    let close = |printed: f64, measured: f64, step: f64| (printed - measured).abs() <= step;
+    let accepted = combined["accepted"].as_u64().unwrap();
+    let revisits = combined["revisits"].as_u64().unwrap();
+    let label = format!("| on the {accepted} of {revisits} revisits the gates accept |");
+    for (row, key) in [
+        (label.as_str(), "rmse_accepted_cm"),
+        ("| on every revisit |", "rmse_all_cm"),
+    ] {
+        let printed = row_of(&readme, row);
+        assert_eq!(printed.len(), models.len(), "{row}");
+        for (cm, model) in printed.iter().zip(models) {
+            let measured = combined[key][model].as_f64().unwrap();
+            assert!(
+                close(*cm, measured, 0.01),
+                "README {row} {model}: {cm} cm, eval-model {measured:.3}"
+            );
+        }
+    }
+    // "precision within 5 cm is 81 %, 70 % of the accepted errors are within 2 σ, and they
+    // accept 10 of the 2577 negatives"
+    let said = numbers_after(&readme, "precision within 5 cm is", 5);
+    let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
+    assert!(
+        close(said[0], share("precision_5cm"), 1.0),
+        "precision: {said:?}"
+    );
+    assert!(
+        close(said[1], share("within_2sigma"), 1.0),
+        "within 2 sigma: {said:?}"
+    );
+    assert_eq!(
+        said[3],
+        combined["false_accepts"].as_f64().unwrap(),
+        "{said:?}"
+    );
+    assert_eq!(said[4], combined["negatives"].as_f64().unwrap(), "{said:?}");
 }
 
 #[test]
