@@ -46,6 +46,7 @@ use crate::closures::{
 use crate::measurement::Measurement;
 
 mod keyframes;
+use keyframes::GapTurn;
 mod loop_closures;
 
 /// Gravity, m/s².
@@ -421,6 +422,8 @@ pub struct Localizer<'m> {
     pending_factors: FactorGraph,
     /// The closures whose factors are in `pending_factors`.
     pending_closures: Vec<usize>,
+    // The IMU's turns across gaps, for the next keyframe's update.
+    pending_turns: Vec<GapTurn>,
     counts: Counts,
     model_s: f64,
     keyframe_latencies_s: Vec<f64>,
@@ -470,6 +473,7 @@ impl<'m> Localizer<'m> {
             submaps: Vec::new(),
             closures: Vec::new(),
             pending_factors: FactorGraph::new(),
+            pending_turns: Vec::new(),
             pending_closures: Vec::new(),
             counts: Counts::default(),
             model_s: 0.0,
@@ -705,8 +709,12 @@ impl<'m> Localizer<'m> {
             .rev()
             .find_map(|(a, k)| k.reported_orientation.map(|q| (a, q)));
         if let Some((a, before)) = before {
-            self.pending_factors
-                .extend(keyframes::turn_across_gap(a, b, before, after));
+            self.pending_turns.push(GapTurn {
+                a,
+                b,
+                before,
+                after,
+            });
         }
     }
 
@@ -814,6 +822,63 @@ impl<'m> Localizer<'m> {
         }
     }
 
+    /// The loop closures and gap turns still waiting when the stream ends; turns the
+    /// smoother refuses along with the closures go in again on their own.
+    fn enter_last_factors(&mut self, events: &mut Vec<Event>) {
+        let turns = std::mem::take(&mut self.pending_turns);
+        let turn_graph = |turns: &[GapTurn]| {
+            let mut graph = FactorGraph::new();
+            for turn in turns {
+                graph.extend(turn.factor());
+            }
+            graph
+        };
+        if !self.pending_factors.is_empty() {
+            let mut graph = std::mem::take(&mut self.pending_factors);
+            graph.extend(turn_graph(&turns));
+            match self.isam.update(graph, Values::new()) {
+                Ok(_) => return self.closures_entered(events),
+                Err(e) => {
+                    self.counts.update_failures += 1;
+                    self.closures_refused();
+                    tracing::warn!("the last loop closures were refused: {e}");
+                }
+            }
+        }
+        if !turns.is_empty() {
+            if let Err(e) = self.isam.update(turn_graph(&turns), Values::new()) {
+                self.counts.update_failures += 1;
+                tracing::warn!("the last turn across a gap was refused: {e}");
+            }
+        }
+    }
+
+    /// Relinearises everything a few times at the end, to the optimum. A relinearisation
+    /// that leaves the system indeterminate changes nothing, and would again: it ends
+    /// this, counted and said.
+    fn relinearize_to_the_end(&mut self) {
+        for _ in 0..10 {
+            if self.isam.is_empty() {
+                return;
+            }
+            match self.isam.relinearize_all() {
+                Ok(report) if report.relinearization_skipped => {
+                    self.counts.relinearizations_skipped += 1;
+                    tracing::warn!(
+                        "the final relinearisation left the system indeterminate; the estimate stays at the last linearisation"
+                    );
+                    return;
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    self.counts.update_failures += 1;
+                    tracing::warn!("the final relinearisation was refused: {e}");
+                    return;
+                }
+            }
+        }
+    }
+
     /// Makes a keyframe at `time_s` (the wheel at `distance_m`), or finds the one there;
     /// `None` when the smoother refused it.
     fn keyframe(&mut self, time_s: f64, distance_m: f64, events: &mut Vec<Event>) -> Option<usize> {
@@ -837,6 +902,8 @@ impl<'m> Localizer<'m> {
             let (graph, values) = self.keyframe_factors(k, time_s, distance_m);
             result = self.isam.update(graph, values);
         }
+        // In, or refused with the keyframe itself.
+        self.pending_turns.clear();
         if result.is_ok() {
             self.closures_entered(events);
         }
@@ -996,22 +1063,8 @@ impl<'m> Localizer<'m> {
                 self.keyframe(t, d, &mut events);
             }
         }
-        if !self.pending_factors.is_empty() {
-            let closures = std::mem::take(&mut self.pending_factors);
-            match self.isam.update(closures, Values::new()) {
-                Ok(_) => self.closures_entered(&mut events),
-                Err(e) => {
-                    self.counts.update_failures += 1;
-                    self.closures_refused();
-                    tracing::warn!("the last loop closures were refused: {e}");
-                }
-            }
-        }
-        for _ in 0..10 {
-            if self.isam.is_empty() || self.isam.relinearize_all().is_err() {
-                break;
-            }
-        }
+        self.enter_last_factors(&mut events);
+        self.relinearize_to_the_end();
         for c in &mut self.closures {
             if c.status == ClosureStatus::Pending {
                 c.status = ClosureStatus::Unsupported;
@@ -1059,5 +1112,53 @@ fn stamped(time_s: f64, pose: &Pose3) -> StampedPose {
         time_s,
         position_m: pose.t,
         rotation: pose.rot,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::evaluate::{run_ate, NamedSequence};
+    use crate::measurement::from_sequence;
+    use groundenc_sim::scene::Environment;
+    use groundenc_sim::sequence::{simulate, SequenceConfig};
+    use groundenc_sim::trajectory::PathKind;
+
+    #[test]
+    fn a_turn_across_a_gap_survives_the_smoother_refusing_the_closures_beside_it() {
+        // The factory L's IMU and wheel lost over the end of its turn (as in
+        // `tests/localize.rs`): the IMU's own orientations either side give the turn.
+        let config = SequenceConfig::new(Environment::Factory, PathKind::LShape, 7301);
+        let sequence = NamedSequence {
+            name: "factory-l".into(),
+            environment: "factory".into(),
+            sequence: simulate(&config).sequence,
+            radar: RadarSettings::NOGGIN_500,
+        };
+        let lost_s = 13.6..14.8;
+        let stream = from_sequence(&sequence.sequence)
+            .into_iter()
+            .filter(|m| matches!(m, Measurement::Trace { .. }) || !lost_s.contains(&m.time_s()));
+        let mut localizer =
+            Localizer::new(LocalizerConfig::default(), Method::Odometry, sequence.radar);
+        let mut poisoned = false;
+        for m in stream {
+            localizer.push(m);
+            if !poisoned && !localizer.pending_turns.is_empty() {
+                // A closure the smoother must refuse, waiting beside the turn: it names a
+                // keyframe that does not exist.
+                let noise = NoiseModel::diagonal(&[1.0; 6]).unwrap();
+                let closure =
+                    BetweenFactor::new(pose_key(0), pose_key(1 << 20), Pose3::identity(), noise);
+                localizer.pending_factors.add(closure).unwrap();
+                poisoned = true;
+            }
+        }
+        assert!(poisoned, "no turn across the gap");
+        let run = localizer.finish();
+        assert_eq!(run.counts.update_failures, 1, "{:?}", run.counts);
+        // With the turn 0.10 m; without it (the last rate held) 1.16 m.
+        let ate_m = run_ate(&sequence, &run).unwrap().stats.rmse_m;
+        assert!(ate_m < 0.3, "ATE {ate_m:.3} m");
     }
 }

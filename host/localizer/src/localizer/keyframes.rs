@@ -130,6 +130,9 @@ impl Localizer<'_> {
                 }),
             ),
         );
+        for turn in &self.pending_turns {
+            graph.extend(turn.factor());
+        }
         (graph, values)
     }
 
@@ -208,27 +211,33 @@ impl Localizer<'_> {
 /// (its datasheet), and over a gap of a second or two most of that error is common to both.
 const REPORTED_TURN_SIGMA_RAD: f64 = 0.01;
 
-/// The IMU's own turn across a gap, as a factor between the keyframes on either side:
-/// `before` and `after` are its orientations at `a` and `b`; the travel is left to the
-/// bridge (a sigma of a kilometre).
-pub(super) fn turn_across_gap(
-    a: usize,
-    b: usize,
-    before: UnitQuaternion<f64>,
-    after: UnitQuaternion<f64>,
-) -> FactorGraph {
-    let mut graph = FactorGraph::new();
-    let s = REPORTED_TURN_SIGMA_RAD;
-    add(
-        &mut graph,
-        BetweenFactor::new(
-            pose_key(a),
-            pose_key(b),
-            Pose3::new(before.inverse() * after, Vector3::zeros()),
-            NoiseModel::diagonal(&[s, s, s, 1e3, 1e3, 1e3]).expect("positive sigmas"),
-        ),
-    );
-    graph
+/// The IMU's own turn across a gap, between the keyframes on either side: its orientations
+/// `before` at keyframe `a` and `after` at `b`. It goes in with the next keyframe's own
+/// factors, so that a loop closure the smoother refuses does not take it along.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct GapTurn {
+    pub a: usize,
+    pub b: usize,
+    pub before: UnitQuaternion<f64>,
+    pub after: UnitQuaternion<f64>,
+}
+
+impl GapTurn {
+    /// The turn as a factor; the travel is left to the bridge (a sigma of a kilometre).
+    pub fn factor(&self) -> FactorGraph {
+        let mut graph = FactorGraph::new();
+        let s = REPORTED_TURN_SIGMA_RAD;
+        add(
+            &mut graph,
+            BetweenFactor::new(
+                pose_key(self.a),
+                pose_key(self.b),
+                Pose3::new(self.before.inverse() * self.after, Vector3::zeros()),
+                NoiseModel::diagonal(&[s, s, s, 1e3, 1e3, 1e3]).expect("positive sigmas"),
+            ),
+        );
+        graph
+    }
 }
 
 /// Adds a factor the keyframe logic built: its keys are distinct and its noise has its
