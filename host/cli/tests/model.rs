@@ -12,6 +12,15 @@ fn groundenc(args: &[&str]) -> Value {
     serde_json::from_slice(&common::stdout(common::run(args))).unwrap()
 }
 
+/// The models `eval-model` reports, in the README's column order.
+const MODELS: [&str; 5] = [
+    "engineered",
+    "engineered_window",
+    "zeroth",
+    "linear",
+    "nonlinear",
+];
+
 /// `eval-model --json` on the test split, run once for the tests that read it.
 fn test_split_table() -> &'static Value {
     static TABLE: std::sync::OnceLock<Value> = std::sync::OnceLock::new();
@@ -22,19 +31,12 @@ fn test_split_table() -> &'static Value {
 fn eval_model_prints_the_table_of_every_model_per_environment() {
     let table = test_split_table();
     assert!(table["metric"].as_str().unwrap().contains("RMSE"));
-    let models = [
-        "engineered",
-        "engineered_window",
-        "zeroth",
-        "linear",
-        "nonlinear",
-    ];
     let rows = ["basement", "factory", "garage"]
         .map(|env| (env, &table["environments"][env]))
         .into_iter()
         .chain([("combined", &table["combined"])]);
     for (env, row) in rows {
-        for model in models {
+        for model in MODELS {
             let cm = row["rmse_all_cm"][model].as_f64();
             assert!(
                 cm.is_some_and(|v| v > 0.0 && v < 300.0),
@@ -103,13 +105,6 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
     let readme =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
     let combined = &test_split_table()["combined"];
-    let models = [
-        "engineered",
-        "engineered_window",
-        "zeroth",
-        "linear",
-        "nonlinear",
-    ];
     // Printed to 0.01 cm and 1 %: a change beyond the rounding fails here.
     let close = |printed: f64, measured: f64, step: f64| (printed - measured).abs() <= step;
     let accepted = combined["accepted"].as_u64().unwrap();
@@ -120,8 +115,8 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
         ("| on every revisit |", "rmse_all_cm"),
     ] {
         let printed = row_of(&readme, row);
-        assert_eq!(printed.len(), models.len(), "{row}");
-        for (cm, model) in printed.iter().zip(models) {
+        assert_eq!(printed.len(), MODELS.len(), "{row}");
+        for (cm, model) in printed.iter().zip(MODELS) {
             let measured = combined[key][model].as_f64().unwrap();
             assert!(
                 close(*cm, measured, 0.01),
