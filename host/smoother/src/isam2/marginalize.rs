@@ -126,19 +126,17 @@ impl Isam2 {
     /// hold them in their separators) and the paths to the roots, the leaving variables
     /// ordered first, so that they end at the bottom. Returns how many were re-eliminated.
     fn sink(&mut self, leaving: &[bool]) -> Result<usize, Isam2Error> {
-        let mut marked = leaving.to_vec();
+        let first: Vec<usize> = (0..leaving.len()).filter(|&v| leaving[v]).collect();
+        let mut marked = first.clone();
         let mut stack = self.cliques_of(leaving);
         while let Some(c) = stack.pop() {
             let clique = self.clique(c);
-            for &v in &clique.frontals {
-                marked[v] = true;
-            }
+            marked.extend_from_slice(&clique.frontals);
             stack.extend_from_slice(&clique.children);
         }
-        let group: Vec<u8> = leaving.iter().map(|&g| if g { 0 } else { 1 }).collect();
         let nothing_new = self.checkpoint();
         Ok(self
-            .reeliminate(&nothing_new, &marked, &group, 0, &[])?
+            .reeliminate(&nothing_new, &marked, &first, &[], 0, &[])?
             .reeliminated)
     }
 

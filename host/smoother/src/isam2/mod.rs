@@ -10,6 +10,7 @@
 
 mod bayes_tree;
 mod dense;
+mod flags;
 mod hessian;
 mod marginalize;
 mod ordering;
@@ -24,6 +25,7 @@ use crate::graph::FactorGraph;
 use crate::values::{Key, Values};
 use crate::variables::Variable;
 use bayes_tree::{clear_positions, eliminate, Clique, Indeterminate, Scratch, NONE};
+use flags::Flags;
 use hessian::HessianFactor;
 pub use marginalize::MarginalizationReport;
 
@@ -184,6 +186,12 @@ pub struct Isam2 {
     roots: Vec<usize>,
     updates: usize,
     scratch: Scratch,
+    // Kept between updates (each use clears what it marked): cliques taken down, factors
+    // gathered, cliques made anew, variables whose step changed.
+    removed: Flags,
+    seen: Flags,
+    replaced: Flags,
+    changed: Flags,
 }
 
 /// Which variables an update relinearises.
@@ -227,6 +235,10 @@ impl Isam2 {
             roots: Vec::new(),
             updates: 0,
             scratch: Scratch::default(),
+            removed: Flags::default(),
+            seen: Flags::default(),
+            replaced: Flags::default(),
+            changed: Flags::default(),
         }
     }
 
@@ -383,16 +395,13 @@ impl Isam2 {
         checkpoint: &Checkpoint,
         relinearize: Relinearize,
     ) -> Result<UpdateReport, Isam2Error> {
-        let n = self.keys.len();
-        let mut marked = vec![false; n];
         // The new factors' variables are ordered last.
-        let mut group = vec![1; n];
-        for vars in &self.factor_vars[checkpoint.factors..] {
-            for &v in vars {
-                marked[v] = true;
-                group[v] = 2;
-            }
-        }
+        let last: Vec<usize> = self.factor_vars[checkpoint.factors..]
+            .iter()
+            .flatten()
+            .copied()
+            .collect();
+        let mut marked = last.clone();
         // Fluid relinearisation: the variables whose step outgrew the threshold, and every
         // variable sharing a factor with one, are re-eliminated.
         let mut relinearized = Vec::new();
@@ -411,7 +420,7 @@ impl Isam2 {
             }
         }
         let undo = self.move_to_estimate(&relinearized, &mut marked);
-        let result = self.reeliminate(checkpoint, &marked, &group, relinearized.len(), &[]);
+        let result = self.reeliminate(checkpoint, &marked, &[], &last, relinearized.len(), &[]);
         if result.is_err() {
             self.restore(undo);
         }
@@ -419,11 +428,12 @@ impl Isam2 {
     }
 
     /// Relinearises `vars` at their estimates and marks every variable that shares a factor
-    /// with one. Returns what [`Isam2::restore`] needs to undo it.
+    /// with one (into `marked`, repeats allowed). Returns what [`Isam2::restore`] needs to
+    /// undo it.
     fn move_to_estimate(
         &mut self,
         vars: &[usize],
-        marked: &mut [bool],
+        marked: &mut Vec<usize>,
     ) -> Vec<(usize, Variable, DVector<f64>)> {
         let mut undo = Vec::with_capacity(vars.len());
         for &v in vars {
@@ -434,9 +444,7 @@ impl Isam2 {
             self.theta.insert(self.keys[v], moved);
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
-                for &u in &self.factor_vars[f] {
-                    marked[u] = true;
-                }
+                marked.extend_from_slice(&self.factor_vars[f]);
             }
         }
         undo
@@ -453,21 +461,27 @@ impl Isam2 {
         }
     }
 
+    /// Re-eliminates the cliques holding the `marked` variables (repeats allowed) and the
+    /// paths to their roots, with the new variables since `checkpoint`; in the new order
+    /// the variables `first` come first and `last` last. `excluded` factors are left out.
     fn reeliminate(
         &mut self,
         checkpoint: &Checkpoint,
-        marked: &[bool],
-        group: &[u8],
+        marked: &[usize],
+        first: &[usize],
+        last: &[usize],
         relinearized: usize,
         excluded: &[usize],
     ) -> Result<UpdateReport, Isam2Error> {
-        // The top: every clique holding a marked variable, and the path to its root.
+        // The top: every clique holding a marked variable, and the path to its root (taken
+        // in the variables' order, so that the same marks give the same tree).
+        let mut marked = marked.to_vec();
+        marked.sort_unstable();
+        marked.dedup();
         let mut removed = Vec::new();
-        let mut is_removed = vec![false; self.cliques.len()];
-        for v in (0..checkpoint.variables).filter(|&v| marked[v]) {
+        for &v in marked.iter().filter(|&&v| v < checkpoint.variables) {
             let mut c = self.var_clique[v];
-            while c != NONE && !is_removed[c] {
-                is_removed[c] = true;
+            while c != NONE && self.removed.mark(c) {
                 removed.push(c);
                 c = self.clique(c).parent;
             }
@@ -478,41 +492,52 @@ impl Isam2 {
             .chain(checkpoint.variables..self.keys.len())
             .collect();
         affected.sort_unstable();
-        let mut is_affected = vec![false; self.keys.len()];
-        for &v in &affected {
-            is_affected[v] = true;
+        // Each affected variable's place in `affected`; `NONE` for the rest.
+        for (i, &v) in affected.iter().enumerate() {
+            self.scratch.index[v] = i;
         }
         let orphans: Vec<usize> = removed
             .iter()
             .flat_map(|&c| self.clique(c).children.iter().copied())
-            .filter(|&c| !is_removed[c])
+            .filter(|&c| !self.removed.contains(c))
             .collect();
         // The factors wholly inside the top, linearised at theta, less those being removed.
         let mut inside = Vec::new();
-        let mut seen = vec![false; self.factors.len()];
         for &f in excluded {
-            seen[f] = true;
+            self.seen.mark(f);
         }
         for &v in &affected {
             for &f in &self.var_factors[v] {
-                if !seen[f] && self.factor_vars[f].iter().all(|&u| is_affected[u]) {
-                    seen[f] = true;
+                let within = self.factor_vars[f]
+                    .iter()
+                    .all(|&u| self.scratch.index[u] != NONE);
+                if within && self.seen.mark(f) {
                     inside.push(f);
                 }
             }
         }
-        for &f in &inside {
-            self.linearize(f)?;
+        self.seen.clear();
+        if let Err(e) = inside.iter().try_for_each(|&f| self.linearize(f)) {
+            for &v in &affected {
+                self.scratch.index[v] = NONE;
+            }
+            self.removed.clear();
+            return Err(e);
+        }
+        let mut groups = vec![1u8; affected.len()];
+        for (vars, group) in [(first, 0u8), (last, 2u8)] {
+            for &v in vars {
+                if let Some(&i) = self.scratch.index.get(v).filter(|&&i| i != NONE) {
+                    groups[i] = group;
+                }
+            }
         }
         let pool: Vec<&HessianFactor> = inside
             .iter()
             .filter_map(|&f| self.linear[f].as_ref())
             .chain(orphans.iter().map(|&c| &live(&self.cliques, c).marginal))
             .collect();
-        // Order the top (new factors' variables last) and eliminate it.
-        for (i, &v) in affected.iter().enumerate() {
-            self.scratch.index[v] = i;
-        }
+        // Order the top (`first` first, `last` last) and eliminate it.
         let mut local_vars = Vec::new();
         let mut starts = vec![0];
         for f in &pool {
@@ -522,7 +547,6 @@ impl Isam2 {
         for &v in &affected {
             self.scratch.index[v] = NONE;
         }
-        let groups: Vec<u8> = affected.iter().map(|&v| group[v]).collect();
         let order: Vec<usize> =
             ordering::constrained_minimum_degree(affected.len(), &local_vars, &starts, &groups)
                 .into_iter()
@@ -533,6 +557,7 @@ impl Isam2 {
             Ok(c) => c,
             Err(Indeterminate(v)) => {
                 clear_positions(&order, &mut self.scratch);
+                self.removed.clear();
                 return Err(Isam2Error::Indeterminate(self.keys[v]));
             }
         };
@@ -553,9 +578,10 @@ impl Isam2 {
             self.cliques[c] = None;
             self.free.push(c);
         }
-        self.roots.retain(|&r| !is_removed[r]);
+        let removed_flags = &self.removed;
+        self.roots.retain(|&r| !removed_flags.contains(r));
+        self.removed.clear();
         let ids: Vec<usize> = new_cliques.iter().map(|_| self.allocate()).collect();
-        let mut replaced = vec![false; self.cliques.len()];
         for (clique, &id) in new_cliques.into_iter().zip(&ids) {
             for &v in &clique.frontals {
                 self.var_clique[v] = id;
@@ -569,7 +595,7 @@ impl Isam2 {
                 self.roots.push(id);
             }
             let children = clique.children.iter().map(|&c| ids[c]).collect();
-            replaced[id] = true;
+            self.replaced.mark(id);
             self.cliques[id] = Some(Clique {
                 parent,
                 children,
@@ -581,7 +607,8 @@ impl Isam2 {
             self.clique_mut(orphan).parent = parent;
             self.clique_mut(parent).children.push(orphan);
         }
-        let back_substituted = self.back_substitute(&replaced);
+        let back_substituted = self.back_substitute();
+        self.replaced.clear();
         Ok(UpdateReport {
             relinearized,
             reeliminated: order.len(),
@@ -608,14 +635,12 @@ impl Isam2 {
         gone.sort_unstable();
         gone.dedup();
         let n = self.keys.len();
-        let mut marked = vec![false; n];
-        for &f in &gone {
-            for &v in &self.factor_vars[f] {
-                marked[v] = true;
-            }
-        }
+        let marked: Vec<usize> = gone
+            .iter()
+            .flat_map(|&f| self.factor_vars[f].clone())
+            .collect();
         let nothing_new = self.checkpoint();
-        let report = self.reeliminate(&nothing_new, &marked, &vec![1; n], 0, &gone)?;
+        let report = self.reeliminate(&nothing_new, &marked, &[], &[], 0, &gone)?;
         let mut dead_factor = vec![false; self.factors.len()];
         for &f in &gone {
             dead_factor[f] = true;
@@ -723,16 +748,15 @@ impl Isam2 {
     /// moved by less than the threshold is kept as it was and does not propagate, so the
     /// descent stops where the solution no longer changes. Returns how many cliques were
     /// recomputed.
-    fn back_substitute(&mut self, replaced: &[bool]) -> usize {
+    fn back_substitute(&mut self) -> usize {
         let threshold = self.params.wildfire_threshold;
-        let mut changed = vec![false; self.keys.len()];
         let mut stack = self.roots.clone();
         let mut count = 0;
         let mut step = Vec::new();
         while let Some(c) = stack.pop() {
             let clique = live(&self.cliques, c);
-            let is_replaced = replaced.get(c).copied().unwrap_or(false);
-            if !is_replaced && !clique.separator.iter().any(|&v| changed[v]) {
+            let is_replaced = self.replaced.contains(c);
+            if !is_replaced && !clique.separator.iter().any(|&v| self.changed.contains(v)) {
                 continue;
             }
             count += 1;
@@ -746,12 +770,13 @@ impl Isam2 {
             });
             if is_replaced || moved {
                 for &v in &clique.frontals {
-                    changed[v] = true;
+                    self.changed.mark(v);
                 }
                 write_step(&clique.frontals, &step, &mut self.delta);
             }
             stack.extend_from_slice(&clique.children);
         }
+        self.changed.clear();
         count
     }
 
