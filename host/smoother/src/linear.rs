@@ -115,8 +115,8 @@ fn for_each_entry(
 
 /// Which variables share a factor: the lower triangle of a symmetric pattern over the
 /// variables in δ's order, each with itself. A variable's entries share their pattern, so
-/// the scalar system's pattern and ordering follow from this one, at a 36th of the work
-/// for poses in 3-D.
+/// the scalar system's pattern and ordering follow from this one, which has a 36th of the
+/// entries for poses in 3-D (6×6 blocks).
 struct VariableGraph {
     // Each variable's (offset, dim) in δ, by offset.
     variables: Vec<(usize, usize)>,
