@@ -2,6 +2,7 @@
 //! pose per update), GTSAM's conventions.
 
 use anyhow::{Context, Result};
+use groundenc_localizer::evaluate::Latency;
 use groundenc_smoother::g2o::G2oProblem;
 use groundenc_smoother::isam2::{Isam2, Isam2Params, RelinearizationThresholds};
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
@@ -179,7 +180,7 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
         }
     }
     let finish_cpu_s = thread_cpu_s() - cpu;
-    let ms: Vec<f64> = update_s.iter().map(|s| 1e3 * s).collect();
+    let latency = Latency::of(&update_s);
     Ok(Outcome {
         values: isam.calculate_estimate(),
         initial_error: graph.error(&problem.values)?,
@@ -187,22 +188,13 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
         fields: serde_json::json!({
             "solve_cpu_s": update_s.iter().sum::<f64>(),
             "solve_wall_s": solve_wall_s,
-            "update_ms_median": percentile(&ms, 50.0),
-            "update_ms_p99": percentile(&ms, 99.0),
-            "update_ms_max": percentile(&ms, 100.0),
+            "update_ms_median": latency.map(|l| l.median_ms),
+            "update_ms_p99": latency.map(|l| l.p99_ms),
+            "update_ms_max": latency.map(|l| l.max_ms),
             "last_update_error": last_update_error,
             "finish_updates": finish_updates,
             "finish_cpu_s": finish_cpu_s,
             "cliques": isam.clique_count(),
         }),
     })
-}
-
-/// numpy's default percentile: linear between the closest ranks.
-fn percentile(samples: &[f64], p: f64) -> Option<f64> {
-    let mut sorted = samples.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    let rank = (sorted.len().checked_sub(1)? as f64) * p / 100.0;
-    let (lo, hi) = (rank.floor() as usize, rank.ceil() as usize);
-    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * (rank - lo as f64))
 }
