@@ -46,7 +46,7 @@ use crate::closures::{
 use crate::measurement::Measurement;
 
 mod keyframes;
-use keyframes::GapTurn;
+use keyframes::{factors_of, GapTurn};
 mod loop_closures;
 
 /// Gravity, m/s².
@@ -826,16 +826,9 @@ impl<'m> Localizer<'m> {
     /// smoother refuses along with the closures go in again on their own.
     fn enter_last_factors(&mut self, events: &mut Vec<Event>) {
         let turns = std::mem::take(&mut self.pending_turns);
-        let turn_graph = |turns: &[GapTurn]| {
-            let mut graph = FactorGraph::new();
-            for turn in turns {
-                graph.extend(turn.factor());
-            }
-            graph
-        };
         if !self.pending_factors.is_empty() {
             let mut graph = std::mem::take(&mut self.pending_factors);
-            graph.extend(turn_graph(&turns));
+            graph.extend(factors_of(&turns));
             match self.isam.update(graph, Values::new()) {
                 Ok(_) => return self.closures_entered(events),
                 Err(e) => {
@@ -846,7 +839,7 @@ impl<'m> Localizer<'m> {
             }
         }
         if !turns.is_empty() {
-            if let Err(e) = self.isam.update(turn_graph(&turns), Values::new()) {
+            if let Err(e) = self.isam.update(factors_of(&turns), Values::new()) {
                 self.counts.update_failures += 1;
                 tracing::warn!("the last turn across a gap was refused: {e}");
             }

@@ -34,6 +34,9 @@ pub enum LinearError {
     /// faer could not allocate or build the matrix.
     #[error("sparse linear algebra failed: {0}")]
     Sparse(String),
+    /// The factors solved are not those the system was analysed for.
+    #[error("the factors are not those the system was built for")]
+    OtherFactors,
 }
 
 /// Where each variable's tangent lives in the stacked vector δ.
@@ -79,6 +82,19 @@ fn block_positions(
         .collect()
 }
 
+/// Each factor with its blocks' places in δ (`positions`, as [`block_positions`] gave them).
+fn with_blocks<'a>(
+    factors: &'a [LinearFactor],
+    positions: &'a [(usize, usize)],
+) -> impl Iterator<Item = (&'a LinearFactor, &'a [(usize, usize)])> {
+    let mut at = 0;
+    factors.iter().map(move |lf| {
+        let blocks = &positions[at..at + lf.keys.len()];
+        at += lf.keys.len();
+        (lf, blocks)
+    })
+}
+
 /// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
 /// same order), then every diagonal entry once more for damping. Each entry is a dot product
 /// of two Jacobian columns (column-major, so each a contiguous slice).
@@ -89,10 +105,7 @@ fn for_each_entry(
     lambda: f64,
     mut entry: impl FnMut(usize, usize, f64),
 ) {
-    let mut at = 0;
-    for lf in factors {
-        let blocks = &positions[at..at + lf.keys.len()];
-        at += lf.keys.len();
+    for (lf, blocks) in with_blocks(factors, positions) {
         for (ja, &(oa, da)) in lf.jacobians.iter().zip(blocks) {
             for (jb, &(ob, db)) in lf.jacobians.iter().zip(blocks) {
                 if ob > oa {
@@ -133,10 +146,7 @@ impl VariableGraph {
         variables.sort_unstable();
         let index = |offset: usize| variables.partition_point(|&(o, _)| o < offset);
         let mut pairs: Vec<_> = (0..variables.len()).map(|v| Pair::new(v, v)).collect();
-        let mut at = 0;
-        for lf in factors {
-            let blocks = &positions[at..at + lf.keys.len()];
-            at += lf.keys.len();
+        for (_, blocks) in with_blocks(factors, positions) {
             for &(oa, _) in blocks {
                 for &(ob, _) in blocks.iter().filter(|&&(ob, _)| ob <= oa) {
                     pairs.push(Pair::new(index(oa), index(ob)));
@@ -277,9 +287,7 @@ impl NormalEquations {
     ) -> Result<DVector<f64>, LinearError> {
         let keys = factors.iter().flat_map(|lf| lf.keys.iter().copied());
         if !keys.eq(self.keys.iter().copied()) {
-            return Err(LinearError::Sparse(
-                "the factors are not those the system was built for".into(),
-            ));
+            return Err(LinearError::OtherFactors);
         }
         let n = self.ordering.total_dim();
         let (values, slots) = (self.matrix.val_mut(), &self.slots);

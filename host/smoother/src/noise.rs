@@ -139,7 +139,9 @@ impl NoiseModel {
 
     /// Whitens an error: `R e`.
     pub fn whiten(&self, error: &DVector<f64>) -> DVector<f64> {
-        &self.sqrt_information * error
+        let mut whitened = error.clone();
+        self.whiten_in_place(whitened.as_mut_slice());
+        whitened
     }
 
     /// The factor's share of the graph error for a raw error `e`: `0.5‖R e‖²`, or the robust

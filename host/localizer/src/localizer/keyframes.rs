@@ -130,9 +130,7 @@ impl Localizer<'_> {
                 }),
             ),
         );
-        for turn in &self.pending_turns {
-            graph.extend(turn.factor());
-        }
+        graph.extend(factors_of(&self.pending_turns));
         (graph, values)
     }
 
@@ -222,22 +220,22 @@ pub(super) struct GapTurn {
     pub after: UnitQuaternion<f64>,
 }
 
-impl GapTurn {
-    /// The turn as a factor; the travel is left to the bridge (a sigma of a kilometre).
-    pub fn factor(&self) -> FactorGraph {
-        let mut graph = FactorGraph::new();
-        let s = REPORTED_TURN_SIGMA_RAD;
+/// The turns as factors; the travel is left to the bridge (a sigma of a kilometre).
+pub(super) fn factors_of(turns: &[GapTurn]) -> FactorGraph {
+    let mut graph = FactorGraph::new();
+    let s = REPORTED_TURN_SIGMA_RAD;
+    for turn in turns {
         add(
             &mut graph,
             BetweenFactor::new(
-                pose_key(self.a),
-                pose_key(self.b),
-                Pose3::new(self.before.inverse() * self.after, Vector3::zeros()),
+                pose_key(turn.a),
+                pose_key(turn.b),
+                Pose3::new(turn.before.inverse() * turn.after, Vector3::zeros()),
                 NoiseModel::diagonal(&[s, s, s, 1e3, 1e3, 1e3]).expect("positive sigmas"),
             ),
         );
-        graph
     }
+    graph
 }
 
 /// Adds a factor the keyframe logic built: its keys are distinct and its noise has its

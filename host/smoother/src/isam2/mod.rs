@@ -637,7 +637,7 @@ impl Isam2 {
         let n = self.keys.len();
         let marked: Vec<usize> = gone
             .iter()
-            .flat_map(|&f| self.factor_vars[f].clone())
+            .flat_map(|&f| self.factor_vars[f].iter().copied())
             .collect();
         let nothing_new = self.checkpoint();
         let report = self.reeliminate(&nothing_new, &marked, &[], &[], 0, &gone)?;
