@@ -2,11 +2,10 @@
 //! simulated suite (built with the `learned` feature only).
 
 use anyhow::{bail, Context, Result};
-use groundenc_dataset::RadarSettings;
 use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::evaluation::{evaluate, Errors, BOOTSTRAP_RESAMPLES};
 use groundenc_model::model::{Model, Progress, TrainConfig};
-use groundenc_model::splits::{splits, Split};
+use groundenc_model::splits::{extra_drives, simulated, splits, Split};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -33,27 +32,6 @@ pub struct DataArgs {
     /// is simulated in memory, which gives the same sequences.
     #[arg(long)]
     suite: Option<PathBuf>,
-}
-
-/// Extra simulated drives per training sequence of the suite, each over new ground (the
-/// same site kind and path, another seed): more ground to learn from, none of it shared with
-/// the validation sequences.
-fn extra_drives(count: usize) -> Vec<NamedSequence> {
-    use groundenc_sim::sequence::{simulate, SequenceConfig, SUITE};
-    SUITE
-        .iter()
-        .filter(|e| splits().of(e.name) == Split::Training)
-        .flat_map(|e| (1..=count as u64).map(move |k| (e, k)))
-        .map(|(e, k)| {
-            let config = SequenceConfig::new(e.environment, e.path, e.seed + 1000 * k);
-            NamedSequence {
-                name: format!("{}-extra-{k}", e.name),
-                environment: e.environment.name().to_owned(),
-                sequence: simulate(&config).sequence,
-                radar: RadarSettings::NOGGIN_500,
-            }
-        })
-        .collect()
 }
 
 /// Which device libtorch runs on.
@@ -150,9 +128,12 @@ pub fn sequences(args: &DataArgs) -> Result<Vec<NamedSequence>> {
     }
 }
 
+/// What `train` learns from and calibrates on: the suite, `extra` drives per training
+/// sequence, and the calibration split.
 fn mine(args: &DataArgs, extra: usize) -> Result<PairSet> {
     let mut sequences = sequences(args)?;
     sequences.extend(extra_drives(extra));
+    sequences.extend(simulated(Split::Calibration));
     let set = PairSet::mine(&sequences)?;
     log_pairs(&set);
     Ok(set)
@@ -161,11 +142,12 @@ fn mine(args: &DataArgs, extra: usize) -> Result<PairSet> {
 fn log_pairs(set: &PairSet) {
     let count = |s| set.split(s).count();
     tracing::info!(
-        "{} submaps from {} sequences; {} training, {} validation and {} test pairs",
+        "{} submaps from {} sequences; {} training, {} validation, {} calibration and {} test pairs",
         set.submaps.len(),
         set.splits.len(),
         count(Split::Training),
         count(Split::Validation),
+        count(Split::Calibration),
         count(Split::Test)
     );
 }
@@ -187,7 +169,7 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
             }
             (read, Split::Test)
         }
-        (None, SplitChoice::Test) => (groundenc_model::splits::test_sequences(), Split::Test),
+        (None, SplitChoice::Test) => (simulated(Split::Test), Split::Test),
         (None, SplitChoice::Validation) => (Vec::new(), Split::Validation),
     };
     let mut all: Vec<(Split, &NamedSequence)> =

@@ -52,11 +52,9 @@ pub struct Args {
 /// A GPR line read whole, as one image on the submap grid placed by its trace positions.
 struct Line {
     image: SubmapImage,
-    /// What the learned model's gates and window check need.
+    /// What the learned model's gates need.
     #[cfg(feature = "learned")]
     saliency: f64,
-    #[cfg(feature = "learned")]
-    time_window_ns: f64,
 }
 
 /// Reads a GPR line and resamples it whole onto the submap grid.
@@ -108,27 +106,23 @@ fn read_line(path: &Path) -> Result<Line> {
         image: SubmapImage::from(&submap),
         #[cfg(feature = "learned")]
         saliency: submap.saliency,
-        #[cfg(feature = "learned")]
-        time_window_ns: line.time_window_ns,
     })
 }
 
-/// Warns where the learned model would see another part of a line's traces than it was
-/// trained on.
+/// Warns where a line's traces end inside the learned model's input window, which then
+/// sees only part of what it was trained on.
 #[cfg(feature = "learned")]
 fn warn_on_time_window(path: &Path, line: &Line) {
-    use groundenc_model::learned::{INPUT_WINDOW, TRAINED_WINDOW_NS};
-    if (line.time_window_ns - TRAINED_WINDOW_NS).abs() > 0.05 * TRAINED_WINDOW_NS {
-        let (from, to) = INPUT_WINDOW;
+    use groundenc_model::learned::INPUT_WINDOW_NS;
+    let (from, to) = INPUT_WINDOW_NS;
+    let image = &line.image;
+    let end_ns = image.rows.saturating_sub(1) as f64 * image.sample_interval_ns;
+    if end_ns < to {
         tracing::warn!(
-            "{}: a {:.1} ns time window; the learned model was trained on {TRAINED_WINDOW_NS} ns, \
-             and sees {:.1}–{:.1} ns of these traces instead of {:.0}–{:.0} ns",
+            "{}: traces end at {end_ns:.1} ns; the learned model sees {from:.0}–{to:.0} ns and \
+             reads only {from:.0}–{:.1} ns of these",
             path.display(),
-            line.time_window_ns,
-            from * line.time_window_ns,
-            to * line.time_window_ns,
-            from * TRAINED_WINDOW_NS,
-            to * TRAINED_WINDOW_NS
+            end_ns.max(from),
         );
     }
 }

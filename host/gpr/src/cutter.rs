@@ -85,7 +85,7 @@ impl SubmapCutter {
     fn new_builders(&self) -> Vec<SubmapBuilder> {
         self.offsets
             .iter()
-            .map(|_| SubmapBuilder::new(self.config))
+            .map(|_| SubmapBuilder::new(self.config, self.processor.dt_ns()))
             .collect()
     }
 

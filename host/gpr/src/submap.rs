@@ -85,6 +85,8 @@ pub struct Submap {
     pub keyframes: Vec<u64>,
     /// Samples per column.
     pub rows: usize,
+    /// Time between samples (rows), ns: row `r` is `r · sample_interval_ns` after time zero.
+    pub sample_interval_ns: f64,
     /// Columns (grid positions).
     pub columns: usize,
     /// The image, column after column.
@@ -112,15 +114,17 @@ struct Placed {
 /// Cuts a stream of processed traces into submaps.
 pub struct SubmapBuilder {
     config: SubmapConfig,
+    sample_interval_ns: f64,
     traces: Vec<Placed>,
     problem: Option<Rejected>,
 }
 
 impl SubmapBuilder {
-    /// A builder with `config`.
-    pub fn new(config: SubmapConfig) -> Self {
+    /// A builder with `config`, for traces of samples `sample_interval_ns` apart.
+    pub fn new(config: SubmapConfig, sample_interval_ns: f64) -> Self {
         Self {
             config,
+            sample_interval_ns,
             traces: Vec::new(),
             problem: None,
         }
@@ -221,6 +225,7 @@ impl SubmapBuilder {
             end_distance_m: first.distance_m + (columns - 1) as f64 * self.config.resolution_m,
             keyframes,
             rows,
+            sample_interval_ns: self.sample_interval_ns,
             columns,
             image,
             saliency,
@@ -268,7 +273,7 @@ mod tests {
 
     #[test]
     fn irregular_traces_resample_exactly_onto_the_grid() {
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut d = 0.0;
         let mut out = None;
         for k in 0..200 {
@@ -309,7 +314,7 @@ mod tests {
 
     #[test]
     fn reversing_gaps_and_turning_are_rejected_and_the_next_submap_is_clean() {
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut steps = vec![(0.02, 0.0); 10];
         steps.push((-0.01, 0.0));
         steps.extend(vec![(0.02, 0.0); 60]);
@@ -317,13 +322,13 @@ mod tests {
         assert!(matches!(out[0], Err(Rejected::NotMonotonic { .. })));
         assert!(out[1].is_ok(), "{:?}", out[1]);
 
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut steps = vec![(0.02, 0.0); 5];
         steps.push((0.2, 0.0));
         steps.extend(vec![(0.02, 0.0); 20]);
         assert!(matches!(run(&mut b, &steps)[0], Err(Rejected::Gap { .. })));
 
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut steps = vec![(0.02, 0.0); 30];
         steps[7].1 = 0.9;
         assert!(matches!(
@@ -334,7 +339,7 @@ mod tests {
 
     #[test]
     fn a_short_tail_is_too_short_and_flat_ground_has_no_saliency() {
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut d = 0.0;
         for k in 0..10 {
             d += 0.02;
@@ -343,7 +348,7 @@ mod tests {
         let tail = b.flush().unwrap();
         assert!(matches!(tail, Err(Rejected::TooShort { .. })));
 
-        let mut b = SubmapBuilder::new(config());
+        let mut b = SubmapBuilder::new(config(), 0.2);
         let mut d = 0.0;
         let flat = loop {
             d += 0.02;

@@ -21,6 +21,7 @@ fn image(offset: usize) -> SubmapImage {
         .collect();
     SubmapImage {
         rows,
+        sample_interval_ns: 0.2,
         columns,
         data,
     }

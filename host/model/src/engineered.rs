@@ -130,6 +130,7 @@ mod tests {
             .collect();
         SubmapImage {
             rows,
+            sample_interval_ns: 0.2,
             columns,
             data,
         }

@@ -276,8 +276,8 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Tab
         revisits_of_training.iter().sum::<f64>() / revisits_of_training.len().max(1) as f64;
     let engineered = crate::engineered::Engineered::default();
     let window = |image: &crate::pairs::SubmapImage| {
-        let (first, last) = crate::learned::window_rows(image.rows);
-        image.rows_between(first, last)
+        let rows = crate::learned::window_rows(image);
+        image.rows_between(rows.start, rows.end)
     };
     let cache = model.feature_cache(set);
     let scored: Vec<Scored> = set
@@ -325,6 +325,7 @@ mod tests {
             time_s: [0.0, 1.0],
             image: SubmapImage {
                 rows: 1,
+                sample_interval_ns: 0.2,
                 columns: 1,
                 data: vec![0.0],
             },

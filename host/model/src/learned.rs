@@ -12,19 +12,19 @@
 use tch::nn::{self, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
+use std::ops::Range;
+
 use crate::engineered::Engineered;
 use crate::pairs::SubmapImage;
 
-/// The part of a trace's time window the network sees, as shares of it (with the Noggin's
-/// 40 ns, 4–20 ns: the window it was trained on; `register` warns on other windows).
-/// Before it, the direct and ground waves' residue changes from pass to pass (gain drift,
-/// ringing); after it, the SEC gain leaves mostly amplified noise. Over the suite's
-/// revisits, rows outside it correlate at under 0.2, and at about 0 after 20 ns, yet they
-/// hold most of a processed submap's energy.
-pub const INPUT_WINDOW: (f64, f64) = (0.1, 0.5);
-/// The time window of the traces the network is trained on, ns (the Noggin 500's).
-pub const TRAINED_WINDOW_NS: f64 = 40.0;
-/// Time samples of the network's input: the window's rows are averaged into this many bins.
+/// The part of every trace the network sees, ns after time zero, whatever the traces'
+/// sample interval and time window: the Noggin's samples from 4.0 to 19.8 ns, each standing
+/// for the 0.2 ns about it. Before it, the direct and ground waves' residue changes from
+/// pass to pass (gain drift, ringing); after it, the SEC gain leaves mostly amplified
+/// noise. Over the suite's revisits, rows outside it correlate at under 0.2, and at about 0
+/// after 20 ns, yet they hold most of a processed submap's energy.
+pub const INPUT_WINDOW_NS: (f64, f64) = (3.9, 19.9);
+/// Time bins of the network's input, spread evenly over [`INPUT_WINDOW_NS`] (0.4 ns each).
 pub const INPUT_ROWS: i64 = 40;
 /// Channels of the four ResNet stages: 1/8 of ResNet-18's 64, 128, 256, 512 for the first,
 /// then 16, 24 and 32 (CPU training in minutes).
@@ -34,45 +34,80 @@ pub const FEATURES: i64 = 16;
 /// Hidden units of the nonlinear head.
 pub const HIDDEN: i64 = 32;
 
-/// The rows of an image of `rows` rows that [`INPUT_WINDOW`] keeps: `first..last`, at least
-/// one (`rows` > 0).
-pub fn window_rows(rows: usize) -> (usize, usize) {
-    let first = ((INPUT_WINDOW.0 * rows as f64).round() as usize).min(rows.saturating_sub(1));
-    let last =
-        ((INPUT_WINDOW.1 * rows as f64).round() as usize).clamp(first + 1, rows.max(first + 1));
-    (first, last)
+/// Overlaps shorter than this share of a sample interval are rounding, not overlap.
+const OVERLAP_SLACK: f64 = 1e-6;
+
+/// The samples of a column of `image` that cover the time span `from_ns..to_ns`, each with
+/// the share of the span it covers: sample `r` stands for the `r · dt ± dt / 2` about it
+/// (area resampling, so that neither finer nor coarser traces move the span). Empty where
+/// the traces end before the span, or have no time axis.
+fn covering(image: &SubmapImage, from_ns: f64, to_ns: f64) -> Vec<(usize, f32)> {
+    let dt = image.sample_interval_ns;
+    if image.rows == 0 || !(dt > 0.0 && dt.is_finite()) {
+        return Vec::new();
+    }
+    let first = ((from_ns / dt + 0.5).floor().max(0.0) as usize).min(image.rows);
+    let last = ((to_ns / dt + 0.5).ceil().max(0.0) as usize).min(image.rows);
+    let overlap = |r: usize| {
+        let cell = ((r as f64 - 0.5) * dt, (r as f64 + 0.5) * dt);
+        cell.1.min(to_ns) - cell.0.max(from_ns)
+    };
+    let weights: Vec<(usize, f64)> = (first..last)
+        .map(|r| (r, overlap(r)))
+        .filter(|(_, w)| *w > OVERLAP_SLACK * dt)
+        .collect();
+    let total: f64 = weights.iter().map(|(_, w)| w).sum();
+    weights
+        .into_iter()
+        .map(|(r, w)| (r, (w / total) as f32))
+        .collect()
 }
 
-/// The network's input for one image: the rows of `INPUT_WINDOW` averaged into `INPUT_ROWS`
-/// bins, z-scored, shaped `[1, INPUT_ROWS, columns]`.
+/// The rows of `image` that cover [`INPUT_WINDOW_NS`] (empty when its traces end before it).
+pub fn window_rows(image: &SubmapImage) -> Range<usize> {
+    let rows = covering(image, INPUT_WINDOW_NS.0, INPUT_WINDOW_NS.1);
+    rows.first()
+        .map_or(0..0, |first| first.0..rows[rows.len() - 1].0 + 1)
+}
+
+/// The samples each input bin is read from, with their weights (`INPUT_ROWS` bins).
+fn bins(image: &SubmapImage) -> Vec<Vec<(usize, f32)>> {
+    let (from, to) = INPUT_WINDOW_NS;
+    let width = (to - from) / INPUT_ROWS as f64;
+    (0..INPUT_ROWS)
+        .map(|k| {
+            covering(
+                image,
+                from + k as f64 * width,
+                from + (k + 1) as f64 * width,
+            )
+        })
+        .collect()
+}
+
+/// The network's input for one image: its columns resampled onto `INPUT_ROWS` bins over
+/// [`INPUT_WINDOW_NS`] and z-scored, shaped `[1, INPUT_ROWS, columns]`. A line whose
+/// traces end inside the window uses what it has: the bins past their end are the mean (0).
 pub fn input(image: &SubmapImage) -> Tensor {
-    if image.rows == 0 {
-        return Tensor::zeros(
-            [1, INPUT_ROWS, image.columns as i64],
-            (Kind::Float, Device::Cpu),
-        );
-    }
-    let (first, last) = window_rows(image.rows);
-    let (rows, bins) = (last - first, INPUT_ROWS as usize);
-    let mut data = vec![0f32; bins * image.columns];
+    let bins = bins(image);
+    let count = bins.len();
+    let mut data = vec![0f32; count * image.columns];
     for c in 0..image.columns {
-        let column = &image.column(c)[first..last];
-        for (k, out) in data[c * bins..(c + 1) * bins].iter_mut().enumerate() {
-            let (from, to) = (
-                k * rows / bins,
-                ((k + 1) * rows / bins).max(k * rows / bins + 1),
-            );
-            let slice = &column[from.min(rows - 1)..to.min(rows)];
-            *out = slice.iter().sum::<f32>() / slice.len().max(1) as f32;
+        let column = image.column(c);
+        for (out, bin) in data[c * count..(c + 1) * count].iter_mut().zip(&bins) {
+            *out = bin.iter().map(|&(r, w)| column[r] * w).sum();
         }
     }
-    let n = data.len() as f32;
+    // Z-scored over the bins with data; those past the traces' end stay at 0.
+    let covered = |k: usize| !bins[k % count].is_empty();
+    let n = (0..data.len()).filter(|&k| covered(k)).count().max(1) as f32;
     let mean = data.iter().sum::<f32>() / n;
-    let std = (data.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n)
+    let squares = (0..data.len()).filter(|&k| covered(k));
+    let std = (squares.map(|k| (data[k] - mean).powi(2)).sum::<f32>() / n)
         .sqrt()
         .max(1e-6);
-    for v in &mut data {
-        *v = (*v - mean) / std;
+    for k in (0..data.len()).filter(|&k| covered(k)) {
+        data[k] = (data[k] - mean) / std;
     }
     Tensor::from_slice(&data)
         .view([image.columns as i64, INPUT_ROWS])
@@ -302,6 +337,7 @@ pub fn feature_maps(features: &Tensor) -> Vec<SubmapImage> {
             let map = f.get(i).transpose(0, 1).contiguous().flatten(0, -1);
             SubmapImage {
                 rows: rows as usize,
+                sample_interval_ns: (INPUT_WINDOW_NS.1 - INPUT_WINDOW_NS.0) / rows as f64,
                 columns: columns as usize,
                 data: Vec::<f32>::try_from(&map).expect("a float tensor"),
             }
@@ -468,6 +504,83 @@ pub fn fit(
 mod tests {
     use super::*;
 
+    /// Three columns of `signal(t_ns, column)` sampled every `dt_ns` from time zero.
+    fn sampled(dt_ns: f64, rows: usize, signal: impl Fn(f64, usize) -> f64) -> SubmapImage {
+        let data = (0..3)
+            .flat_map(|c| (0..rows).map(move |r| (r as f64 * dt_ns, c)))
+            .map(|(t, c)| signal(t, c) as f32)
+            .collect();
+        SubmapImage {
+            rows,
+            sample_interval_ns: dt_ns,
+            columns: 3,
+            data,
+        }
+    }
+
+    /// A trace-like signal: an oscillation whose phase and decay change along track.
+    fn echo(t_ns: f64, column: usize) -> f64 {
+        let c = column as f64;
+        (t_ns * 1.7 + c).sin() * (-(t_ns - 10.0 - c).powi(2) / 40.0).exp()
+    }
+
+    fn values(image: &SubmapImage) -> Vec<f32> {
+        Vec::<f32>::try_from(&input(image).flatten(0, -1)).unwrap()
+    }
+
+    #[test]
+    fn every_bin_of_the_noggins_traces_is_the_mean_of_two_samples() {
+        let bins = bins(&sampled(0.2, 201, echo));
+        for (k, bin) in bins.iter().enumerate() {
+            assert_eq!(*bin, [(20 + 2 * k, 0.5), (21 + 2 * k, 0.5)], "bin {k}");
+        }
+        assert_eq!(window_rows(&sampled(0.2, 201, echo)), 20..100);
+    }
+
+    #[test]
+    fn the_window_is_read_at_the_same_depth_whatever_the_sample_interval_and_time_window() {
+        let noggin = values(&sampled(0.2, 201, echo));
+        // A longer time window at the same interval reads exactly the same bins.
+        assert_eq!(values(&sampled(0.2, 301, echo)), noggin);
+        // Finer sampling, and coarser than the bins (each bin then mixes one or two
+        // samples, held over their intervals: a coarser picture of the same depths).
+        for (dt, rows, tolerance) in [(0.1, 401, 0.01), (0.05, 1001, 0.01), (0.5, 81, 0.2)] {
+            let other = values(&sampled(dt, rows, echo));
+            let worst = noggin.iter().zip(&other).map(|(a, b)| (a - b).abs());
+            let worst = worst.fold(0f32, f32::max);
+            assert!(worst < tolerance, "{dt} ns: {worst}");
+        }
+    }
+
+    #[test]
+    fn a_line_ending_inside_the_window_uses_what_it_has() {
+        // 14 ns of traces at 0.1 ns (the gprMax slab's): the bins past 14 ns are empty.
+        let short = sampled(0.1, 141, echo);
+        let bins = bins(&short);
+        let beyond = bins.iter().filter(|b| b.is_empty()).count();
+        assert_eq!(beyond, 14);
+        let (short, full) = (values(&short), values(&sampled(0.1, 401, echo)));
+        let (mut dot, mut norms) = (0.0, [0.0, 0.0]);
+        for (k, (a, b)) in short.iter().zip(&full).enumerate() {
+            // Row-major `[bins, columns]`: bin `k / 3`.
+            if bins[k / 3].is_empty() {
+                assert_eq!(*a, 0.0);
+                continue;
+            }
+            dot += a * b;
+            norms[0] += a * a;
+            norms[1] += b * b;
+        }
+        assert!(dot / (norms[0] * norms[1]).sqrt() > 0.99);
+        // A line that ends before the window has no input at all, and no NaN.
+        assert!(values(&sampled(0.2, 15, echo)).iter().all(|v| *v == 0.0));
+        let no_axis = SubmapImage {
+            sample_interval_ns: f64::NAN,
+            ..sampled(0.2, 201, echo)
+        };
+        assert!(values(&no_axis).iter().all(|v| *v == 0.0));
+    }
+
     /// Maps `[1, k, h, w]` whose columns follow a pattern that changes along track.
     fn maps(w: i64, offset: i64) -> Tensor {
         let cols = Tensor::arange_start(offset, offset + w, (Kind::Float, Device::Cpu));
@@ -498,6 +611,7 @@ mod tests {
     fn map(columns: usize, value: impl Fn(usize) -> f32) -> SubmapImage {
         SubmapImage {
             rows: 4,
+            sample_interval_ns: 0.4,
             columns,
             data: (0..columns).flat_map(|c| [value(c); 4]).collect(),
         }

@@ -598,13 +598,8 @@ impl Model {
             .collect();
         saliency.sort_by(f64::total_cmp);
         let min_saliency = 0.5 * saliency[saliency.len() / 20];
-        // Variance: least squares of the linear head's squared residuals on spread², over
-        // the training revisits the gates accept (all of them if the gates accept none).
-        let to_vec = |t: Tensor| {
-            Vec::<f32>::try_from(t.to_device(Device::Cpu).flatten(0, -1)).map_err(ModelError::Torch)
-        };
-        let predicted = to_vec(tch::no_grad(|| x.apply(&self.heads.linear)))?;
-        let overlap = to_vec(tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid()))?;
+        let overlap = tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid());
+        let overlap = Vec::<f32>::try_from(overlap.to_device(Device::Cpu).flatten(0, -1))?;
         let salient = |p: &SubmapPair| {
             set.submaps[p.a].saliency >= min_saliency && set.submaps[p.b].saliency >= min_saliency
         };
@@ -616,15 +611,48 @@ impl Model {
             .filter(|(p, _)| salient(p))
             .map(|(_, (&o, &g))| (f64::from(o), g > 0.5))
             .collect();
-        let min_overlap = operating_point(&scored, TARGET_PRECISION);
+        self.calibration = Calibration {
+            zeroth_shift_m: zeroth,
+            min_saliency,
+            min_overlap: operating_point(&scored, TARGET_PRECISION),
+            ..self.calibration
+        };
+        progress(Progress::Stage("fitting sigma on the calibration split"));
+        self.calibration.variance = self.calibrated_variance(set, &cache)?;
+        if let Some(path) = checkpoint {
+            self.save(path)?;
+        }
+        Ok(())
+    }
+}
+
+impl Model {
+    /// The variance of the linear head's error against its feature maps' spread, fitted on
+    /// the calibration split's revisits the gates accept (every calibration revisit when
+    /// they accept none), which training never saw: see [`calibrated_variance`].
+    fn calibrated_variance(
+        &self,
+        set: &PairSet,
+        cache: &FeatureCache,
+    ) -> Result<[f64; 2], ModelError> {
+        let predicted: Vec<(Prediction, f64, f64)> = set
+            .split(Split::Calibration)
+            .filter(|p| p.overlap)
+            .map(|p| {
+                let features = self.correlate_pair(cache, p);
+                let saliency = [set.submaps[p.a].saliency, set.submaps[p.b].saliency];
+                let prediction = self.predict(&features, saliency);
+                (prediction, features.spread_m(), p.shift_m)
+            })
+            .collect();
+        if predicted.is_empty() {
+            return Err(ModelError::NoData("no calibration revisit"));
+        }
         let samples = |gated: bool| -> Vec<(f64, f64)> {
-            revisit_features
+            predicted
                 .iter()
-                .zip(predicted.iter().zip(&truth))
-                .zip(&revisits)
-                .zip(&overlap)
-                .filter(|(((_, _), p), &o)| !gated || (f64::from(o) >= min_overlap && salient(p)))
-                .map(|(((f, (&p, &t)), _), _)| (f.spread_m().powi(2), f64::from(p - t).powi(2)))
+                .filter(|(p, _, _)| !gated || p.accepted)
+                .map(|(p, spread, truth)| (spread * spread, p.linear_m - truth))
                 .collect()
         };
         let accepted = samples(true);
@@ -633,21 +661,36 @@ impl Model {
         } else {
             accepted
         };
-        self.calibration = Calibration {
-            zeroth_shift_m: zeroth,
-            min_saliency,
-            min_overlap,
-            variance: fit_variance(&samples),
-            epochs_done: self.calibration.epochs_done,
-        };
-        if let Some(path) = checkpoint {
-            self.save(path)?;
-        }
-        Ok(())
+        Ok(calibrated_variance(&samples))
     }
 }
 
-/// `r² ≈ c0 + c1 · s²` by least squares over `(s², r²)`, both coefficients kept positive.
+/// The variance of a shift known to one column of the grid, m²: uniform over it (K² / 12).
+/// No sigma is smaller.
+pub const QUANTISATION_VARIANCE_M2: f64 = SUBMAP.resolution_m * SUBMAP.resolution_m / 12.0;
+
+/// The share of errors one sigma covers (a Gaussian's).
+const ONE_SIGMA_SHARE: f64 = 0.683;
+
+/// The variance `c0 + c1 · s²` from `(s², error)` samples: its shape by least squares on
+/// the squared errors, then scaled so that [`ONE_SIGMA_SHARE`] of the errors lie within one
+/// sigma (a few aliases would otherwise set the sigma of every pair), with `c0` at least
+/// [`QUANTISATION_VARIANCE_M2`].
+fn calibrated_variance(samples: &[(f64, f64)]) -> [f64; 2] {
+    let squared: Vec<(f64, f64)> = samples.iter().map(|&(s2, e)| (s2, e * e)).collect();
+    let [c0, c1] = fit_variance(&squared);
+    let mut z: Vec<f64> = samples
+        .iter()
+        .map(|&(s2, e)| e.abs() / (c0 + c1 * s2).sqrt())
+        .collect();
+    z.sort_by(f64::total_cmp);
+    let rank = ((ONE_SIGMA_SHARE * z.len() as f64).ceil() as usize).clamp(1, z.len().max(1));
+    let scale = z.get(rank - 1).map_or(1.0, |k| k * k);
+    [(scale * c0).max(QUANTISATION_VARIANCE_M2), scale * c1]
+}
+
+/// `r² ≈ c0 + c1 · s²` by least squares over `(s², r²)`, both coefficients kept positive
+/// (`c0` at least the quantisation).
 fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
     let n = samples.len().max(1) as f64;
     let (mx, my) = samples
@@ -657,13 +700,43 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
         (a + (x - mx) * (x - mx), b + (x - mx) * (y - my))
     });
     let c1 = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
-    let c0 = (my - c1 * mx).max(1e-6);
+    let c0 = (my - c1 * mx).max(QUANTISATION_VARIANCE_M2);
     [c0, c1]
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{operating_point, NONE_ACCEPTED};
+    use super::{calibrated_variance, operating_point, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2};
+
+    #[test]
+    fn the_sigma_covers_a_gaussians_share_of_the_errors_and_never_less_than_the_grid() {
+        // Errors growing with the spread, every tenth an alias 40 cm off.
+        let samples: Vec<(f64, f64)> = (0..200)
+            .map(|k| {
+                let spread = 0.01 + 0.0005 * (k % 40) as f64;
+                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                let error = if k % 10 == 3 {
+                    0.4
+                } else {
+                    spread * (k % 7) as f64 / 4.0
+                };
+                (spread * spread, sign * error)
+            })
+            .collect();
+        let [c0, c1] = calibrated_variance(&samples);
+        let within = samples
+            .iter()
+            .filter(|(s2, e)| e.abs() <= (c0 + c1 * s2).sqrt())
+            .count();
+        assert!((0.68..0.70).contains(&(within as f64 / 200.0)), "{within}");
+        // Errors far below a column: the sigma is the grid's quantisation.
+        let tiny: Vec<(f64, f64)> = (0..50).map(|k| (1e-6, 1e-4 * (k % 3) as f64)).collect();
+        let [c0, c1] = calibrated_variance(&tiny);
+        assert!(
+            (c0 + c1 * 1e-6 - QUANTISATION_VARIANCE_M2).abs() < 1e-9,
+            "{c0} {c1}"
+        );
+    }
 
     #[test]
     fn the_operating_point_accepts_the_most_pairs_at_the_precision() {

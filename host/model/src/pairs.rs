@@ -32,6 +32,8 @@ pub enum PairError {
 pub struct SubmapImage {
     /// Time samples per column.
     pub rows: usize,
+    /// Time between rows, ns (row 0 of a processed submap is time zero).
+    pub sample_interval_ns: f64,
     /// Along-track positions.
     pub columns: usize,
     /// Column after column.
@@ -43,6 +45,7 @@ impl From<&Submap> for SubmapImage {
     fn from(submap: &Submap) -> Self {
         Self {
             rows: submap.rows,
+            sample_interval_ns: submap.sample_interval_ns,
             columns: submap.columns,
             data: submap.image.iter().map(|&v| v as f32).collect(),
         }
@@ -65,7 +68,8 @@ impl SubmapImage {
         Self { data, ..*self }
     }
 
-    /// The image's rows `first..last` only (a window in time of every trace).
+    /// The image's rows `first..last` only (a window in time of every trace; its row 0 is
+    /// row `first` of this one).
     pub fn rows_between(&self, first: usize, last: usize) -> Self {
         let last = last.min(self.rows);
         let first = first.min(last);
@@ -74,8 +78,8 @@ impl SubmapImage {
             .collect();
         Self {
             rows: last - first,
-            columns: self.columns,
             data,
+            ..*self
         }
     }
 }

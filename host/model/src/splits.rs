@@ -1,7 +1,8 @@
-//! Which sequences a model learns from, is chosen on, and is judged on: `splits.toml`, as
-//! data. Training is every suite sequence not held out; validation takes every choice;
-//! the test split (new ground, new seeds, and passes over the same ground on another day)
-//! is only ever reported on.
+//! Which sequences a model learns from, is chosen on, is calibrated on and is judged on:
+//! `splits.toml`, as data. Training is every suite sequence not held out; validation takes
+//! every choice; the calibration split (new ground, never learned from) fits the model's
+//! sigma; the test split (new ground, new seeds, and passes over the same ground on another
+//! day) is only ever reported on.
 
 use std::sync::LazyLock;
 
@@ -24,14 +25,16 @@ pub enum Split {
     Training,
     /// Chosen on.
     Validation,
+    /// The sigma is fitted on it, after training.
+    Calibration,
     /// Reported on only.
     Test,
 }
 
-/// A simulated test sequence.
+/// A simulated sequence of the calibration or the test split.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TestSequence {
+pub struct SimulatedSequence {
     /// Its name.
     pub name: String,
     /// The site (`garage`, `basement`, `factory`).
@@ -40,7 +43,8 @@ pub struct TestSequence {
     pub path: String,
     /// The seed of the drive.
     pub seed: u64,
-    /// The seed of the ground, when it is another sequence's (another day over it).
+    /// The seed of the ground, when it is another sequence's of the same split (another
+    /// day over it).
     pub scene_seed: Option<u64>,
 }
 
@@ -50,8 +54,10 @@ pub struct TestSequence {
 pub struct Splits {
     /// The suite's sequences held out for the choices.
     pub validation: Vec<String>,
+    /// The sequences the sigma is fitted on.
+    pub calibration: Vec<SimulatedSequence>,
     /// The test sequences.
-    pub test: Vec<TestSequence>,
+    pub test: Vec<SimulatedSequence>,
 }
 
 /// Why a splits file cannot be used.
@@ -66,8 +72,9 @@ pub enum SplitsError {
 }
 
 impl Splits {
-    /// Parses and checks a splits file: validation names suite sequences, test sequences
-    /// name known sites and paths and are new (not suite seeds).
+    /// Parses and checks a splits file: validation names suite sequences; calibration and
+    /// test sequences name known sites and paths, are new (no suite seed, no seed in both)
+    /// and drive only over their own split's ground.
     pub fn parse(text: &str) -> Result<Self, SplitsError> {
         let splits: Splits = toml::from_str(text)?;
         for name in &splits.validation {
@@ -75,24 +82,38 @@ impl Splits {
                 return Err(SplitsError::Invalid(format!("{name} is no suite sequence")));
             }
         }
-        for t in &splits.test {
-            t.config()?;
-            if SUITE.iter().any(|e| e.seed == t.seed) {
-                return Err(SplitsError::Invalid(format!(
-                    "{}: seed {} is a suite seed",
-                    t.name, t.seed
-                )));
+        for (own, other) in [
+            (&splits.calibration, &splits.test),
+            (&splits.test, &splits.calibration),
+        ] {
+            for t in own {
+                t.config()?;
+                let bad = |why: String| Err(SplitsError::Invalid(format!("{}: {why}", t.name)));
+                if SUITE.iter().any(|e| e.seed == t.seed) {
+                    return bad(format!("seed {} is a suite seed", t.seed));
+                }
+                if other.iter().any(|o| o.seed == t.seed || o.name == t.name) {
+                    return bad("is in both the calibration and the test split".into());
+                }
+                if let Some(ground) = t.scene_seed {
+                    if !own.iter().any(|o| o.seed == ground) {
+                        return bad(format!("scene seed {ground} is no seed of its split"));
+                    }
+                }
             }
         }
         Ok(splits)
     }
 
-    /// Which split a sequence of this name is in: validation and test by the file, every
-    /// other (the suite's training sequences) training.
+    /// Which split a sequence of this name is in: validation, calibration and test by the
+    /// file, every other (the suite's training sequences) training.
     pub fn of(&self, name: &str) -> Split {
+        let named = |list: &[SimulatedSequence]| list.iter().any(|t| t.name == name);
         if self.validation.iter().any(|v| v == name) {
             Split::Validation
-        } else if self.test.iter().any(|t| t.name == name) {
+        } else if named(&self.calibration) {
+            Split::Calibration
+        } else if named(&self.test) {
             Split::Test
         } else {
             Split::Training
@@ -100,7 +121,7 @@ impl Splits {
     }
 }
 
-impl TestSequence {
+impl SimulatedSequence {
     /// What simulates it.
     pub fn config(&self) -> Result<SequenceConfig, SplitsError> {
         let bad = |what: &str| SplitsError::Invalid(format!("{}: unknown {what}", self.name));
@@ -129,14 +150,42 @@ pub fn suite() -> Vec<NamedSequence> {
         .collect()
 }
 
-/// The test split, simulated in memory.
-pub fn test_sequences() -> Vec<NamedSequence> {
-    splits()
-        .test
-        .iter()
+/// The calibration or the test split, simulated in memory (empty for the others, which
+/// are the suite's).
+pub fn simulated(split: Split) -> Vec<NamedSequence> {
+    let list = match split {
+        Split::Calibration => &splits().calibration,
+        Split::Test => &splits().test,
+        Split::Training | Split::Validation => return Vec::new(),
+    };
+    list.iter()
         .map(|t| {
             let config = t.config().expect("checked when parsed");
             named(&t.name, &t.environment, &config)
+        })
+        .collect()
+}
+
+/// Seeds of extra drives are their suite sequence's plus a multiple of this, above every
+/// held-out seed.
+pub const EXTRA_DRIVE_SEED_STEP: u64 = 100_000;
+
+/// `count` extra drives per training sequence of the suite, each over new ground (the same
+/// site kind and path, another seed): more ground to learn from, none of it shared with the
+/// other splits.
+pub fn extra_drives(count: usize) -> Vec<NamedSequence> {
+    SUITE
+        .iter()
+        .filter(|e| splits().of(e.name) == Split::Training)
+        .flat_map(|e| (1..=count as u64).map(move |k| (e, k)))
+        .map(|(e, k)| {
+            let seed = e.seed + EXTRA_DRIVE_SEED_STEP * k;
+            let config = SequenceConfig::new(e.environment, e.path, seed);
+            named(
+                &format!("{}-extra-{k}", e.name),
+                e.environment.name(),
+                &config,
+            )
         })
         .collect()
 }
@@ -158,6 +207,7 @@ mod tests {
     fn the_shipped_splits_parse_and_name_new_ground() {
         let s = Splits::parse(SHIPPED).unwrap();
         assert_eq!(s.validation.len(), 5);
+        assert_eq!(s.calibration.len(), 6);
         assert_eq!(s.test.len(), 9);
         for env in ["garage", "basement", "factory"] {
             assert!(
@@ -165,27 +215,54 @@ mod tests {
                 "{env}"
             );
         }
-        // Cross-day passes drive over another test sequence's ground.
-        for t in s.test.iter().filter(|t| t.scene_seed.is_some()) {
-            assert!(
-                s.test.iter().any(|o| Some(o.seed) == t.scene_seed),
-                "{}",
-                t.name
-            );
+        for env in ["garage", "basement", "factory"] {
+            let calibrating = s.calibration.iter().filter(|t| t.environment == env);
+            assert_eq!(calibrating.count(), 2, "{env}");
+        }
+        // No extra training drive is held out.
+        for t in s.test.iter().chain(&s.calibration) {
+            assert!(t.seed < EXTRA_DRIVE_SEED_STEP, "{}", t.name);
         }
         assert_eq!(s.of("garage-07-loop"), Split::Validation);
+        assert_eq!(s.of("garage-loop-9401"), Split::Calibration);
         assert_eq!(s.of("factory-l-shape-9302"), Split::Test);
         assert_eq!(s.of("garage-01-loop"), Split::Training);
     }
 
     #[test]
     fn a_bad_splits_file_is_refused_by_name() {
-        let err = |text| Splits::parse(text).unwrap_err().to_string();
-        assert!(
-            err("validation = [\"nowhere\"]\ntest = []").contains("nowhere is no suite sequence")
+        let err = |text: &str| Splits::parse(text).unwrap_err().to_string();
+        let empty = "calibration = []\ntest = []";
+        assert!(err(&format!("validation = [\"nowhere\"]\n{empty}"))
+            .contains("nowhere is no suite sequence"));
+        let sequence = |split: &str, name: &str, env: &str, seed: &str| {
+            format!("[[{split}]]\nname = \"{name}\"\nenvironment = \"{env}\"\npath = \"loop\"\n{seed}\n")
+        };
+        let only = |split: &str, name: &str, env: &str, seed: &str| {
+            let other = if split == "test" {
+                "calibration"
+            } else {
+                "test"
+            };
+            format!(
+                "validation = []\n{other} = []\n{}",
+                sequence(split, name, env, seed)
+            )
+        };
+        assert!(err(&only("test", "x", "moon", "seed = 1")).contains("x: unknown site"));
+        assert!(err(&format!("validation = []\n{empty}\nextra = 1")).contains("extra"));
+        // One ground in two splits: the same seed, or a scene seed of the other split.
+        let both = format!(
+            "validation = []\n{}{}",
+            sequence("calibration", "a", "garage", "seed = 1"),
+            sequence("test", "b", "garage", "seed = 1")
         );
-        let bad_site = "validation = []\n[[test]]\nname = \"x\"\nenvironment = \"moon\"\npath = \"loop\"\nseed = 1";
-        assert!(err(bad_site).contains("x: unknown site"));
-        assert!(err("validation = []\ntest = []\nextra = 1").contains("extra"));
+        assert!(err(&both).contains("in both the calibration and the test split"));
+        let across = format!(
+            "validation = []\n{}{}",
+            sequence("calibration", "a", "garage", "seed = 1"),
+            sequence("test", "b", "garage", "seed = 2\nscene_seed = 1")
+        );
+        assert!(err(&across).contains("b: scene seed 1 is no seed of its split"));
     }
 }

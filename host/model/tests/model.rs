@@ -8,9 +8,9 @@ use groundenc_model::splits::Split;
 use groundenc_sim::sequence::{simulate, SUITE};
 use tch::Device;
 
-/// One training loop and one validation loop.
+/// One training loop, one validation loop and one calibration loop.
 fn small_set() -> PairSet {
-    let sequences: Vec<NamedSequence> = ["garage-01-loop", "garage-07-loop"]
+    let sequences: Vec<NamedSequence> = ["garage-01-loop", "garage-07-loop", "garage-03-loop"]
         .iter()
         .map(|name| {
             let entry = SUITE.iter().find(|e| e.name == *name).unwrap();
@@ -22,7 +22,9 @@ fn small_set() -> PairSet {
             }
         })
         .collect();
-    PairSet::mine(&sequences).unwrap()
+    let splits = [Split::Training, Split::Validation, Split::Calibration];
+    let named: Vec<(Split, &NamedSequence)> = splits.into_iter().zip(&sequences).collect();
+    PairSet::mine_as(&named).unwrap()
 }
 
 fn quick() -> TrainConfig {
@@ -63,7 +65,9 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
         m.predict(&f, [1.0, 1.0])
     };
     let before = predict(&model);
-    assert!(before.linear_m.is_finite() && before.sigma_m > 0.0);
+    // The sigma is fitted on the calibration loop, and never below the grid's quantisation.
+    assert!(before.linear_m.is_finite());
+    assert!(before.sigma_m >= groundenc_model::model::QUANTISATION_VARIANCE_M2.sqrt());
     assert!((0.0..=1.0).contains(&before.overlap));
     // The checkpoint gives the same model.
     let loaded = Model::load(&path, Device::Cpu).unwrap();
