@@ -193,7 +193,8 @@ impl Scene {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Environment {
-    /// A basement (nsh_b): a homogeneous slab on soil, sparse features.
+    /// A basement (nsh_b): a slab on grade over compacted gravel, with welded wire mesh,
+    /// aggregate, sawn control joints, shrinkage cracks and utilities below.
     Basement,
     /// A factory floor (nsh_h): rebar mats, conduits, strong layering.
     Factory,
@@ -232,14 +233,36 @@ impl Environment {
         let (media, interfaces) = match self {
             Environment::Basement => {
                 let slab = draw.medium((5.5, 6.5), (0.003, 0.008));
+                let gravel = draw.medium((6.5, 8.0), (0.003, 0.01));
                 let soil = draw.medium((9.0, 14.0), (0.01, 0.03));
                 let base = draw.interface(0.10..0.15, 0.005, 0.005);
-                draw.clutter(&mut targets, area * 15.0, 0.01..base.depth_m, 0.04);
-                draw.stones(&mut targets, area * 0.4, 0.15..0.8);
-                if draw.rng.random_bool(0.6) {
-                    draw.pipe(&mut targets, 0.3..0.8, -1.0);
+                let top = base.depth_m;
+                let gravel_bottom = draw.interface(top + 0.1..top + 0.2, 0.01, 0.01);
+                // Welded wire mesh, 150 mm squares of 3–5 mm wire, that sags between
+                // chairs (or was walked into the base where the pour left it).
+                let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
+                let mesh = Mat {
+                    depth: 0.3 * top..0.6 * top,
+                    angle,
+                    spacing_m: 0.15,
+                    jitter_m: 0.01,
+                    radius_m: 0.0015..0.0025,
+                    sag_m: 0.015,
+                };
+                draw.rebar_mat(&mut targets, mesh);
+                draw.clutter(&mut targets, area * 40.0, 0.01..top, 0.06);
+                draw.control_joints(&mut targets, angle, 3.0..4.5, top);
+                for _ in 0..(area * 0.1).ceil() as usize {
+                    draw.crack(&mut targets);
                 }
-                (vec![slab, soil], vec![base])
+                // The gravel base, and stones below it.
+                draw.stones(&mut targets, area * 3.0, top..top + 0.2);
+                draw.stones(&mut targets, area * 0.4, top + 0.2..0.8);
+                for _ in 0..(area * 0.05).ceil() as usize {
+                    let reflection = if draw.rng.random_bool(0.5) { 0.4 } else { -1.0 };
+                    draw.pipe(&mut targets, top + 0.05..0.6, reflection);
+                }
+                (vec![slab, gravel, soil], vec![base, gravel_bottom])
             }
             Environment::Factory => {
                 let slab = draw.medium((6.0, 8.0), (0.005, 0.015));
@@ -250,7 +273,7 @@ impl Environment {
                 let base_bottom = draw.interface(top + 0.15..top + 0.3, 0.03, 0.02);
                 let spacing = draw.rng.random_range(0.2..0.35);
                 let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
-                draw.rebar_mat(&mut targets, 0.05..0.08, angle, spacing, 0.03);
+                draw.rebar_mat(&mut targets, Mat::rebar(0.05..0.08, angle, spacing, 0.03));
                 draw.clutter(&mut targets, area * 25.0, 0.01..top, 0.06);
                 draw.stones(&mut targets, area * 0.5, top..top + 0.5);
                 for _ in 0..(area * 0.12).ceil() as usize {
@@ -275,8 +298,9 @@ impl Environment {
                 // Top and bottom mats, laid square to the building.
                 let spacing = draw.rng.random_range(0.15..0.2);
                 let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
-                draw.rebar_mat(&mut targets, 0.05..0.07, angle, spacing, 0.005);
-                draw.rebar_mat(&mut targets, top - 0.06..top - 0.04, angle, spacing, 0.005);
+                draw.rebar_mat(&mut targets, Mat::rebar(0.05..0.07, angle, spacing, 0.005));
+                let bottom = Mat::rebar(top - 0.06..top - 0.04, angle, spacing, 0.005);
+                draw.rebar_mat(&mut targets, bottom);
                 draw.clutter(&mut targets, area * 10.0, 0.01..top, 0.04);
                 if draw.rng.random_bool(0.5) {
                     draw.pipe(&mut targets, 0.4..0.7, -1.0);
@@ -293,6 +317,36 @@ impl Environment {
             targets,
             above_ground,
             bounds_m,
+        }
+    }
+}
+
+/// A mat of bars or wires in two orthogonal sets.
+struct Mat {
+    /// Depth range its top set is drawn from, m.
+    depth: std::ops::Range<f64>,
+    /// Its first set's heading from the map's x axis, rad.
+    angle: f64,
+    /// Spacing of the bars, m.
+    spacing_m: f64,
+    /// Irregularity of the spacing, m.
+    jitter_m: f64,
+    /// Range of the bars' radius, m.
+    radius_m: std::ops::Range<f64>,
+    /// How far a bar's ends may lie above or below its mean depth, m.
+    sag_m: f64,
+}
+
+impl Mat {
+    /// Rebar: 8–16 mm bars, tied to chairs (5 mm of sag).
+    fn rebar(depth: std::ops::Range<f64>, angle: f64, spacing_m: f64, jitter_m: f64) -> Self {
+        Self {
+            depth,
+            angle,
+            spacing_m,
+            jitter_m,
+            radius_m: 0.004..0.008,
+            sag_m: 0.005,
         }
     }
 }
@@ -425,21 +479,21 @@ impl Draw<'_> {
         }));
     }
 
-    /// A rebar mat: two orthogonal sets of 8–16 mm bars at `spacing_m` with irregularity
-    /// `jitter_m`, turned by `angle` from the map's axes, at a depth in `depth`.
-    fn rebar_mat(
-        &mut self,
-        targets: &mut Vec<Target>,
-        depth: std::ops::Range<f64>,
-        angle: f64,
-        spacing_m: f64,
-        jitter_m: f64,
-    ) {
+    /// A mat (rebar or wire mesh) over the whole map.
+    fn rebar_mat(&mut self, targets: &mut Vec<Target>, mat: Mat) {
+        let Mat {
+            depth,
+            angle,
+            spacing_m,
+            jitter_m,
+            radius_m,
+            sag_m,
+        } = mat;
         let b = self.bounds_m;
         let (cx, cy) = self.centre();
         let half = 0.5 * (b[1] - b[0]).hypot(b[3] - b[2]);
         let depth_m = self.rng.random_range(depth);
-        let radius_m = self.rng.random_range(0.004..0.008);
+        let radius_m = self.rng.random_range(radius_m);
         for set in 0..2 {
             let (u, v) = {
                 let a = angle + set as f64 * std::f64::consts::FRAC_PI_2;
@@ -451,7 +505,7 @@ impl Draw<'_> {
             for k in -n..=n {
                 let offset = k as f64 * spacing_m + self.rng.random_range(-jitter_m..=jitter_m);
                 let (px, py) = (cx + v.0 * offset, cy + v.1 * offset);
-                let sag = self.rng.random_range(-0.005..0.005);
+                let sag = self.rng.random_range(-sag_m..sag_m);
                 targets.push(Target::Cylinder(Cylinder {
                     from_m: [px - u.0 * half, py - u.1 * half, z + sag],
                     to_m: [px + u.0 * half, py + u.1 * half, z - sag],
@@ -460,6 +514,52 @@ impl Draw<'_> {
                 }));
             }
         }
+    }
+
+    /// Sawn control joints in a grid turned by `angle`, `spacing` apart: each a thin air
+    /// gap whose bottom edge, a quarter of the slab's `thickness_m` down, diffracts like a
+    /// line.
+    fn control_joints(
+        &mut self,
+        targets: &mut Vec<Target>,
+        angle: f64,
+        spacing: std::ops::Range<f64>,
+        thickness_m: f64,
+    ) {
+        let b = self.bounds_m;
+        let (cx, cy) = self.centre();
+        let half = 0.5 * (b[1] - b[0]).hypot(b[3] - b[2]);
+        for set in 0..2 {
+            let a = angle + set as f64 * std::f64::consts::FRAC_PI_2;
+            let (u, v) = ((a.cos(), a.sin()), (-a.sin(), a.cos()));
+            let spacing_m = self.rng.random_range(spacing.clone());
+            let first = self.rng.random_range(0.0..spacing_m);
+            let n = (half / spacing_m).ceil() as i64;
+            for k in -n..=n {
+                let offset = first + k as f64 * spacing_m;
+                let (px, py) = (cx + v.0 * offset, cy + v.1 * offset);
+                targets.push(Target::Cylinder(Cylinder {
+                    from_m: [px - u.0 * half, py - u.1 * half, 0.25 * thickness_m],
+                    to_m: [px + u.0 * half, py + u.1 * half, 0.25 * thickness_m],
+                    radius_m: 0.002,
+                    reflection: self.rng.random_range(0.2..0.4),
+                }));
+            }
+        }
+    }
+
+    /// A shrinkage crack: a short, shallow, weak line of air, 0.5–2 m long, anywhere.
+    fn crack(&mut self, targets: &mut Vec<Target>) {
+        let [x, y, depth_m] = self.point(0.01..0.04);
+        let heading: f64 = self.rng.random_range(0.0..std::f64::consts::PI);
+        let half = 0.5 * self.rng.random_range(0.5..2.0);
+        let (dx, dy) = (heading.cos() * half, heading.sin() * half);
+        targets.push(Target::Cylinder(Cylinder {
+            from_m: [x - dx, y - dy, depth_m],
+            to_m: [x + dx, y + dy, depth_m + self.rng.random_range(-0.01..0.01)],
+            radius_m: 0.001,
+            reflection: self.rng.random_range(0.1..0.25),
+        }));
     }
 
     /// A car body or an overhead duct somewhere over the map, 0.5–1.5 m up, there for a
@@ -519,10 +619,22 @@ mod tests {
             count(Environment::Factory),
             count(Environment::Garage),
         );
-        assert_eq!(basement.0, 0, "a basement slab has no rebar");
+        let mesh = |env: Environment| {
+            let s = env.scene(bounds, &mut seeded(1));
+            let wire = |c: &Cylinder| c.radius_m < 0.003 && c.reflection < 0.0;
+            s.targets
+                .iter()
+                .filter(|t| matches!(t, Target::Cylinder(c) if wire(c)))
+                .count()
+        };
+        assert!(
+            mesh(Environment::Basement) > 0,
+            "a slab on grade has wire mesh"
+        );
+        assert_eq!(mesh(Environment::Factory) + mesh(Environment::Garage), 0);
         assert!(garage.0 > factory.0, "a garage's rebar is denser");
         assert!(garage.1 > 0 && factory.1 == 0 && basement.1 == 0);
-        assert!(factory.2 > basement.2);
+        assert_eq!((factory.2, basement.2), (2, 2), "slab, base and subgrade");
     }
 
     #[test]
