@@ -60,9 +60,12 @@ impl HessianFactor {
 
 /// Running offsets of blocks of the given sizes, with the total last.
 pub(crate) fn offsets(dims: impl Iterator<Item = usize>) -> Vec<usize> {
-    let mut out = vec![0];
-    for d in dims {
-        out.push(out[out.len() - 1] + d);
-    }
+    let mut out = Vec::with_capacity(dims.size_hint().0 + 1);
+    out.push(0);
+    let mut total = 0;
+    out.extend(dims.map(|d| {
+        total += d;
+        total
+    }));
     out
 }

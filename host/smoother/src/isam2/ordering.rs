@@ -15,9 +15,16 @@ pub(crate) fn constrained_minimum_degree(
     starts: &[usize],
     group: &[u8],
 ) -> Vec<usize> {
-    let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); n];
-    for k in 0..starts.len().saturating_sub(1) {
-        let factor = &vars[starts[k]..starts[k + 1]];
+    let factors = || (0..starts.len().saturating_sub(1)).map(|k| &vars[starts[k]..starts[k + 1]]);
+    // Sized first: a list grown push by push reallocates several times.
+    let mut capacity = vec![0; n];
+    for factor in factors() {
+        for &a in factor {
+            capacity[a] += factor.len() - 1;
+        }
+    }
+    let mut adjacency: Vec<Vec<usize>> = capacity.into_iter().map(Vec::with_capacity).collect();
+    for factor in factors() {
         for &a in factor {
             adjacency[a].extend(factor.iter().copied().filter(|&b| b != a));
         }
