@@ -106,12 +106,23 @@ pub struct EvalArgs {
     /// CMU-GPR folders, their site from `metadata.json` or the folder's first word).
     #[arg(long, conflicts_with = "split")]
     test_dir: Option<PathBuf>,
+    /// The site of every `--test-dir` sequence (garage, basement, factory), whatever its
+    /// metadata or name says: for real folders that name none.
+    #[arg(long, requires = "test_dir", value_parser = site)]
+    environment: Option<String>,
     /// The learned model's checkpoint (by default the one shipped).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+}
+
+/// A site's name, checked.
+fn site(name: &str) -> Result<String, String> {
+    groundenc_sim::scene::Environment::from_name(name)
+        .map(|e| e.name().to_owned())
+        .ok_or_else(|| format!("no site called {name}: garage, basement or factory"))
 }
 
 /// The suite's sequences, read or simulated.
@@ -166,6 +177,9 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
             // Named apart from the suite's, whatever their folders are called.
             for s in &mut read {
                 s.name = format!("test-dir/{}", s.name);
+                if let Some(site) = &args.environment {
+                    s.environment.clone_from(site);
+                }
             }
             (read, Split::Test)
         }

@@ -200,6 +200,25 @@ fn eval_model_takes_a_folder_as_unseen_test_data_and_refuses_an_empty_one() {
             > 0,
         "{table}"
     );
+    // A real folder names no site: the flag says it (and only a known one).
+    let eval_as = |site: &str| {
+        common::run([
+            "eval-model",
+            "--suite",
+            suite.to_str().unwrap(),
+            "--test-dir",
+            tests.to_str().unwrap(),
+            "--environment",
+            site,
+            "--json",
+        ])
+    };
+    let named: serde_json::Value = serde_json::from_slice(&eval_as("garage").stdout).unwrap();
+    let sites: Vec<&String> = named["environments"].as_object().unwrap().keys().collect();
+    assert_eq!(sites, ["garage"]);
+    let moon = eval_as("moon");
+    assert!(!moon.status.success());
+    assert!(String::from_utf8_lossy(&moon.stderr).contains("no site called moon"));
     std::fs::remove_dir_all(&dir).ok();
 }
 
