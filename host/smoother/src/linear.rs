@@ -69,6 +69,18 @@ impl Ordering {
     }
 }
 
+/// Running offsets of blocks of the given sizes, with the total last.
+pub(crate) fn offsets(dims: impl Iterator<Item = usize>) -> Vec<usize> {
+    let mut out = Vec::with_capacity(dims.size_hint().0 + 1);
+    out.push(0);
+    let mut total = 0;
+    out.extend(dims.map(|d| {
+        total += d;
+        total
+    }));
+    out
+}
+
 /// Where each factor's Jacobian blocks go in δ: `(offset, dim)` per key, factor by factor,
 /// resolved once so that refilling the matrix needs no lookup.
 fn block_positions(

@@ -90,11 +90,7 @@ impl MarginalFactor {
 
 /// Where each key's tangent block starts, and the total.
 fn offsets(origins: &[Variable]) -> Vec<usize> {
-    let mut at = vec![0];
-    for o in origins {
-        at.push(at[at.len() - 1] + o.dim());
-    }
-    at
+    crate::linear::offsets(origins.iter().map(Variable::dim))
 }
 
 /// The Jacobian at the origins of the body chart in the navigation one:

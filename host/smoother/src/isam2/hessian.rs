@@ -5,6 +5,7 @@ use faer::{Accum, Par};
 
 use super::dense::{column, column_mut, Dense};
 use crate::factors::LinearFactor;
+pub(crate) use crate::linear::offsets;
 
 /// `½ δᵀ H δ + gᵀ δ` over some variables (by slot), their blocks laid out in `vars` order.
 #[derive(Debug, Clone)]
@@ -56,16 +57,4 @@ impl HessianFactor {
             linear: g,
         }
     }
-}
-
-/// Running offsets of blocks of the given sizes, with the total last.
-pub(crate) fn offsets(dims: impl Iterator<Item = usize>) -> Vec<usize> {
-    let mut out = Vec::with_capacity(dims.size_hint().0 + 1);
-    out.push(0);
-    let mut total = 0;
-    out.extend(dims.map(|d| {
-        total += d;
-        total
-    }));
-    out
 }
