@@ -110,19 +110,25 @@ fn read_line(path: &Path) -> Result<Line> {
 }
 
 /// Warns where a line's traces end inside the learned model's input window, which then
-/// sees only part of what it was trained on.
+/// sees only part of what it was trained on, or none of it.
 #[cfg(feature = "learned")]
 fn warn_on_time_window(path: &Path, line: &Line) {
     use groundenc_model::learned::INPUT_WINDOW_NS;
     let (from, to) = INPUT_WINDOW_NS;
     let image = &line.image;
-    let end_ns = image.rows.saturating_sub(1) as f64 * image.sample_interval_ns;
-    if end_ns < to {
+    // The last sample stands for the half interval after it too.
+    let end_ns = (image.rows as f64 - 0.5) * image.sample_interval_ns;
+    if end_ns <= from {
         tracing::warn!(
-            "{}: traces end at {end_ns:.1} ns; the learned model sees {from:.0}–{to:.0} ns and \
-             reads only {from:.0}–{:.1} ns of these",
+            "{}: traces end at {end_ns:.1} ns, before the learned model's {from:.1}–{to:.1} ns: \
+             it sees nothing of them",
             path.display(),
-            end_ns.max(from),
+        );
+    } else if end_ns < to {
+        tracing::warn!(
+            "{}: traces end at {end_ns:.1} ns; the learned model sees {from:.1}–{to:.1} ns and \
+             reads only {from:.1}–{end_ns:.1} ns of these",
+            path.display(),
         );
     }
 }

@@ -124,9 +124,9 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
             );
         }
     }
-    // "precision within 5 cm is 81 %, 70 % of the accepted errors are within 2 σ, and they
-    // accept 10 of the 2577 negatives"
-    let said = numbers_after(&readme, "precision within 5 cm is", 5);
+    // "precision within 5 cm is 94 %, 95 % of the accepted errors are within 2 σ, and they
+    // accept 13 of the 2577 negatives; 74 % are within 1 σ": said[2] is the 2 of "2 σ".
+    let said = numbers_after(&readme, "precision within 5 cm is", 7);
     let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
     assert!(
         close(said[0], share("precision_5cm"), 1.0),
@@ -142,6 +142,10 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
         "{said:?}"
     );
     assert_eq!(said[4], combined["negatives"].as_f64().unwrap(), "{said:?}");
+    assert!(
+        close(said[5], share("within_1sigma"), 1.0),
+        "within 1 sigma: {said:?}"
+    );
 }
 
 #[test]

@@ -446,6 +446,10 @@ impl Model {
         if revisits.is_empty() {
             return Err(ModelError::NoData("no training revisit"));
         }
+        // Said before the epochs, not after them.
+        if !set.split(Split::Calibration).any(|p| p.overlap) {
+            return Err(ModelError::NoData("no calibration revisit"));
+        }
         // Autoencoder on every training submap, both ways along track.
         let mut images = Vec::new();
         for s in &set.submaps {
@@ -629,7 +633,7 @@ impl Model {
 impl Model {
     /// The variance of the linear head's error against its feature maps' spread, fitted on
     /// the calibration split's revisits the gates accept (every calibration revisit when
-    /// they accept none), which training never saw: see [`calibrated_variance`].
+    /// they accept none), which training never saw: see [`scaled_variance`].
     fn calibrated_variance(
         &self,
         set: &PairSet,
@@ -661,7 +665,7 @@ impl Model {
         } else {
             accepted
         };
-        Ok(calibrated_variance(&samples))
+        Ok(scaled_variance(&samples))
     }
 }
 
@@ -672,25 +676,40 @@ pub const QUANTISATION_VARIANCE_M2: f64 = SUBMAP.resolution_m * SUBMAP.resolutio
 /// The share of errors one sigma covers (a Gaussian's).
 const ONE_SIGMA_SHARE: f64 = 0.683;
 
-/// The variance `c0 + c1 · s²` from `(s², error)` samples: its shape by least squares on
-/// the squared errors, then scaled so that [`ONE_SIGMA_SHARE`] of the errors lie within one
-/// sigma (a few aliases would otherwise set the sigma of every pair), with `c0` at least
-/// [`QUANTISATION_VARIANCE_M2`].
-fn calibrated_variance(samples: &[(f64, f64)]) -> [f64; 2] {
+/// The variance `max(k · c0, Q) + k · c1 · s²` from `(s², error)` samples, `Q` being
+/// [`QUANTISATION_VARIANCE_M2`]: its shape `c0 + c1 · s²` by least squares on the squared
+/// errors, then the smallest scale `k` that brings [`ONE_SIGMA_SHARE`] of the errors within
+/// one sigma, floor included (a few aliases would otherwise set the sigma of every pair).
+fn scaled_variance(samples: &[(f64, f64)]) -> [f64; 2] {
     let squared: Vec<(f64, f64)> = samples.iter().map(|&(s2, e)| (s2, e * e)).collect();
     let [c0, c1] = fit_variance(&squared);
-    let mut z: Vec<f64> = samples
+    let q = QUANTISATION_VARIANCE_M2;
+    // Each error's own scale: where the sigma, floored until k · c0 passes Q, reaches it.
+    let floor_ends = q / c0;
+    let mut scales: Vec<f64> = squared
         .iter()
-        .map(|&(s2, e)| e.abs() / (c0 + c1 * s2).sqrt())
+        .map(|&(s2, e2)| {
+            let slope = c1 * s2;
+            if e2 > q + floor_ends * slope {
+                e2 / (c0 + slope)
+            } else if slope > 0.0 {
+                ((e2 - q) / slope).max(0.0)
+            } else {
+                0.0
+            }
+        })
         .collect();
-    z.sort_by(f64::total_cmp);
-    let rank = ((ONE_SIGMA_SHARE * z.len() as f64).ceil() as usize).clamp(1, z.len().max(1));
-    let scale = z.get(rank - 1).map_or(1.0, |k| k * k);
-    [(scale * c0).max(QUANTISATION_VARIANCE_M2), scale * c1]
+    scales.sort_by(f64::total_cmp);
+    let rank = ((ONE_SIGMA_SHARE * scales.len() as f64).ceil() as usize).max(1);
+    let scale = scales.get(rank - 1).copied().unwrap_or(1.0);
+    [(scale * c0).max(q), scale * c1]
 }
 
-/// `r² ≈ c0 + c1 · s²` by least squares over `(s², r²)`, both coefficients kept positive
-/// (`c0` at least the quantisation).
+/// The smallest `c0` the least-squares shape keeps, m² (a micrometre: positive, so that
+/// errors can be measured against it, and no floor of its own).
+const MIN_SHAPE_VARIANCE_M2: f64 = 1e-12;
+
+/// `r² ≈ c0 + c1 · s²` by least squares over `(s², r²)`, both coefficients kept positive.
 fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
     let n = samples.len().max(1) as f64;
     let (mx, my) = samples
@@ -700,13 +719,23 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
         (a + (x - mx) * (x - mx), b + (x - mx) * (y - my))
     });
     let c1 = if sxx > 0.0 { (sxy / sxx).max(0.0) } else { 0.0 };
-    let c0 = (my - c1 * mx).max(QUANTISATION_VARIANCE_M2);
+    let c0 = (my - c1 * mx).max(MIN_SHAPE_VARIANCE_M2);
     [c0, c1]
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{calibrated_variance, operating_point, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2};
+    use super::{operating_point, scaled_variance, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2};
+
+    /// The share of `(s², error)` samples within one sigma of `c0 + c1 · s²` (the one on
+    /// the boundary counted, whatever the rounding).
+    fn share_within(samples: &[(f64, f64)], [c0, c1]: [f64; 2]) -> f64 {
+        let within = samples
+            .iter()
+            .filter(|(s2, e)| e.abs() <= (c0 + c1 * s2).sqrt() * (1.0 + 1e-9))
+            .count();
+        within as f64 / samples.len() as f64
+    }
 
     #[test]
     fn the_sigma_covers_a_gaussians_share_of_the_errors_and_never_less_than_the_grid() {
@@ -723,19 +752,30 @@ mod tests {
                 (spread * spread, sign * error)
             })
             .collect();
-        let [c0, c1] = calibrated_variance(&samples);
-        let within = samples
-            .iter()
-            .filter(|(s2, e)| e.abs() <= (c0 + c1 * s2).sqrt())
-            .count();
-        assert!((0.68..0.70).contains(&(within as f64 / 200.0)), "{within}");
+        let share = share_within(&samples, scaled_variance(&samples));
+        assert!((0.68..0.70).contains(&share), "{share}");
         // Errors far below a column: the sigma is the grid's quantisation.
         let tiny: Vec<(f64, f64)> = (0..50).map(|k| (1e-6, 1e-4 * (k % 3) as f64)).collect();
-        let [c0, c1] = calibrated_variance(&tiny);
+        let [c0, c1] = scaled_variance(&tiny);
         assert!(
             (c0 + c1 * 1e-6 - QUANTISATION_VARIANCE_M2).abs() < 1e-9,
             "{c0} {c1}"
         );
+        // Errors that grow with the spread from nothing: the floor is the grid's, and the
+        // share is a Gaussian's with the floor in.
+        let growing: Vec<(f64, f64)> = (1..100)
+            .map(|k| {
+                (
+                    1e-4 * k as f64,
+                    0.3 * (1e-4 * k as f64).sqrt() * (k % 5) as f64,
+                )
+            })
+            .collect();
+        let [c0, c1] = scaled_variance(&growing);
+        assert!(c1 > 0.0);
+        assert!((c0 - QUANTISATION_VARIANCE_M2).abs() < 1e-12, "{c0}");
+        let share = share_within(&growing, [c0, c1]);
+        assert!((0.68..0.70).contains(&share), "{share}");
     }
 
     #[test]

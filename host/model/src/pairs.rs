@@ -32,7 +32,9 @@ pub enum PairError {
 pub struct SubmapImage {
     /// Time samples per column.
     pub rows: usize,
-    /// Time between rows, ns (row 0 of a processed submap is time zero).
+    /// Time between rows, ns. Row 0 of a processed submap is time zero, which
+    /// [`crate::learned::input`] relies on; a window of rows ([`SubmapImage::rows_between`])
+    /// or a feature map keeps the spacing but starts later, and is not an input.
     pub sample_interval_ns: f64,
     /// Along-track positions.
     pub columns: usize,

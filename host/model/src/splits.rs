@@ -89,15 +89,26 @@ impl Splits {
             for t in own {
                 t.config()?;
                 let bad = |why: String| Err(SplitsError::Invalid(format!("{}: {why}", t.name)));
-                if SUITE.iter().any(|e| e.seed == t.seed) {
-                    return bad(format!("seed {} is a suite seed", t.seed));
+                if SUITE.iter().any(|e| e.seed == t.seed || e.name == t.name) {
+                    return bad("is a suite sequence's name or seed".into());
+                }
+                if own
+                    .iter()
+                    .filter(|o| o.name == t.name || o.seed == t.seed)
+                    .count()
+                    > 1
+                {
+                    return bad("is named twice, or its seed is".into());
                 }
                 if other.iter().any(|o| o.seed == t.seed || o.name == t.name) {
                     return bad("is in both the calibration and the test split".into());
                 }
                 if let Some(ground) = t.scene_seed {
-                    if !own.iter().any(|o| o.seed == ground) {
-                        return bad(format!("scene seed {ground} is no seed of its split"));
+                    let same_site = |o: &&SimulatedSequence| o.environment == t.environment;
+                    if !own.iter().filter(same_site).any(|o| o.seed == ground) {
+                        return bad(format!(
+                            "scene seed {ground} is no seed of its split at its site"
+                        ));
                     }
                 }
             }
@@ -264,5 +275,19 @@ mod tests {
             sequence("test", "b", "garage", "seed = 2\nscene_seed = 1")
         );
         assert!(err(&across).contains("b: scene seed 1 is no seed of its split"));
+        let other_site = format!(
+            "validation = []\ncalibration = []\n{}{}",
+            sequence("test", "a", "garage", "seed = 1"),
+            sequence("test", "b", "factory", "seed = 2\nscene_seed = 1")
+        );
+        assert!(err(&other_site).contains("b: scene seed 1 is no seed of its split at its site"));
+        let twice = format!(
+            "validation = []\ncalibration = []\n{}{}",
+            sequence("test", "a", "garage", "seed = 1"),
+            sequence("test", "a", "garage", "seed = 2")
+        );
+        assert!(err(&twice).contains("a: is named twice"));
+        let suite_name = only("calibration", "garage-01-loop", "garage", "seed = 1");
+        assert!(err(&suite_name).contains("garage-01-loop: is a suite sequence's name or seed"));
     }
 }

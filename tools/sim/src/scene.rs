@@ -238,8 +238,8 @@ impl Environment {
                 let base = draw.interface(0.10..0.15, 0.005, 0.005);
                 let top = base.depth_m;
                 let gravel_bottom = draw.interface(top + 0.1..top + 0.2, 0.01, 0.01);
-                // Welded wire mesh, 150 mm squares of 3–5 mm wire, that sags between
-                // chairs (or was walked into the base where the pour left it).
+                // Welded wire mesh, 150 mm squares of 3–5 mm wire, each wire up to 1.5 cm
+                // higher at one end than the other (the mesh is walked on during the pour).
                 let angle = draw.rng.random_range(0.0..std::f64::consts::FRAC_PI_2);
                 let mesh = Mat {
                     depth: 0.3 * top..0.6 * top,
@@ -255,7 +255,7 @@ impl Environment {
                 for _ in 0..(area * 0.1).ceil() as usize {
                     draw.crack(&mut targets);
                 }
-                // The gravel base, and stones below it.
+                // Stones in the gravel base and below it; utilities under the slab.
                 draw.stones(&mut targets, area * 3.0, top..top + 0.2);
                 draw.stones(&mut targets, area * 0.4, top + 0.2..0.8);
                 for _ in 0..(area * 0.05).ceil() as usize {
@@ -634,7 +634,11 @@ mod tests {
         assert_eq!(mesh(Environment::Factory) + mesh(Environment::Garage), 0);
         assert!(garage.0 > factory.0, "a garage's rebar is denser");
         assert!(garage.1 > 0 && factory.1 == 0 && basement.1 == 0);
-        assert_eq!((factory.2, basement.2), (2, 2), "slab, base and subgrade");
+        assert_eq!(
+            (factory.2, basement.2),
+            (2, 2),
+            "two interfaces: slab/base, base/subgrade"
+        );
     }
 
     #[test]

@@ -12,7 +12,8 @@ use faer::{Accum, Mat, MatMut, Par};
 use nalgebra::DVector;
 
 use super::dense::{column, column_mut, Dense};
-use super::hessian::{offsets, HessianFactor};
+use super::hessian::HessianFactor;
+use crate::linear::offsets;
 
 /// No clique, no position.
 pub(crate) const NONE: usize = usize::MAX;

@@ -5,7 +5,7 @@ use faer::{Accum, Par};
 
 use super::dense::{column, column_mut, Dense};
 use crate::factors::LinearFactor;
-pub(crate) use crate::linear::offsets;
+use crate::linear::offsets;
 
 /// `½ δᵀ H δ + gᵀ δ` over some variables (by slot), their blocks laid out in `vars` order.
 #[derive(Debug, Clone)]

@@ -854,7 +854,7 @@ impl Isam2 {
                 self.descend(root, &wanted, &targets, &[], &mut joint);
             }
         }
-        let at = hessian::offsets(joint.vars.iter().map(|&v| self.dims[v]));
+        let at = crate::linear::offsets(joint.vars.iter().map(|&v| self.dims[v]));
         let place = |t: usize| {
             let k = joint
                 .vars
@@ -863,7 +863,7 @@ impl Isam2 {
                 .expect("a target is kept");
             (at[k], self.dims[t])
         };
-        let starts = hessian::offsets(targets.iter().map(|&t| self.dims[t]));
+        let starts = crate::linear::offsets(targets.iter().map(|&t| self.dims[t]));
         let n = starts[starts.len() - 1];
         let mut out = DMatrix::zeros(n, n);
         for (a, &ta) in targets.iter().enumerate() {
@@ -892,7 +892,7 @@ impl Isam2 {
         joint: &mut Joint,
     ) {
         let clique = self.clique(c);
-        let at = hessian::offsets(joint.vars.iter().map(|&v| self.dims[v]));
+        let at = crate::linear::offsets(joint.vars.iter().map(|&v| self.dims[v]));
         let rows: Vec<usize> = clique
             .separator
             .iter()
@@ -977,7 +977,7 @@ impl Default for Joint {
 impl Joint {
     /// Keeps the variables `keep` says to, in their order.
     fn retain(&mut self, keep: impl Fn(usize) -> bool, dims: &[usize]) {
-        let at = hessian::offsets(self.vars.iter().map(|&v| dims[v]));
+        let at = crate::linear::offsets(self.vars.iter().map(|&v| dims[v]));
         let (mut vars, mut index) = (Vec::new(), Vec::new());
         for (k, &v) in self.vars.iter().enumerate() {
             if keep(v) {
