@@ -4,6 +4,7 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
 use faer::linalg::matmul::matmul;
+use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
@@ -207,7 +208,8 @@ pub(crate) fn clear_positions(order: &[usize], scratch: &mut Scratch) {
 }
 
 /// Assembles the dense information of one clique from its factors and eliminates its
-/// frontal variables by a partial Cholesky factorisation.
+/// frontal variables by a partial Cholesky factorisation. Only the information's lower
+/// triangle is assembled and updated (it is symmetric); the marginal is stored whole.
 fn eliminate_clique(
     frontals: Vec<usize>,
     separator: Vec<usize>,
@@ -222,8 +224,13 @@ fn eliminate_clique(
     }
     let (nf, n) = (layout[frontals.len()], layout[layout.len() - 1]);
     let (h, g) = (&mut work.information, &mut work.linear);
-    h.clear();
-    h.resize(n * n, 0.0);
+    // Only the lower triangle is read, so only it is cleared.
+    if h.len() < n * n {
+        h.resize(n * n, 0.0);
+    }
+    for j in 0..n {
+        h[j * n + j..(j + 1) * n].fill(0.0);
+    }
     g.clear();
     g.resize(n, 0.0);
     for f in factors {
@@ -234,6 +241,9 @@ fn eliminate_clique(
             }
             for (b, &vb) in f.vars.iter().enumerate() {
                 let (fb, lb) = (f.offsets[b], work.local[vb]);
+                if lb > la {
+                    continue;
+                }
                 for j in 0..dims[vb] {
                     let from = &f.information.col(fb + j)[fa..fa + da];
                     let to = &mut h[(lb + j) * n + la..(lb + j) * n + la + da];
@@ -265,10 +275,12 @@ fn eliminate_clique(
         let k = layout.partition_point(|&o| o <= index) - 1;
         Indeterminate(frontals[k])
     };
+    // H_FS is the transpose of the assembled H_SF; S = L⁻¹ H_FS.
+    let mut s = Dense::transposed_block(h, n, nf..n, 0..nf);
     {
         // The kernels read only the lower triangle of L.
-        let (mut hff, mut hfs, _, _) =
-            MatMut::from_column_major_slice_mut(&mut h[..], n, n).split_at_mut(nf, nf);
+        let (mut hff, _, _, _) =
+            MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
         cholesky_in_place(
             hff.rb_mut(),
             Default::default(),
@@ -288,20 +300,22 @@ fn eliminate_clique(
         if let Some(i) = (0..nf).find(|&i| small(i)) {
             return Err(frontal_of(i));
         }
-        solve_lower_triangular_in_place(hff.rb(), hfs.rb_mut(), Par::Seq);
+        solve_lower_triangular_in_place(hff.rb(), s.as_mut(), Par::Seq);
         solve_lower_triangular_in_place(hff.rb(), column_mut(&mut d), Par::Seq);
     }
     let mut l = Dense::block(h, n, 0..nf, 0..nf);
     for j in 0..nf {
         l.col_mut(j)[..j].fill(0.0);
     }
-    let s = Dense::block(h, n, 0..nf, nf..n);
-    let (_, _, _, hss) = MatMut::from_column_major_slice_mut(&mut h[..], n, n).split_at_mut(nf, nf);
-    matmul(
+    let (_, _, _, hss) = MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
+    triangular::matmul(
         hss,
+        BlockStructure::TriangularLower,
         Accum::Add,
         s.as_ref().transpose(),
+        BlockStructure::Rectangular,
         s.as_ref(),
+        BlockStructure::Rectangular,
         -1.0,
         Par::Seq,
     );
@@ -317,7 +331,7 @@ fn eliminate_clique(
     let marginal = HessianFactor {
         offsets: offsets(separator.iter().map(|&v| dims[v])),
         vars: separator.clone(),
-        information: Dense::block(h, n, nf..n, nf..n),
+        information: Dense::symmetric_from_lower(h, n, nf..n),
         linear: gs,
     };
     Ok(Clique {
@@ -361,18 +375,17 @@ impl Clique {
     pub fn solve(&self, delta: &[DVector<f64>], step: &mut Vec<f64>) {
         step.clear();
         step.extend_from_slice(&self.d);
-        let mut k = 0;
+        let nf = step.len();
+        let mut columns = self.s.as_slice().chunks_exact(nf);
         for &v in &self.separator {
-            for &x in delta[v].iter() {
-                for (r, s) in step.iter_mut().zip(self.s.col(k)) {
+            for (&x, column) in delta[v].as_slice().iter().zip(&mut columns) {
+                for (r, s) in step.iter_mut().zip(column) {
                     *r -= s * x;
                 }
-                k += 1;
             }
         }
         // Lᵀ x = rhs, from the last row up; column i of L holds row i of Lᵀ.
-        for i in (0..step.len()).rev() {
-            let column = self.l.col(i);
+        for (i, column) in self.l.as_slice().chunks_exact(nf).enumerate().rev() {
             let below: f64 = column[i + 1..]
                 .iter()
                 .zip(&step[i + 1..])

@@ -38,6 +38,36 @@ impl Dense {
         }
     }
 
+    /// The transpose of the block `rows × cols` of the column-major matrix `source` whose
+    /// columns are `stride` apart.
+    pub fn transposed_block(
+        source: &[f64],
+        stride: usize,
+        rows: Range<usize>,
+        cols: Range<usize>,
+    ) -> Self {
+        let mut out = Self::zeros(cols.len(), rows.len());
+        for (j, c) in cols.enumerate() {
+            for (i, r) in rows.clone().enumerate() {
+                out.data[i * out.rows + j] = source[c * stride + r];
+            }
+        }
+        out
+    }
+
+    /// The symmetric matrix whose lower triangle is that of the square block
+    /// `range × range` of the column-major matrix `source` (columns `stride` apart).
+    pub fn symmetric_from_lower(source: &[f64], stride: usize, range: Range<usize>) -> Self {
+        let m = range.len();
+        let mut out = Self::block(source, stride, range.clone(), range);
+        for j in 0..m {
+            for i in 0..j {
+                out.data[j * m + i] = out.data[i * m + j];
+            }
+        }
+        out
+    }
+
     /// A copy of the block `rows × cols`.
     pub fn sub(&self, rows: Range<usize>, cols: Range<usize>) -> Self {
         Self::block(&self.data, self.rows, rows, cols)
@@ -51,6 +81,11 @@ impl Dense {
     /// Columns.
     pub fn ncols(&self) -> usize {
         self.cols
+    }
+
+    /// Every entry, column by column.
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data
     }
 
     /// Column `j`.
@@ -83,4 +118,22 @@ pub(crate) fn column(v: &[f64]) -> MatRef<'_, f64> {
 pub(crate) fn column_mut(v: &mut [f64]) -> MatMut<'_, f64> {
     let n = v.len();
     MatMut::from_column_major_slice_mut(v, n, 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Dense;
+
+    #[test]
+    fn blocks_are_copied_transposed_and_made_symmetric_from_their_lower_triangle() {
+        // 3 × 3, column-major, with a stale upper triangle (9s) as the assembly leaves it.
+        let source = [1.0, 2.0, 3.0, 9.0, 5.0, 6.0, 9.0, 9.0, 8.0];
+        let t = Dense::transposed_block(&source, 3, 1..3, 0..2);
+        assert_eq!((t.nrows(), t.ncols()), (2, 2));
+        assert_eq!([t.col(0), t.col(1)], [[2.0, 5.0], [3.0, 6.0]]);
+        let s = Dense::symmetric_from_lower(&source, 3, 0..3);
+        assert_eq!(s.col(0), [1.0, 2.0, 3.0]);
+        assert_eq!(s.col(1), [2.0, 5.0, 6.0]);
+        assert_eq!(s.col(2), [3.0, 6.0, 8.0]);
+    }
 }
