@@ -789,11 +789,12 @@ fn smoother_figures() -> Result<()> {
 fn long_run_figures() -> Result<()> {
     println!("a simulated hour (keyframes every 0.5 s with IMU, wheel and body-velocity factors; 8 loop closures a lap after the first), thread CPU time per update, resident memory; fixed-lag window 30 s");
     println!(
-        "  {:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8}",
+        "  {:<10} {:>8} {:>20} {:>22} {:>13} {:>18} {:>10} {:>8}",
         "smoother",
         "updates",
         "ms median/p99/max",
         "median ms 1st/last 10",
+        "summed CPU s",
         "RSS MiB 10/60 min",
         "variables",
         "ATE m, final / at the lag"
@@ -819,7 +820,7 @@ fn long_run_figures() -> Result<()> {
             .find(|l| l["summary"] == true)
             .context("the long run printed no summary")?;
         println!(
-            "  {smoother:<10} {:>8} {:>20} {:>22} {:>18} {:>10} {:>8.3} / {:.3}",
+            "  {smoother:<10} {:>8} {:>20} {:>22} {:>13.1} {:>18} {:>10} {:>8.3} / {:.3}",
             num(summary, "keyframes"),
             format!(
                 "{:.2}/{:.2}/{:.1}",
@@ -832,6 +833,7 @@ fn long_run_figures() -> Result<()> {
                 num(summary, "first_10_min_median_ms"),
                 num(summary, "last_10_min_median_ms")
             ),
+            num(summary, "update_cpu_s"),
             format!(
                 "{:.1}/{:.1}",
                 num(summary, "rss_mib_at_10_min"),

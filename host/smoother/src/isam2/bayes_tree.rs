@@ -4,7 +4,6 @@
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_scratch};
 use faer::linalg::matmul::matmul;
-use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::linalg::triangular_solve::{
     solve_lower_triangular_in_place, solve_upper_triangular_in_place,
 };
@@ -307,15 +306,14 @@ fn eliminate_clique(
     for j in 0..nf {
         l.col_mut(j)[..j].fill(0.0);
     }
-    let (_, _, _, hss) = MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
-    triangular::matmul(
+    let (_, _, _, hss) =
+        MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
+    // Both triangles: faer's lower-triangular product is slower at these sizes.
+    matmul(
         hss,
-        BlockStructure::TriangularLower,
         Accum::Add,
         s.as_ref().transpose(),
-        BlockStructure::Rectangular,
         s.as_ref(),
-        BlockStructure::Rectangular,
         -1.0,
         Par::Seq,
     );
