@@ -116,8 +116,9 @@ fn warn_on_time_window(path: &Path, line: &Line) {
     use groundenc_model::learned::INPUT_WINDOW_NS;
     let (from, to) = INPUT_WINDOW_NS;
     let image = &line.image;
-    // The last sample stands for the half interval after it too.
-    let end_ns = (image.rows as f64 - 0.5) * image.sample_interval_ns;
+    // The last sample stands for the half interval after it too; to the picosecond, so
+    // that an end on the window's edge is not a sliver inside it.
+    let end_ns = ((image.rows as f64 - 0.5) * image.sample_interval_ns * 1e3).round() / 1e3;
     if end_ns <= from {
         tracing::warn!(
             "{}: traces end at {end_ns:.1} ns, before the learned model's {from:.1}–{to:.1} ns: \

@@ -293,6 +293,7 @@ fn register_finds_where_a_second_pass_lies_along_the_first() {
             .write(path)
             .unwrap();
     }
+    let (a_dir, b_dir) = (a.clone(), b.clone());
     let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
     let engineered = groundenc(&["register", a, b, "--json", "--model", "engineered"]);
     let shift = engineered["shift_m"].as_f64().unwrap();
@@ -308,5 +309,28 @@ fn register_finds_where_a_second_pass_lies_along_the_first() {
     assert!((0.0..=1.0).contains(&learned["overlap"].as_f64().unwrap()));
     assert!(learned["accepted"].is_boolean());
     assert!(learned["sigma_m"].as_f64().unwrap() > 0.0);
+    // Traces of 0.2 ns samples that end inside the learned model's 3.9–19.9 ns: it says
+    // how much of its window it reads, or that it reads none of it.
+    for (samples, said) in [
+        (60, "reads only 3.9–11.9 ns of these"),
+        (
+            20,
+            "before the learned model's 3.9–19.9 ns: it sees nothing of them",
+        ),
+    ] {
+        for (path, s) in [
+            (&a_dir, &set.submaps[best.a]),
+            (&b_dir, &set.submaps[best.b]),
+        ] {
+            let mut short = window(&sequence, s.time_s[0], s.time_s[1]);
+            for record in &mut short.gpr {
+                record.amplitudes.truncate(samples);
+            }
+            short.write(path).unwrap();
+        }
+        let out = common::run(["register", a, b, "--json"]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success() && stderr.contains(said), "{stderr}");
+    }
     std::fs::remove_dir_all(&dir).unwrap();
 }
