@@ -262,30 +262,31 @@ mod tests {
         };
         assert!(err(&only("test", "x", "moon", "seed = 1")).contains("x: unknown site"));
         assert!(err(&format!("validation = []\n{empty}\nextra = 1")).contains("extra"));
+        // A file of these entries, after an empty validation split.
+        let file = |entries: &[String]| format!("validation = []\n{}", entries.concat());
+        let no_calibration = || "calibration = []\n".to_string();
         // One ground in two splits: the same seed, or a scene seed of the other split.
-        let both = format!(
-            "validation = []\n{}{}",
+        let both = file(&[
             sequence("calibration", "a", "garage", "seed = 1"),
-            sequence("test", "b", "garage", "seed = 1")
-        );
+            sequence("test", "b", "garage", "seed = 1"),
+        ]);
         assert!(err(&both).contains("in both the calibration and the test split"));
-        let across = format!(
-            "validation = []\n{}{}",
+        let across = file(&[
             sequence("calibration", "a", "garage", "seed = 1"),
-            sequence("test", "b", "garage", "seed = 2\nscene_seed = 1")
-        );
+            sequence("test", "b", "garage", "seed = 2\nscene_seed = 1"),
+        ]);
         assert!(err(&across).contains("b: scene seed 1 is no seed of its split"));
-        let other_site = format!(
-            "validation = []\ncalibration = []\n{}{}",
+        let other_site = file(&[
+            no_calibration(),
             sequence("test", "a", "garage", "seed = 1"),
-            sequence("test", "b", "factory", "seed = 2\nscene_seed = 1")
-        );
+            sequence("test", "b", "factory", "seed = 2\nscene_seed = 1"),
+        ]);
         assert!(err(&other_site).contains("b: scene seed 1 is no seed of its split at its site"));
-        let twice = format!(
-            "validation = []\ncalibration = []\n{}{}",
+        let twice = file(&[
+            no_calibration(),
             sequence("test", "a", "garage", "seed = 1"),
-            sequence("test", "a", "garage", "seed = 2")
-        );
+            sequence("test", "a", "garage", "seed = 2"),
+        ]);
         assert!(err(&twice).contains("a: is named twice"));
         let suite_name = only("calibration", "garage-01-loop", "garage", "seed = 1");
         assert!(err(&suite_name).contains("garage-01-loop: is a suite sequence's name or seed"));
