@@ -124,7 +124,7 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
             );
         }
     }
-    // "precision within 5 cm is 94 %, 95 % of the accepted errors are within 2 σ, and they
+    // "precision within 5 cm is 94 %, 92 % of the accepted errors are within 2 σ, and they
     // accept 13 of the 2577 negatives; 74 % are within 1 σ": said[2] is the 2 of "2 σ".
     let said = numbers_after(&readme, "precision within 5 cm is", 7);
     let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
@@ -184,14 +184,14 @@ fn eval_model_takes_a_folder_as_unseen_test_data_and_refuses_an_empty_one() {
         stderr.contains("holds no sequence folder to test on"),
         "{stderr}"
     );
-    let table = groundenc(&[
+    let eval_model = [
         "eval-model",
         "--suite",
         suite.to_str().unwrap(),
         "--test-dir",
         tests.to_str().unwrap(),
-        "--json",
-    ]);
+    ];
+    let table = groundenc(&[&eval_model[..], &["--json"]].concat());
     assert_eq!(table["split"], "test");
     assert_eq!(
         table["sequences"],
@@ -205,18 +205,8 @@ fn eval_model_takes_a_folder_as_unseen_test_data_and_refuses_an_empty_one() {
         "{table}"
     );
     // A real folder names no site: the flag says it (and only a known one).
-    let eval_as = |site: &str| {
-        common::run([
-            "eval-model",
-            "--suite",
-            suite.to_str().unwrap(),
-            "--test-dir",
-            tests.to_str().unwrap(),
-            "--environment",
-            site,
-            "--json",
-        ])
-    };
+    let eval_as =
+        |site: &str| common::run([&eval_model[..], &["--environment", site, "--json"]].concat());
     let named: serde_json::Value = serde_json::from_slice(&eval_as("garage").stdout).unwrap();
     let sites: Vec<&String> = named["environments"].as_object().unwrap().keys().collect();
     assert_eq!(sites, ["garage"]);

@@ -45,8 +45,8 @@ pub struct ClosureConfig {
     pub window_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
     pub lateral_tolerance_m: f64,
-    /// The learned model's sigma is floored at this, m (its own, 6 mm and up, made the
-    /// suite's ATE worse: docs/model.md).
+    /// The learned model's sigma is floored at this, m (its own, 6 mm and up, left 12 % of
+    /// the suite's accepted closure errors beyond 2 sigma: docs/model.md).
     pub learned_sigma_floor_m: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,
