@@ -3,7 +3,10 @@
 
 use anyhow::{bail, Context, Result};
 use groundenc_model::dataset::{NamedSequence, PairSet};
-use groundenc_model::evaluation::{evaluate, Errors, BOOTSTRAP_RESAMPLES};
+use groundenc_model::evaluation::{
+    score, table, Errors, Scored, BOOTSTRAP_RESAMPLES, ENGINEERED_WINDOW, LINEAR,
+};
+use groundenc_model::fdtd::{fdtd_submaps, FdtdLine};
 use groundenc_model::model::{Model, Progress, TrainConfig};
 use groundenc_model::splits::{extra_drives, simulated, splits, Split};
 use std::path::{Path, PathBuf};
@@ -110,6 +113,10 @@ pub struct EvalArgs {
     /// metadata or name says: for real folders that name none.
     #[arg(long, requires = "test_dir", value_parser = site)]
     environment: Option<String>,
+    /// A gprMax (FDTD) run's folder, as `shared/data/gprmax/slab-80` holds one: its line
+    /// cut into revisits and negatives, judged as unseen test data, pair by pair.
+    #[arg(long, conflicts_with_all = ["split", "test_dir"])]
+    fdtd: Option<PathBuf>,
     /// The learned model's checkpoint (by default the one shipped).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
@@ -183,18 +190,40 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
             }
             (read, Split::Test)
         }
+        // The FDTD line is the whole test set then; it joins after mining.
+        (None, _) if args.fdtd.is_some() => (Vec::new(), Split::Test),
         (None, SplitChoice::Test) => (simulated(Split::Test), Split::Test),
         (None, SplitChoice::Validation) => (Vec::new(), Split::Validation),
     };
     let mut all: Vec<(Split, &NamedSequence)> =
         suite.iter().map(|s| (splits().of(&s.name), s)).collect();
     all.extend(tests.iter().map(|s| (Split::Test, s)));
-    let set = PairSet::mine_as(&all)?;
+    let mut set = PairSet::mine_as(&all)?;
+    if let Some(dir) = &args.fdtd {
+        set = with_fdtd_line(set, dir)?;
+    }
     log_pairs(&set);
     if !set.split(split).any(|p| p.overlap) {
         bail!("no revisit to judge the model on in the {split:?} sequences");
     }
     Ok((set, split))
+}
+
+/// `set` with the revisits of the FDTD line in `dir` added, as test data.
+fn with_fdtd_line(set: PairSet, dir: &Path) -> Result<PairSet> {
+    let line = FdtdLine::slab_80(dir)
+        .with_context(|| format!("cannot read the gprMax run in {}", dir.display()))?;
+    let name = format!(
+        "fdtd/{}",
+        dir.file_name().unwrap_or_default().to_string_lossy()
+    );
+    let lines = fdtd_submaps(&line, &name)?;
+    let (mut submaps, mut splits) = (set.submaps, set.splits);
+    for submap in &lines {
+        splits.insert(submap.sequence.clone(), Split::Test);
+    }
+    submaps.extend(lines);
+    Ok(PairSet::from_submaps(submaps, splits))
 }
 
 /// Trains the model and writes its checkpoint.
@@ -253,13 +282,51 @@ pub fn train(args: &TrainArgs) -> Result<()> {
     Ok(())
 }
 
+/// One scored pair: its truth, the learned model's shift, sigma and gates, the baseline's.
+fn pair_json(s: &Scored) -> serde_json::Value {
+    serde_json::json!({
+        "overlap": s.pair.overlap,
+        "reversed": s.pair.reversed,
+        "shift_m": s.pair.shift_m,
+        "linear_m": s.predictions[LINEAR],
+        "sigma_m": s.sigma_m,
+        "accepted": s.accepted,
+        "engineered_window_m": s.predictions[ENGINEERED_WINDOW],
+    })
+}
+
+/// Every scored pair, one line each.
+fn print_pairs(scored: &[Scored]) {
+    println!("pairs (true shift; learned linear ± sigma and its gates; engineered 4–20), m:");
+    let m = |v: Option<f64>| v.map_or("—".to_owned(), |v| format!("{v:+.3}"));
+    for s in scored {
+        let kind = match (s.pair.overlap, s.pair.reversed) {
+            (false, _) => "negative",
+            (true, false) => "revisit",
+            (true, true) => "reversed",
+        };
+        println!(
+            "  {kind:<9} {:+.3}  {} ± {:.3} {:<9} {}",
+            s.pair.shift_m,
+            m(s.predictions[LINEAR]),
+            s.sigma_m,
+            if s.accepted { "accepted" } else { "rejected" },
+            m(s.predictions[ENGINEERED_WINDOW]),
+        );
+    }
+}
+
 /// The validation table.
 pub fn eval(args: &EvalArgs) -> Result<()> {
     let (set, split) = evaluation_set(args)?;
     let model = load_model(args.checkpoint.as_deref())?;
-    let table = evaluate(&model, &set, split);
+    let scored = score(&model, &set, split);
+    let table = table(&set, &scored, split);
     if args.json {
         let mut json = serde_json::to_value(&table)?;
+        if args.fdtd.is_some() {
+            json["pairs"] = scored.iter().map(pair_json).collect();
+        }
         let path = args.checkpoint.clone().unwrap_or_else(shipped_checkpoint);
         json["model"] = path.display().to_string().into();
         let judged: Vec<&String> = set
@@ -273,6 +340,9 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
         return Ok(());
     }
     println!("{} ({:?} split)", table.metric, split);
+    if args.fdtd.is_some() {
+        print_pairs(&scored);
+    }
     let show = |v: Option<f64>| v.map_or("—".to_string(), |v| format!("{v:.2}"));
     let rows = || {
         table

@@ -324,3 +324,58 @@ fn register_finds_where_a_second_pass_lies_along_the_first() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_fdtd_line_is_judged_pair_by_pair_as_the_readme_says() {
+    let slab = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../shared/data/gprmax/slab-80"
+    );
+    let table = groundenc(&["eval-model", "--fdtd", slab, "--json"]);
+    let sites: Vec<&String> = table["environments"].as_object().unwrap().keys().collect();
+    assert_eq!(sites, ["fdtd"], "only the line is judged");
+    let row = &table["environments"]["fdtd"];
+    let pairs = table["pairs"].as_array().unwrap();
+    assert_eq!(
+        pairs.len() as u64,
+        row["revisits"].as_u64().unwrap() + row["negatives"].as_u64().unwrap()
+    );
+    let worst_m = pairs
+        .iter()
+        .filter(|p| p["overlap"] == true && p["accepted"] == true)
+        .map(|p| (p["linear_m"].as_f64().unwrap() - p["shift_m"].as_f64().unwrap()).abs())
+        .fold(0.0, f64::max);
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    // "the gates accept 78 of its 78 revisits at 0.65 cm RMSE (engineered 4–20 ns: 1.00 cm),
+    // the worst error 1.4 cm, 87 % within 1 σ and 100 % within 2 σ, and 0 of its 8
+    // negatives": said[3] and said[4] are the "4–20".
+    let said = numbers_after(&readme, "driven back), the gates accept", 13);
+    let number = |key: &str| row[key].as_f64().unwrap();
+    let share = |key: &str| (100.0 * number(key)).round();
+    let measured = [
+        number("accepted"),
+        number("revisits"),
+        row["rmse_accepted_cm"]["linear"].as_f64().unwrap(),
+        4.0,
+        20.0,
+        row["rmse_accepted_cm"]["engineered_window"]
+            .as_f64()
+            .unwrap(),
+        (100.0 * worst_m * 10.0).round() / 10.0,
+        share("within_1sigma"),
+        1.0,
+        share("within_2sigma"),
+        2.0,
+        number("false_accepts"),
+        number("negatives"),
+    ];
+    for (k, (s, m)) in said.iter().zip(measured).enumerate() {
+        assert!(
+            (s - m).abs() <= 0.005 + 1e-9,
+            "README figure {k}: {s}, eval-model {m} ({said:?})"
+        );
+    }
+    // The goal: shifts within 2 cm with a sigma that covers them, no negative accepted.
+    assert!(worst_m <= 0.02 && number("within_2sigma") >= 0.95 && number("false_accepts") == 0.0);
+}

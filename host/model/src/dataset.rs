@@ -127,16 +127,21 @@ impl PairSet {
                 STAGGER,
             )?);
         }
-        let pairs = pairs(&submaps, &PairRules::default());
         let splits = sequences
             .iter()
             .map(|(split, s)| (s.name.clone(), *split))
             .collect();
-        Ok(Self {
+        Ok(Self::from_submaps(submaps, splits))
+    }
+
+    /// Pairs submaps already cut (each sequence's split named in `splits`).
+    pub fn from_submaps(submaps: Vec<GroundSubmap>, splits: BTreeMap<String, Split>) -> Self {
+        let pairs = pairs(&submaps, &PairRules::default());
+        Self {
             submaps,
             pairs,
             splits,
-        })
+        }
     }
 
     /// The split a submap's sequence is in.

@@ -155,7 +155,9 @@ pub struct Table {
 pub type Predictions = [Option<f64>; 5];
 
 /// Where the linear head's prediction is in [`Predictions`]: the gates and sigma are its.
-const LINEAR: usize = 3;
+pub const LINEAR: usize = 3;
+/// Where the engineered model's on the learned model's window is in [`Predictions`].
+pub const ENGINEERED_WINDOW: usize = 1;
 
 /// One pair of the split (a revisit or a negative), scored.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -184,7 +186,7 @@ fn errors(entries: &[&Scored]) -> Errors {
     };
     Errors {
         engineered: rmse(0),
-        engineered_window: rmse(1),
+        engineered_window: rmse(ENGINEERED_WINDOW),
         zeroth: rmse(2),
         linear: rmse(LINEAR),
         nonlinear: rmse(4),
@@ -267,6 +269,12 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
 /// baseline from its training revisits): the table.
 #[cfg(feature = "learned")]
 pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Table {
+    table(set, &score(model, set, split), split)
+}
+
+/// Every pair of `split` in `set`, scored by the learned model and its baselines.
+#[cfg(feature = "learned")]
+pub fn score(model: &crate::model::Model, set: &PairSet, split: Split) -> Vec<Scored> {
     let revisits_of_training: Vec<f64> = set
         .split(Split::Training)
         .filter(|p| p.overlap)
@@ -280,8 +288,7 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Tab
         image.rows_between(rows.start, rows.end)
     };
     let cache = model.feature_cache(set);
-    let scored: Vec<Scored> = set
-        .split(split)
+    set.split(split)
         .map(|pair| {
             let p = model.predict(
                 &model.correlate_pair(&cache, pair),
@@ -308,8 +315,7 @@ pub fn evaluate(model: &crate::model::Model, set: &PairSet, split: Split) -> Tab
                 sigma_m: p.sigma_m,
             }
         })
-        .collect();
-    table(set, &scored, split)
+        .collect()
 }
 
 #[cfg(test)]

@@ -4,7 +4,8 @@
 //! apart along track two submaps of the same ground were recorded. [`pairs`] cuts sequences
 //! into submaps tied to the ground by the total station and pairs the revisits; the
 //! [`engineered`] model is the paper's correlation baseline (Eq. 7–8); [`evaluation`] is
-//! the paper's Table I over [`dataset`]'s training and validation pairs.
+//! the paper's Table I over [`dataset`]'s training and validation pairs; [`fdtd`] cuts
+//! revisits from an FDTD (gprMax) line, to judge the models on electromagnetics.
 //!
 //! The learned corr-feat model (`learned`: the networks; `model`: training, checkpoints,
 //! prediction with its gates and sigma) is behind the default cargo feature `learned`,
@@ -14,6 +15,7 @@
 pub mod dataset;
 pub mod engineered;
 pub mod evaluation;
+pub mod fdtd;
 #[cfg(feature = "learned")]
 pub mod learned;
 #[cfg(feature = "learned")]
