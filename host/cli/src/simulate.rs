@@ -46,6 +46,15 @@ enum What {
         #[arg(long)]
         jobs: Option<usize>,
     },
+    /// The learned model's test split (`host/model/splits.toml`): 9 sequences of new ground
+    /// and seeds that no choice of the model or the localizer looked at.
+    TestSplit {
+        /// Where the sequence folders go.
+        out_dir: PathBuf,
+        /// Sequences simulated at once (default: the machine's cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
     /// One sequence, in the CMU-GPR layout with its metadata.json.
     Sequence {
         #[command(flatten)]
@@ -91,7 +100,17 @@ fn parse_path(s: &str) -> Result<PathKind, String> {
 /// Runs the subcommand.
 pub fn run(args: &Args) -> Result<()> {
     match &args.what {
-        What::Suite { out_dir, jobs } => suite(out_dir, *jobs),
+        What::Suite { out_dir, jobs } => {
+            let suite = SUITE.iter().map(|e| (e.name.to_owned(), e.config()));
+            write_sequences(out_dir, &suite.collect::<Vec<_>>(), *jobs)
+        }
+        What::TestSplit { out_dir, jobs } => {
+            let test = groundenc_model::splits::splits().test.iter();
+            let configs = test
+                .map(|t| Ok((t.name.clone(), t.config()?)))
+                .collect::<Result<Vec<_>>>()?;
+            write_sequences(out_dir, &configs, *jobs)
+        }
         What::Sequence {
             which,
             trigger_spacing_m,
@@ -136,13 +155,17 @@ fn report(dir: &Path, s: &Simulated) {
     );
 }
 
-/// Simulates the suite, `jobs` sequences at a time; each is seeded on its own, so the
-/// result does not depend on the order.
-fn suite(out_dir: &Path, jobs: Option<usize>) -> Result<()> {
+/// Simulates named sequences into folders of `out_dir`, `jobs` at a time; each is seeded
+/// on its own, so the result does not depend on the order.
+fn write_sequences(
+    out_dir: &Path,
+    sequences: &[(String, SequenceConfig)],
+    jobs: Option<usize>,
+) -> Result<()> {
     let jobs = jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, SUITE.len());
-    let bar = ProgressBar::new(SUITE.len() as u64).with_style(
+        .clamp(1, sequences.len().max(1));
+    let bar = ProgressBar::new(sequences.len() as u64).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} sequences, {elapsed} ({msg})")
             .expect("a valid template"),
     );
@@ -152,17 +175,18 @@ fn suite(out_dir: &Path, jobs: Option<usize>) -> Result<()> {
         for _ in 0..jobs {
             scope.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
-                let Some(entry) = SUITE.get(i) else { break };
-                let dir = out_dir.join(entry.name);
-                let simulated = simulate(&entry.config());
-                match simulated.write(&dir) {
+                let Some((name, config)) = sequences.get(i) else {
+                    break;
+                };
+                let simulated = simulate(config);
+                match simulated.write(&out_dir.join(name)) {
                     Ok(()) => bar.println(format!(
-                        "{}: {:.1} s, {} traces",
-                        entry.name, simulated.metadata.duration_s, simulated.metadata.traces
+                        "{name}: {:.1} s, {} traces",
+                        simulated.metadata.duration_s, simulated.metadata.traces
                     )),
                     Err(e) => failures.lock().expect("no panics hold it").push(e),
                 }
-                bar.set_message(entry.name);
+                bar.set_message(name.clone());
                 bar.inc(1);
             });
         }
@@ -170,9 +194,13 @@ fn suite(out_dir: &Path, jobs: Option<usize>) -> Result<()> {
     bar.finish_with_message("done");
     let failures = failures.into_inner().expect("no panics hold it");
     if let Some(first) = failures.into_iter().next() {
-        return Err(first).context("writing the suite");
+        return Err(first).context("writing the sequences");
     }
-    println!("{} sequences written to {}", SUITE.len(), out_dir.display());
+    println!(
+        "{} sequences written to {}",
+        sequences.len(),
+        out_dir.display()
+    );
     Ok(())
 }
 

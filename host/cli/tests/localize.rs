@@ -119,6 +119,48 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
 }
 
 #[test]
+#[cfg(feature = "learned")]
+fn the_readmes_test_split_rows_are_what_evaluate_prints() {
+    let dir = temp("test-split");
+    stdout(run(["simulate", "test-split", dir.to_str().unwrap()]));
+    let readme =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
+    for detection in ["own", "oracle"] {
+        let json = stdout(run([
+            "evaluate",
+            dir.to_str().unwrap(),
+            "--json",
+            "--detection",
+            detection,
+        ]));
+        let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
+        assert_eq!(e["combined"]["sequences"], 9);
+        let label = format!("| {detection} | test split (9) |");
+        let row = readme
+            .lines()
+            .find(|l| l.starts_with(&label))
+            .unwrap_or_else(|| panic!("README: no row {label:?}"));
+        let printed: Vec<f64> = row
+            .split('|')
+            .skip(3)
+            .filter(|c| !c.trim().is_empty())
+            .map(|c| c.trim().trim_matches('*').parse().unwrap())
+            .collect();
+        let methods = ["odometry", "engineered", "learned", "oracle"];
+        assert_eq!(printed.len(), methods.len(), "{row}");
+        // Printed to the millimetre: a change beyond the rounding fails here.
+        for (m, method) in printed.iter().zip(methods) {
+            let measured = e["combined"][method]["ate_rmse_m"].as_f64().unwrap();
+            assert!(
+                (m - measured).abs() <= 0.0005 + 1e-9,
+                "README {label} {method}: {m} m, evaluate {measured:.4} m"
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_folder_without_sequences_and_a_bad_trajectory_are_clear_errors() {
     let dir = temp("empty");
     std::fs::create_dir_all(&dir).unwrap();
