@@ -48,6 +48,13 @@ pub struct ClosureConfig {
     /// The learned model's sigma is floored at this, m (its own, 6 mm and up, left 12 % of
     /// the suite's accepted closure errors beyond 2 sigma: docs/model.md).
     pub learned_sigma_floor_m: f64,
+    /// The learned model's overlap classifier must give a pair searched within the
+    /// estimate's window at least this (the shipped checkpoint's own operating point, 0.69,
+    /// is set for a search over every shift; inside the window the aliases beyond it cannot
+    /// win, and the consistency check stands behind). Chosen for the shipped checkpoint on
+    /// the suite's ten training sequences: the lowest on a 0.05 grid that accepts no false
+    /// match there (docs/localizer.md). A pair searched over every shift keeps the model's.
+    pub learned_min_overlap_windowed: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,
     /// The engineered model's match needs at least this correlation.
@@ -87,6 +94,7 @@ impl Default for ClosureConfig {
             window_sigmas: 3.0,
             lateral_tolerance_m: 0.1,
             learned_sigma_floor_m: 0.05,
+            learned_min_overlap_windowed: 0.4,
             engineered_sigma_m: 0.05,
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,

@@ -182,7 +182,11 @@ impl Localizer<'_> {
                     p.salient,
                     p.linear_m
                 );
-                p.accepted.then(|| Match {
+                let accepted = match window {
+                    Some(_) => p.salient && p.overlap >= config.learned_min_overlap_windowed,
+                    None => p.accepted,
+                };
+                accepted.then(|| Match {
                     a,
                     reversed,
                     shift_m: p.linear_m,
