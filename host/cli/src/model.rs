@@ -82,6 +82,10 @@ pub struct TrainArgs {
     /// Extra simulated drives over new ground per training sequence of the suite.
     #[arg(long, default_value_t = 0)]
     extra_drives: usize,
+    /// White noise (standard deviation, in the inputs' z-scored units) added to the
+    /// autoencoder's inputs, which it learns to reconstruct clean (0: none).
+    #[arg(long, default_value_t = TrainConfig::default().input_noise, value_parser = non_negative)]
+    input_noise: f64,
     /// Where libtorch runs.
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
@@ -123,6 +127,14 @@ pub struct EvalArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+}
+
+/// A number that must be finite and at least 0.
+fn non_negative(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("{text}: expected a finite number, at least 0")),
+    }
 }
 
 /// A site's name, checked.
@@ -243,6 +255,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         seed: args.seed,
         epochs: args.epochs,
         correlation_epochs: args.correlation_epochs,
+        input_noise: args.input_noise,
         ..TrainConfig::default()
     };
     let total = config.epochs + config.correlation_epochs;

@@ -77,6 +77,9 @@ pub struct TrainConfig {
     pub huber_delta_m: f64,
     /// Weight of the nonlinear head's squared weights in its loss.
     pub head_weight_decay: f64,
+    /// Standard deviation of the white noise added to the autoencoder's z-scored inputs,
+    /// which it learns to reconstruct clean (a denoising autoencoder; 0: none).
+    pub input_noise: f64,
 }
 
 impl Default for TrainConfig {
@@ -92,6 +95,7 @@ impl Default for TrainConfig {
             head_epochs: 3000,
             huber_delta_m: 0.05,
             head_weight_decay: 1e-3,
+            input_noise: 0.0,
         }
     }
 }
@@ -385,9 +389,14 @@ impl Model {
                 0,
             )
             .to_device(self.device);
+            let noisy = if config.input_noise > 0.0 {
+                &batch + batch.randn_like() * config.input_noise
+            } else {
+                batch.shallow_clone()
+            };
             let loss = self
                 .ae
-                .reconstruct(&batch, true)
+                .reconstruct(&noisy, true)
                 .l1_loss(&batch, tch::Reduction::Mean);
             opt.backward_step(&loss);
             sum += loss.double_value(&[]);
