@@ -4,7 +4,6 @@
 
 use std::time::Duration;
 
-use groundenc_dataset::RadarSettings;
 use groundenc_link::{Connector, Opened};
 use groundenc_localizer::evaluate::NamedSequence;
 use groundenc_localizer::live::{localize_live, LiveConfig, LiveRun};
@@ -24,12 +23,7 @@ pub fn factory_l() -> (Simulated, NamedSequence) {
         PathKind::LShape,
         7301,
     ));
-    let named = NamedSequence {
-        name: "factory-l-shape-7301".into(),
-        environment: "factory".into(),
-        sequence: world.sequence.clone(),
-        radar: RadarSettings::NOGGIN_500,
-    };
+    let named = NamedSequence::of_simulated("factory-l-shape-7301", &world);
     (world, named)
 }
 

@@ -205,7 +205,7 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
         // The FDTD line is the whole test set then; it joins after mining.
         (None, _) if args.fdtd.is_some() => (Vec::new(), Split::Test),
         (None, SplitChoice::Test) => (simulated(Split::Test), Split::Test),
-        (None, SplitChoice::Validation) => (Vec::new(), Split::Validation),
+        (None, SplitChoice::Validation) => (simulated(Split::Validation), Split::Validation),
     };
     let mut all: Vec<(Split, &NamedSequence)> =
         suite.iter().map(|s| (splits().of(&s.name), s)).collect();
@@ -363,10 +363,11 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
             .iter()
             .map(|(name, row)| (name.as_str(), row))
             .chain([("combined", &table.combined)])
+            .chain((table.across_days.revisits > 0).then_some(("across days", &table.across_days)))
     };
     let line = |name: &str, e: &Errors, pairs: String| {
         println!(
-            "  {name:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {pairs:>9}",
+            "  {name:<11} {:>10} {:>10} {:>10} {:>10} {:>10} {pairs:>9}",
             show(e.engineered),
             show(e.engineered_window),
             show(e.zeroth),
@@ -380,7 +381,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     ] {
         println!("{title}:");
         println!(
-            "  {:<10} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
+            "  {:<11} {:>10} {:>10} {:>10} {:>10} {:>10} {:>9}",
             "", "engineered", "eng. 4–20", "zeroth", "linear", "nonlinear", "pairs"
         );
         for (name, row) in rows() {
@@ -399,7 +400,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.0} %", 100.0 * x));
     for (name, row) in rows() {
         println!(
-            "  {name:<10} {:>6} {:>6} {:>6} / {:<6} {} / {}",
+            "  {name:<11} {:>6} {:>6} {:>6} / {:<6} {} / {}",
             share(row.coverage),
             share(row.precision_5cm),
             share(row.within_1sigma),
@@ -422,7 +423,7 @@ pub fn eval(args: &EvalArgs) -> Result<()> {
     for (name, row) in rows() {
         let i = &row.intervals_95;
         println!(
-            "  {name:<10} {:>13} {:>13} {:>13} {:>10} {:>10}",
+            "  {name:<11} {:>13} {:>13} {:>13} {:>10} {:>10}",
             cm(i.rmse_all_linear_cm),
             cm(i.rmse_accepted_linear_cm),
             cm(i.rmse_accepted_engineered_window_cm),

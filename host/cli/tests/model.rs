@@ -1,9 +1,9 @@
 //! `groundenc eval-model --json` and `groundenc register --json`, with the shipped model.
 
-use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_dataset::Sequence;
 use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::engineered::Engineered;
-use groundenc_sim::sequence::{simulate, SUITE};
+use groundenc_sim::sequence::SUITE;
 use serde_json::Value;
 
 mod common;
@@ -252,14 +252,9 @@ fn register_finds_where_a_second_pass_lies_along_the_first() {
     // Two passes over one side of a loop, each written as a sequence folder: a GPR line
     // whose positions come from the wheel.
     let entry = SUITE.iter().find(|e| e.name == "garage-01-loop").unwrap();
-    let sequence = simulate(&entry.config()).sequence;
-    let set = PairSet::mine(&[NamedSequence {
-        name: entry.name.into(),
-        environment: "garage".into(),
-        sequence: sequence.clone(),
-        radar: RadarSettings::NOGGIN_500,
-    }])
-    .unwrap();
+    let named = NamedSequence::simulated(entry.name, &entry.config());
+    let sequence = named.sequence.clone();
+    let set = PairSet::mine(&[named]).unwrap();
     // The revisit the correlation is surest of.
     let best = set
         .pairs

@@ -1114,7 +1114,7 @@ mod tests {
     use crate::evaluate::{run_ate, NamedSequence};
     use crate::measurement::from_sequence;
     use groundenc_sim::scene::Environment;
-    use groundenc_sim::sequence::{simulate, SequenceConfig};
+    use groundenc_sim::sequence::SequenceConfig;
     use groundenc_sim::trajectory::PathKind;
 
     #[test]
@@ -1122,12 +1122,7 @@ mod tests {
         // The factory L's IMU and wheel lost over the end of its turn (as in
         // `tests/localize.rs`): the IMU's own orientations either side give the turn.
         let config = SequenceConfig::new(Environment::Factory, PathKind::LShape, 7301);
-        let sequence = NamedSequence {
-            name: "factory-l".into(),
-            environment: "factory".into(),
-            sequence: simulate(&config).sequence,
-            radar: RadarSettings::NOGGIN_500,
-        };
+        let sequence = NamedSequence::simulated("factory-l", &config);
         let lost_s = 13.6..14.8;
         let stream = from_sequence(&sequence.sequence)
             .into_iter()

@@ -1,13 +1,12 @@
 //! A run written as MCAP, read back by Foxglove's own reader (the `mcap` Python package that
 //! `cargo xtask setup` unpacks into `target/python`), not by the crate that wrote it.
 
-use groundenc_dataset::RadarSettings;
 use groundenc_localizer::evaluate::{localize, NamedSequence};
 use groundenc_localizer::foxglove::{write_run, BSCAN_EVERY_TRACES, BSCAN_TRACES};
 use groundenc_localizer::measurement::from_sequence;
 use groundenc_localizer::{ClosureStatus, LocalizerConfig, Method};
 use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig};
+use groundenc_sim::sequence::SequenceConfig;
 use groundenc_sim::trajectory::PathKind;
 use serde_json::Value;
 
@@ -33,12 +32,7 @@ json.dump(topics, sys.stdout)
 #[test]
 fn a_run_as_mcap_reads_back_in_foxglove_s_reader_with_its_well_known_schemas() {
     let config = SequenceConfig::new(Environment::Factory, PathKind::ForwardBack, 7303);
-    let sequence = NamedSequence {
-        name: "factory-forward-back-7303".into(),
-        environment: "factory".into(),
-        sequence: simulate(&config).sequence,
-        radar: RadarSettings::NOGGIN_500,
-    };
+    let sequence = NamedSequence::simulated("factory-forward-back-7303", &config);
     let run = localize(&sequence, Method::Oracle, &LocalizerConfig::default());
     let dir = std::env::temp_dir().join(format!("groundenc-mcap-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -2,7 +2,7 @@
 //! the board would frame it, answering the host's commands and pings) and the host's
 //! `localize_live` at the other end. The live run must give the replay's trajectory.
 
-use groundenc_dataset::{RadarSettings, Sequence};
+use groundenc_dataset::Sequence;
 use groundenc_link::OpenedOnce;
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::live::{localize_live, Ended, LiveConfig};
@@ -11,7 +11,7 @@ use groundenc_localizer::{LocalizerConfig, Method};
 use groundenc_protocol::budget::pack_frames;
 use groundenc_protocol::*;
 use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig};
+use groundenc_sim::sequence::SequenceConfig;
 use groundenc_sim::trajectory::PathKind;
 use tokio::io::{AsyncReadExt, AsyncWriteExt, DuplexStream};
 
@@ -19,12 +19,7 @@ const CLOCK_HZ: u32 = 1_000_000;
 
 fn simulated() -> NamedSequence {
     let config = SequenceConfig::new(Environment::Factory, PathKind::LShape, 7301);
-    NamedSequence {
-        name: "factory-l-shape-7301".into(),
-        environment: "factory".into(),
-        sequence: simulate(&config).sequence,
-        radar: RadarSettings::NOGGIN_500,
-    }
+    NamedSequence::simulated("factory-l-shape-7301", &config)
 }
 
 /// The drive's records as the board's messages with their ticks, in the replay's order

@@ -1,22 +1,19 @@
 //! The localizer end to end on simulated sequences that no model or setting was chosen on:
 //! its own loop closures must beat odometry, and bad input must be survived and counted.
 
-use groundenc_dataset::RadarSettings;
 use groundenc_localizer::evaluate::{localize, run_ate, NamedSequence};
 use groundenc_localizer::measurement::from_sequence;
 use groundenc_localizer::{Localizer, LocalizerConfig, Measurement, Method};
 use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig};
+use groundenc_sim::sequence::SequenceConfig;
 use groundenc_sim::trajectory::PathKind;
 
 fn simulated(environment: Environment, path: PathKind, seed: u64) -> NamedSequence {
     let config = SequenceConfig::new(environment, path, seed);
-    NamedSequence {
-        name: format!("{}-{}-{seed}", environment.name(), path.name()),
-        environment: environment.name().to_owned(),
-        sequence: simulate(&config).sequence,
-        radar: RadarSettings::NOGGIN_500,
-    }
+    NamedSequence::simulated(
+        &format!("{}-{}-{seed}", environment.name(), path.name()),
+        &config,
+    )
 }
 
 #[cfg(feature = "learned")]

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 
 use groundenc_dataset::{BadRows, DatasetError, RadarSettings, Sequence};
 use groundenc_gpr::submap::SubmapConfig;
+use groundenc_sim::sequence::{simulate, SequenceConfig, Simulated};
 
 use crate::pairs::{
     ground_submaps, pairs, GroundSubmap, PairError, PairRules, SubmapImage, SubmapPair,
@@ -37,12 +38,42 @@ pub struct NamedSequence {
     pub sequence: Sequence,
     /// The radar's timing.
     pub radar: RadarSettings,
+    /// The ground it drives over: sequences of one ground share its scene and frame (the
+    /// same floor on other days), and their passes pair across them.
+    pub ground: String,
+}
+
+/// The name of a simulated ground: its site, path (the scene's bounds follow it) and seed.
+fn ground_of(environment: &str, path: &str, scene_seed: u64) -> String {
+    format!("{environment}-{path}-{scene_seed}")
 }
 
 impl NamedSequence {
-    /// Reads a sequence folder: the site's kind from its `metadata.json`, else the first
-    /// word of its name; the radar's timing from the metadata, else the rig's Noggin 500.
-    /// A bad row is an error.
+    /// A sequence simulated in memory, under `name`.
+    pub fn simulated(name: &str, config: &SequenceConfig) -> Self {
+        Self::of_simulated(name, &simulate(config))
+    }
+
+    /// The recording of a simulated world, under `name`.
+    pub fn of_simulated(name: &str, world: &Simulated) -> Self {
+        let config = &world.metadata.config;
+        let environment = config.environment.name();
+        Self {
+            name: name.to_owned(),
+            environment: environment.to_owned(),
+            sequence: world.sequence.clone(),
+            radar: RadarSettings::NOGGIN_500,
+            ground: ground_of(
+                environment,
+                config.path.name(),
+                config.scene_seed.unwrap_or(config.seed),
+            ),
+        }
+    }
+
+    /// Reads a sequence folder: the site's kind and its ground from its `metadata.json`,
+    /// else the first word of its name and the folder itself; the radar's timing from the
+    /// metadata, else the rig's Noggin 500. A bad row is an error.
     pub fn read(dir: &Path) -> Result<Self, DatasetError> {
         Ok(Self::read_with(dir, BadRows::Refuse)?.0)
     }
@@ -58,16 +89,26 @@ impl NamedSequence {
             .unwrap_or_default();
         let (sequence, skipped) = Sequence::read_with(dir, bad_rows)?;
         let radar = RadarSettings::read(dir)?.unwrap_or(RadarSettings::NOGGIN_500);
-        let environment = std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
+        let config = std::fs::read_to_string(dir.join(groundenc_dataset::METADATA_FILE))
             .ok()
             .and_then(|text| serde_json::from_str::<serde_json::Value>(&text).ok())
-            .and_then(|v| v["config"]["environment"].as_str().map(str::to_owned))
-            .unwrap_or_else(|| name.split('-').next().unwrap_or(&name).to_owned());
+            .map(|v| v["config"].clone())
+            .unwrap_or_default();
+        let environment = config["environment"]
+            .as_str()
+            .unwrap_or_else(|| name.split('-').next().unwrap_or(&name))
+            .to_owned();
+        let scene_seed = config["scene_seed"].as_u64().or(config["seed"].as_u64());
+        let ground = match (config["path"].as_str(), scene_seed) {
+            (Some(path), Some(seed)) => ground_of(&environment, path, seed),
+            _ => name.clone(),
+        };
         let named = Self {
             name,
             environment,
             sequence,
             radar,
+            ground,
         };
         Ok((named, skipped))
     }
@@ -118,14 +159,7 @@ impl PairSet {
     pub fn mine_as(sequences: &[(Split, &NamedSequence)]) -> Result<Self, PairError> {
         let mut submaps = Vec::new();
         for (_, s) in sequences {
-            submaps.extend(ground_submaps(
-                &s.name,
-                &s.environment,
-                &s.sequence,
-                &s.radar,
-                &SUBMAP,
-                STAGGER,
-            )?);
+            submaps.extend(ground_submaps(s, &SUBMAP, STAGGER)?);
         }
         let splits = sequences
             .iter()

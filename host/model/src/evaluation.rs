@@ -148,6 +148,9 @@ pub struct Table {
     pub environments: BTreeMap<String, Row>,
     /// Over every environment.
     pub combined: Row,
+    /// Over the pairs between two sequences over one ground: the same floor on another
+    /// day, in other conditions (a row of nothing where the split has none).
+    pub across_days: Row,
 }
 
 /// Each model's prediction for one pair, m (`None` where a model gives none), in the order
@@ -254,6 +257,10 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
     }
     let all: Vec<&Scored> = scored.iter().collect();
     let sequence_of = |s: &Scored| set.submaps[s.pair.a].sequence.as_str();
+    let across: Vec<&Scored> = scored
+        .iter()
+        .filter(|s| sequence_of(s) != set.submaps[s.pair.b].sequence)
+        .collect();
     Table {
         metric: METRIC,
         split,
@@ -262,6 +269,7 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
             .map(|(name, entries)| (name, row(&entries, sequence_of)))
             .collect(),
         combined: row(&all, sequence_of),
+        across_days: row(&across, sequence_of),
     }
 }
 
@@ -327,6 +335,7 @@ mod tests {
         GroundSubmap {
             sequence: format!("{environment}-01"),
             environment: environment.into(),
+            ground: format!("{environment}-01"),
             index: 0,
             time_s: [0.0, 1.0],
             image: SubmapImage {

@@ -164,6 +164,8 @@ fn pass_submaps(pass: &Pass) -> Result<Vec<GroundSubmap>, PairError> {
         .map(|(index, CutSubmap { submap, .. })| GroundSubmap {
             sequence: pass.sequence.clone(),
             environment: ENVIRONMENT.to_owned(),
+            // Each sequence its own ground: the passes of both share traces.
+            ground: pass.sequence.clone(),
             index,
             time_s: [submap.start_time_s, submap.end_time_s],
             image: SubmapImage::from(&submap),

@@ -6,7 +6,7 @@
 //! not consecutive and lie over the same line of ground make a *revisit*, with a true
 //! along-track shift; two that share no ground make a negative.
 
-use groundenc_dataset::{RadarSettings, Sequence};
+use crate::dataset::NamedSequence;
 use groundenc_gpr::cutter::{CutSubmap, SubmapCutter};
 use groundenc_gpr::processing::ProcessingConfig;
 use groundenc_gpr::submap::{Rejected, Submap, SubmapConfig};
@@ -93,6 +93,8 @@ pub struct GroundSubmap {
     pub sequence: String,
     /// The site's kind (`garage`, `basement`, `factory`).
     pub environment: String,
+    /// The ground its sequence drives over (see [`NamedSequence::ground`]).
+    pub ground: String,
     /// Its place among its sequence's submaps.
     pub index: usize,
     /// When its first and last traces were recorded, s.
@@ -115,13 +117,17 @@ pub struct GroundSubmap {
 /// along, so that stretches between turns give more than one. Submaps whose true track is
 /// not straight are left out.
 pub fn ground_submaps(
-    name: &str,
-    environment: &str,
-    sequence: &Sequence,
-    radar: &RadarSettings,
+    named: &NamedSequence,
     config: &SubmapConfig,
     stagger: usize,
 ) -> Result<Vec<GroundSubmap>, PairError> {
+    let NamedSequence {
+        name,
+        environment,
+        sequence,
+        radar,
+        ground,
+    } = named;
     let missing = |what| PairError::Missing {
         sequence: name.to_owned(),
         what,
@@ -160,6 +166,7 @@ pub fn ground_submaps(
             out.push(GroundSubmap {
                 sequence: name.to_owned(),
                 environment: environment.to_owned(),
+                ground: ground.to_owned(),
                 index: out.len(),
                 time_s: [submap.start_time_s, submap.end_time_s],
                 image: SubmapImage::from(&submap),
@@ -193,10 +200,10 @@ pub fn ground_submaps(
     Ok(out)
 }
 
-/// Two submaps of one sequence and how they lie on the ground.
+/// Two submaps of one ground and how they lie on it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SubmapPair {
-    /// The first (earlier) submap, by index into the list the pairs were made from.
+    /// The first submap (the earlier pass), by index into the list the pairs were made from.
     pub a: usize,
     /// The second.
     pub b: usize,
@@ -299,13 +306,19 @@ impl Relation {
     }
 }
 
-/// Every revisit and negative among `submaps`: pairs of one sequence, not sequential (B
-/// begins at least `min_gap_s` after A ends: another pass over the ground).
+/// Every revisit and negative among `submaps`: pairs over one ground, each another pass
+/// over it: in one sequence, B begins at least `min_gap_s` after A ends; across sequences
+/// (the same ground on another day), A's sequence is the first by name.
 pub fn pairs(submaps: &[GroundSubmap], rules: &PairRules) -> Vec<SubmapPair> {
     let mut out = Vec::new();
     for (a, sa) in submaps.iter().enumerate() {
         for (b, sb) in submaps.iter().enumerate() {
-            if sb.sequence != sa.sequence || sb.time_s[0] < sa.time_s[1] + rules.min_gap_s {
+            let another_pass = if sb.sequence == sa.sequence {
+                sb.time_s[0] >= sa.time_s[1] + rules.min_gap_s
+            } else {
+                sa.sequence < sb.sequence
+            };
+            if sb.ground != sa.ground || !another_pass {
                 continue;
             }
             let relation = Relation::between([sa.start_m, sa.end_m], [sb.start_m, sb.end_m]);
@@ -322,4 +335,49 @@ pub fn pairs(submaps: &[GroundSubmap], rules: &PairRules) -> Vec<SubmapPair> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 2 m submap of `sequence` over `ground`, from x = `from_m` along y = 0.
+    fn submap(sequence: &str, ground: &str, time_s: f64, from_m: f64) -> GroundSubmap {
+        GroundSubmap {
+            sequence: sequence.into(),
+            environment: "garage".into(),
+            ground: ground.into(),
+            index: 0,
+            time_s: [time_s, time_s + 4.0],
+            image: SubmapImage {
+                rows: 0,
+                sample_interval_ns: 0.2,
+                columns: 0,
+                data: Vec::new(),
+            },
+            resolution_m: 0.02,
+            saliency: 1.0,
+            start_m: [from_m, 0.0],
+            end_m: [from_m + 2.0, 0.0],
+        }
+    }
+
+    #[test]
+    fn passes_pair_within_a_sequence_and_across_days_over_one_ground_only() {
+        let submaps = [
+            submap("day-1", "floor", 0.0, 0.0),
+            submap("day-1", "floor", 30.0, 0.3),
+            // Another day over the same floor, whose clock starts again.
+            submap("day-2", "floor", 0.0, 0.5),
+            // Another floor, at the same coordinates.
+            submap("elsewhere", "other", 60.0, 0.2),
+        ];
+        let found: Vec<(usize, usize)> = pairs(&submaps, &PairRules::default())
+            .iter()
+            .map(|p| (p.a, p.b))
+            .collect();
+        // Day 1 with itself once (later after earlier), and each day-1 submap with day 2's
+        // once (the first day's first).
+        assert_eq!(found, [(0, 1), (0, 2), (1, 2)]);
+    }
 }

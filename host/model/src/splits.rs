@@ -6,9 +6,8 @@
 
 use std::sync::LazyLock;
 
-use groundenc_dataset::RadarSettings;
 use groundenc_sim::scene::Environment;
-use groundenc_sim::sequence::{simulate, SequenceConfig, SUITE};
+use groundenc_sim::sequence::{SequenceConfig, SUITE};
 use groundenc_sim::trajectory::PathKind;
 use serde::Deserialize;
 
@@ -54,6 +53,9 @@ pub struct SimulatedSequence {
 pub struct Splits {
     /// The suite's sequences held out for the choices.
     pub validation: Vec<String>,
+    /// Validation ground driven again on another day.
+    #[serde(default)]
+    pub validation_days: Vec<SimulatedSequence>,
     /// The sequences the sigma is fitted on.
     pub calibration: Vec<SimulatedSequence>,
     /// The test sequences.
@@ -72,9 +74,10 @@ pub enum SplitsError {
 }
 
 impl Splits {
-    /// Parses and checks a splits file: validation names suite sequences; calibration and
-    /// test sequences name known sites and paths, are new (no suite seed, no seed in both)
-    /// and drive only over their own split's ground.
+    /// Parses and checks a splits file: validation names suite sequences; the simulated
+    /// ones (validation days, calibration, test) name known sites and paths, are new (no
+    /// suite seed, no name or seed twice) and drive again only over their own split's
+    /// ground, at its site and on its path (the scene's bounds follow the path).
     pub fn parse(text: &str) -> Result<Self, SplitsError> {
         let splits: Splits = toml::from_str(text)?;
         for name in &splits.validation {
@@ -82,32 +85,43 @@ impl Splits {
                 return Err(SplitsError::Invalid(format!("{name} is no suite sequence")));
             }
         }
-        for (own, other) in [
-            (&splits.calibration, &splits.test),
-            (&splits.test, &splits.calibration),
-        ] {
-            for t in own {
+        // Each simulated list with the grounds (site, path, seed) its scene seeds may name.
+        let validation_grounds: Vec<(&str, &str, u64)> = SUITE
+            .iter()
+            .filter(|e| splits.validation.iter().any(|v| v == e.name))
+            .map(|e| (e.environment.name(), e.path.name(), e.seed))
+            .collect();
+        fn grounds_of(list: &[SimulatedSequence]) -> Vec<(&str, &str, u64)> {
+            let grounds = list.iter();
+            grounds
+                .map(|o| (o.environment.as_str(), o.path.as_str(), o.seed))
+                .collect()
+        }
+        let lists = [
+            (&splits.validation_days, validation_grounds),
+            (&splits.calibration, grounds_of(&splits.calibration)),
+            (&splits.test, grounds_of(&splits.test)),
+        ];
+        for (own, grounds) in &lists {
+            for t in own.iter() {
                 t.config()?;
                 let bad = |why: String| Err(SplitsError::Invalid(format!("{}: {why}", t.name)));
                 if SUITE.iter().any(|e| e.seed == t.seed || e.name == t.name) {
                     return bad("is a suite sequence's name or seed".into());
                 }
-                if own
-                    .iter()
-                    .filter(|o| o.name == t.name || o.seed == t.seed)
-                    .count()
-                    > 1
-                {
+                let same = |o: &&SimulatedSequence| o.name == t.name || o.seed == t.seed;
+                if own.iter().filter(same).count() > 1 {
                     return bad("is named twice, or its seed is".into());
                 }
-                if other.iter().any(|o| o.seed == t.seed || o.name == t.name) {
-                    return bad("is in both the calibration and the test split".into());
+                let elsewhere = lists.iter().filter(|(l, _)| !std::ptr::eq(*l, *own));
+                if elsewhere.flat_map(|(l, _)| l.iter()).any(|o| same(&o)) {
+                    return bad("is in two splits".into());
                 }
                 if let Some(ground) = t.scene_seed {
-                    let same_site = |o: &&SimulatedSequence| o.environment == t.environment;
-                    if !own.iter().filter(same_site).any(|o| o.seed == ground) {
+                    let here = (t.environment.as_str(), t.path.as_str(), ground);
+                    if !grounds.contains(&here) {
                         return bad(format!(
-                            "scene seed {ground} is no seed of its split at its site"
+                            "scene seed {ground} is no seed of its split at its site and path"
                         ));
                     }
                 }
@@ -120,7 +134,7 @@ impl Splits {
     /// file, every other (the suite's training sequences) training.
     pub fn of(&self, name: &str) -> Split {
         let named = |list: &[SimulatedSequence]| list.iter().any(|t| t.name == name);
-        if self.validation.iter().any(|v| v == name) {
+        if self.validation.iter().any(|v| v == name) || named(&self.validation_days) {
             Split::Validation
         } else if named(&self.calibration) {
             Split::Calibration
@@ -157,22 +171,23 @@ pub fn splits() -> &'static Splits {
 pub fn suite() -> Vec<NamedSequence> {
     SUITE
         .iter()
-        .map(|entry| named(entry.name, entry.environment.name(), &entry.config()))
+        .map(|entry| NamedSequence::simulated(entry.name, &entry.config()))
         .collect()
 }
 
-/// The calibration or the test split, simulated in memory (empty for the others, which
-/// are the suite's).
+/// The simulated sequences of a split, in memory: the validation days, the calibration or
+/// the test split (none for training, which is the suite's).
 pub fn simulated(split: Split) -> Vec<NamedSequence> {
     let list = match split {
+        Split::Validation => &splits().validation_days,
         Split::Calibration => &splits().calibration,
         Split::Test => &splits().test,
-        Split::Training | Split::Validation => return Vec::new(),
+        Split::Training => return Vec::new(),
     };
     list.iter()
         .map(|t| {
             let config = t.config().expect("checked when parsed");
-            named(&t.name, &t.environment, &config)
+            NamedSequence::simulated(&t.name, &config)
         })
         .collect()
 }
@@ -192,22 +207,9 @@ pub fn extra_drives(count: usize) -> Vec<NamedSequence> {
         .map(|(e, k)| {
             let seed = e.seed + EXTRA_DRIVE_SEED_STEP * k;
             let config = SequenceConfig::new(e.environment, e.path, seed);
-            named(
-                &format!("{}-extra-{k}", e.name),
-                e.environment.name(),
-                &config,
-            )
+            NamedSequence::simulated(&format!("{}-extra-{k}", e.name), &config)
         })
         .collect()
-}
-
-fn named(name: &str, environment: &str, config: &SequenceConfig) -> NamedSequence {
-    NamedSequence {
-        name: name.to_owned(),
-        environment: environment.to_owned(),
-        sequence: simulate(config).sequence,
-        radar: RadarSettings::NOGGIN_500,
-    }
 }
 
 #[cfg(test)]
@@ -218,6 +220,7 @@ mod tests {
     fn the_shipped_splits_parse_and_name_new_ground() {
         let s = Splits::parse(SHIPPED).unwrap();
         assert_eq!(s.validation.len(), 5);
+        assert_eq!(s.validation_days.len(), 3);
         assert_eq!(s.calibration.len(), 6);
         assert_eq!(s.test.len(), 9);
         for env in ["garage", "basement", "factory"] {
@@ -231,10 +234,16 @@ mod tests {
             assert_eq!(calibrating.count(), 2, "{env}");
         }
         // No extra training drive is held out.
-        for t in s.test.iter().chain(&s.calibration) {
+        for t in s
+            .test
+            .iter()
+            .chain(&s.calibration)
+            .chain(&s.validation_days)
+        {
             assert!(t.seed < EXTRA_DRIVE_SEED_STEP, "{}", t.name);
         }
         assert_eq!(s.of("garage-07-loop"), Split::Validation);
+        assert_eq!(s.of("garage-loop-9701-over-07"), Split::Validation);
         assert_eq!(s.of("garage-loop-9401"), Split::Calibration);
         assert_eq!(s.of("factory-l-shape-9302"), Split::Test);
         assert_eq!(s.of("garage-01-loop"), Split::Training);
@@ -270,7 +279,7 @@ mod tests {
             sequence("calibration", "a", "garage", "seed = 1"),
             sequence("test", "b", "garage", "seed = 1"),
         ]);
-        assert!(err(&both).contains("in both the calibration and the test split"));
+        assert!(err(&both).contains("a: is in two splits"));
         let across = file(&[
             sequence("calibration", "a", "garage", "seed = 1"),
             sequence("test", "b", "garage", "seed = 2\nscene_seed = 1"),
@@ -282,6 +291,22 @@ mod tests {
             sequence("test", "b", "factory", "seed = 2\nscene_seed = 1"),
         ]);
         assert!(err(&other_site).contains("b: scene seed 1 is no seed of its split at its site"));
+        // Another day over a validation sequence: on its site and path only.
+        let over_validation = |path: &str| {
+            let day = sequence(
+                "validation_days",
+                "d",
+                "garage",
+                "seed = 3\nscene_seed = 107",
+            );
+            format!(
+                "validation = [\"garage-07-loop\"]\n{}test = []\n{}",
+                no_calibration(),
+                day.replace("\"loop\"", &format!("\"{path}\""))
+            )
+        };
+        assert!(Splits::parse(&over_validation("loop")).is_ok());
+        assert!(err(&over_validation("l-shape")).contains("d: scene seed 107 is no seed"));
         let twice = file(&[
             no_calibration(),
             sequence("test", "a", "garage", "seed = 1"),

@@ -1,11 +1,10 @@
 //! The learned model end to end on a little of the simulated suite: training, the
 //! checkpoint, resuming, predicting, and a bad checkpoint refused by name.
 
-use groundenc_dataset::RadarSettings;
 use groundenc_model::dataset::{NamedSequence, PairSet};
 use groundenc_model::model::{Model, ModelError, Progress, TrainConfig};
 use groundenc_model::splits::Split;
-use groundenc_sim::sequence::{simulate, SUITE};
+use groundenc_sim::sequence::SUITE;
 use tch::Device;
 
 /// One training loop, one validation loop and one calibration loop.
@@ -14,12 +13,7 @@ fn small_set() -> PairSet {
         .iter()
         .map(|name| {
             let entry = SUITE.iter().find(|e| e.name == *name).unwrap();
-            NamedSequence {
-                name: entry.name.to_owned(),
-                environment: entry.environment.name().to_owned(),
-                sequence: simulate(&entry.config()).sequence,
-                radar: RadarSettings::NOGGIN_500,
-            }
+            NamedSequence::simulated(entry.name, &entry.config())
         })
         .collect();
     let splits = [Split::Training, Split::Validation, Split::Calibration];

@@ -1,30 +1,22 @@
 //! Revisits mined from simulated sequences, and the engineered model on them.
 
-use groundenc_dataset::RadarSettings;
 use groundenc_gpr::submap::SubmapConfig;
+use groundenc_model::dataset::NamedSequence;
 use groundenc_model::engineered::Engineered;
 use groundenc_model::pairs::{ground_submaps, pairs, PairRules};
-use groundenc_sim::sequence::{simulate, SUITE};
+use groundenc_sim::sequence::SUITE;
 
 #[test]
 fn a_loop_driven_twice_gives_revisits_that_the_correlation_finds() {
     let entry = SUITE.iter().find(|e| e.name == "garage-01-loop").unwrap();
-    let sim = simulate(&entry.config());
+    let named = NamedSequence::simulated(entry.name, &entry.config());
     let config = SubmapConfig {
         length_m: 2.0,
         resolution_m: 0.02,
         min_length_m: 1.6,
         ..SubmapConfig::default()
     };
-    let submaps = ground_submaps(
-        entry.name,
-        "garage",
-        &sim.sequence,
-        &RadarSettings::NOGGIN_500,
-        &config,
-        4,
-    )
-    .unwrap();
+    let submaps = ground_submaps(&named, &config, 4).unwrap();
     assert!(submaps.len() >= 8, "{} submaps", submaps.len());
     let found = pairs(&submaps, &PairRules::default());
     let revisits: Vec<_> = found.iter().filter(|p| p.overlap).collect();
