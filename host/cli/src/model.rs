@@ -117,8 +117,9 @@ pub struct EvalArgs {
     /// metadata or name says: for real folders that name none.
     #[arg(long, requires = "test_dir", value_parser = site)]
     environment: Option<String>,
-    /// A gprMax (FDTD) run's folder, as `shared/data/gprmax/slab-80` holds one: its line
-    /// cut into revisits and negatives, judged as unseen test data, pair by pair.
+    /// The folder of gprMax's slab-80 run (`shared/data/gprmax/slab-80`; its geometry is
+    /// that run's): its line cut into revisits and negatives, judged as unseen test data,
+    /// pair by pair.
     #[arg(long, conflicts_with_all = ["split", "test_dir"])]
     fdtd: Option<PathBuf>,
     /// The learned model's checkpoint (by default the one shipped).
@@ -193,9 +194,11 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
             if read.is_empty() {
                 bail!("{} holds no sequence folder to test on", dir.display());
             }
-            // Named apart from the suite's, whatever their folders are called.
+            // Named apart from the suite's, whatever their folders are called, and on
+            // ground of their own: a copy of a suite drive pairs with nothing of the suite.
             for s in &mut read {
                 s.name = format!("test-dir/{}", s.name);
+                s.ground = format!("test-dir/{}", s.ground);
                 if let Some(site) = &args.environment {
                     s.environment.clone_from(site);
                 }
@@ -209,7 +212,7 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
     };
     let mut all: Vec<(Split, &NamedSequence)> =
         suite.iter().map(|s| (splits().of(&s.name), s)).collect();
-    all.extend(tests.iter().map(|s| (Split::Test, s)));
+    all.extend(tests.iter().map(|s| (split, s)));
     let mut set = PairSet::mine_as(&all)?;
     if let Some(dir) = &args.fdtd {
         set = with_fdtd_line(set, dir)?;
@@ -225,9 +228,10 @@ fn evaluation_set(args: &EvalArgs) -> Result<(PairSet, Split)> {
 fn with_fdtd_line(set: PairSet, dir: &Path) -> Result<PairSet> {
     let line = FdtdLine::slab_80(dir)
         .with_context(|| format!("cannot read the gprMax run in {}", dir.display()))?;
+    let folder = dir.canonicalize().unwrap_or_else(|_| dir.to_owned());
     let name = format!(
         "fdtd/{}",
-        dir.file_name().unwrap_or_default().to_string_lossy()
+        folder.file_name().unwrap_or_default().to_string_lossy()
     );
     let lines = fdtd_submaps(&line, &name)?;
     let (mut submaps, mut splits) = (set.submaps, set.splits);

@@ -80,11 +80,17 @@ fn numbers_after(text: &str, before: &str, count: usize) -> Vec<f64> {
         .find(before)
         .unwrap_or_else(|| panic!("README: no {before:?}"))
         + before.len();
-    text[at..]
+    let numbers: Vec<f64> = text[at..]
         .split(|c: char| !(c.is_ascii_digit() || c == '.'))
         .filter_map(|w| w.trim_end_matches('.').parse().ok())
         .take(count)
-        .collect()
+        .collect();
+    assert_eq!(
+        numbers.len(),
+        count,
+        "README: {count} numbers after {before:?}"
+    );
+    numbers
 }
 
 /// The cells of the README's table row that starts with `label`, as numbers.
@@ -124,8 +130,8 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
             );
         }
     }
-    // "precision within 5 cm is 94 %, 92 % of the accepted errors are within 2 σ, and they
-    // accept 13 of the 2577 negatives; 74 % are within 1 σ": said[2] is the 2 of "2 σ".
+    // "precision within 5 cm is 93 %, 93 % of the accepted errors are within 2 σ, and they
+    // accept 15 of the 4779 negatives; 76 % are within 1 σ": said[2] is the 2 of "2 σ".
     let said = numbers_after(&readme, "precision within 5 cm is", 7);
     let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
     assert!(

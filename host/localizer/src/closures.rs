@@ -53,7 +53,8 @@ pub struct ClosureConfig {
     /// is set for a search over every shift; inside the window the aliases beyond it cannot
     /// win, and the consistency check stands behind). Chosen for the shipped checkpoint on
     /// the suite's ten training sequences: the lowest on a 0.05 grid that accepts no false
-    /// match there (docs/localizer.md). A pair searched over every shift keeps the model's.
+    /// match there (docs/localizer.md). A pair searched over every shift keeps the model's,
+    /// as does a checkpoint whose own point is lower.
     pub learned_min_overlap_windowed: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,

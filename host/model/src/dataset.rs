@@ -186,7 +186,8 @@ impl PairSet {
             .unwrap_or(Split::Training)
     }
 
-    /// The pairs of one split (a pair's sequence is both its submaps').
+    /// The pairs of one split (a pair's is its first submap's sequence's; the splits keep
+    /// a ground within one split).
     pub fn split(&self, split: Split) -> impl Iterator<Item = &SubmapPair> {
         self.pairs
             .iter()

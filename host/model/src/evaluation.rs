@@ -61,15 +61,16 @@ pub struct Row {
     pub within_1sigma: Option<f64>,
     /// Within two sigma.
     pub within_2sigma: Option<f64>,
-    /// 95 % intervals of the main figures, from resampling the row's sequences.
+    /// 95 % intervals of the main figures, from resampling the row's grounds.
     pub intervals_95: Intervals,
 }
 
-/// 95 % intervals from a sequence-level bootstrap: the row's sequences drawn with
-/// replacement [`BOOTSTRAP_RESAMPLES`] times (seeded, so a table is reproducible), each
-/// draw's figure computed over the pairs of the sequences drawn, and the 2.5 and 97.5
-/// percentiles taken. Pairs of one sequence share ground, conditions and a drive, so the
-/// sequence, not the pair, is the unit that varies. `None` with fewer than two sequences.
+/// 95 % intervals from a bootstrap over grounds: the row's grounds (each a sequence's, with
+/// the other days over it) drawn with replacement [`BOOTSTRAP_RESAMPLES`] times (seeded,
+/// so a table is reproducible), each draw's figure computed over the pairs of the grounds
+/// drawn, and the 2.5 and 97.5 percentiles taken. Pairs over one ground share its
+/// features, and within a day its conditions and drive, so the ground, not the pair, is
+/// the unit that varies. `None` with fewer than two grounds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct Intervals {
     /// Of `rmse_all_cm.linear`.
@@ -108,20 +109,16 @@ fn interval(mut values: Vec<f64>) -> Option<[f64; 2]> {
     Some([at(0.025), at(0.975)])
 }
 
-/// The sequence-level bootstrap of `sequences` (each its pairs).
-fn intervals(sequences: &[Vec<&Scored>]) -> Intervals {
-    if sequences.len() < 2 {
+/// The bootstrap over `grounds` (each its pairs).
+fn intervals(grounds: &[Vec<&Scored>]) -> Intervals {
+    if grounds.len() < 2 {
         return Intervals::default();
     }
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut draws: [Vec<f64>; 5] = Default::default();
     for _ in 0..BOOTSTRAP_RESAMPLES {
-        let drawn: Vec<&Scored> = (0..sequences.len())
-            .flat_map(|_| {
-                sequences[rng.random_range(0..sequences.len())]
-                    .iter()
-                    .copied()
-            })
+        let drawn: Vec<&Scored> = (0..grounds.len())
+            .flat_map(|_| grounds[rng.random_range(0..grounds.len())].iter().copied())
             .collect();
         for (figure, draw) in bootstrapped(&point_row(&drawn)).iter().zip(&mut draws) {
             draw.extend(*figure);
@@ -197,15 +194,15 @@ fn errors(entries: &[&Scored]) -> Errors {
 }
 
 /// The row of some pairs (revisits and negatives), with the intervals of a bootstrap over
-/// their sequences (`sequence_of` names a pair's).
-fn row<'s>(entries: &[&'s Scored], sequence_of: impl Fn(&Scored) -> &'s str) -> Row {
-    let mut sequences: BTreeMap<&str, Vec<&Scored>> = BTreeMap::new();
+/// their grounds (`ground_of` names a pair's).
+fn row<'s>(entries: &[&'s Scored], ground_of: impl Fn(&Scored) -> &'s str) -> Row {
+    let mut grounds: BTreeMap<&str, Vec<&Scored>> = BTreeMap::new();
     for &entry in entries {
-        sequences.entry(sequence_of(entry)).or_default().push(entry);
+        grounds.entry(ground_of(entry)).or_default().push(entry);
     }
-    let sequences: Vec<Vec<&Scored>> = sequences.into_values().collect();
+    let grounds: Vec<Vec<&Scored>> = grounds.into_values().collect();
     Row {
-        intervals_95: intervals(&sequences),
+        intervals_95: intervals(&grounds),
         ..point_row(entries)
     }
 }
@@ -256,20 +253,20 @@ pub fn table(set: &PairSet, scored: &[Scored], split: Split) -> Table {
             .push(entry);
     }
     let all: Vec<&Scored> = scored.iter().collect();
-    let sequence_of = |s: &Scored| set.submaps[s.pair.a].sequence.as_str();
+    let ground_of = |s: &Scored| set.submaps[s.pair.a].ground.as_str();
     let across: Vec<&Scored> = scored
         .iter()
-        .filter(|s| sequence_of(s) != set.submaps[s.pair.b].sequence)
+        .filter(|s| set.submaps[s.pair.a].sequence != set.submaps[s.pair.b].sequence)
         .collect();
     Table {
         metric: METRIC,
         split,
         environments: groups
             .into_iter()
-            .map(|(name, entries)| (name, row(&entries, sequence_of)))
+            .map(|(name, entries)| (name, row(&entries, ground_of)))
             .collect(),
-        combined: row(&all, sequence_of),
-        across_days: row(&across, sequence_of),
+        combined: row(&all, ground_of),
+        across_days: row(&across, ground_of),
     }
 }
 
@@ -444,9 +441,10 @@ mod tests {
     }
 
     #[test]
-    fn intervals_come_from_resampling_sequences_not_pairs() {
+    fn intervals_come_from_resampling_grounds_not_pairs() {
         let mut garage = |k: usize| GroundSubmap {
             sequence: format!("garage-{k:02}"),
+            ground: format!("garage-{k:02}"),
             ..submap("garage")
         };
         let set = PairSet {
@@ -466,11 +464,11 @@ mod tests {
         let [lo, hi] = row.intervals_95.rmse_accepted_linear_cm.unwrap();
         let point = row.rmse_accepted_cm.linear.unwrap();
         assert!(lo < point && point < hi, "{lo} < {point} < {hi}");
-        // The spread of four sequences, not of forty pairs: wider than 2 cm.
+        // The spread of four grounds, not of forty pairs: wider than 2 cm.
         assert!(hi - lo > 2.0 && lo >= 1.0 && hi <= 7.0, "[{lo}, {hi}]");
         assert_eq!(row.intervals_95.coverage, Some([1.0, 1.0]));
 
-        // One sequence gives no interval.
+        // One ground gives no interval.
         let one = &entries[..10];
         let table = super::table(&set, one, Split::Validation);
         assert_eq!(table.combined.intervals_95, Intervals::default());

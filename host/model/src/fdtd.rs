@@ -105,7 +105,8 @@ pub fn fdtd_submaps(line: &FdtdLine, name: &str) -> Result<Vec<GroundSubmap>, Pa
         .map(|(k, t)| (line.first_x_m + k as f64 * line.spacing_m, t.as_slice()))
         .collect();
     let every_other = |first: usize| traces.iter().skip(first).step_by(2).copied();
-    // The second pass a minute after the first: another drive over the ground.
+    // The second pass a minute after the first: another drive over the ground. A pass
+    // lasts 2 s, under the pair rules' gap, so no pair falls within one pass.
     let passes = [
         ("forward", 0.0, every_other(0).collect()),
         ("forward", 60.0, every_other(1).collect()),

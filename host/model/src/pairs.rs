@@ -2,9 +2,10 @@
 //!
 //! A sequence's traces go through the processing chain and are cut into submaps on wheel
 //! travel, as the localizer cuts them; each submap is tied to the ground by the total
-//! station's positions of its first and last column. Two submaps of one sequence that are
-//! not consecutive and lie over the same line of ground make a *revisit*, with a true
-//! along-track shift; two that share no ground make a negative.
+//! station's positions of its first and last column. Two submaps of another pass over the
+//! same line of ground (later in one sequence, or another day's sequence over the same
+//! ground) make a *revisit*, with a true along-track shift; two that share no ground make
+//! a negative.
 
 use crate::dataset::NamedSequence;
 use groundenc_gpr::cutter::{CutSubmap, SubmapCutter};
@@ -203,7 +204,8 @@ pub fn ground_submaps(
 /// Two submaps of one ground and how they lie on it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SubmapPair {
-    /// The first submap (the earlier pass), by index into the list the pairs were made from.
+    /// The first submap (the earlier pass in one sequence; across days, the one of the
+    /// sequence first by name), by index into the list the pairs were made from.
     pub a: usize,
     /// The second.
     pub b: usize,

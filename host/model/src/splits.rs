@@ -117,6 +117,12 @@ impl Splits {
                 if elsewhere.flat_map(|(l, _)| l.iter()).any(|o| same(&o)) {
                     return bad("is in two splits".into());
                 }
+                let another_day = std::ptr::eq(*own, &splits.validation_days);
+                if another_day && t.scene_seed.is_none() {
+                    return bad(
+                        "is another day over validation ground: it needs a scene seed".into(),
+                    );
+                }
                 if let Some(ground) = t.scene_seed {
                     let here = (t.environment.as_str(), t.path.as_str(), ground);
                     if !grounds.contains(&here) {
@@ -306,6 +312,8 @@ mod tests {
             )
         };
         assert!(Splits::parse(&over_validation("loop")).is_ok());
+        let new_ground = over_validation("loop").replace("scene_seed = 107\n", "");
+        assert!(err(&new_ground).contains("d: is another day over validation ground"));
         assert!(err(&over_validation("l-shape")).contains("d: scene seed 107 is no seed"));
         let twice = file(&[
             no_calibration(),

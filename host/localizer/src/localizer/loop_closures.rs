@@ -182,8 +182,13 @@ impl Localizer<'_> {
                     p.salient,
                     p.linear_m
                 );
+                // Never stricter than the model's own point (another checkpoint's may be
+                // lower).
+                let windowed = config
+                    .learned_min_overlap_windowed
+                    .min(model.calibration.min_overlap);
                 let accepted = match window {
-                    Some(_) => p.salient && p.overlap >= config.learned_min_overlap_windowed,
+                    Some(_) => p.salient && p.overlap >= windowed,
                     None => p.accepted,
                 };
                 accepted.then(|| Match {
