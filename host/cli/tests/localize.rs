@@ -136,18 +136,9 @@ fn the_readmes_test_split_rows_are_what_evaluate_prints() {
         let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
         assert_eq!(e["combined"]["sequences"], 9);
         let label = format!("| {detection} | test split (9) |");
-        let row = readme
-            .lines()
-            .find(|l| l.starts_with(&label))
-            .unwrap_or_else(|| panic!("README: no row {label:?}"));
-        let printed: Vec<f64> = row
-            .split('|')
-            .skip(3)
-            .filter(|c| !c.trim().is_empty())
-            .map(|c| c.trim().trim_matches('*').parse().unwrap())
-            .collect();
+        let printed = common::row_of(&readme, &label);
         let methods = ["odometry", "engineered", "learned", "oracle"];
-        assert_eq!(printed.len(), methods.len(), "{row}");
+        assert_eq!(printed.len(), methods.len(), "{label}");
         // Printed to the millimetre: a change beyond the rounding fails here.
         for (m, method) in printed.iter().zip(methods) {
             let measured = e["combined"][method]["ate_rmse_m"].as_f64().unwrap();

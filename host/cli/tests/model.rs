@@ -93,19 +93,6 @@ fn numbers_after(text: &str, before: &str, count: usize) -> Vec<f64> {
     numbers
 }
 
-/// The cells of the README's table row that starts with `label`, as numbers.
-fn row_of(readme: &str, label: &str) -> Vec<f64> {
-    let line = readme
-        .lines()
-        .find(|l| l.starts_with(label))
-        .unwrap_or_else(|| panic!("README: no row {label:?}"));
-    line.split('|')
-        .skip(2)
-        .filter(|c| !c.trim().is_empty())
-        .map(|c| c.trim().trim_matches('*').parse().unwrap())
-        .collect()
-}
-
 #[test]
 fn the_readmes_test_split_figures_are_what_eval_model_prints() {
     let readme =
@@ -120,7 +107,7 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
         (label.as_str(), "rmse_accepted_cm"),
         ("| on every revisit |", "rmse_all_cm"),
     ] {
-        let printed = row_of(&readme, row);
+        let printed = common::row_of(&readme, row);
         assert_eq!(printed.len(), MODELS.len(), "{row}");
         for (cm, model) in printed.iter().zip(MODELS) {
             let measured = combined[key][model].as_f64().unwrap();

@@ -51,17 +51,21 @@ fn ground_of(environment: &str, path: &str, scene_seed: u64) -> String {
 impl NamedSequence {
     /// A sequence simulated in memory, under `name`.
     pub fn simulated(name: &str, config: &SequenceConfig) -> Self {
-        Self::of_simulated(name, &simulate(config))
+        Self::recorded(name, config, simulate(config).sequence)
     }
 
     /// The recording of a simulated world, under `name`.
     pub fn of_simulated(name: &str, world: &Simulated) -> Self {
-        let config = &world.metadata.config;
+        Self::recorded(name, &world.metadata.config, world.sequence.clone())
+    }
+
+    /// `sequence`, simulated by `config`, under `name`.
+    fn recorded(name: &str, config: &SequenceConfig, sequence: Sequence) -> Self {
         let environment = config.environment.name();
         Self {
             name: name.to_owned(),
             environment: environment.to_owned(),
-            sequence: world.sequence.clone(),
+            sequence,
             radar: RadarSettings::NOGGIN_500,
             ground: ground_of(
                 environment,

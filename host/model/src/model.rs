@@ -148,6 +148,19 @@ pub struct Prediction {
     pub sigma_m: f64,
 }
 
+impl Prediction {
+    /// Whether the gates let it through with the overlap classifier at `min_overlap`
+    /// instead of the model's own operating point.
+    pub fn accepted_at(&self, min_overlap: f64) -> bool {
+        passes(self.salient, self.overlap, min_overlap)
+    }
+}
+
+/// The gates: both submaps salient, and the overlap classifier at or above `min_overlap`.
+fn passes(salient: bool, overlap: f64, min_overlap: f64) -> bool {
+    salient && overlap >= min_overlap
+}
+
 /// An operating point above every probability (a sigmoid in f32 can round to 1).
 pub const NONE_ACCEPTED: f64 = 2.0;
 
@@ -353,7 +366,7 @@ impl Model {
             nonlinear_m: nonlinear,
             overlap,
             salient,
-            accepted: salient && overlap >= self.calibration.min_overlap,
+            accepted: passes(salient, overlap, self.calibration.min_overlap),
             sigma_m: (c0 + c1 * spread * spread).max(1e-6).sqrt(),
         }
     }

@@ -85,7 +85,6 @@ impl Splits {
                 return Err(SplitsError::Invalid(format!("{name} is no suite sequence")));
             }
         }
-        // Each simulated list with the grounds (site, path, seed) its scene seeds may name.
         let validation_grounds: Vec<(&str, &str, u64)> = SUITE
             .iter()
             .filter(|e| splits.validation.iter().any(|v| v == e.name))
@@ -97,12 +96,13 @@ impl Splits {
                 .map(|o| (o.environment.as_str(), o.path.as_str(), o.seed))
                 .collect()
         }
+        // Each list, the grounds its scene seeds may name, and whether it must name one.
         let lists = [
-            (&splits.validation_days, validation_grounds),
-            (&splits.calibration, grounds_of(&splits.calibration)),
-            (&splits.test, grounds_of(&splits.test)),
+            (&splits.validation_days, validation_grounds, true),
+            (&splits.calibration, grounds_of(&splits.calibration), false),
+            (&splits.test, grounds_of(&splits.test), false),
         ];
-        for (own, grounds) in &lists {
+        for (own, grounds, another_day) in &lists {
             for t in own.iter() {
                 t.config()?;
                 let bad = |why: String| Err(SplitsError::Invalid(format!("{}: {why}", t.name)));
@@ -113,12 +113,11 @@ impl Splits {
                 if own.iter().filter(same).count() > 1 {
                     return bad("is named twice, or its seed is".into());
                 }
-                let elsewhere = lists.iter().filter(|(l, _)| !std::ptr::eq(*l, *own));
-                if elsewhere.flat_map(|(l, _)| l.iter()).any(|o| same(&o)) {
+                let elsewhere = lists.iter().filter(|(l, _, _)| !std::ptr::eq(*l, *own));
+                if elsewhere.flat_map(|(l, _, _)| l.iter()).any(|o| same(&o)) {
                     return bad("is in two splits".into());
                 }
-                let another_day = std::ptr::eq(*own, &splits.validation_days);
-                if another_day && t.scene_seed.is_none() {
+                if *another_day && t.scene_seed.is_none() {
                     return bad(
                         "is another day over validation ground: it needs a scene seed".into(),
                     );

@@ -20,3 +20,18 @@ pub fn stdout(out: Output) -> Vec<u8> {
     );
     out.stdout
 }
+
+/// The cells after `label` of the README's table row that starts with it, as numbers
+/// (bold or not).
+#[allow(dead_code)] // Not every test binary reads the README.
+pub fn row_of(readme: &str, label: &str) -> Vec<f64> {
+    let line = readme
+        .lines()
+        .find(|l| l.starts_with(label))
+        .unwrap_or_else(|| panic!("README: no row {label:?}"));
+    line[label.len()..]
+        .split('|')
+        .filter(|c| !c.trim().is_empty())
+        .map(|c| c.trim().trim_matches('*').parse().unwrap())
+        .collect()
+}

@@ -188,7 +188,7 @@ impl Localizer<'_> {
                     .learned_min_overlap_windowed
                     .min(model.calibration.min_overlap);
                 let accepted = match window {
-                    Some(_) => p.salient && p.overlap >= windowed,
+                    Some(_) => p.accepted_at(windowed),
                     None => p.accepted,
                 };
                 accepted.then(|| Match {
