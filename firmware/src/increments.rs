@@ -12,8 +12,12 @@
 //! - sculling: δv += ½ (α × dν + ν × dα), and Δv = ν + ½ α × ν + δv, the middle term the
 //!   rotation of the frame over the interval.
 //!
-//! Both are in the IMU frame at the interval's start, which is what a preintegration takes,
-//! and both are exact to second order for rates held between samples. Savage's dα₋/6 terms
+//! The position increment Δp integrates the running Δv by the trapezoid, so that the host
+//! knows when within the interval the force acted (a cart braking in the interval's first
+//! half goes less far than one braking in its second, at the same Δv).
+//!
+//! All three are in the IMU frame at the interval's start, which is what a preintegration
+//! takes, and exact to second order for rates held between samples. Savage's dα₋/6 terms
 //! model a rate that varies linearly across samples from a sensor that outputs increments;
 //! for held rate samples they would be an error of their own.
 
@@ -23,25 +27,31 @@ use nalgebra::Vector3;
 use crate::imu::ImuReading;
 
 /// Sums of one interval so far.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, Default)]
 struct Interval {
     start_tick: u64,
+    orientation_wxyz: Option<[f32; 4]>,
     alpha: Vector3<f32>,
     nu: Vector3<f32>,
     coning: Vector3<f32>,
     sculling: Vector3<f32>,
+    velocity: Vector3<f32>,
+    position: Vector3<f32>,
     samples: u16,
     status: u32,
 }
 
 impl Interval {
-    fn starting_at(start_tick: u64) -> Self {
+    fn starting_at(sample: &ImuReading) -> Self {
         Self {
-            start_tick,
+            start_tick: sample.tick,
+            orientation_wxyz: sample.orientation_wxyz,
             alpha: Vector3::zeros(),
             nu: Vector3::zeros(),
             coning: Vector3::zeros(),
             sculling: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            position: Vector3::zeros(),
             samples: 0,
             status: 0,
         }
@@ -51,7 +61,7 @@ impl Interval {
 /// Integrates IMU samples into [`ImuIncrement`]s at a fixed rate.
 pub struct IncrementIntegrator {
     interval_ticks: u64,
-    half_sample_ticks: u64,
+    sample_ticks: u64,
     clock_hz: f32,
     held: Option<ImuReading>,
     interval: Interval,
@@ -63,10 +73,10 @@ impl IncrementIntegrator {
         let hz = u64::from(clock_hz);
         Self {
             interval_ticks: hz / u64::from(rate_hz.max(1)),
-            half_sample_ticks: hz / u64::from(imu_rate_hz.max(1)) / 2,
+            sample_ticks: hz / u64::from(imu_rate_hz.max(1)),
             clock_hz: clock_hz as f32,
             held: None,
-            interval: Interval::starting_at(0),
+            interval: Interval::default(),
         }
     }
 
@@ -78,22 +88,32 @@ impl IncrementIntegrator {
     /// after the silence, so the host sees the gap.
     pub fn push(&mut self, sample: ImuReading) -> Option<ImuIncrement> {
         let Some(held) = self.held.replace(sample) else {
-            self.interval = Interval::starting_at(sample.tick);
+            self.interval = Interval::starting_at(&sample);
             return None;
         };
         let dt_ticks = sample.tick.saturating_sub(held.tick);
         if dt_ticks > self.interval_ticks {
-            let closed = self.close(held.tick, held.orientation_wxyz);
-            self.interval = Interval::starting_at(sample.tick);
+            let closed = self.close(held.tick);
+            self.interval = Interval::starting_at(&sample);
             return closed;
         }
         self.integrate(&held, dt_ticks as f32 / self.clock_hz);
         let elapsed = sample.tick - self.interval.start_tick;
-        if elapsed + self.half_sample_ticks < self.interval_ticks {
+        if elapsed + self.sample_ticks / 2 < self.interval_ticks {
             return None;
         }
-        let closed = self.close(sample.tick, sample.orientation_wxyz);
-        self.interval = Interval::starting_at(sample.tick);
+        let closed = self.close(sample.tick);
+        self.interval = Interval::starting_at(&sample);
+        closed
+    }
+
+    /// Closes the running increment, its last sample's rates held for one sample period as
+    /// they would be until the next: at `Stop`, so that the stream's last samples are sent.
+    pub fn finish(&mut self) -> Option<ImuIncrement> {
+        let held = self.held.take()?;
+        self.integrate(&held, self.sample_ticks as f32 / self.clock_hz);
+        let closed = self.close(held.tick + self.sample_ticks);
+        self.interval = Interval::default();
         closed
     }
 
@@ -106,25 +126,28 @@ impl IncrementIntegrator {
         i.sculling += (i.alpha.cross(&dnu) + i.nu.cross(&dalpha)) * 0.5;
         i.alpha += dalpha;
         i.nu += dnu;
+        let velocity = i.nu + i.alpha.cross(&i.nu) * 0.5 + i.sculling;
+        i.position += (i.velocity + velocity) * (0.5 * dt_s);
+        i.velocity = velocity;
         i.samples = i.samples.saturating_add(1);
         i.status |= sample.status;
     }
 
     /// The increment of the interval so far, ending at `end_tick`; `None` when it is empty.
-    fn close(&self, end_tick: u64, orientation_wxyz: Option<[f32; 4]>) -> Option<ImuIncrement> {
+    fn close(&self, end_tick: u64) -> Option<ImuIncrement> {
         let i = &self.interval;
         if i.samples == 0 {
             return None;
         }
         let delta_theta = i.alpha + i.coning;
-        let delta_v = i.nu + i.alpha.cross(&i.nu) * 0.5 + i.sculling;
         Some(ImuIncrement {
             start_tick: i.start_tick,
             interval_ticks: u32::try_from(end_tick - i.start_tick).unwrap_or(u32::MAX),
             delta_theta_rad: delta_theta.into(),
-            delta_v_mps: delta_v.into(),
+            delta_v_mps: i.velocity.into(),
+            delta_p_m: i.position.into(),
             samples: i.samples,
-            orientation_wxyz,
+            orientation_wxyz: i.orientation_wxyz,
             status: i.status,
         })
     }
@@ -220,6 +243,27 @@ mod tests {
     }
 
     #[test]
+    fn the_position_increment_says_when_in_the_interval_the_force_acted() {
+        // The same Δv from a force in the interval's second half or in its first: from rest
+        // the cart goes 2 a dt² or 6 a dt² (held samples, dt apart).
+        let (a, dt) = (2.0f32, 1.0 / 400.0);
+        let with = |forces: [f32; 4]| {
+            let mut samples: Vec<_> = forces
+                .iter()
+                .enumerate()
+                .map(|(k, &f)| reading(k as u64 * SAMPLE_TICKS, [f, 0.0, 0.0], [0.0; 3]))
+                .collect();
+            samples.push(reading(4 * SAMPLE_TICKS, [0.0; 3], [0.0; 3]));
+            increments(samples)[0].clone()
+        };
+        let (late, early) = (with([0.0, 0.0, a, a]), with([a, a, 0.0, 0.0]));
+        for (got, dp) in [(&late, 2.0 * a * dt * dt), (&early, 6.0 * a * dt * dt)] {
+            assert!((got.delta_v_mps[0] - 2.0 * a * dt).abs() < 1e-7, "{got:?}");
+            assert!((got.delta_p_m[0] - dp).abs() < 1e-3 * dp, "{got:?} vs {dp}");
+        }
+    }
+
+    #[test]
     fn coning_motion_gives_the_rotation_the_rates_compose_to() {
         // Coning: the rate vector turns about z, so the frame drifts about z although the
         // mean of the rates about z is zero. The truth composes the 4 samples' rotations.
@@ -273,13 +317,31 @@ mod tests {
     }
 
     #[test]
-    fn statuses_are_or_ed_and_the_orientation_is_the_last_samples() {
+    fn finishing_sends_the_running_increment_its_last_sample_held_one_period() {
+        let mut integrator = IncrementIntegrator::new(100, 400, CLOCK_HZ);
+        for k in 0..3 {
+            let sample = reading(k * SAMPLE_TICKS, [0.0; 3], [0.0, 0.0, 0.5]);
+            assert_eq!(integrator.push(sample), None);
+        }
+        let last = integrator.finish().expect("the running increment");
+        assert_eq!(last.samples, 3);
+        assert_eq!(u64::from(last.interval_ticks), 3 * SAMPLE_TICKS);
+        assert!(
+            (last.delta_theta_rad[2] - 0.5 * 3.0 / 400.0).abs() < 1e-7,
+            "{last:?}"
+        );
+        assert_eq!(integrator.finish(), None, "nothing runs after");
+    }
+
+    #[test]
+    fn statuses_are_or_ed_and_the_orientation_is_the_first_samples() {
         let mut samples: Vec<_> = (0..=4)
             .map(|k| reading(k * SAMPLE_TICKS, [0.0; 3], [0.0; 3]))
             .collect();
         samples[1].status = 0b01;
         samples[2].status = 0b10;
-        samples[4].orientation_wxyz = Some([0.0, 1.0, 0.0, 0.0]);
+        samples[0].orientation_wxyz = Some([0.0, 1.0, 0.0, 0.0]);
+        samples[4].orientation_wxyz = Some([0.0, 0.0, 1.0, 0.0]);
         let got = increments(samples);
         assert_eq!(got[0].status, 0b11);
         assert_eq!(got[0].orientation_wxyz, Some([0.0, 1.0, 0.0, 0.0]));

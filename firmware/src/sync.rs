@@ -170,6 +170,9 @@ impl SensorSync {
                 Ok(())
             }
             HostMessage::Stop => {
+                if let Some(last) = self.imu_increments.as_mut().and_then(|i| i.finish()) {
+                    self.outbox.push_imu_increment(last, now);
+                }
                 self.streaming = false;
                 Ok(())
             }

@@ -53,8 +53,11 @@ fn through_the_board(world: &Simulated, configure: Configure) -> VirtualRig<'_> 
     let mut rig = VirtualRig::driving(921_600, world);
     rig.command(HostMessage::Configure(configure));
     rig.command(HostMessage::Start);
-    // A little past the drive, for its last messages to cross the links.
+    // A little past the drive, for its last messages to cross the links, then stopped
+    // (which sends a running IMU increment).
     rig.run_until(world.trajectory.duration_s() + 0.05, 100);
+    rig.command(HostMessage::Stop);
+    rig.run_until(world.trajectory.duration_s() + 0.1, 100);
     assert_eq!(rig.damaged_frames, 0);
     for stream in [Stream::Encoder, Stream::Imu, Stream::Gpr] {
         let counts = rig.sequences.counts(stream);
@@ -97,12 +100,10 @@ fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
     let increments_run = localized(&rig.received);
     let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
     let (samples_m, increments_m) = (ate(&samples_run), ate(&increments_run));
-    // The goal is 1 mm; this drive gives 1.0 cm (13.34 cm from samples, 12.33 cm
-    // from increments). The localizer integrates raw samples to first order, and at the
-    // MTi's 0.03 rad/s of gyro noise per 200 Hz sample, pairing the same samples on the host
-    // in f64 already moves the odometry's ATE by 4 mm (docs/firmware.md).
+    println!("ATE from samples {samples_m:.5} m, from increments {increments_m:.5} m");
+    // The goal: the same trajectory, within 1 mm of ATE (0.08 mm when last run).
     assert!(
-        (samples_m - increments_m).abs() <= 0.015,
+        (samples_m - increments_m).abs() <= 0.001,
         "ATE from samples {samples_m:.5} m, from increments {increments_m:.5} m"
     );
 }
@@ -114,7 +115,7 @@ fn localized(messages: &[Envelope<BoardMessage>]) -> Run {
     let config = LocalizerConfig::default();
     let mut localizer = Localizer::new(config, Method::Engineered, RadarSettings::NOGGIN_500);
     for envelope in messages {
-        if let Some(m) = decoder.decode(&envelope.message) {
+        for m in decoder.decode(&envelope.message) {
             localizer.push(m);
         }
     }

@@ -127,6 +127,7 @@ impl SensorMix {
                     interval_ticks: self.clock_hz / u32::from(rate_hz.max(1)),
                     delta_theta_rad: gyro_radps.map(|w| w * interval_s),
                     delta_v_mps: accel_mps2.map(|a| a * interval_s),
+                    delta_p_m: accel_mps2.map(|a| 0.5 * a * interval_s * interval_s),
                     samples: (self.imu_hz / u32::from(rate_hz.max(1))) as u16,
                     orientation_wxyz,
                     status,

@@ -181,9 +181,13 @@ pub struct ImuIncrement {
     pub delta_theta_rad: [f32; 3],
     /// Change of velocity from specific force, in the IMU frame at the start, m/s.
     pub delta_v_mps: [f32; 3],
+    /// Change of position from specific force, from rest, in the IMU frame at the start, m:
+    /// when within the interval the force acted, which `delta_v_mps` alone does not say.
+    pub delta_p_m: [f32; 3],
     /// IMU samples integrated.
     pub samples: u16,
-    /// The last sample's orientation quaternion (w, x, y, z) when the IMU reports one.
+    /// The orientation quaternion (w, x, y, z) at the start, the first sample's, when the
+    /// IMU reports one: the attitude the increment turns from.
     pub orientation_wxyz: Option<[f32; 4]>,
     /// The samples' status words, or-ed together.
     pub status: u32,

@@ -110,6 +110,7 @@ fn board_examples() -> Vec<(&'static str, BoardMessage)> {
                 interval_ticks: 250_000,
                 delta_theta_rad: [0.0001, -0.0002, 0.00125],
                 delta_v_mps: [0.005, -0.0025, 0.0980665],
+                delta_p_m: [2.5e-5, -1.25e-5, 4.903325e-4],
                 samples: 2,
                 orientation_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
                 status: 3,

@@ -76,17 +76,19 @@ fn board_message() -> impl Strategy<Value = BoardMessage> {
         (any::<u64>(), any::<u32>()),
         [finite(), finite(), finite()],
         [finite(), finite(), finite()],
+        [finite(), finite(), finite()],
         any::<u16>(),
         option::of([finite(), finite(), finite(), finite()]),
         any::<u32>(),
     )
         .prop_map(
-            |((start_tick, interval_ticks), dtheta, dv, samples, orientation_wxyz, status)| {
+            |((start_tick, interval_ticks), dtheta, dv, dp, samples, orientation_wxyz, status)| {
                 BoardMessage::ImuIncrement(ImuIncrement {
                     start_tick,
                     interval_ticks,
                     delta_theta_rad: dtheta,
                     delta_v_mps: dv,
+                    delta_p_m: dp,
                     samples,
                     orientation_wxyz,
                     status,

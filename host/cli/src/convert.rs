@@ -34,11 +34,8 @@ pub fn run(args: &Args) -> Result<()> {
     let log = groundenc_link::FrameLog::read(&args.frames)
         .with_context(|| format!("cannot read the frame log {}", args.frames.display()))?;
     let mut decoder = BoardDecoder::new(recording_units(&log, &args.frames)?);
-    let (sequence, counts) = to_sequence(
-        log.messages
-            .iter()
-            .filter_map(|e| decoder.decode(&e.message)),
-    );
+    let (sequence, counts) =
+        to_sequence(log.messages.iter().flat_map(|e| decoder.decode(&e.message)));
     sequence
         .write(&args.output)
         .with_context(|| format!("cannot write the sequence {}", args.output.display()))?;

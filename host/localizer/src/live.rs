@@ -21,7 +21,7 @@ use tokio::io::{AsyncRead, AsyncWrite};
 use crate::ate::StampedPose;
 use crate::foxglove::{McapLog, McapLogError};
 use crate::localizer::{Event, Localizer, LocalizerConfig, Method, Run};
-use crate::measurement::{BoardDecoder, BoardUnits, UnitsError};
+use crate::measurement::{BoardDecoder, BoardUnits, Measurement, UnitsError};
 
 /// How to run live.
 #[derive(Debug, Clone)]
@@ -347,9 +347,13 @@ impl<'m> Live<'m> {
             }
             _ => {}
         }
-        let Some(measurement) = self.decoder.decode(&message) else {
-            return;
-        };
+        for measurement in self.decoder.decode(&message) {
+            self.localize(measurement);
+        }
+    }
+
+    /// One measurement through the localizer, logged, its events counted.
+    fn localize(&mut self, measurement: Measurement) {
         self.last_measurement = Instant::now();
         self.log(|log| log.measurement(&measurement));
         let started = Instant::now();

@@ -673,7 +673,7 @@ impl<'m> Localizer<'m> {
         let dt = time_s - keyframe_s;
         if let Some(pim) = &mut self.pim {
             if dt > 0.0 && dt <= self.config.imu_gap_s && pim.delta_t() == 0.0 {
-                if let Err(e) = pim.integrate(accel, gyro, dt) {
+                if let Err(e) = pim.integrate_held(accel, gyro, dt) {
                     tracing::warn!("IMU sample not held back to its keyframe: {e}");
                 }
             }
@@ -731,7 +731,7 @@ impl<'m> Localizer<'m> {
             let dt = until - self.integrated_until_s;
             // Refused samples were already kept out; a failure here leaves the step out.
             if dt > 0.0 {
-                if let Err(e) = pim.integrate(accel, gyro, dt) {
+                if let Err(e) = pim.integrate_held(accel, gyro, dt) {
                     tracing::warn!("IMU sample not integrated: {e}");
                 }
             }

@@ -3,7 +3,9 @@
 //! live serial port, still to come, will feed the same decoder).
 
 use groundenc_dataset::{GprRecord, ImuRecord, OdometryRecord, Sequence};
-use groundenc_protocol::BoardMessage;
+use groundenc_protocol::{BoardMessage, ImuIncrement};
+use groundenc_smoother::imu::held_halves_of_increment;
+use nalgebra::Vector3;
 
 /// One measurement with its time on the host's clock.
 #[derive(Debug, Clone, PartialEq)]
@@ -221,13 +223,16 @@ pub fn from_frame_log(log: &groundenc_link::FrameLog, units: BoardUnits) -> Vec<
     let mut decoder = BoardDecoder::new(units);
     log.messages
         .iter()
-        .filter_map(|e| decoder.decode(&e.message))
+        .flat_map(|e| decoder.decode(&e.message))
         .collect()
 }
 
 /// How far a cart's speed may stray from what it was, over the few tenths of a second a
 /// board takes to restart, m/s: the sigma of the wheel's extrapolated travel per second.
 pub const RESTART_SPEED_SIGMA_MPS: f64 = 0.2;
+
+/// What [`BoardDecoder::decode`] gives for one message.
+pub type Decoded = std::iter::Flatten<std::array::IntoIter<Option<Measurement>, 2>>;
 
 /// Board messages (a frame log, or a live link) as measurements: ticks to seconds by the
 /// board's clock rate (a `Hello` in the stream sets it), encoder counts to metres; other
@@ -241,6 +246,9 @@ pub const RESTART_SPEED_SIGMA_MPS: f64 = 0.2;
 /// from the latest time before (it rebooted just after sending that), and the wheel's
 /// distance from the last reading, extrapolated at the speed before over the time it was not
 /// counting, with [`RESTART_SPEED_SIGMA_MPS`] as its uncertainty.
+///
+/// An IMU increment becomes two held samples, one per half of its interval, that integrate
+/// to its Δθ, Δv and Δp ([`held_halves_of_increment`]).
 pub struct BoardDecoder {
     units: BoardUnits,
     // Added to the board's seconds and metres since its latest start.
@@ -328,8 +336,41 @@ impl BoardDecoder {
         self.restarts
     }
 
-    /// The measurement one message gives, if any.
-    pub fn decode(&mut self, message: &BoardMessage) -> Option<Measurement> {
+    /// The measurements one message gives: none, one, or an increment's two halves.
+    pub fn decode(&mut self, message: &BoardMessage) -> Decoded {
+        let measurements = match message {
+            BoardMessage::ImuIncrement(i) if i.interval_ticks > 0 => self.increment(i),
+            other => [self.measurement(other), None],
+        };
+        measurements.into_iter().flatten()
+    }
+
+    /// The two held halves of an increment.
+    fn increment(&mut self, i: &ImuIncrement) -> [Option<Measurement>; 2] {
+        let interval_s = f64::from(i.interval_ticks) / self.units.clock_hz;
+        let start_s = self.seconds(i.start_tick);
+        let vector = |delta: [f32; 3]| Vector3::from(delta.map(f64::from));
+        let halves = held_halves_of_increment(
+            vector(i.delta_theta_rad),
+            vector(i.delta_v_mps),
+            vector(i.delta_p_m),
+            interval_s,
+        );
+        // The IMU's orientation is the interval's start's, the first half's time.
+        let orientation = [i.orientation_wxyz.map(|q| q.map(f64::from)), None];
+        [0, 1].map(|k| {
+            let (accel, gyro) = halves[k];
+            Some(Measurement::Imu {
+                time_s: start_s + 0.5 * interval_s * k as f64,
+                accel_mps2: accel.into(),
+                gyro_radps: gyro.into(),
+                orientation_wxyz: orientation[k],
+            })
+        })
+    }
+
+    /// The measurement one message other than an increment gives, if any.
+    fn measurement(&mut self, message: &BoardMessage) -> Option<Measurement> {
         match message {
             BoardMessage::Hello(hello) => {
                 if hello.clock_hz > 0 {
@@ -354,16 +395,6 @@ impl BoardDecoder {
                 gyro_radps: i.gyro_radps.map(f64::from),
                 orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
             }),
-            BoardMessage::ImuIncrement(i) if i.interval_ticks > 0 => {
-                let interval_s = f64::from(i.interval_ticks) / self.units.clock_hz;
-                let mean = |delta: [f32; 3]| delta.map(|d| f64::from(d) / interval_s);
-                Some(Measurement::Imu {
-                    time_s: self.seconds(i.start_tick),
-                    accel_mps2: mean(i.delta_v_mps),
-                    gyro_radps: mean(i.delta_theta_rad),
-                    orientation_wxyz: i.orientation_wxyz.map(|q| q.map(f64::from)),
-                })
-            }
             // A trace sent without samples (a trigger pulse's record) has nothing to map.
             BoardMessage::GprTrace(t) if !t.samples.is_empty() => Some(Measurement::Trace {
                 time_s: self.seconds(t.trigger_tick),
@@ -511,7 +542,7 @@ mod tests {
             last_edge_tick: 0,
             illegal_transitions: 0,
         });
-        match decoder.decode(&sample) {
+        match decoder.decode(&sample).next() {
             Some(Measurement::Wheel {
                 time_s,
                 distance_m,
@@ -526,17 +557,17 @@ mod tests {
         use groundenc_protocol::{Configure, Hello};
         let mut decoder = BoardDecoder::new(BoardUnits::new(&Configure::default(), 1e6).unwrap());
         let hello = BoardMessage::Hello(Hello::for_this_build("b", "0", 1_000_000).unwrap());
-        assert_eq!(decoder.decode(&hello), None);
+        assert_eq!(decoder.decode(&hello).next(), None);
         // 8192 counts per metre, at 0.5 m/s.
         assert_eq!(wheel(&mut decoder, 750_000, 3072), (0.75, 0.375, 0.0));
         assert_eq!(wheel(&mut decoder, 1_000_000, 4096), (1.0, 0.5, 0.0));
         assert_eq!(decoder.restarts(), 0);
         // Rebooted: its clock and its count start again; 0.2 s after boot it has counted
         // 410. Time goes on from the latest before, the distance at the speed before.
-        assert_eq!(decoder.decode(&hello), None);
+        assert_eq!(decoder.decode(&hello).next(), None);
         assert_eq!(decoder.restarts(), 1);
         // Its Hello at the host's Start is the same restart.
-        assert_eq!(decoder.decode(&hello), None);
+        assert_eq!(decoder.decode(&hello).next(), None);
         assert_eq!(decoder.restarts(), 1);
         let (time_s, distance_m, uncounted_m) = wheel(&mut decoder, 200_000, 410);
         assert!((time_s - 1.2).abs() < 1e-12, "{time_s}");
@@ -559,7 +590,7 @@ mod tests {
             device_time: Some(fine),
             status: 0,
         });
-        decoder.decode(&sample).expect("a sample").time_s()
+        decoder.decode(&sample).next().expect("a sample").time_s()
     }
 
     #[test]
@@ -600,14 +631,14 @@ mod tests {
         // 1024 lines ×4 on a 0.5 m wheel: 8192 counts per metre.
         assert_eq!(units.counts_per_m, 8192.0);
         let mut decoder = BoardDecoder::new(units);
-        let m = decoder.decode(&BoardMessage::EncoderSample(EncoderSample {
+        let mut m = decoder.decode(&BoardMessage::EncoderSample(EncoderSample {
             tick: 2_500_000,
             count: 4096,
             last_edge_tick: 0,
             illegal_transitions: 0,
         }));
         assert_eq!(
-            m,
+            m.next(),
             Some(Measurement::Wheel {
                 time_s: 2.5,
                 distance_m: 0.5,

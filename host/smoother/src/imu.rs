@@ -175,6 +175,26 @@ impl NavState {
     }
 }
 
+/// Two halves of held rates, `(accel, gyro)` each held for `interval_s / 2`, that
+/// [`PreintegratedCombinedMeasurements::integrate_held`] takes to the increment `delta_theta`
+/// (coning-corrected, rad), `delta_v` (sculling-corrected, m/s) and `delta_p` (m, from rest),
+/// to second order: a strapdown increment as held samples, its position included, which one
+/// held mean rate would move to the interval's middle.
+pub fn held_halves_of_increment(
+    delta_theta: Vector3<f64>,
+    delta_v: Vector3<f64>,
+    delta_p: Vector3<f64>,
+    interval_s: f64,
+) -> [(Vector3<f64>, Vector3<f64>); 2] {
+    let h = 0.5 * interval_s;
+    let gyro = delta_theta / interval_s;
+    // Held halves a₁, a₂ give Δp = h² (3a₁ + a₂) / 2 and Δv = h (a₁ + a₂) plus the
+    // frame's turn, h² ω × (a₁ + 3a₂) / 2; solved for the sum first.
+    let sum = delta_v / h - gyro.cross(&(2.0 * delta_v - delta_p / h));
+    let first = delta_p / (h * h) - 0.5 * sum;
+    [(first, gyro), (sum - first, gyro)]
+}
+
 /// Preintegrated IMU samples between two states, with biases in the state.
 #[derive(Debug, Clone)]
 pub struct PreintegratedCombinedMeasurements {
@@ -291,6 +311,24 @@ impl PreintegratedCombinedMeasurements {
             .copy_from(&(p.bias_gyro_covariance * dt));
         self.covariance = f * self.covariance * f.transpose() + q;
         Ok(())
+    }
+
+    /// Adds one sample held for `dt` s, to second order in the turn during the step.
+    ///
+    /// [`integrate`](Self::integrate) (GTSAM's step) takes the specific force at the step's
+    /// first attitude; here it is taken at its mean attitude (`a + ½ dt ω × a`, the
+    /// one-sample sculling term). So a held sample split anywhere integrates the same to
+    /// second order, and a coning- and sculling-corrected increment, held as the halves
+    /// [`held_halves_of_increment`] gives, integrates as itself.
+    pub fn integrate_held(
+        &mut self,
+        accel: Vector3<f64>,
+        gyro: Vector3<f64>,
+        dt: f64,
+    ) -> Result<(), ImuError> {
+        let bias = self.bias_hat;
+        let turn = (gyro - bias.gyro) * (0.5 * dt);
+        self.integrate(accel + turn.cross(&(accel - bias.accel)), gyro, dt)
     }
 
     /// The bias estimate the measurements were integrated at.

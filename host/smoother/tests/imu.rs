@@ -173,6 +173,97 @@ fn bad_samples_are_refused_and_change_nothing() {
     assert_eq!(pim.delta_position(), before);
 }
 
+/// Four held samples at 400 Hz of a cart braking as it turns and rolls: (accel, gyro).
+fn braking_in_a_turn() -> Vec<(Vector3<f64>, Vector3<f64>)> {
+    (0..4)
+        .map(|k| {
+            let k = f64::from(k);
+            (
+                Vector3::new(-2.0 + 1.5 * k, 0.4 * k, 9.81 - 0.2 * k),
+                Vector3::new(0.3 - 0.2 * k, 0.1, 0.8 + 0.3 * k),
+            )
+        })
+        .collect()
+}
+
+fn held(samples: &[(Vector3<f64>, Vector3<f64>)], dt: f64) -> PreintegratedCombinedMeasurements {
+    let mut pim = PreintegratedCombinedMeasurements::new(
+        PreintegrationParams::z_up(9.81),
+        ImuBias {
+            accel: Vector3::zeros(),
+            gyro: Vector3::zeros(),
+        },
+    );
+    for &(accel, gyro) in samples {
+        pim.integrate_held(accel, gyro, dt).unwrap();
+    }
+    pim
+}
+
+/// The largest difference of two preintegrations' Δθ (rad), Δv (m/s) and Δp (m).
+fn deltas_apart(
+    a: &PreintegratedCombinedMeasurements,
+    b: &PreintegratedCombinedMeasurements,
+) -> [f64; 3] {
+    [
+        (a.delta_rotation().inverse() * b.delta_rotation()).angle(),
+        (a.delta_velocity() - b.delta_velocity()).amax(),
+        (a.delta_position() - b.delta_position()).amax(),
+    ]
+}
+
+#[test]
+fn a_held_sample_split_in_steps_integrates_as_one_to_second_order() {
+    let (dt, samples) = (0.0025, braking_in_a_turn());
+    let whole = held(&samples, dt);
+    let split: Vec<_> = samples.iter().flat_map(|&s| [s; 5]).collect();
+    let apart = deltas_apart(&whole, &held(&split, dt / 5.0));
+    // GTSAM's first-order step, split so, moves Δv by the turn within each sample.
+    let mut first_order = held(&[], dt);
+    for &(accel, gyro) in &split {
+        first_order.integrate(accel, gyro, dt / 5.0).unwrap();
+    }
+    let first_order_apart = deltas_apart(&whole, &first_order);
+    assert!(
+        apart[1] < first_order_apart[1] / 20.0,
+        "{apart:?} vs {first_order_apart:?}"
+    );
+    assert!(apart.iter().all(|&d| d < 1e-6), "{apart:?}");
+}
+
+#[test]
+fn an_increment_through_its_held_halves_integrates_as_its_samples() {
+    use groundenc_smoother::imu::held_halves_of_increment;
+    let (dt, samples) = (0.0025, braking_in_a_turn());
+    let truth = held(&samples, dt);
+    let (theta, v, p) = (
+        truth.delta_rotation().scaled_axis(),
+        truth.delta_velocity(),
+        truth.delta_position(),
+    );
+    let interval_s = 4.0 * dt;
+    let halves = held(
+        &held_halves_of_increment(theta, v, p, interval_s),
+        interval_s / 2.0,
+    );
+    let apart = deltas_apart(&truth, &halves);
+    // One held mean rate puts the braking at the interval's middle (Δp is off) and turns
+    // its Δv, already sculling-corrected, once more.
+    let mean = held(&[(v / interval_s, theta / interval_s)], interval_s);
+    let mean_apart = deltas_apart(&truth, &mean);
+    assert!(mean_apart[2] > 1e-5, "{mean_apart:?}");
+    assert!(
+        apart[1] < mean_apart[1] / 20.0,
+        "{apart:?} vs {mean_apart:?}"
+    );
+    assert!(
+        apart[2] < mean_apart[2] / 200.0,
+        "{apart:?} vs {mean_apart:?}"
+    );
+    // What is left is third order in the turn over the interval.
+    assert!(apart.iter().all(|&d| d < 1e-6), "{apart:?}");
+}
+
 use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::NoiseModel;

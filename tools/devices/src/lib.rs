@@ -150,7 +150,9 @@ impl MtiEmulator {
         let mut out = Vec::new();
         while let Some(s) = self.next_sample().filter(|s| s.time_s <= time_s) {
             let message = imu_message(
-                (s.time_s * 10_000.0) as u32,
+                // The IMU samples at its own clock's ticks: rounded, as float times drift
+                // off them (0.57 s is 5699.99… ticks).
+                (s.time_s * 10_000.0).round() as u32,
                 s.orientation_wxyz,
                 s.accel_mps2,
                 s.gyro_radps,
