@@ -1,6 +1,7 @@
 //! IMU increments on board: the MTi's rates integrated at their full rate into coning- and
-//! sculling-corrected Δθ and Δv over a fixed interval, as a strapdown IMU's own increment
-//! output does, so that the link carries 100 increments a second instead of 400 samples.
+//! sculling-corrected Δθ and Δv, and Δp, over a fixed interval, as a strapdown IMU's own
+//! increment output does, so that the link carries 100 increments a second instead of 400
+//! samples.
 //!
 //! Savage's recursive high-rate algorithms (P. G. Savage, "Strapdown inertial navigation
 //! integration algorithm design", parts 1 and 2, J. Guidance, Control, and Dynamics 21, 1998).

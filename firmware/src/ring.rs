@@ -7,7 +7,8 @@
 //! bytes: [`DmaRing`] counts them and resumes where the bytes are still intact, instead of
 //! reading stale data as new. The line-idle interrupt marks where a burst (an IMU message)
 //! ended and at which tick, so that a burst is stamped at its arrival, not when the main
-//! loop drains it.
+//! loop drains it; the marks queue ([`IdleMarks`]), so a backlog of bursts keeps each
+//! burst's own stamp.
 
 /// Bytes a circular DMA has written in all, from its laps and its position.
 ///
@@ -31,24 +32,106 @@ pub struct IdleMark {
     pub tick: u64,
 }
 
-impl IdleMark {
-    /// How far to read a port stamped by idle marks, and the tick of the last byte read:
-    /// up to the last burst that ended (its last byte one character, `char_ticks`, before
-    /// the line went idle), or, when more than `max_waiting` bytes wait past it (a line that
-    /// never idles), up to `written`, stamped `now`.
-    pub fn read_until(
-        mark: Option<IdleMark>,
+/// How far to read a port, and when the byte there arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Burst {
+    /// Read up to this many bytes written in all.
+    pub until: u64,
+    /// The tick at which byte `until - 1` arrived.
+    pub last_byte_tick: u64,
+}
+
+impl Burst {
+    /// The tick at which the byte before `position` arrived, for a read that stopped at
+    /// `position` short of `until`: the bytes of a burst come back to back.
+    pub fn tick_at(&self, position: u64, char_ticks: u64) -> u64 {
+        let short = self.until.saturating_sub(position);
+        self.last_byte_tick.saturating_sub(short * char_ticks)
+    }
+}
+
+/// The idle marks of bursts not yet read, oldest first, so that a backlog of bursts (a main
+/// loop that stalled over several IMU messages) keeps each burst's own stamp.
+#[derive(Debug, Clone, Default)]
+pub struct IdleMarks<const N: usize> {
+    unread: heapless::Deque<IdleMark, N>,
+    latest: Option<IdleMark>,
+}
+
+impl<const N: usize> IdleMarks<N> {
+    /// No burst seen yet.
+    pub const fn new() -> Self {
+        Self {
+            unread: heapless::Deque::new(),
+            latest: None,
+        }
+    }
+
+    /// From the line-idle interrupt: a burst ended. When `N` wait unread, the oldest goes
+    /// (its bytes are then stamped from the next mark, as if back to back with them).
+    pub fn push(&mut self, mark: IdleMark) {
+        if self.unread.is_full() {
+            self.unread.pop_front();
+        }
+        // Cannot fail: there is room now.
+        let _ = self.unread.push_back(mark);
+        self.latest = Some(mark);
+    }
+
+    /// The next burst to read from position `read`, with `written` bytes written in all:
+    /// up to the oldest burst that ended past `read` (its last byte one character,
+    /// `char_ticks`, before the line went idle). When no burst ended past `read`, the bytes
+    /// since wait for their idle mark, unless more than `max_waiting` of them wait (a line
+    /// that never idles): those are read, stamped `now`.
+    pub fn next_burst(
+        &mut self,
+        read: u64,
         written: u64,
         now: u64,
         char_ticks: u64,
         max_waiting: u64,
-    ) -> (u64, u64) {
-        match mark {
-            Some(m) if m.written <= written && written - m.written <= max_waiting => {
-                (m.written, m.tick.saturating_sub(char_ticks))
-            }
-            _ => (written, now),
+    ) -> Burst {
+        while self.unread.front().is_some_and(|m| m.written <= read) {
+            self.unread.pop_front();
         }
+        match self.unread.front() {
+            Some(m) if m.written <= written => Burst {
+                until: m.written,
+                last_byte_tick: m.tick.saturating_sub(char_ticks),
+            },
+            _ => {
+                let since = self.latest.map_or(read, |m| m.written.max(read));
+                let until = if written.saturating_sub(since) > max_waiting {
+                    written
+                } else {
+                    read
+                };
+                Burst {
+                    until,
+                    last_byte_tick: now,
+                }
+            }
+        }
+    }
+}
+
+/// A USART's status flags, as its interrupt reads them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct UsartFlags {
+    /// A byte was lost: the data register was still full when the next came.
+    pub overrun: bool,
+    /// The line went idle after a burst.
+    pub idle: bool,
+    /// A byte waits in the data register for the DMA.
+    pub rx_not_empty: bool,
+}
+
+impl UsartFlags {
+    /// Whether the interrupt clears the idle and overrun flags by reading the data register
+    /// (the status-then-data sequence). Not while a byte waits there: the CPU would take
+    /// it from the DMA, uncounted, and the DMA's own read of it ends the sequence as well.
+    pub fn clear_by_reading_data(&self) -> bool {
+        (self.idle || self.overrun) && !self.rx_not_empty
     }
 }
 
@@ -82,20 +165,39 @@ impl<const N: usize> DmaRing<N> {
     /// in all, reading buffer index `i` with `byte_at(i)` (a volatile read on the board).
     ///
     /// A reader more than a lap behind resumes half a lap back from `until`, where the bytes
-    /// stay intact for half a lap more, and counts what it skipped as lost.
-    pub fn read(&mut self, until: u64, out: &mut [u8], byte_at: impl Fn(usize) -> u8) -> RingRead {
+    /// stay intact for half a lap more, and counts what it skipped as lost. After the copy
+    /// the DMA's position is read again (`written_now`): bytes it overwrote meanwhile are
+    /// dropped from `out` and counted lost too.
+    pub fn read(
+        &mut self,
+        until: u64,
+        out: &mut [u8],
+        byte_at: impl Fn(usize) -> u8,
+        written_now: impl Fn() -> u64,
+    ) -> RingRead {
         let mut lost = 0;
         if until > self.read + N as u64 {
             let resume = until - (N / 2) as u64;
             lost = resume - self.read;
             self.read = resume;
         }
-        let available = until.saturating_sub(self.read);
-        let len = out.len().min(available as usize);
+        let start = self.read;
+        let available = until.saturating_sub(start);
+        let mut len = out.len().min(available as usize);
         for (k, byte) in out[..len].iter_mut().enumerate() {
-            *byte = byte_at(((self.read + k as u64) % N as u64) as usize);
+            *byte = byte_at(((start + k as u64) % N as u64) as usize);
         }
-        self.read += len as u64;
+        // Byte p is overwritten once byte p + N is written.
+        let overwritten = written_now()
+            .saturating_sub(N as u64)
+            .saturating_sub(start)
+            .min(len as u64);
+        if overwritten > 0 {
+            out.copy_within(overwritten as usize..len, 0);
+            len -= overwritten as usize;
+            lost += overwritten;
+        }
+        self.read = start + overwritten + len as u64;
         RingRead { len, lost }
     }
 }
@@ -122,7 +224,7 @@ mod tests {
         let mut got = Vec::new();
         for until in [5, 12, 20, 30, 41] {
             let buffer = buffer_after(until);
-            let read = ring.read(until, &mut out, |i| buffer[i]);
+            let read = ring.read(until, &mut out, |i| buffer[i], || until);
             assert_eq!(read.lost, 0);
             got.extend_from_slice(&out[..read.len]);
         }
@@ -134,10 +236,10 @@ mod tests {
         let mut ring = DmaRing::<N>::new();
         let mut out = [0u8; 32];
         let buffer = buffer_after(4);
-        assert_eq!(ring.read(4, &mut out, |i| buffer[i]).len, 4);
+        assert_eq!(ring.read(4, &mut out, |i| buffer[i], || 4).len, 4);
         // The main loop stalls while 40 bytes arrive: 2.5 laps of the buffer.
         let buffer = buffer_after(44);
-        let read = ring.read(44, &mut out, |i| buffer[i]);
+        let read = ring.read(44, &mut out, |i| buffer[i], || 44);
         assert_eq!(
             read.lost,
             44 - 8 - 4,
@@ -155,26 +257,96 @@ mod tests {
         let mut ring = DmaRing::<N>::new();
         let buffer = buffer_after(10);
         let mut out = [0u8; 4];
-        let first = ring.read(10, &mut out, |i| buffer[i]);
+        let first = ring.read(10, &mut out, |i| buffer[i], || 10);
         assert_eq!((first.len, out), (4, [0, 1, 2, 3]));
-        let second = ring.read(10, &mut out, |i| buffer[i]);
+        let second = ring.read(10, &mut out, |i| buffer[i], || 10);
         assert_eq!((second.len, out), (4, [4, 5, 6, 7]));
-        assert_eq!(ring.read(10, &mut out, |i| buffer[i]).len, 2);
-        assert_eq!(ring.read(10, &mut out, |i| buffer[i]).len, 0);
+        assert_eq!(ring.read(10, &mut out, |i| buffer[i], || 10).len, 2);
+        assert_eq!(ring.read(10, &mut out, |i| buffer[i], || 10).len, 0);
+    }
+
+    /// Marks of bursts ending at these byte counts, each `gap` ticks after the last.
+    fn marks(ends: &[u64], gap: u64) -> IdleMarks<4> {
+        let mut marks = IdleMarks::new();
+        for (k, &written) in ends.iter().enumerate() {
+            let tick = 1_000 + gap * k as u64;
+            marks.push(IdleMark { written, tick });
+        }
+        marks
     }
 
     #[test]
-    fn a_burst_is_read_when_it_ends_and_stamped_at_its_last_byte() {
-        let mark = Some(IdleMark {
-            written: 60,
-            tick: 1_000,
-        });
-        // A message of 60 bytes ended; 5 bytes of the next have come since: read the 60,
-        // whose last byte arrived a character (27 ticks) before the line went idle.
-        assert_eq!(IdleMark::read_until(mark, 65, 1_200, 27, 8), (60, 973));
-        // A line that does not go idle is read all the same, stamped when it is read.
-        assert_eq!(IdleMark::read_until(mark, 90, 1_500, 27, 8), (90, 1_500));
-        assert_eq!(IdleMark::read_until(None, 30, 1_500, 27, 8), (30, 1_500));
+    fn a_backlog_of_bursts_keeps_each_bursts_stamp() {
+        // Two 60-byte messages 2 500 ticks apart, both waiting when the loop comes back:
+        // each is read alone, stamped a character (27 ticks) before its own idle mark.
+        let mut marks = marks(&[60, 120], 2_500);
+        let first = marks.next_burst(0, 125, 9_000, 27, 512);
+        assert_eq!((first.until, first.last_byte_tick), (60, 973));
+        let second = marks.next_burst(60, 125, 9_000, 27, 512);
+        assert_eq!((second.until, second.last_byte_tick), (120, 3_473));
+        // The 5 bytes of a third wait for their own mark.
+        assert_eq!(marks.next_burst(120, 125, 9_000, 27, 512).until, 120);
+    }
+
+    #[test]
+    fn a_read_short_of_its_burst_is_stamped_at_its_own_last_byte() {
+        let burst = marks(&[60], 0).next_burst(0, 60, 9_000, 27, 512);
+        // 40 of the 60 bytes fit: the 40th came 20 characters before the 60th.
+        assert_eq!(burst.tick_at(40, 27), 973 - 20 * 27);
+        assert_eq!(burst.tick_at(60, 27), 973);
+    }
+
+    #[test]
+    fn a_line_that_never_idles_is_read_all_the_same_stamped_when_read() {
+        let mut marks = marks(&[60], 0);
+        assert_eq!(marks.next_burst(60, 90, 1_500, 27, 8).until, 90);
+        assert_eq!(marks.next_burst(90, 95, 1_500, 27, 8).until, 90);
+        let before_any_mark = IdleMarks::<4>::new().next_burst(0, 30, 1_500, 27, 8);
+        assert_eq!(
+            before_any_mark,
+            Burst {
+                until: 30,
+                last_byte_tick: 1_500
+            }
+        );
+    }
+
+    #[test]
+    fn bytes_the_dma_overwrites_while_they_are_copied_are_dropped_and_counted() {
+        // The reader is N - 2 bytes behind, and the DMA writes a byte per byte copied: the
+        // first bytes copied are overwritten before the copy ends.
+        let written = core::cell::Cell::new(N as u64 - 2);
+        let byte_at = |i: usize| {
+            let w = written.get();
+            written.set(w + 1);
+            // Index i holds the latest byte written there.
+            let lap_start = (w - 1) / N as u64 * N as u64;
+            let k = lap_start + i as u64;
+            (if k < w { k } else { k - N as u64 }) as u8
+        };
+        let mut ring = DmaRing::<N>::new();
+        let mut out = [0u8; 32];
+        let until = written.get();
+        let read = ring.read(until, &mut out, byte_at, || written.get());
+        assert!(read.lost > 0, "{read:?}");
+        assert_eq!(read.lost + read.len as u64, until);
+        let first = read.lost as u8;
+        let expected: Vec<u8> = (first..until as u8).collect();
+        assert_eq!(&out[..read.len], &expected[..]);
+        assert_eq!(ring.position(), until);
+    }
+
+    #[test]
+    fn usart_flags_are_cleared_without_taking_a_byte_from_the_dma() {
+        let flags = |overrun, idle, rx_not_empty| UsartFlags {
+            overrun,
+            idle,
+            rx_not_empty,
+        };
+        assert!(flags(false, true, false).clear_by_reading_data());
+        assert!(flags(true, false, false).clear_by_reading_data());
+        assert!(!flags(true, true, true).clear_by_reading_data());
+        assert!(!flags(false, false, false).clear_by_reading_data());
     }
 
     #[test]

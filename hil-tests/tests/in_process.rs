@@ -111,6 +111,20 @@ fn nominal_streaming_delivers_every_stream_at_its_rate_with_no_loss() {
 }
 
 #[test]
+fn bytes_the_receivers_lose_reach_the_host_in_the_boards_stats() {
+    // What a board's drivers report: 40 bytes a lapped DMA reader skipped, then an overrun
+    // (a byte at least). Both show in the next Stats, and the streams go on.
+    let mut rig = started(921_600, RadarBehaviour::Normal, vec![(0.0, 0.4)]);
+    rig.run_until(1.5, STEP_US);
+    assert_eq!(last_stats(&rig).uart_overruns, 0);
+    rig.sync.on_bytes_lost(40);
+    rig.sync.on_bytes_lost(1);
+    rig.run_until(3.5, STEP_US);
+    assert_eq!(last_stats(&rig).uart_overruns, 41);
+    assert_eq!(rig.sequences.total_lost(), 0);
+}
+
+#[test]
 fn a_link_too_slow_for_the_mix_drops_imu_and_encoder_first_and_counts_every_drop() {
     // 115 200 baud carries 11.5 kB/s: the traces (about 8.4 kB/s at 20 Hz) fit, the IMU and
     // encoder samples (about 15 kB/s) do not.

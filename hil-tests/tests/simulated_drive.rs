@@ -85,27 +85,31 @@ fn a_simulated_drive_through_the_firmware_localizes_as_its_replay() {
     let samples_run = localized(&rig.received);
     assert_as_replayed(&named, &samples_run);
 
-    // The same drive with the IMU integrated on the board into increments at 100 Hz.
-    let increments = Configure {
-        imu_output: ImuOutput::Increments { rate_hz: 100 },
-        ..configure()
-    };
-    let rig = through_the_board(&world, increments);
-    let sent = count(&rig, |m| matches!(m, BoardMessage::ImuIncrement(_)));
-    assert!(
-        sent.abs_diff(imu / 2) <= 2,
-        "{sent} increments from {imu} samples at 200 Hz"
-    );
-    assert_eq!(count(&rig, |m| matches!(m, BoardMessage::ImuSample(_))), 0);
-    let increments_run = localized(&rig.received);
-    let ate = |run| run_ate(&named, run).unwrap().stats.rmse_m;
-    let (samples_m, increments_m) = (ate(&samples_run), ate(&increments_run));
-    println!("ATE from samples {samples_m:.5} m, from increments {increments_m:.5} m");
-    // The goal: the same trajectory, within 1 mm of ATE (0.08 mm when last run).
-    assert!(
-        (samples_m - increments_m).abs() <= 0.001,
-        "ATE from samples {samples_m:.5} m, from increments {increments_m:.5} m"
-    );
+    // The same drive with the IMU integrated on the board into increments of two and of
+    // four samples (the IMU is at 200 Hz here).
+    let ate = |run: &Run| run_ate(&named, run).unwrap().stats.rmse_m;
+    let samples_m = ate(&samples_run);
+    for rate_hz in [100, 50] {
+        let increments = Configure {
+            imu_output: ImuOutput::Increments { rate_hz },
+            ..configure()
+        };
+        let rig = through_the_board(&world, increments);
+        let sent = count(&rig, |m| matches!(m, BoardMessage::ImuIncrement(_)));
+        let per_increment = 200 / usize::from(rate_hz);
+        assert!(
+            sent.abs_diff(imu / per_increment) <= 2,
+            "{sent} increments from {imu} samples at 200 Hz"
+        );
+        assert_eq!(count(&rig, |m| matches!(m, BoardMessage::ImuSample(_))), 0);
+        let increments_m = ate(&localized(&rig.received));
+        println!("ATE from samples {samples_m:.5} m, from increments at {rate_hz} Hz {increments_m:.5} m");
+        // The goal: the same trajectory, within 1 mm of ATE.
+        assert!(
+            (samples_m - increments_m).abs() <= 0.001,
+            "ATE from samples {samples_m:.5} m, from increments at {rate_hz} Hz {increments_m:.5} m"
+        );
+    }
 }
 
 /// The board's messages through the host's decoder and localizer, as a frame log's.

@@ -43,7 +43,8 @@ pub fn run(args: &Args) -> Result<()> {
         "source": args.frames.display().to_string(),
         "radar": RadarSettings::NOGGIN_500,
         "imu_without_orientation": counts.without_orientation,
-        "imu_orientation_note": "samples without orientation are written as 1,0,0,0",
+        "imu_orientation_note": "samples without orientation are written as 1,0,0,0; \
+            a board's IMU increment is written as its two held halves, the second without",
         "left_out_time_backwards": counts.time_backwards,
         "board_restarts": decoder.restarts(),
         "wheel_extrapolated_across_restarts": counts.extrapolated_wheel,

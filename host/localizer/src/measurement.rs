@@ -20,8 +20,8 @@ pub enum Measurement {
         /// after a board restart, across which the distance is extrapolated.
         uncounted_m: f64,
     },
-    /// One IMU sample in the IMU's frame, whose rates hold until the next; or a board's
-    /// increment as its mean rates from its start, which integrate to the increment itself.
+    /// One IMU sample in the IMU's frame, whose rates hold until the next; or one of the two
+    /// held halves of a board's increment, which integrate to the increment itself.
     Imu {
         /// When, s.
         time_s: f64,
@@ -106,8 +106,9 @@ pub fn from_sequence(sequence: &Sequence) -> Vec<Measurement> {
     out.into_iter().map(|(_, m)| m).collect()
 }
 
-/// Written where an IMU sample carries no orientation: the CMU-GPR layout has the columns,
-/// and nothing reads them (a converted folder's `metadata.json` says so).
+/// Written where an IMU sample carries no orientation (the CMU-GPR layout has the columns;
+/// a converted folder's `metadata.json` counts them): the localizer then takes the first
+/// keyframe's attitude from gravity and has no turn across an IMU gap.
 pub const NO_ORIENTATION_WXYZ: [f64; 4] = [1.0, 0.0, 0.0, 0.0];
 
 /// What [`to_sequence`] could not keep as it was.
@@ -622,6 +623,53 @@ mod tests {
         }
         // The IMU restarted (its clock went back): the next sample is placed by its stamp.
         assert_eq!(imu_at(&mut decoder, 21_000_000, 0), 21.0);
+    }
+
+    #[test]
+    fn an_increment_becomes_its_two_held_halves_timed_from_its_start() {
+        use groundenc_protocol::{Configure, ImuIncrement};
+        let mut decoder = BoardDecoder::new(BoardUnits::new(&Configure::default(), 1e6).unwrap());
+        let increment = |interval_ticks| {
+            BoardMessage::ImuIncrement(ImuIncrement {
+                start_tick: 2_000_000,
+                interval_ticks,
+                delta_theta_rad: [0.0, 0.0, 0.01],
+                delta_v_mps: [0.0, 0.0, 0.0981],
+                delta_p_m: [0.0, 0.0, 4.905e-4],
+                samples: 4,
+                orientation_wxyz: Some([1.0, 0.0, 0.0, 0.0]),
+                status: 0,
+            })
+        };
+        let halves: Vec<_> = decoder.decode(&increment(10_000)).collect();
+        let times: Vec<_> = halves.iter().map(Measurement::time_s).collect();
+        assert_eq!(times, [2.0, 2.005]);
+        let Measurement::Imu {
+            accel_mps2,
+            gyro_radps,
+            orientation_wxyz,
+            ..
+        } = &halves[0]
+        else {
+            panic!("{halves:?}")
+        };
+        // A steady 9.81 m/s² and 1 rad/s about z: both halves hold them.
+        assert!((accel_mps2[2] - 9.81).abs() < 1e-3, "{accel_mps2:?}");
+        assert!((gyro_radps[2] - 1.0).abs() < 1e-6, "{gyro_radps:?}");
+        // The orientation is the start's, the first half's time.
+        assert!(orientation_wxyz.is_some());
+        assert!(matches!(
+            halves[1],
+            Measurement::Imu {
+                orientation_wxyz: None,
+                ..
+            }
+        ));
+        assert_eq!(
+            decoder.decode(&increment(0)).count(),
+            0,
+            "an empty interval"
+        );
     }
 
     #[test]

@@ -188,10 +188,11 @@ pub fn held_halves_of_increment(
 ) -> [(Vector3<f64>, Vector3<f64>); 2] {
     let h = 0.5 * interval_s;
     let gyro = delta_theta / interval_s;
-    // Held halves a₁, a₂ give Δp = h² (3a₁ + a₂) / 2 and Δv = h (a₁ + a₂) plus the
-    // frame's turn, h² ω × (a₁ + 3a₂) / 2; solved for the sum first.
+    // Held halves a₁, a₂ give Δv = h (a₁ + a₂) + h² ω × (a₁ + 3a₂) / 2 and
+    // Δp = h² (3a₁ + a₂) / 2 + 3h³ ω × (a₁ + a₂) / 4, the ω terms the frame's turn (Δp's
+    // is in the board's too, a trapezoid of its running Δv); solved for the sum first.
     let sum = delta_v / h - gyro.cross(&(2.0 * delta_v - delta_p / h));
-    let first = delta_p / (h * h) - 0.5 * sum;
+    let first = delta_p / (h * h) - 0.75 * gyro.cross(&delta_v) - 0.5 * sum;
     [(first, gyro), (sum - first, gyro)]
 }
 
@@ -319,7 +320,9 @@ impl PreintegratedCombinedMeasurements {
     /// first attitude; here it is taken at its mean attitude (`a + ½ dt ω × a`, the
     /// one-sample sculling term). So a held sample split anywhere integrates the same to
     /// second order, and a coning- and sculling-corrected increment, held as the halves
-    /// [`held_halves_of_increment`] gives, integrates as itself.
+    /// [`held_halves_of_increment`] gives, integrates as itself. The bias Jacobians and the
+    /// covariance leave out how that turn term depends on the biases, a share of about
+    /// `dt` over the interval in the gyro bias's Jacobian of Δv.
     pub fn integrate_held(
         &mut self,
         accel: Vector3<f64>,

@@ -173,14 +173,15 @@ fn bad_samples_are_refused_and_change_nothing() {
     assert_eq!(pim.delta_position(), before);
 }
 
-/// Four held samples at 400 Hz of a cart braking as it turns and rolls: (accel, gyro).
+/// Four held samples at 400 Hz of a cart braking as it turns and rolls (at 1 rad/s, across
+/// gravity): (accel, gyro).
 fn braking_in_a_turn() -> Vec<(Vector3<f64>, Vector3<f64>)> {
     (0..4)
         .map(|k| {
             let k = f64::from(k);
             (
                 Vector3::new(-2.0 + 1.5 * k, 0.4 * k, 9.81 - 0.2 * k),
-                Vector3::new(0.3 - 0.2 * k, 0.1, 0.8 + 0.3 * k),
+                Vector3::new(1.0 - 0.2 * k, 0.1, 0.8 + 0.3 * k),
             )
         })
         .collect()
@@ -260,8 +261,10 @@ fn an_increment_through_its_held_halves_integrates_as_its_samples() {
         apart[2] < mean_apart[2] / 200.0,
         "{apart:?} vs {mean_apart:?}"
     );
-    // What is left is third order in the turn over the interval.
-    assert!(apart.iter().all(|&d| d < 1e-6), "{apart:?}");
+    // What is left is third order in the turn over the interval (Δp's turn term counted
+    // twice was 1.2e-6 m here).
+    assert!(apart[0] < 1e-12, "{apart:?}");
+    assert!(apart[1] < 3e-6 && apart[2] < 1e-7, "{apart:?}");
 }
 
 use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};

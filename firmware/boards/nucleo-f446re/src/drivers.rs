@@ -3,13 +3,13 @@
 //! transmitter. The bookkeeping (laps, lost bytes, stamps) is `groundenc_firmware::ring`'s,
 //! tested on the host; this module reads the registers it needs.
 
-use core::cell::{Cell, UnsafeCell};
+use core::cell::{RefCell, UnsafeCell};
 use core::sync::atomic::{compiler_fence, AtomicU32, Ordering};
 
 use cortex_m::interrupt::Mutex;
 use groundenc_firmware::clock::{ExtendedClock, HardwareCounter};
 use groundenc_firmware::encoder::EncoderTimer;
-use groundenc_firmware::ring::{self, DmaRing, IdleMark, RingRead};
+use groundenc_firmware::ring::{self, DmaRing, IdleMark, IdleMarks, RingRead, UsartFlags};
 use groundenc_protocol::MAX_FRAME_LEN;
 use stm32f4xx_hal::dma::traits::Stream;
 use stm32f4xx_hal::dma::{DmaChannel, DmaDirection};
@@ -57,6 +57,9 @@ impl HardwareCounter for Tim5 {
     }
 }
 
+/// Bursts whose idle marks a port keeps until they are read: 16 IMU messages, 40 ms at 400 Hz.
+const IDLE_MARKS: usize = 16;
+
 /// A 32-bit TIM5 reading from the last wrap, as 64-bit ticks (it is at most one wrap old).
 fn extend(clock: &ExtendedClock<Tim5>, count: u32) -> u64 {
     let now = clock.now();
@@ -96,12 +99,12 @@ pub struct RxPort {
     laps: AtomicU32,
     // USART overruns: the USART interrupt is their only writer.
     overruns: AtomicU32,
-    // (bytes written, TIM5's count) when the line last went idle.
-    idle: Mutex<Cell<Option<(u64, u32)>>>,
+    // Where and when bursts ended, not yet read.
+    idle: Mutex<RefCell<IdleMarks<IDLE_MARKS>>>,
 }
 
 // SAFETY: the buffer is written by the DMA only and read by volatile reads; the counters
-// are atomics with one writer each; the idle mark is behind an interrupt-free mutex.
+// are atomics with one writer each; the idle marks are behind an interrupt-free mutex.
 unsafe impl Sync for RxPort {}
 
 impl RxPort {
@@ -111,7 +114,7 @@ impl RxPort {
             buffer: UnsafeCell::new([0; RX_BUFFER_LEN]),
             laps: AtomicU32::new(0),
             overruns: AtomicU32::new(0),
-            idle: Mutex::new(Cell::new(None)),
+            idle: Mutex::new(RefCell::new(IdleMarks::new())),
         }
     }
 
@@ -134,19 +137,30 @@ impl RxPort {
         self.laps.store(laps.wrapping_add(1), Ordering::Release);
     }
 
-    /// From the USART's interrupt: counts an overrun, marks where the line went idle and
-    /// when, then clears both flags (a read of SR, then of DR).
-    pub fn on_usart(&self, usart: &pac::usart1::RegisterBlock, ndtr: impl Fn() -> u16) {
+    /// From the USART's interrupt at tick `now`: counts an overrun, marks where the line
+    /// went idle and when, then clears both flags (a read of SR, then of DR, unless a byte
+    /// waits in DR for the DMA, whose read of it clears them: [`UsartFlags`]).
+    pub fn on_usart(&self, usart: &pac::usart1::RegisterBlock, ndtr: impl Fn() -> u16, now: u64) {
         let sr = usart.sr().read();
-        if sr.ore().bit_is_set() {
+        let flags = UsartFlags {
+            overrun: sr.ore().bit_is_set(),
+            idle: sr.idle().bit_is_set(),
+            rx_not_empty: sr.rxne().bit_is_set(),
+        };
+        if flags.overrun {
             let n = self.overruns.load(Ordering::Relaxed);
             self.overruns.store(n.wrapping_add(1), Ordering::Release);
         }
-        if sr.idle().bit_is_set() {
-            let mark = (self.written(ndtr), Tim5.count());
-            cortex_m::interrupt::free(|cs| self.idle.borrow(cs).set(Some(mark)));
+        if flags.idle {
+            let mark = IdleMark {
+                written: self.written(ndtr),
+                tick: now,
+            };
+            cortex_m::interrupt::free(|cs| self.idle.borrow(cs).borrow_mut().push(mark));
         }
-        let _ = usart.dr().read();
+        if flags.clear_by_reading_data() {
+            let _ = usart.dr().read();
+        }
     }
 }
 
@@ -195,34 +209,50 @@ impl<S: Stream> DmaRx<S> {
         self.port.written(|| self.stream.number_of_transfers())
     }
 
-    /// Copies the bytes received since the last call into `out`.
-    pub fn read(&mut self, out: &mut [u8]) -> RingRead {
-        let until = self.written();
-        self.ring.read(until, out, |i| self.port.byte(i))
+    /// Copies from the ring up to `until` bytes written in all into `out`.
+    fn read_until(&mut self, until: u64, out: &mut [u8]) -> RingRead {
+        let (port, stream) = (self.port, &self.stream);
+        let written = || port.written(|| stream.number_of_transfers());
+        self.ring.read(until, out, |i| port.byte(i), written)
     }
 
-    /// Copies the bytes up to the end of the last burst (where the line last went idle)
-    /// into `out`; returns what it read and the tick of the last byte read.
-    pub fn read_bursts(
+    /// Copies the bytes received since the last call into `out`.
+    pub fn read(&mut self, out: &mut [u8]) -> RingRead {
+        self.read_until(self.written(), out)
+    }
+
+    /// Hands `take` every burst that has ended (up to where the line went idle after it),
+    /// in pieces as large as `out`, each with the tick at which its last byte arrived;
+    /// returns the bytes lost. `now` stamps the bytes of a line that never idles.
+    pub fn drain_bursts(
         &mut self,
         out: &mut [u8],
-        clock: &ExtendedClock<Tim5>,
+        now: u64,
         baud: u32,
-    ) -> (RingRead, u64) {
-        let idle = cortex_m::interrupt::free(|cs| self.port.idle.borrow(cs).get());
-        let mark = idle.map(|(written, count)| IdleMark {
-            written,
-            tick: extend(clock, count),
-        });
+        mut take: impl FnMut(&[u8], u64),
+    ) -> u64 {
+        let mut lost = 0;
+        loop {
+            let (read, last_byte_tick) = self.read_burst(out, now, baud);
+            lost += read.lost;
+            if read.len == 0 {
+                return lost;
+            }
+            take(&out[..read.len], last_byte_tick);
+        }
+    }
+
+    /// Copies into `out` the next burst, or as much of it as fits: what it read and the
+    /// tick at which the last byte read arrived.
+    fn read_burst(&mut self, out: &mut [u8], now: u64, baud: u32) -> (RingRead, u64) {
         let char_ticks = u64::from(CLOCK_HZ) * 10 / u64::from(baud.max(1));
-        let (until, tick) = IdleMark::read_until(
-            mark,
-            self.written(),
-            clock.now(),
-            char_ticks,
-            (RX_BUFFER_LEN / 2) as u64,
-        );
-        (self.ring.read(until, out, |i| self.port.byte(i)), tick)
+        let (read, written) = (self.ring.position(), self.written());
+        let burst = cortex_m::interrupt::free(|cs| {
+            let mut marks = self.port.idle.borrow(cs).borrow_mut();
+            marks.next_burst(read, written, now, char_ticks, (RX_BUFFER_LEN / 2) as u64)
+        });
+        let got = self.read_until(burst.until, out);
+        (got, burst.tick_at(self.ring.position(), char_ticks))
     }
 
     /// Overruns counted since the last call.
@@ -237,30 +267,38 @@ impl<S: Stream> DmaRx<S> {
 /// The host link's transmitter: whole frames by DMA, from a buffer the frame is copied to.
 pub struct DmaTx<S> {
     stream: S,
+    usart: &'static pac::usart1::RegisterBlock,
     buffer: &'static mut [u8; MAX_FRAME_LEN],
 }
 
 impl<S: Stream> DmaTx<S> {
-    /// `stream` writing to `peripheral` (a USART's data register) on `channel`.
+    /// `stream` writing to `usart`'s data register on `channel`.
     pub fn new(
         mut stream: S,
         channel: DmaChannel,
-        peripheral: u32,
+        usart: &'static pac::usart1::RegisterBlock,
         buffer: &'static mut [u8; MAX_FRAME_LEN],
     ) -> Self {
         stream.set_channel(channel);
         stream.set_direction(DmaDirection::MemoryToPeripheral);
-        stream.set_peripheral_address(peripheral);
+        stream.set_peripheral_address(usart.dr().as_ptr() as u32);
         stream.set_memory_address(buffer.as_ptr() as u32);
         stream.set_memory_increment(true);
         stream.set_peripheral_increment(false);
         stream.set_circular_mode(false);
-        Self { stream, buffer }
+        Self {
+            stream,
+            usart,
+            buffer,
+        }
     }
 
-    /// True when the last frame has been handed to the USART.
+    /// True when the last frame has left: handed over by the DMA, and its last byte shifted
+    /// out by the USART (transmission complete), so that the next frame, and the `TimeSync`
+    /// stamped as it is packed, go on the wire at once rather than up to two characters
+    /// (22 µs at 921 600 baud) later.
     pub fn is_idle(&self) -> bool {
-        !self.stream.is_enabled()
+        !self.stream.is_enabled() && self.usart.sr().read().tc().bit_is_set()
     }
 
     /// Starts sending `frame` (at most `MAX_FRAME_LEN` bytes; the caller waits for idle).
@@ -268,6 +306,7 @@ impl<S: Stream> DmaTx<S> {
         let n = frame.len().min(MAX_FRAME_LEN);
         self.buffer[..n].copy_from_slice(&frame[..n]);
         self.stream.clear_all_flags();
+        // TC clears by a read of SR (`is_idle`'s) and then a write of DR: the DMA's first.
         self.stream.set_number_of_transfers(n as u16);
         compiler_fence(Ordering::SeqCst);
         // SAFETY: the stream is idle and configured, and the buffer lives forever.

@@ -28,10 +28,8 @@ use drivers::{BlockingTx, DmaRx, DmaTx, Encoder, RxPort, Tim5, CLOCK_HZ};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::HardwareEncoder;
 use groundenc_firmware::gpr::{PulseTrigger, RadarPort};
-use groundenc_firmware::ring::RingRead;
 use groundenc_firmware::sync::SensorSync;
 use groundenc_protocol::MAX_FRAME_LEN;
-use stm32f4xx_hal::dma::traits::PeriAddress;
 use stm32f4xx_hal::dma::{DmaChannel, StreamsTuple};
 use stm32f4xx_hal::prelude::*;
 use stm32f4xx_hal::qei::Qei;
@@ -83,19 +81,25 @@ fn DMA2_STREAM1() {
     IMU_RX.on_lap();
 }
 
+/// The board clock, read by the main loop and the USARTs' interrupts (which stamp bursts).
+static CLOCK: ExtendedClock<Tim5> = ExtendedClock::new(Tim5, CLOCK_HZ);
+
 #[interrupt]
 fn USART2() {
-    HOST_RX.on_usart(usart(pac::USART2::ptr()), || ndtr(pac::DMA1::ptr(), 5));
+    let now = CLOCK.now();
+    HOST_RX.on_usart(usart(pac::USART2::ptr()), || ndtr(pac::DMA1::ptr(), 5), now);
 }
 
 #[interrupt]
 fn USART1() {
-    GPR_RX.on_usart(usart(pac::USART1::ptr()), || ndtr(pac::DMA2::ptr(), 2));
+    let now = CLOCK.now();
+    GPR_RX.on_usart(usart(pac::USART1::ptr()), || ndtr(pac::DMA2::ptr(), 2), now);
 }
 
 #[interrupt]
 fn USART6() {
-    IMU_RX.on_usart(usart(pac::USART6::ptr()), || ndtr(pac::DMA2::ptr(), 1));
+    let now = CLOCK.now();
+    IMU_RX.on_usart(usart(pac::USART6::ptr()), || ndtr(pac::DMA2::ptr(), 1), now);
 }
 
 #[entry]
@@ -115,11 +119,8 @@ fn main() -> ! {
 
     pac::TIM5::enable(&mut rcc);
     let _capture_pin = gpioa.pa0.into_alternate::<2>();
-    let clock = cortex_m::singleton!(: ExtendedClock<Tim5> =
-        ExtendedClock::new(Tim5::start(&dp.TIM5), CLOCK_HZ));
-    let Some(clock) = clock else {
-        panic!("clock made twice")
-    };
+    Tim5::start(&dp.TIM5);
+    let clock = &CLOCK;
     // PA15 and PB3 come out of reset as JTAG pins: make them plain inputs first.
     let encoder_pins = (gpioa.pa15.into_input(), gpiob.pb3.into_input());
     let qei = Qei::new(dp.TIM2, encoder_pins, &mut rcc);
@@ -138,7 +139,8 @@ fn main() -> ! {
             .baudrate(baud.bps())
             .dma(DmaConfig::TxRx)
     };
-    let Ok(host) = Serial::new(
+    // Configured here (pins, baud, DMA); the DMA streams below move its bytes.
+    let Ok(_host) = Serial::<_, u8>::new(
         dp.USART2,
         (gpioa.pa2, gpioa.pa3),
         serial(config.host_baud),
@@ -162,20 +164,16 @@ fn main() -> ! {
     ) else {
         panic!("USART6")
     };
-    let (host_tx, _) = host.split();
     let (gpr_tx, _) = gpr.split();
     let pulse = PulseTrigger::new(
         gpioa.pa8.into_push_pull_output(),
         cp.SYST.delay(&rcc.clocks),
         10_000,
     );
-    let (host_tx_address, mut radar) = (
-        host_tx.address(),
-        RadarPort {
-            serial: BlockingTx(gpr_tx),
-            pulse,
-        },
-    );
+    let mut radar = RadarPort {
+        serial: BlockingTx(gpr_tx),
+        pulse,
+    };
 
     let dma1 = StreamsTuple::new(dp.DMA1, &mut rcc);
     let dma2 = StreamsTuple::new(dp.DMA2, &mut rcc);
@@ -188,45 +186,48 @@ fn main() -> ! {
     let Some(tx_buf) = cortex_m::singleton!(: [u8; MAX_FRAME_LEN] = [0; MAX_FRAME_LEN]) else {
         panic!("buffer made twice")
     };
-    let mut host_tx = DmaTx::new(dma1.6, DmaChannel::Channel4, host_tx_address, tx_buf);
+    let mut host_tx = DmaTx::new(dma1.6, DmaChannel::Channel4, usart2, tx_buf);
     let mut gpr_rx = DmaRx::start(dma2.2, DmaChannel::Channel4, usart1, &GPR_RX);
     let mut imu_rx = DmaRx::start(dma2.1, DmaChannel::Channel5, usart6, &IMU_RX);
-    for irq in [
-        pac::Interrupt::DMA1_STREAM5,
-        pac::Interrupt::DMA2_STREAM2,
-        pac::Interrupt::DMA2_STREAM1,
-        pac::Interrupt::USART2,
-        pac::Interrupt::USART1,
-        pac::Interrupt::USART6,
+    // A lap is counted before any idle mark is taken after it: the DMA interrupts preempt
+    // the USARTs' (a lower number is a higher priority; 4 bits, the top of the byte).
+    let mut nvic = cp.NVIC;
+    for (irq, priority) in [
+        (pac::Interrupt::DMA1_STREAM5, 0x10),
+        (pac::Interrupt::DMA2_STREAM2, 0x10),
+        (pac::Interrupt::DMA2_STREAM1, 0x10),
+        (pac::Interrupt::USART2, 0x20),
+        (pac::Interrupt::USART1, 0x20),
+        (pac::Interrupt::USART6, 0x20),
     ] {
-        // SAFETY: each handler above touches only its own port and flags.
-        unsafe { cortex_m::peripheral::NVIC::unmask(irq) };
+        // SAFETY: each handler above touches only its own port and flags, and the
+        // priorities are set before any of them is unmasked.
+        unsafe {
+            nvic.set_priority(irq, priority);
+            cortex_m::peripheral::NVIC::unmask(irq);
+        }
     }
 
-    let imu_baud = config.imu_baud;
+    let (host_baud, imu_baud) = (config.host_baud, config.imu_baud);
     let mut buf = [0u8; 128];
     loop {
         clock.catch_up();
         let now = clock.now();
-        let host = host_rx.read(&mut buf);
-        if host.len > 0 {
-            sync.on_host_bytes(&buf[..host.len], now);
-        }
+        // Host frames and IMU messages are read burst by burst, each stamped by its own
+        // last byte: a ping's receive tick and an IMU sample's stamp are not the loop's.
+        let mut lost = host_rx.drain_bursts(&mut buf, now, host_baud, |bytes, tick| {
+            sync.on_host_bytes(bytes, tick)
+        });
         let gpr = gpr_rx.read(&mut buf);
+        lost += gpr.lost;
         if gpr.len > 0 {
             sync.on_gpr_bytes(&buf[..gpr.len], now);
         }
-        // IMU messages are read when their burst has ended, stamped by its last byte.
-        let (imu, last_byte_tick) = imu_rx.read_bursts(&mut buf, clock, imu_baud);
-        if imu.len > 0 {
-            sync.on_imu_bytes(&buf[..imu.len], last_byte_tick);
-        }
+        lost += imu_rx.drain_bursts(&mut buf, now, imu_baud, |bytes, tick| {
+            sync.on_imu_bytes(bytes, tick)
+        });
         let overruns = host_rx.take_overruns() + gpr_rx.take_overruns() + imu_rx.take_overruns();
-        let lost = [host, gpr, imu]
-            .iter()
-            .map(|r: &RingRead| r.lost)
-            .sum::<u64>()
-            + u64::from(overruns);
+        lost += u64::from(overruns);
         if lost > 0 {
             sync.on_bytes_lost(lost);
         }

@@ -46,12 +46,6 @@ impl embedded_io::Write for StampCheck<'_> {
                     {
                         self.time_syncs += 1;
                         let off = t.board_send_tick.abs_diff(started);
-                        hprintln!(
-                            "DEBUG off {} stamp {} started {}",
-                            off,
-                            t.board_send_tick,
-                            started
-                        );
                         self.worst_ticks = self.worst_ticks.max(off);
                     }
                 }
