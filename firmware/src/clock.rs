@@ -45,8 +45,10 @@ impl<C: HardwareCounter> ExtendedClock<C> {
     }
 
     /// For boards without a half-period interrupt: call at least once per half wrap (85 s for
-    /// a 32-bit counter at 25 MHz) from the one context that reads the clock. The period's
-    /// parity must match the counter's top bit; a mismatch is one half-period passed.
+    /// a 32-bit counter at 25 MHz), from one context only (the main loop; [`now`](Self::now)
+    /// may be read from any, interrupts included, since a period not yet caught up is one
+    /// the reading corrects). The period's parity must match the counter's top bit; a
+    /// mismatch is one half-period passed.
     pub fn catch_up(&self) {
         let top_bit = (self.counter.count() >> (C::BITS - 1)) & 1;
         if top_bit != self.period.load(Ordering::Relaxed) & 1 {

@@ -115,23 +115,30 @@ impl<const N: usize> IdleMarks<N> {
     }
 }
 
-/// A USART's status flags, as its interrupt reads them.
+/// A USART's status flags, as its interrupt reads them, and its receive DMA's state.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct UsartFlags {
     /// A byte was lost: the data register was still full when the next came.
     pub overrun: bool,
     /// The line went idle after a burst.
     pub idle: bool,
+    /// A framing, noise or parity error (the byte is kept; its message's checksum tells).
+    pub error: bool,
     /// A byte waits in the data register for the DMA.
     pub rx_not_empty: bool,
+    /// The receive DMA stream is enabled (a transfer error stops it).
+    pub dma_running: bool,
 }
 
 impl UsartFlags {
-    /// Whether the interrupt clears the idle and overrun flags by reading the data register
-    /// (the status-then-data sequence). Not while a byte waits there: the CPU would take
-    /// it from the DMA, uncounted, and the DMA's own read of it ends the sequence as well.
+    /// Whether the interrupt clears its flags by reading the data register (the
+    /// status-then-data sequence), which it must do at once after reading the status. Not
+    /// while a byte waits there for a running DMA: the CPU would take it, uncounted, and
+    /// the DMA's own read of it ends the sequence as well. With the DMA stopped nothing
+    /// else would, and the interrupt would fire for ever.
     pub fn clear_by_reading_data(&self) -> bool {
-        (self.idle || self.overrun) && !self.rx_not_empty
+        let pending = self.idle || self.overrun || self.error;
+        pending && !(self.rx_not_empty && self.dma_running)
     }
 }
 
@@ -164,10 +171,11 @@ impl<const N: usize> DmaRing<N> {
     /// Copies into `out` the bytes written since the last read, up to `until` bytes written
     /// in all, reading buffer index `i` with `byte_at(i)` (a volatile read on the board).
     ///
-    /// A reader more than a lap behind resumes half a lap back from `until`, where the bytes
-    /// stay intact for half a lap more, and counts what it skipped as lost. After the copy
-    /// the DMA's position is read again (`written_now`): bytes it overwrote meanwhile are
-    /// dropped from `out` and counted lost too.
+    /// A reader more than a lap behind the DMA (`written_now`) resumes half a lap back from
+    /// it, where the bytes stay intact for half a lap more, and counts what it skipped as
+    /// lost (all that was to be read, when `until` is further back). After the copy the
+    /// DMA's position is read again: bytes it overwrote meanwhile are dropped from `out`
+    /// and counted lost too.
     pub fn read(
         &mut self,
         until: u64,
@@ -176,8 +184,9 @@ impl<const N: usize> DmaRing<N> {
         written_now: impl Fn() -> u64,
     ) -> RingRead {
         let mut lost = 0;
-        if until > self.read + N as u64 {
-            let resume = until - (N / 2) as u64;
+        let written = written_now();
+        if written > self.read + N as u64 {
+            let resume = written - (N / 2) as u64;
             lost = resume - self.read;
             self.read = resume;
         }
@@ -289,6 +298,22 @@ mod tests {
     }
 
     #[test]
+    fn a_full_queue_drops_its_oldest_mark_and_a_mark_ahead_of_the_bytes_waits() {
+        // Five bursts into four places: the first mark goes, and its bytes are read with
+        // the second burst's, stamped by its mark.
+        let mut marks = marks(&[10, 20, 30, 40, 50], 100);
+        assert_eq!(marks.next_burst(0, 50, 9_000, 1, 512).until, 20);
+        // A mark past the bytes written (read before the DMA's count caught up) waits.
+        let mut ahead = IdleMarks::<4>::new();
+        ahead.push(IdleMark {
+            written: 30,
+            tick: 500,
+        });
+        assert_eq!(ahead.next_burst(0, 25, 9_000, 1, 512).until, 0);
+        assert_eq!(ahead.next_burst(0, 30, 9_000, 1, 512).until, 30);
+    }
+
+    #[test]
     fn a_read_short_of_its_burst_is_stamped_at_its_own_last_byte() {
         let burst = marks(&[60], 0).next_burst(0, 60, 9_000, 27, 512);
         // 40 of the 60 bytes fit: the 40th came 20 characters before the 60th.
@@ -311,29 +336,50 @@ mod tests {
         );
     }
 
-    #[test]
-    fn bytes_the_dma_overwrites_while_they_are_copied_are_dropped_and_counted() {
-        // The reader is N - 2 bytes behind, and the DMA writes a byte per byte copied: the
-        // first bytes copied are overwritten before the copy ends.
-        let written = core::cell::Cell::new(N as u64 - 2);
+    /// A read `lag` bytes behind a DMA that writes `bytes` bytes for every `copies` bytes
+    /// the reader copies: what it gave, and the bytes it delivered.
+    fn racing(lag: u64, bytes: u64, copies: u64) -> (RingRead, Vec<u8>) {
+        let written = core::cell::Cell::new(lag);
+        let reads = core::cell::Cell::new(0);
+        // Index i holds the latest byte k (as k as u8) written there.
         let byte_at = |i: usize| {
             let w = written.get();
-            written.set(w + 1);
-            // Index i holds the latest byte written there.
-            let lap_start = (w - 1) / N as u64 * N as u64;
-            let k = lap_start + i as u64;
-            (if k < w { k } else { k - N as u64 }) as u8
+            let k = (w - 1 - i as u64) / N as u64 * N as u64 + i as u64;
+            reads.set(reads.get() + 1);
+            if reads.get() % copies == 0 {
+                written.set(w + bytes);
+            }
+            k as u8
         };
         let mut ring = DmaRing::<N>::new();
         let mut out = [0u8; 32];
-        let until = written.get();
-        let read = ring.read(until, &mut out, byte_at, || written.get());
-        assert!(read.lost > 0, "{read:?}");
-        assert_eq!(read.lost + read.len as u64, until);
-        let first = read.lost as u8;
-        let expected: Vec<u8> = (first..until as u8).collect();
-        assert_eq!(&out[..read.len], &expected[..]);
-        assert_eq!(ring.position(), until);
+        let read = ring.read(lag, &mut out, byte_at, || written.get());
+        assert_eq!(ring.position(), lag);
+        (read, out[..read.len].to_vec())
+    }
+
+    #[test]
+    fn bytes_the_dma_overwrites_while_they_are_copied_are_dropped_and_counted() {
+        // N - 1 behind, the DMA writing a byte per four copied: by the end bytes 16 and 17
+        // are written, over 0 and 1.
+        let (read, got) = racing(N as u64 - 1, 1, 4);
+        assert_eq!(read.lost, 2);
+        assert_eq!(got, (2..15).collect::<Vec<u8>>());
+        // Two bytes written per byte copied: all 14 are overwritten by the end.
+        let (read, got) = racing(N as u64 - 2, 2, 1);
+        assert_eq!((read.lost, got.len()), (14, 0));
+    }
+
+    #[test]
+    fn a_reader_lapped_far_past_its_burst_resumes_at_the_writer() {
+        // The burst ended at 10, but the DMA has written 60 since: all of it is gone, and
+        // the reader resumes half a lap behind the writer, not behind the burst.
+        let buffer = buffer_after(70);
+        let mut ring = DmaRing::<N>::new();
+        let mut out = [0u8; 32];
+        let read = ring.read(10, &mut out, |i| buffer[i], || 70);
+        assert_eq!((read.len, read.lost), (0, 62));
+        assert_eq!(ring.position(), 62);
     }
 
     #[test]
@@ -342,11 +388,26 @@ mod tests {
             overrun,
             idle,
             rx_not_empty,
+            dma_running: true,
+            ..UsartFlags::default()
         };
         assert!(flags(false, true, false).clear_by_reading_data());
         assert!(flags(true, false, false).clear_by_reading_data());
         assert!(!flags(true, true, true).clear_by_reading_data());
         assert!(!flags(false, false, false).clear_by_reading_data());
+        // A framing or noise error is cleared too, else its interrupt fires for ever.
+        let framing = UsartFlags {
+            error: true,
+            dma_running: true,
+            ..UsartFlags::default()
+        };
+        assert!(framing.clear_by_reading_data());
+        // A byte that no stopped DMA will take: read it, or the interrupt never ends.
+        let stopped = UsartFlags {
+            dma_running: false,
+            ..flags(false, true, true)
+        };
+        assert!(stopped.clear_by_reading_data());
     }
 
     #[test]

@@ -89,6 +89,47 @@ impl EncoderTimer for Encoder<'_> {
     }
 }
 
+/// A receive DMA stream's registers, read as they are from the main loop and from its
+/// USART's interrupt alike.
+pub struct RxStream {
+    dma: *const pac::dma2::RegisterBlock,
+    stream: usize,
+}
+
+impl RxStream {
+    /// Stream `stream` (0–7) of the DMA controller at `dma`.
+    pub const fn new(dma: *const pac::dma2::RegisterBlock, stream: usize) -> Self {
+        Self { dma, stream }
+    }
+
+    fn regs(&self) -> &pac::dma2::RegisterBlock {
+        // SAFETY: a DMA controller's register block; only its stream's NDTR, CR and
+        // interrupt status are read here, which has no side effect.
+        unsafe { &*self.dma }
+    }
+
+    /// Transfers left in the lap.
+    fn ndtr(&self) -> u16 {
+        self.regs().st(self.stream).ndtr().read().ndt().bits()
+    }
+
+    /// The stream is enabled: a transfer error disables it.
+    fn enabled(&self) -> bool {
+        self.regs().st(self.stream).cr().read().en().bit_is_set()
+    }
+
+    /// A lap completed whose interrupt has not counted it yet (TCIF).
+    fn lap_pending(&self) -> bool {
+        // TCIF of streams 0–3 is in LISR, of 4–7 in HISR, at bits 5, 11, 21, 27.
+        let status = if self.stream < 4 {
+            self.regs().lisr().read().bits()
+        } else {
+            self.regs().hisr().read().bits()
+        };
+        status & (1 << [5, 11, 21, 27][self.stream % 4]) != 0
+    }
+}
+
 /// One receiving port: the buffer its DMA writes and what its interrupts count.
 ///
 /// The buffer is never seen through a Rust reference: the DMA writes it behind the
@@ -123,11 +164,13 @@ impl RxPort {
         unsafe { core::ptr::read_volatile(self.buffer.get().cast::<u8>().add(i)) }
     }
 
-    /// Bytes the DMA has written in all, from its laps and `ndtr` (transfers left).
-    fn written(&self, ndtr: impl Fn() -> u16) -> u64 {
-        let before = self.laps.load(Ordering::Acquire);
-        let position = (RX_BUFFER_LEN - usize::from(ndtr())) % RX_BUFFER_LEN;
-        let after = self.laps.load(Ordering::Acquire);
+    /// Bytes the DMA has written in all, from its laps (a lap it completed and its interrupt
+    /// has not yet counted included) and its position.
+    fn written(&self, stream: &RxStream) -> u64 {
+        let laps = || self.laps.load(Ordering::Acquire) + u32::from(stream.lap_pending());
+        let before = laps();
+        let position = (RX_BUFFER_LEN - usize::from(stream.ndtr())) % RX_BUFFER_LEN;
+        let after = laps();
         ring::written(before, position, after, RX_BUFFER_LEN)
     }
 
@@ -137,47 +180,54 @@ impl RxPort {
         self.laps.store(laps.wrapping_add(1), Ordering::Release);
     }
 
-    /// From the USART's interrupt at tick `now`: counts an overrun, marks where the line
-    /// went idle and when, then clears both flags (a read of SR, then of DR, unless a byte
-    /// waits in DR for the DMA, whose read of it clears them: [`UsartFlags`]).
-    pub fn on_usart(&self, usart: &pac::usart1::RegisterBlock, ndtr: impl Fn() -> u16, now: u64) {
+    /// From the USART's interrupt at tick `now`: clears its flags (a read of SR, then at
+    /// once of DR, unless a byte waits in DR for the DMA, whose read of it clears them:
+    /// [`UsartFlags`]), counts an overrun and marks where the line went idle and when.
+    /// An overrun's byte may come in between the two reads and be taken, uncounted: it
+    /// lost a byte already, and counts one.
+    pub fn on_usart(&self, usart: &pac::usart1::RegisterBlock, stream: &RxStream, now: u64) {
         let sr = usart.sr().read();
         let flags = UsartFlags {
             overrun: sr.ore().bit_is_set(),
             idle: sr.idle().bit_is_set(),
+            error: sr.fe().bit_is_set() || sr.nf().bit_is_set() || sr.pe().bit_is_set(),
             rx_not_empty: sr.rxne().bit_is_set(),
+            dma_running: stream.enabled(),
         };
+        if flags.clear_by_reading_data() {
+            let _ = usart.dr().read();
+        }
         if flags.overrun {
             let n = self.overruns.load(Ordering::Relaxed);
             self.overruns.store(n.wrapping_add(1), Ordering::Release);
         }
         if flags.idle {
             let mark = IdleMark {
-                written: self.written(ndtr),
+                written: self.written(stream),
                 tick: now,
             };
             cortex_m::interrupt::free(|cs| self.idle.borrow(cs).borrow_mut().push(mark));
-        }
-        if flags.clear_by_reading_data() {
-            let _ = usart.dr().read();
         }
     }
 }
 
 /// A USART receiver draining its port's circular DMA buffer.
 pub struct DmaRx<S: 'static> {
-    stream: S,
+    _stream: S,
+    regs: RxStream,
     port: &'static RxPort,
     ring: DmaRing<RX_BUFFER_LEN>,
     overruns_seen: u32,
 }
 
 impl<S: Stream> DmaRx<S> {
-    /// Starts `stream` copying from the USART at `usart` into `port` forever, with the
-    /// transfer-complete interrupt counting its laps; the USART's idle-line and error
-    /// interrupts are enabled (their handler calls [`RxPort::on_usart`]).
+    /// Starts `stream` (whose registers are `regs`) copying from the USART at `usart` into
+    /// `port` forever, with the transfer-complete interrupt counting its laps; the USART's
+    /// idle-line and error interrupts are enabled (their handler calls
+    /// [`RxPort::on_usart`]).
     pub fn start(
         mut stream: S,
+        regs: RxStream,
         channel: DmaChannel,
         usart: &pac::usart1::RegisterBlock,
         port: &'static RxPort,
@@ -198,7 +248,8 @@ impl<S: Stream> DmaRx<S> {
         // SAFETY: the stream is configured and the port's buffer lives forever.
         unsafe { stream.enable() };
         Self {
-            stream,
+            _stream: stream,
+            regs,
             port,
             ring: DmaRing::new(),
             overruns_seen: 0,
@@ -206,14 +257,14 @@ impl<S: Stream> DmaRx<S> {
     }
 
     fn written(&self) -> u64 {
-        self.port.written(|| self.stream.number_of_transfers())
+        self.port.written(&self.regs)
     }
 
     /// Copies from the ring up to `until` bytes written in all into `out`.
     fn read_until(&mut self, until: u64, out: &mut [u8]) -> RingRead {
-        let (port, stream) = (self.port, &self.stream);
-        let written = || port.written(|| stream.number_of_transfers());
-        self.ring.read(until, out, |i| port.byte(i), written)
+        let (port, regs) = (self.port, &self.regs);
+        self.ring
+            .read(until, out, |i| port.byte(i), || port.written(regs))
     }
 
     /// Copies the bytes received since the last call into `out`.
@@ -223,22 +274,24 @@ impl<S: Stream> DmaRx<S> {
 
     /// Hands `take` every burst that has ended (up to where the line went idle after it),
     /// in pieces as large as `out`, each with the tick at which its last byte arrived;
-    /// returns the bytes lost. `now` stamps the bytes of a line that never idles.
+    /// returns the bytes lost. The bytes of a line that never idles are stamped by `clock`
+    /// as they are read.
     pub fn drain_bursts(
         &mut self,
         out: &mut [u8],
-        now: u64,
+        clock: &ExtendedClock<Tim5>,
         baud: u32,
         mut take: impl FnMut(&[u8], u64),
     ) -> u64 {
         let mut lost = 0;
         loop {
-            let (read, last_byte_tick) = self.read_burst(out, now, baud);
+            let (read, last_byte_tick) = self.read_burst(out, clock.now(), baud);
             lost += read.lost;
-            if read.len == 0 {
+            if read.len > 0 {
+                take(&out[..read.len], last_byte_tick);
+            } else if read.lost == 0 {
                 return lost;
             }
-            take(&out[..read.len], last_byte_tick);
         }
     }
 
@@ -306,7 +359,10 @@ impl<S: Stream> DmaTx<S> {
         let n = frame.len().min(MAX_FRAME_LEN);
         self.buffer[..n].copy_from_slice(&frame[..n]);
         self.stream.clear_all_flags();
-        // TC clears by a read of SR (`is_idle`'s) and then a write of DR: the DMA's first.
+        // TC (bit 6) is cleared by writing 0 before the DMA starts, as the reference manual
+        // asks; 1 written to the other write-0-to-clear flags (RXNE, LBD, CTS) leaves them.
+        // SAFETY: SR's other bits are read-only or cleared only by a 0.
+        self.usart.sr().write(|w| unsafe { w.bits(!(1 << 6)) });
         self.stream.set_number_of_transfers(n as u16);
         compiler_fence(Ordering::SeqCst);
         // SAFETY: the stream is idle and configured, and the buffer lives forever.

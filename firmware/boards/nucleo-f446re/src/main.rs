@@ -24,7 +24,7 @@ mod drivers;
 use panic_halt as _;
 
 use cortex_m_rt::entry;
-use drivers::{BlockingTx, DmaRx, DmaTx, Encoder, RxPort, Tim5, CLOCK_HZ};
+use drivers::{BlockingTx, DmaRx, DmaTx, Encoder, RxPort, RxStream, Tim5, CLOCK_HZ};
 use groundenc_firmware::clock::ExtendedClock;
 use groundenc_firmware::encoder::HardwareEncoder;
 use groundenc_firmware::gpr::{PulseTrigger, RadarPort};
@@ -46,12 +46,6 @@ fn usart(ptr: *const pac::usart1::RegisterBlock) -> &'static pac::usart1::Regist
     // SAFETY: a USART's register block; its status and data registers are read by its one
     // interrupt, its control registers written once before that interrupt is unmasked.
     unsafe { &*ptr }
-}
-
-/// Transfers left on DMA `dma`'s `stream`.
-fn ndtr(dma: *const pac::dma2::RegisterBlock, stream: usize) -> u16 {
-    // SAFETY: a read of a DMA stream's NDTR register, which has no side effect.
-    unsafe { &*dma }.st(stream).ndtr().read().ndt().bits()
 }
 
 #[interrupt]
@@ -84,22 +78,33 @@ fn DMA2_STREAM1() {
 /// The board clock, read by the main loop and the USARTs' interrupts (which stamp bursts).
 static CLOCK: ExtendedClock<Tim5> = ExtendedClock::new(Tim5, CLOCK_HZ);
 
+/// The receive streams: DMA1 stream 5 (host), DMA2 streams 2 (GPR) and 1 (IMU).
+fn host_stream() -> RxStream {
+    RxStream::new(pac::DMA1::ptr().cast(), 5)
+}
+fn gpr_stream() -> RxStream {
+    RxStream::new(pac::DMA2::ptr(), 2)
+}
+fn imu_stream() -> RxStream {
+    RxStream::new(pac::DMA2::ptr(), 1)
+}
+
 #[interrupt]
 fn USART2() {
     let now = CLOCK.now();
-    HOST_RX.on_usart(usart(pac::USART2::ptr()), || ndtr(pac::DMA1::ptr(), 5), now);
+    HOST_RX.on_usart(usart(pac::USART2::ptr()), &host_stream(), now);
 }
 
 #[interrupt]
 fn USART1() {
     let now = CLOCK.now();
-    GPR_RX.on_usart(usart(pac::USART1::ptr()), || ndtr(pac::DMA2::ptr(), 2), now);
+    GPR_RX.on_usart(usart(pac::USART1::ptr()), &gpr_stream(), now);
 }
 
 #[interrupt]
 fn USART6() {
     let now = CLOCK.now();
-    IMU_RX.on_usart(usart(pac::USART6::ptr()), || ndtr(pac::DMA2::ptr(), 1), now);
+    IMU_RX.on_usart(usart(pac::USART6::ptr()), &imu_stream(), now);
 }
 
 #[entry]
@@ -182,13 +187,19 @@ fn main() -> ! {
         usart(pac::USART1::ptr()),
         usart(pac::USART6::ptr()),
     );
-    let mut host_rx = DmaRx::start(dma1.5, DmaChannel::Channel4, usart2, &HOST_RX);
+    let mut host_rx = DmaRx::start(
+        dma1.5,
+        host_stream(),
+        DmaChannel::Channel4,
+        usart2,
+        &HOST_RX,
+    );
     let Some(tx_buf) = cortex_m::singleton!(: [u8; MAX_FRAME_LEN] = [0; MAX_FRAME_LEN]) else {
         panic!("buffer made twice")
     };
     let mut host_tx = DmaTx::new(dma1.6, DmaChannel::Channel4, usart2, tx_buf);
-    let mut gpr_rx = DmaRx::start(dma2.2, DmaChannel::Channel4, usart1, &GPR_RX);
-    let mut imu_rx = DmaRx::start(dma2.1, DmaChannel::Channel5, usart6, &IMU_RX);
+    let mut gpr_rx = DmaRx::start(dma2.2, gpr_stream(), DmaChannel::Channel4, usart1, &GPR_RX);
+    let mut imu_rx = DmaRx::start(dma2.1, imu_stream(), DmaChannel::Channel5, usart6, &IMU_RX);
     // A lap is counted before any idle mark is taken after it: the DMA interrupts preempt
     // the USARTs' (a lower number is a higher priority; 4 bits, the top of the byte).
     let mut nvic = cp.NVIC;
@@ -215,7 +226,7 @@ fn main() -> ! {
         let now = clock.now();
         // Host frames and IMU messages are read burst by burst, each stamped by its own
         // last byte: a ping's receive tick and an IMU sample's stamp are not the loop's.
-        let mut lost = host_rx.drain_bursts(&mut buf, now, host_baud, |bytes, tick| {
+        let mut lost = host_rx.drain_bursts(&mut buf, clock, host_baud, |bytes, tick| {
             sync.on_host_bytes(bytes, tick)
         });
         let gpr = gpr_rx.read(&mut buf);
@@ -223,7 +234,7 @@ fn main() -> ! {
         if gpr.len > 0 {
             sync.on_gpr_bytes(&buf[..gpr.len], now);
         }
-        lost += imu_rx.drain_bursts(&mut buf, now, imu_baud, |bytes, tick| {
+        lost += imu_rx.drain_bursts(&mut buf, clock, imu_baud, |bytes, tick| {
             sync.on_imu_bytes(bytes, tick)
         });
         let overruns = host_rx.take_overruns() + gpr_rx.take_overruns() + imu_rx.take_overruns();
