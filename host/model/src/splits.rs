@@ -91,8 +91,7 @@ impl Splits {
             .map(|e| (e.environment.name(), e.path.name(), e.seed))
             .collect();
         fn grounds_of(list: &[SimulatedSequence]) -> Vec<(&str, &str, u64)> {
-            let grounds = list.iter();
-            grounds
+            list.iter()
                 .map(|o| (o.environment.as_str(), o.path.as_str(), o.seed))
                 .collect()
         }
@@ -102,7 +101,7 @@ impl Splits {
             (&splits.calibration, grounds_of(&splits.calibration), false),
             (&splits.test, grounds_of(&splits.test), false),
         ];
-        for (own, grounds, another_day) in &lists {
+        for (k, (own, grounds, another_day)) in lists.iter().enumerate() {
             for t in own.iter() {
                 t.config()?;
                 let bad = |why: String| Err(SplitsError::Invalid(format!("{}: {why}", t.name)));
@@ -113,8 +112,11 @@ impl Splits {
                 if own.iter().filter(same).count() > 1 {
                     return bad("is named twice, or its seed is".into());
                 }
-                let elsewhere = lists.iter().filter(|(l, _, _)| !std::ptr::eq(*l, *own));
-                if elsewhere.flat_map(|(l, _, _)| l.iter()).any(|o| same(&o)) {
+                let elsewhere = lists.iter().enumerate().filter(|&(j, _)| j != k);
+                if elsewhere
+                    .flat_map(|(_, (l, _, _))| l.iter())
+                    .any(|o| same(&o))
+                {
                     return bad("is in two splits".into());
                 }
                 if *another_day && t.scene_seed.is_none() {
