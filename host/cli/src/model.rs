@@ -7,7 +7,7 @@ use groundenc_model::evaluation::{
     score, table, Errors, Scored, BOOTSTRAP_RESAMPLES, ENGINEERED_WINDOW, LINEAR,
 };
 use groundenc_model::fdtd::{fdtd_submaps, FdtdLine};
-use groundenc_model::model::{Model, Progress, TrainConfig};
+use groundenc_model::model::{Augmentation, Model, Progress, TrainConfig};
 use groundenc_model::splits::{extra_drives, simulated, splits, Split};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -76,7 +76,8 @@ pub struct TrainArgs {
     /// Autoencoder epochs.
     #[arg(long, default_value_t = TrainConfig::default().epochs)]
     epochs: usize,
-    /// Then epochs of the encoder on the revisits' cost curves (an experiment: it overfits).
+    /// Then epochs of the encoder on the revisits' cost curves (without augmentation it
+    /// learns the training ground by heart).
     #[arg(long, default_value_t = TrainConfig::default().correlation_epochs)]
     correlation_epochs: usize,
     /// Extra simulated drives over new ground per training sequence of the suite.
@@ -86,9 +87,23 @@ pub struct TrainArgs {
     /// autoencoder's inputs, which it learns to reconstruct clean (0: none).
     #[arg(long, default_value_t = TrainConfig::default().input_noise, value_parser = non_negative)]
     input_noise: f64,
+    /// How the training views are warped, drawn anew each epoch: `days` as another day on
+    /// site might record the ground (time zero, moisture stretching the time axis, the
+    /// depth gain's slope), or `none`.
+    #[arg(long, value_enum, default_value_t = AugmentationChoice::Days)]
+    augmentation: AugmentationChoice,
     /// Where libtorch runs.
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
+}
+
+/// How `train` warps its training views.
+#[derive(Clone, Copy, PartialEq, clap::ValueEnum)]
+enum AugmentationChoice {
+    /// As another day on site ([`Augmentation::DAYS`]).
+    Days,
+    /// Not at all.
+    None,
 }
 
 /// Which split `eval-model` reports on.
@@ -260,6 +275,10 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         epochs: args.epochs,
         correlation_epochs: args.correlation_epochs,
         input_noise: args.input_noise,
+        augmentation: match args.augmentation {
+            AugmentationChoice::Days => Augmentation::DAYS,
+            AugmentationChoice::None => Augmentation::NONE,
+        },
         ..TrainConfig::default()
     };
     let total = config.epochs + config.correlation_epochs;

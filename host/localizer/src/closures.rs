@@ -49,7 +49,7 @@ pub struct ClosureConfig {
     /// the suite's accepted closure errors beyond 2 sigma: docs/model.md).
     pub learned_sigma_floor_m: f64,
     /// The learned model's overlap classifier must give a pair searched within the
-    /// estimate's window at least this (the shipped checkpoint's own operating point, 0.69,
+    /// estimate's window at least this (the shipped checkpoint's own operating point, 0.78,
     /// is set for a search over every shift; inside the window the aliases beyond it cannot
     /// win, and the consistency check stands behind). Chosen for the shipped checkpoint on
     /// the suite's ten training sequences: the lowest on a 0.05 grid that accepts no false
@@ -95,7 +95,7 @@ impl Default for ClosureConfig {
             window_sigmas: 3.0,
             lateral_tolerance_m: 0.1,
             learned_sigma_floor_m: 0.05,
-            learned_min_overlap_windowed: 0.4,
+            learned_min_overlap_windowed: 0.3,
             engineered_sigma_m: 0.05,
             engineered_min_score: 0.2,
             oracle_sigma_m: 0.01,

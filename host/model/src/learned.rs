@@ -70,16 +70,41 @@ pub fn window_rows(image: &SubmapImage) -> Range<usize> {
         .map_or(0..0, |first| first.0..rows[rows.len() - 1].0 + 1)
 }
 
-/// The samples each input bin is read from, with their weights (`INPUT_ROWS` bins).
-fn bins(image: &SubmapImage) -> Vec<Vec<(usize, f32)>> {
+/// How a training view reads a submap differently from the submap itself, as another day on
+/// site would record the same ground (`model::Augmentation` draws one per view).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Warp {
+    /// Time zero moved later by this much, ns (every bin read this much later).
+    pub time_zero_ns: f64,
+    /// The time axis stretched about time zero by this factor (moisture: a wetter slab is
+    /// slower, its echoes later).
+    pub stretch: f64,
+    /// Natural log of the gain at the window's end over its start (the depth gain's slope
+    /// drifting with the slab's attenuation), spread evenly over the bins.
+    pub gain_tilt: f64,
+}
+
+impl Warp {
+    /// The submap as it is.
+    pub const NONE: Self = Self {
+        time_zero_ns: 0.0,
+        stretch: 1.0,
+        gain_tilt: 0.0,
+    };
+}
+
+/// The samples each input bin is read from, with their weights (`INPUT_ROWS` bins), the
+/// window read through `warp`.
+fn bins(image: &SubmapImage, warp: &Warp) -> Vec<Vec<(usize, f32)>> {
     let (from, to) = INPUT_WINDOW_NS;
     let width = (to - from) / INPUT_ROWS as f64;
+    let at = |t_ns: f64| warp.time_zero_ns + warp.stretch * t_ns;
     (0..INPUT_ROWS)
         .map(|k| {
             covering(
                 image,
-                from + k as f64 * width,
-                from + (k + 1) as f64 * width,
+                at(from + k as f64 * width),
+                at(from + (k + 1) as f64 * width),
             )
         })
         .collect()
@@ -89,13 +114,21 @@ fn bins(image: &SubmapImage) -> Vec<Vec<(usize, f32)>> {
 /// [`INPUT_WINDOW_NS`] and z-scored, shaped `[1, INPUT_ROWS, columns]`. A line whose
 /// traces end inside the window uses what it has: the bins past their end are the mean (0).
 pub fn input(image: &SubmapImage) -> Tensor {
-    let bins = bins(image);
+    warped_input(image, &Warp::NONE)
+}
+
+/// [`input`], the image read through `warp` (a training view).
+pub fn warped_input(image: &SubmapImage, warp: &Warp) -> Tensor {
+    let bins = bins(image, warp);
     let count = bins.len();
+    let gain = |k: usize| (warp.gain_tilt * (k as f64 / (count - 1) as f64 - 0.5)).exp() as f32;
+    let gains: Vec<f32> = (0..count).map(gain).collect();
     let mut data = vec![0f32; count * image.columns];
     for c in 0..image.columns {
         let column = image.column(c);
-        for (out, bin) in data[c * count..(c + 1) * count].iter_mut().zip(&bins) {
-            *out = bin.iter().map(|&(r, w)| column[r] * w).sum();
+        let outs = data[c * count..(c + 1) * count].iter_mut();
+        for ((out, bin), g) in outs.zip(&bins).zip(&gains) {
+            *out = g * bin.iter().map(|&(r, w)| column[r] * w).sum::<f32>();
         }
     }
     // Z-scored over the bins with data; those past the traces' end stay at 0.
@@ -530,7 +563,7 @@ mod tests {
 
     #[test]
     fn every_bin_of_the_noggins_traces_is_the_mean_of_two_samples() {
-        let bins = bins(&sampled(0.2, 201, echo));
+        let bins = bins(&sampled(0.2, 201, echo), &Warp::NONE);
         for (k, bin) in bins.iter().enumerate() {
             assert_eq!(*bin, [(20 + 2 * k, 0.5), (21 + 2 * k, 0.5)], "bin {k}");
         }
@@ -553,10 +586,46 @@ mod tests {
     }
 
     #[test]
+    fn a_warp_reads_the_window_later_stretched_and_tilted() {
+        let image = sampled(0.2, 201, echo);
+        let plain = bins(&image, &Warp::NONE);
+        // One bin (0.4 ns) later: each bin reads what the next one reads unwarped.
+        let later = Warp {
+            time_zero_ns: 0.4,
+            ..Warp::NONE
+        };
+        for (warped, next) in bins(&image, &later).iter().zip(&plain[1..]) {
+            assert_eq!(warped.len(), next.len());
+            for (w, n) in warped.iter().zip(next) {
+                assert!(
+                    w.0 == n.0 && (w.1 - n.1).abs() < 1e-5,
+                    "{warped:?} {next:?}"
+                );
+            }
+        }
+        // Twice as slow: bin k reads from twice its time, so bin 10 (7.9 ns) from 15.8 ns.
+        let slower = Warp {
+            stretch: 2.0,
+            ..Warp::NONE
+        };
+        assert_eq!(bins(&image, &slower)[10][0].0, 79);
+        // A flat image tilted: the bins rise along the window.
+        let flat = sampled(0.2, 201, |_, _| 1.0);
+        let tilted = Warp {
+            gain_tilt: 1.0,
+            ..Warp::NONE
+        };
+        let column: Vec<f32> =
+            Vec::<f32>::try_from(&warped_input(&flat, &tilted).get(0).select(1, 0)).unwrap();
+        assert!(column.windows(2).all(|w| w[1] > w[0]), "{column:?}");
+        assert!(values(&flat).iter().all(|&v| v == 0.0));
+    }
+
+    #[test]
     fn a_line_ending_inside_the_window_uses_what_it_has() {
         // 14 ns of traces at 0.1 ns (the gprMax slab's): the bins past 14 ns are empty.
         let short = sampled(0.1, 141, echo);
-        let bins = bins(&short);
+        let bins = bins(&short, &Warp::NONE);
         let beyond = bins.iter().filter(|b| b.is_empty()).count();
         assert_eq!(beyond, 14);
         let (short, full) = (values(&short), values(&sampled(0.1, 401, echo)));

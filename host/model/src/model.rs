@@ -8,8 +8,12 @@ use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::dataset::{PairSet, SUBMAP};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
 use crate::learned::{
-    correlation_loss, fit, input, Autoencoder, CorrelationFeatures, Heads, FEATURES, OVERLAP_INPUTS,
+    correlation_loss, fit, input, warped_input, Autoencoder, CorrelationFeatures, Heads, Warp,
+    FEATURES, OVERLAP_INPUTS,
 };
 use crate::pairs::{SubmapImage, SubmapPair};
 use crate::splits::Split;
@@ -60,8 +64,8 @@ pub struct TrainConfig {
     /// Autoencoder epochs (L1 reconstruction).
     pub epochs: usize,
     /// Then epochs of the encoder alone on the training revisits, teaching every feature
-    /// map's cost curve to peak at the true shift. Off by default: on the suite it learns
-    /// the training ground by heart (README, *The GPR sensor model*).
+    /// map's cost curve to peak at the true shift. Without augmentation it learns the
+    /// training ground by heart (docs/model.md, *Augmentation*).
     pub correlation_epochs: usize,
     /// Scale of the cost curves into logits in that stage.
     pub sharpness: f64,
@@ -80,6 +84,58 @@ pub struct TrainConfig {
     /// Standard deviation of the white noise added to the autoencoder's z-scored inputs,
     /// which it learns to reconstruct clean (a denoising autoencoder; 0: none).
     pub input_noise: f64,
+    /// Random warps of every training view, drawn anew each epoch.
+    pub augmentation: Augmentation,
+}
+
+/// How far the training views' warps ([`Warp`]) reach: each is drawn uniformly within
+/// ± these of none, independently for each view and epoch (A and B of a revisit apart).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Augmentation {
+    /// Time zero, ns.
+    pub time_zero_ns: f64,
+    /// Relative stretch of the time axis.
+    pub stretch: f64,
+    /// Gain tilt over the window, natural log.
+    pub gain_tilt: f64,
+}
+
+impl Augmentation {
+    /// No warp.
+    pub const NONE: Self = Self {
+        time_zero_ns: 0.0,
+        stretch: 0.0,
+        gain_tilt: 0.0,
+    };
+    /// About another day on site: the simulator's moisture (permittivity × 0.97–1.05, so
+    /// echoes up to 2.5 % earlier or later), a time zero that moves a tenth of a Noggin
+    /// sample interval or so, and the depth gain's slope a third of a log unit either way.
+    pub const DAYS: Self = Self {
+        time_zero_ns: 0.1,
+        stretch: 0.025,
+        gain_tilt: 0.3,
+    };
+
+    /// One view's warp (none, without drawing, when nothing reaches).
+    fn draw(&self, rng: &mut ChaCha8Rng) -> Warp {
+        if *self == Self::NONE {
+            return Warp::NONE;
+        }
+        let mut within = |reach: f64| reach * rng.random_range(-1.0..=1.0);
+        Warp {
+            time_zero_ns: within(self.time_zero_ns),
+            stretch: 1.0 + within(self.stretch),
+            gain_tilt: within(self.gain_tilt),
+        }
+    }
+
+    /// Every image's network input, each through its own warp.
+    fn views(&self, images: &[SubmapImage], rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+        images
+            .iter()
+            .map(|image| warped_input(image, &self.draw(rng)))
+            .collect()
+    }
 }
 
 impl Default for TrainConfig {
@@ -87,7 +143,7 @@ impl Default for TrainConfig {
         Self {
             seed: 7,
             epochs: 30,
-            correlation_epochs: 0,
+            correlation_epochs: 10,
             sharpness: 20.0,
             batch: 16,
             crop_columns: 96,
@@ -96,6 +152,7 @@ impl Default for TrainConfig {
             huber_delta_m: 0.05,
             head_weight_decay: 1e-3,
             input_noise: 0.0,
+            augmentation: Augmentation::DAYS,
         }
     }
 }
@@ -476,17 +533,22 @@ impl Model {
         let mut images = Vec::new();
         for s in &set.submaps {
             if set.split_of(s) == Split::Training {
-                images.push(input(&s.image));
-                images.push(input(&s.image.reversed()));
+                images.push(s.image.clone());
+                images.push(s.image.reversed());
             }
         }
         let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate)?;
         tch::manual_seed(config.seed as i64 + self.calibration.epochs_done as i64);
+        // Each epoch's warps from its own seed, so that a resumed run draws the same.
+        let rng = |epoch: usize| ChaCha8Rng::seed_from_u64(config.seed ^ ((epoch as u64) << 32));
         while self.calibration.epochs_done < config.epochs {
             if self.calibration.epochs_done == config.epochs * 2 / 3 {
                 opt.set_lr(config.learning_rate / 10.0);
             }
-            let loss = self.epoch(&images, config, &mut opt);
+            let views = config
+                .augmentation
+                .views(&images, &mut rng(self.calibration.epochs_done));
+            let loss = self.epoch(&views, config, &mut opt);
             self.calibration.epochs_done += 1;
             progress(Progress::Epoch {
                 done: self.calibration.epochs_done,
@@ -508,20 +570,25 @@ impl Model {
                 .min()
                 .unwrap_or(0)
                 .min(config.crop_columns + 4);
-            let examples: Vec<(Tensor, Tensor, i64)> = revisits
+            let revisit_images: Vec<(SubmapImage, SubmapImage, i64)> = revisits
                 .iter()
                 .map(|p| {
                     let (a, b) = set.images(p);
                     let column = (p.shift_m / SUBMAP.resolution_m).round() as i64;
-                    (
-                        input(a).narrow(2, 0, width),
-                        input(&b).narrow(2, 0, width),
-                        column,
-                    )
+                    (a.clone(), b.into_owned(), column)
                 })
                 .collect();
             let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate / 2.0)?;
             while self.calibration.epochs_done < total {
+                let mut rng = rng(self.calibration.epochs_done);
+                let aug = &config.augmentation;
+                let view = |image: &SubmapImage, rng: &mut ChaCha8Rng| {
+                    warped_input(image, &aug.draw(rng)).narrow(2, 0, width)
+                };
+                let examples: Vec<(Tensor, Tensor, i64)> = revisit_images
+                    .iter()
+                    .map(|(a, b, column)| (view(a, &mut rng), view(b, &mut rng), *column))
+                    .collect();
                 let loss = self.correlation_epoch(&examples, config, &mut opt);
                 self.calibration.epochs_done += 1;
                 progress(Progress::Epoch {
@@ -747,7 +814,33 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
 
 #[cfg(test)]
 mod tests {
-    use super::{operating_point, scaled_variance, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2};
+    use super::{
+        operating_point, scaled_variance, Augmentation, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2,
+    };
+    use crate::learned::Warp;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn augmentation_draws_each_view_its_own_warp_within_reach_and_none_draws_nothing() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let reach = Augmentation::DAYS;
+        let warps: Vec<Warp> = (0..200).map(|_| reach.draw(&mut rng)).collect();
+        for w in &warps {
+            assert!(w.time_zero_ns.abs() <= reach.time_zero_ns, "{w:?}");
+            assert!((w.stretch - 1.0).abs() <= reach.stretch, "{w:?}");
+            assert!(w.gain_tilt.abs() <= reach.gain_tilt, "{w:?}");
+        }
+        // Spread over the reach, not stuck at one value.
+        let widest = warps.iter().map(|w| w.gain_tilt).fold(0.0, f64::max);
+        assert!(widest > 0.9 * reach.gain_tilt && warps[0] != warps[1]);
+        // The same seed draws the same warps (a resumed run's epoch is the same epoch).
+        let again = reach.draw(&mut ChaCha8Rng::seed_from_u64(3));
+        assert_eq!(again, warps[0]);
+        let before = rng.clone();
+        assert_eq!(Augmentation::NONE.draw(&mut rng), Warp::NONE);
+        assert_eq!(rng, before, "nothing drawn");
+    }
 
     /// The share of `(s², error)` samples within one sigma of `c0 + c1 · s²` (the one on
     /// the boundary counted, whatever the rounding).
