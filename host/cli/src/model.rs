@@ -90,7 +90,7 @@ pub struct TrainArgs {
     /// How the training views are warped, drawn anew each epoch: `days` as another day on
     /// site might record the ground (time zero, moisture stretching the time axis, the
     /// depth gain's slope), or `none`.
-    #[arg(long, value_enum, default_value_t = AugmentationChoice::Days)]
+    #[arg(long, value_enum, default_value_t = AugmentationChoice::of(TrainConfig::default().augmentation))]
     augmentation: AugmentationChoice,
     /// Where libtorch runs.
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
@@ -104,6 +104,25 @@ enum AugmentationChoice {
     Days,
     /// Not at all.
     None,
+}
+
+impl AugmentationChoice {
+    /// The warps' reach.
+    fn reach(self) -> Augmentation {
+        match self {
+            Self::Days => Augmentation::DAYS,
+            Self::None => Augmentation::NONE,
+        }
+    }
+
+    /// The choice that reaches as far as `augmentation` (`days` for any reach but none).
+    fn of(augmentation: Augmentation) -> Self {
+        if augmentation == Augmentation::NONE {
+            Self::None
+        } else {
+            Self::Days
+        }
+    }
 }
 
 /// Which split `eval-model` reports on.
@@ -275,10 +294,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         epochs: args.epochs,
         correlation_epochs: args.correlation_epochs,
         input_noise: args.input_noise,
-        augmentation: match args.augmentation {
-            AugmentationChoice::Days => Augmentation::DAYS,
-            AugmentationChoice::None => Augmentation::NONE,
-        },
+        augmentation: args.augmentation.reach(),
         ..TrainConfig::default()
     };
     let total = config.epochs + config.correlation_epochs;

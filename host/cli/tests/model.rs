@@ -117,8 +117,8 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
             );
         }
     }
-    // "precision within 5 cm is 93 %, 93 % of the accepted errors are within 2 σ, and they
-    // accept 15 of the 4779 negatives; 76 % are within 1 σ": said[2] is the 2 of "2 σ".
+    // "precision within 5 cm is 100 %, 99 % of the accepted errors are within 2 σ, and they
+    // accept 4 of the 4779 negatives; 67 % are within 1 σ": said[2] is the 2 of "2 σ".
     let said = numbers_after(&readme, "precision within 5 cm is", 7);
     let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
     assert!(
@@ -367,8 +367,9 @@ fn the_fdtd_line_is_judged_pair_by_pair_as_the_readme_says() {
     // The goal (shifts within 2 cm with a sigma that covers them, no negative accepted) is
     // said met exactly when it is.
     let met = worst_m <= 0.02 && number("within_2sigma") >= 0.95 && number("false_accepts") == 0.0;
-    let said_met = !readme.contains("the issue's FDTD goal is not met");
-    assert!(readme.contains("the issue's FDTD goal is "));
+    let words = readme.split_whitespace().collect::<Vec<_>>().join(" ");
+    let said_met = !words.contains("the issue's FDTD goal is not met");
+    assert!(words.contains("the issue's FDTD goal is "));
     assert_eq!(
         said_met, met,
         "the README says the FDTD goal is met: {said_met}"

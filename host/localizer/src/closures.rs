@@ -45,8 +45,9 @@ pub struct ClosureConfig {
     pub window_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
     pub lateral_tolerance_m: f64,
-    /// The learned model's sigma is floored at this, m (its own, 6 mm and up, left 12 % of
-    /// the suite's accepted closure errors beyond 2 sigma: docs/model.md).
+    /// The learned model's sigma is floored at this, m (a checkpoint's own, 6 mm and up for
+    /// the one before the shipped one, left 12 % of the suite's accepted closure errors
+    /// beyond 2 sigma: docs/localizer.md).
     pub learned_sigma_floor_m: f64,
     /// The learned model's overlap classifier must give a pair searched within the
     /// estimate's window at least this (the shipped checkpoint's own operating point, 0.78,

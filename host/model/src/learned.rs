@@ -74,10 +74,11 @@ pub fn window_rows(image: &SubmapImage) -> Range<usize> {
 /// site would record the same ground (`model::Augmentation` draws one per view).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Warp {
-    /// Time zero moved later by this much, ns (every bin read this much later).
+    /// Time zero moved later by this much, ns: every bin is read this much later, so the
+    /// view's echoes come this much earlier.
     pub time_zero_ns: f64,
-    /// The time axis stretched about time zero by this factor (moisture: a wetter slab is
-    /// slower, its echoes later).
+    /// Bin `t` is read at `stretch · t` after time zero (moisture): above 1 the view's
+    /// echoes come earlier, as from a drier, faster slab; below 1 later, as from a wetter.
     pub stretch: f64,
     /// Natural log of the gain at the window's end over its start (the depth gain's slope
     /// drifting with the slab's attenuation), spread evenly over the bins.
@@ -121,7 +122,8 @@ pub fn input(image: &SubmapImage) -> Tensor {
 pub fn warped_input(image: &SubmapImage, warp: &Warp) -> Tensor {
     let bins = bins(image, warp);
     let count = bins.len();
-    let gain = |k: usize| (warp.gain_tilt * (k as f64 / (count - 1) as f64 - 0.5)).exp() as f32;
+    let last = count.max(2) - 1;
+    let gain = |k: usize| (warp.gain_tilt * (k as f64 / last as f64 - 0.5)).exp() as f32;
     let gains: Vec<f32> = (0..count).map(gain).collect();
     let mut data = vec![0f32; count * image.columns];
     for c in 0..image.columns {
@@ -609,7 +611,8 @@ mod tests {
             ..Warp::NONE
         };
         assert_eq!(bins(&image, &slower)[10][0].0, 79);
-        // A flat image tilted: the bins rise along the window.
+        // A flat image tilted: the bins follow exp(tilt · (k / 39 − 0.5)), which z-scoring
+        // keeps up to an offset and a scale, so their shape is compared.
         let flat = sampled(0.2, 201, |_, _| 1.0);
         let tilted = Warp {
             gain_tilt: 1.0,
@@ -617,7 +620,16 @@ mod tests {
         };
         let column: Vec<f32> =
             Vec::<f32>::try_from(&warped_input(&flat, &tilted).get(0).select(1, 0)).unwrap();
-        assert!(column.windows(2).all(|w| w[1] > w[0]), "{column:?}");
+        let gain = |k: usize| (k as f64 / 39.0 - 0.5).exp();
+        for (k, z) in column.iter().enumerate() {
+            let expected = (gain(k) - gain(0)) / (gain(39) - gain(0));
+            let shape = f64::from((z - column[0]) / (column[39] - column[0]));
+            assert!(
+                (shape - expected).abs() < 1e-4,
+                "bin {k}: {shape} against {expected}"
+            );
+        }
+        assert!(column[39] > column[0]);
         assert!(values(&flat).iter().all(|&v| v == 0.0));
     }
 

@@ -1,16 +1,16 @@
 //! The trained sensor model: the autoencoder, the heads and the numbers fitted beside them,
 //! saved together in one safetensors checkpoint; training, resumable; and prediction.
 
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::path::Path;
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::dataset::{PairSet, SUBMAP};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-
 use crate::learned::{
     correlation_loss, fit, input, warped_input, Autoencoder, CorrelationFeatures, Heads, Warp,
     FEATURES, OVERLAP_INPUTS,
@@ -59,7 +59,7 @@ pub struct Calibration {
 /// How to train.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrainConfig {
-    /// Seed of every random choice (weights, shuffling, crops).
+    /// Seed of every random choice (weights, shuffling, crops, warps).
     pub seed: u64,
     /// Autoencoder epochs (L1 reconstruction).
     pub epochs: usize,
@@ -108,8 +108,9 @@ impl Augmentation {
         gain_tilt: 0.0,
     };
     /// About another day on site: the simulator's moisture (permittivity × 0.97–1.05, so
-    /// echoes up to 2.5 % earlier or later), a time zero that moves a tenth of a Noggin
-    /// sample interval or so, and the depth gain's slope a third of a log unit either way.
+    /// echoes 1.5 % earlier to 2.5 % later; drawn ± 2.5 %), a time zero that moves up to half
+    /// a Noggin sample interval (0.1 ns), and the depth gain's slope up to 0.3 of a log unit
+    /// either way.
     pub const DAYS: Self = Self {
         time_zero_ns: 0.1,
         stretch: 0.025,
@@ -130,12 +131,22 @@ impl Augmentation {
     }
 
     /// Every image's network input, each through its own warp.
-    fn views(&self, images: &[SubmapImage], rng: &mut ChaCha8Rng) -> Vec<Tensor> {
+    fn views<'a>(
+        &self,
+        images: impl IntoIterator<Item = &'a SubmapImage>,
+        rng: &mut ChaCha8Rng,
+    ) -> Vec<Tensor> {
         images
-            .iter()
+            .into_iter()
             .map(|image| warped_input(image, &self.draw(rng)))
             .collect()
     }
+}
+
+/// The random source of one epoch's warps: its own seed, so that a resumed run draws what
+/// the epoch drew the first time.
+fn epoch_rng(seed: u64, epoch: usize) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ ((epoch as u64) << 32))
 }
 
 impl Default for TrainConfig {
@@ -533,21 +544,20 @@ impl Model {
         let mut images = Vec::new();
         for s in &set.submaps {
             if set.split_of(s) == Split::Training {
-                images.push(s.image.clone());
-                images.push(s.image.reversed());
+                images.push(Cow::Borrowed(&s.image));
+                images.push(Cow::Owned(s.image.reversed()));
             }
         }
         let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate)?;
         tch::manual_seed(config.seed as i64 + self.calibration.epochs_done as i64);
-        // Each epoch's warps from its own seed, so that a resumed run draws the same.
-        let rng = |epoch: usize| ChaCha8Rng::seed_from_u64(config.seed ^ ((epoch as u64) << 32));
         while self.calibration.epochs_done < config.epochs {
             if self.calibration.epochs_done == config.epochs * 2 / 3 {
                 opt.set_lr(config.learning_rate / 10.0);
             }
+            let mut rng = epoch_rng(config.seed, self.calibration.epochs_done);
             let views = config
                 .augmentation
-                .views(&images, &mut rng(self.calibration.epochs_done));
+                .views(images.iter().map(AsRef::as_ref), &mut rng);
             let loss = self.epoch(&views, config, &mut opt);
             self.calibration.epochs_done += 1;
             progress(Progress::Epoch {
@@ -570,24 +580,22 @@ impl Model {
                 .min()
                 .unwrap_or(0)
                 .min(config.crop_columns + 4);
-            let revisit_images: Vec<(SubmapImage, SubmapImage, i64)> = revisits
-                .iter()
-                .map(|p| {
-                    let (a, b) = set.images(p);
-                    let column = (p.shift_m / SUBMAP.resolution_m).round() as i64;
-                    (a.clone(), b.into_owned(), column)
-                })
-                .collect();
             let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate / 2.0)?;
             while self.calibration.epochs_done < total {
-                let mut rng = rng(self.calibration.epochs_done);
+                let mut rng = epoch_rng(config.seed, self.calibration.epochs_done);
                 let aug = &config.augmentation;
                 let view = |image: &SubmapImage, rng: &mut ChaCha8Rng| {
                     warped_input(image, &aug.draw(rng)).narrow(2, 0, width)
                 };
-                let examples: Vec<(Tensor, Tensor, i64)> = revisit_images
+                let examples: Vec<(Tensor, Tensor, i64)> = revisits
                     .iter()
-                    .map(|(a, b, column)| (view(a, &mut rng), view(b, &mut rng), *column))
+                    .map(|p| {
+                        let (a, b) = set.images(p);
+                        let column = (p.shift_m / SUBMAP.resolution_m).round() as i64;
+                        // A before B, each its own warp.
+                        let a = view(a, &mut rng);
+                        (a, view(&b, &mut rng), column)
+                    })
                     .collect();
                 let loss = self.correlation_epoch(&examples, config, &mut opt);
                 self.calibration.epochs_done += 1;
@@ -815,30 +823,49 @@ fn fit_variance(samples: &[(f64, f64)]) -> [f64; 2] {
 #[cfg(test)]
 mod tests {
     use super::{
-        operating_point, scaled_variance, Augmentation, NONE_ACCEPTED, QUANTISATION_VARIANCE_M2,
+        epoch_rng, operating_point, scaled_variance, Augmentation, NONE_ACCEPTED,
+        QUANTISATION_VARIANCE_M2,
     };
     use crate::learned::Warp;
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
+    use crate::pairs::SubmapImage;
 
     #[test]
     fn augmentation_draws_each_view_its_own_warp_within_reach_and_none_draws_nothing() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
         let reach = Augmentation::DAYS;
-        let warps: Vec<Warp> = (0..200).map(|_| reach.draw(&mut rng)).collect();
-        for w in &warps {
-            assert!(w.time_zero_ns.abs() <= reach.time_zero_ns, "{w:?}");
-            assert!((w.stretch - 1.0).abs() <= reach.stretch, "{w:?}");
-            assert!(w.gain_tilt.abs() <= reach.gain_tilt, "{w:?}");
+        let draw = |epoch: usize| -> Vec<Warp> {
+            let mut rng = epoch_rng(7, epoch);
+            (0..200).map(|_| reach.draw(&mut rng)).collect()
+        };
+        let warps = draw(3);
+        // Each part within its own reach, and spread over most of it.
+        let part = |f: fn(&Warp) -> f64| warps.iter().map(f).collect::<Vec<f64>>();
+        let parts = [
+            (part(|w| w.time_zero_ns), reach.time_zero_ns),
+            (part(|w| w.stretch - 1.0), reach.stretch),
+            (part(|w| w.gain_tilt), reach.gain_tilt),
+        ];
+        for (values, within) in parts {
+            assert!(values.iter().all(|v| v.abs() <= within), "{values:?}");
+            let widest = values.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(widest > 0.9 * within, "{widest} of {within}");
         }
-        // Spread over the reach, not stuck at one value.
-        let widest = warps.iter().map(|w| w.gain_tilt).fold(0.0, f64::max);
-        assert!(widest > 0.9 * reach.gain_tilt && warps[0] != warps[1]);
-        // The same seed draws the same warps (a resumed run's epoch is the same epoch).
-        let again = reach.draw(&mut ChaCha8Rng::seed_from_u64(3));
-        assert_eq!(again, warps[0]);
+        // An epoch draws what it drew before (a resumed run), another epoch something else.
+        assert_eq!(draw(3), warps);
+        assert_ne!(draw(4), warps);
+        // Two views of one image, each through its own warp.
+        let image = SubmapImage {
+            rows: 201,
+            sample_interval_ns: 0.2,
+            columns: 2,
+            data: (0..402).map(|k| ((k % 201) as f32 * 0.3).sin()).collect(),
+        };
+        let views = reach.views([&image, &image], &mut epoch_rng(7, 0));
+        assert!(!views[0].allclose(&views[1], 1e-6, 1e-6, false));
+        // No reach draws nothing and warps nothing.
+        let mut rng = epoch_rng(7, 0);
         let before = rng.clone();
-        assert_eq!(Augmentation::NONE.draw(&mut rng), Warp::NONE);
+        let views = Augmentation::NONE.views([&image, &image], &mut rng);
+        assert!(views[0].equal(&views[1]) && views[0].equal(&super::input(&image)));
         assert_eq!(rng, before, "nothing drawn");
     }
 
