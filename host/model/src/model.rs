@@ -130,6 +130,11 @@ impl Augmentation {
         }
     }
 
+    /// One image's network input through a warp of its own.
+    fn view(&self, image: &SubmapImage, rng: &mut ChaCha8Rng) -> Tensor {
+        warped_input(image, &self.draw(rng))
+    }
+
     /// Every image's network input, each through its own warp.
     fn views<'a>(
         &self,
@@ -138,7 +143,7 @@ impl Augmentation {
     ) -> Vec<Tensor> {
         images
             .into_iter()
-            .map(|image| warped_input(image, &self.draw(rng)))
+            .map(|image| self.view(image, rng))
             .collect()
     }
 }
@@ -583,9 +588,11 @@ impl Model {
             let mut opt = nn::Adam::default().build(&self.ae_vs, config.learning_rate / 2.0)?;
             while self.calibration.epochs_done < total {
                 let mut rng = epoch_rng(config.seed, self.calibration.epochs_done);
-                let aug = &config.augmentation;
-                let view = |image: &SubmapImage, rng: &mut ChaCha8Rng| {
-                    warped_input(image, &aug.draw(rng)).narrow(2, 0, width)
+                let mut view = |image: &SubmapImage| {
+                    config
+                        .augmentation
+                        .view(image, &mut rng)
+                        .narrow(2, 0, width)
                 };
                 let examples: Vec<(Tensor, Tensor, i64)> = revisits
                     .iter()
@@ -593,8 +600,8 @@ impl Model {
                         let (a, b) = set.images(p);
                         let column = (p.shift_m / SUBMAP.resolution_m).round() as i64;
                         // A before B, each its own warp.
-                        let a = view(a, &mut rng);
-                        (a, view(&b, &mut rng), column)
+                        let a = view(a);
+                        (a, view(&b), column)
                     })
                     .collect();
                 let loss = self.correlation_epoch(&examples, config, &mut opt);
