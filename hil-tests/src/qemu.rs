@@ -4,12 +4,13 @@
 //! host opens with tokio-serial by its path, as a USB serial adapter's, with faults done
 //! on the way.
 //!
-//! Pacing: without `-icount`, QEMU's virtual clock (the board's timers) runs with the
-//! host's, so the devices keep the drive's time by the host's clock, and the board stamps
-//! each byte as it reads it. A loaded host delays bytes; it cannot reorder them or lose
-//! them (QEMU's UARTs hold the socket until the board has read the byte before), so the
-//! counts of what was sent, lost and read hold whatever the pacing. The stamps, and the
-//! localization with them, do not (docs/firmware.md).
+//! Pacing: QEMU runs with `-icount`, so its clock (the board's timers) counts the
+//! instructions the board executed, and the board writes that clock on its stimulus UART
+//! every millisecond ([`BoardTime`]). The devices keep the drive's time by it, not by the
+//! host's clock: a loaded host slows the board and its devices down together, where it
+//! used to leave the devices' bytes queued on QEMU's sockets while the board's clock ran on
+//! with the host's. What still depends on the host is how long QEMU takes to hand over a
+//! byte once sent, a few of the board's milliseconds (docs/firmware.md).
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -49,6 +50,9 @@ pub enum QemuError {
     /// The host could not localize live.
     #[error(transparent)]
     Live(#[from] LiveError),
+    /// QEMU ended before the host had finished.
+    #[error("the board's QEMU exited during the drive")]
+    BoardExited,
     /// The rig's thread ended before it said where the host link is.
     #[error("the rig stopped before the host link was up")]
     NoHostLink,
@@ -69,6 +73,11 @@ pub struct Uarts {
 /// The board's machine, with no display and no monitor, as QEMU's arguments.
 const HEADLESS_AN386: &str = "-machine mps2-an386 -display none -monitor none";
 
+/// QEMU's clock counts instructions, 8 ns each (a 125 MHz board at an instruction a cycle):
+/// the board's time is then what it executed, whatever the host's speed. This machine runs
+/// the board at about 35 M instructions a second so counted, a third of its real time.
+const ICOUNT: &str = "shift=3,align=off,sleep=off";
+
 /// QEMU running the board image `elf`, its UARTs on sockets in `dir` (killed when dropped).
 pub async fn boot(elf: &Path, dir: &Path) -> Result<(tokio::process::Child, Uarts), QemuError> {
     let paths: Vec<PathBuf> = (0..4).map(|i| dir.join(format!("uart{i}.sock"))).collect();
@@ -78,7 +87,9 @@ pub async fn boot(elf: &Path, dir: &Path) -> Result<(tokio::process::Child, Uart
         .collect::<Result<Vec<_>, _>>()?;
     let mut qemu = tokio::process::Command::new("qemu-system-arm");
     qemu.args(HEADLESS_AN386.split(' '))
-        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        .args(["-icount", ICOUNT])
+        .arg("-kernel")
         .arg(elf)
         .kill_on_drop(true);
     for (i, p) in paths.iter().enumerate() {
@@ -127,6 +138,9 @@ pub struct WireCounts {
     pub imu_lateness_s: Vec<f64>,
     /// The CPU time QEMU took over the run, both its threads, s.
     pub qemu_cpu_s: f64,
+    /// The host's time from the host's Start to its finish, s: the board's time runs at
+    /// the pace QEMU executes the board.
+    pub host_s: f64,
 }
 
 /// The host link's baud rate, as a USB adapter's port is opened.
@@ -358,8 +372,39 @@ impl Tally {
     }
 }
 
+/// The board's time, from the clock lines it writes on the stimulus UART, made continuous
+/// across its resets (its clock starts from zero again at each): the devices' clock.
+#[derive(Debug, Default)]
+pub struct BoardTime {
+    lines: stimulus::ClockLines,
+    // The board's time at its last power-on, and at its last line, s.
+    boot_s: f64,
+    now_s: f64,
+}
+
+impl BoardTime {
+    /// The board's time at its last clock line, s (0 before the first).
+    pub fn now_s(&self) -> f64 {
+        self.now_s
+    }
+
+    /// Takes the board's bytes on the stimulus UART; true if its clock moved on.
+    pub fn feed(&mut self, bytes: &[u8]) -> bool {
+        let Some(tick) = self.lines.feed(bytes) else {
+            return false;
+        };
+        let since_boot_s = tick as f64 / CLOCK_HZ;
+        if self.boot_s + since_boot_s < self.now_s {
+            // A clock gone back has started again: at the last time it told, near enough.
+            self.boot_s = self.now_s;
+        }
+        self.now_s = self.boot_s + since_boot_s;
+        true
+    }
+}
+
 /// The simulated devices on the board's UARTs and the host link between the board and the
-/// host, all on one thread and the host's clock.
+/// host, all on one thread and paced by the board's clock.
 struct Devices<'w> {
     world: &'w Simulated,
     imu: MtiEmulator,
@@ -376,7 +421,11 @@ struct Devices<'w> {
     next_count_s: f64,
     faults: &'w [(f64, Fault)],
     replug_at_s: Option<f64>,
-    drive_zero: Option<Instant>,
+    board: BoardTime,
+    // The board's time when the host started it, s.
+    drive_zero_s: Option<f64>,
+    // The host's clock then.
+    started: Option<Instant>,
     drive_over: bool,
     // What the board sent, what was written to the host's port after the faults, and
     // what the host read of that.
@@ -387,9 +436,6 @@ struct Devices<'w> {
     outgoing: Vec<u8>,
     commands: Box<Deframer>,
 }
-
-/// Rounds of the devices, of the host's clock.
-const ROUND: Duration = Duration::from_millis(1);
 
 /// Time between the wheel's count records, s: under 0.6 cm of travel at cart speeds, finer
 /// than the 2 cm trace spacing, and a fifth of the stimulus UART's traffic at one a round
@@ -416,7 +462,9 @@ impl<'w> Devices<'w> {
             next_count_s: 0.0,
             faults,
             replug_at_s: None,
-            drive_zero: None,
+            board: BoardTime::default(),
+            drive_zero_s: None,
+            started: None,
             drive_over: false,
             sent: Tally::default(),
             written: Tally::default(),
@@ -426,9 +474,10 @@ impl<'w> Devices<'w> {
         }
     }
 
-    /// Seconds into the drive: it starts when the host starts the board.
+    /// Seconds into the drive, on the board's clock: it starts when the host starts the
+    /// board.
     fn drive_s(&self) -> f64 {
-        self.drive_zero.map_or(0.0, |z| z.elapsed().as_secs_f64())
+        self.drive_zero_s.map_or(0.0, |z| self.board.now_s - z)
     }
 
     /// Boots the board, plugs its host link in (its path sent on `port`), and serves it
@@ -446,14 +495,22 @@ impl<'w> Devices<'w> {
         let _ = port.send(host.path.clone());
         let (mut board_rx, mut board_tx) = uarts.host.into_split();
         let (mut gpr_rx, mut gpr_tx) = uarts.gpr.into_split();
-        let (mut imu, mut stim) = (uarts.imu, uarts.stimulus);
+        let (mut stim_rx, mut stim) = uarts.stimulus.into_split();
+        let mut imu = uarts.imu;
         let mut over = Some(over);
-        let mut rounds = tokio::time::interval(ROUND);
-        rounds.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-        let (mut from_board, mut from_host, mut from_radar) = ([0; 4096], [0; 4096], [0; 256]);
+        let mut from_board = [0; 4096];
+        let (mut from_host, mut from_radar, mut from_stim) = ([0; 4096], [0; 256], [0; 256]);
         loop {
             tokio::select! {
-                _ = rounds.tick() => {
+                // A round each time the board's clock has moved on.
+                n = stim_rx.read(&mut from_stim) => {
+                    let n = n?;
+                    if n == 0 {
+                        return Err(QemuError::BoardExited);
+                    }
+                    if !self.board.feed(&from_stim[..n]) {
+                        continue;
+                    }
                     self.round(&mut host, &mut imu, &mut stim, &mut gpr_tx).await?;
                     if self.drive_over {
                         if let Some(over) = over.take() {
@@ -491,6 +548,7 @@ impl<'w> Devices<'w> {
             intact_frames: self.read.frames,
             imu_lateness_s,
             qemu_cpu_s,
+            host_s: self.started.map_or(f64::NAN, |s| s.elapsed().as_secs_f64()),
         };
         Ok((wire, drive_zero_s))
     }
@@ -505,8 +563,9 @@ impl<'w> Devices<'w> {
             let Some(Ok(frame)) = event else { continue };
             for command in frame.messages::<Envelope<HostMessage>>().flatten() {
                 match command.message {
-                    HostMessage::Start if self.drive_zero.is_none() => {
-                        self.drive_zero = Some(Instant::now());
+                    HostMessage::Start if self.drive_zero_s.is_none() => {
+                        self.drive_zero_s = Some(self.board.now_s);
+                        self.started = Some(Instant::now());
                     }
                     // The first Stop's: the host may send it again, unanswered, and takes the
                     // first Ack that comes.
@@ -542,11 +601,11 @@ impl<'w> Devices<'w> {
         &mut self,
         host: &mut HostPort,
         imu: &mut UnixStream,
-        stim: &mut UnixStream,
+        stim: &mut OwnedWriteHalf,
         gpr: &mut OwnedWriteHalf,
     ) -> Result<(), QemuError> {
         let t = self.drive_s();
-        if self.drive_zero.is_some() {
+        if self.drive_zero_s.is_some() {
             let messages: Vec<u8> = self
                 .imu
                 .messages_until(t)
@@ -586,7 +645,7 @@ impl<'w> Devices<'w> {
         t: f64,
         wire: &mut Vec<u8>,
         host: &mut HostPort,
-        stim: &mut UnixStream,
+        stim: &mut OwnedWriteHalf,
     ) -> Result<(), QemuError> {
         if self.replug_at_s.is_some_and(|at_s| t >= at_s) {
             self.replug_at_s = None;

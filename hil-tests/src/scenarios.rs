@@ -24,8 +24,9 @@ pub struct Scenario {
 /// How far a QEMU run's ATE may be above the replay's, m: a bound on gross failures, not
 /// on quality. Through QEMU the board triggers the radar on its own clock, at phases that
 /// differ from run to run, and stamps the IMU late by as long as QEMU takes to hand it the
-/// bytes; the closures accepted change with both, and nominal runs on an idle machine gave
-/// 8 to 29 cm against the replay's 13.4 cm (docs/firmware.md).
+/// bytes (a few ms, paced by the board's clock); the closures accepted change with both,
+/// and the six scenarios on an idle machine gave 9.8 to 17.7 cm against the replay's
+/// 13.0 cm (docs/firmware.md).
 const ATE_WITHIN_M: f64 = 0.10;
 
 /// The scenarios, clean first.
@@ -69,8 +70,10 @@ pub struct ScenarioReport {
     /// How late the board stamped the IMU's samples against the drive's time (beyond the
     /// earliest), 99th percentile, ms: QEMU's and the host's delays.
     pub imu_late_ms_p99: f64,
-    /// QEMU's CPU time over the drive's, as a share of one core.
+    /// QEMU's CPU time over the host's time the drive took, as a share of one core.
     pub qemu_cores: f64,
+    /// The drive's time over the host's time it took: how fast QEMU ran the board.
+    pub board_pace: f64,
     /// The expectations it missed.
     pub failures: Vec<String>,
 }
@@ -133,7 +136,8 @@ fn judge(
         board_restarts: live.status.board_restarts,
         live_ate_m,
         imu_late_ms_p99: Latency::of(&wire.imu_lateness_s).map_or(f64::NAN, |l| l.p99_ms),
-        qemu_cores: wire.qemu_cpu_s / duration_s(named),
+        qemu_cores: wire.qemu_cpu_s / wire.host_s,
+        board_pace: duration_s(named) / wire.host_s,
         failures: Vec::new(),
     };
     let mut expect = |ok: bool, failure: String| {

@@ -10,7 +10,8 @@ use groundenc_devices::{
     stimulus, synthetic_trace, EncoderStimulus, MtiEmulator, NogginEmulator, RadarBehaviour,
 };
 use groundenc_hil_tests::drive::{add_garbage, drop_seven_bytes, flip_a_bit};
-use groundenc_hil_tests::qemu::boot;
+use groundenc_hil_tests::qemu::{boot, BoardTime};
+use groundenc_hil_tests::CLOCK_HZ;
 use groundenc_link::{BoardReader, BoardSession, CommandWriter, LinkEvent, StreamEnd};
 use groundenc_protocol::*;
 use std::path::PathBuf;
@@ -18,7 +19,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::UnixStream;
 
-/// The simulated Noggin, MTi-30 and wheel on the board's UARTs, in real time.
+/// The simulated Noggin, MTi-30 and wheel on the board's UARTs, on the board's time.
 struct Devices {
     radar: tokio::task::JoinHandle<u32>,
     sensors: tokio::task::JoinHandle<(u64, i64, UnixStream, UnixStream)>,
@@ -29,9 +30,8 @@ struct Devices {
 
 impl Devices {
     /// The radar answering every request, the IMU at 200 Hz and the wheel at 0.4 m/s from
-    /// now.
+    /// the board's first clock line.
     fn start(gpr: UnixStream, imu: UnixStream, stim: UnixStream) -> Self {
-        let started = Instant::now();
         // The radar: answers every request.
         let radar = tokio::spawn(async move {
             let (mut rx, mut tx) = gpr.into_split();
@@ -48,26 +48,37 @@ impl Devices {
             }
             noggin.traces()
         });
-        // The IMU at 200 Hz, and the wheel at 0.4 m/s, in real time.
+        // The IMU at 200 Hz, and the wheel at 0.4 m/s, on the board's time.
         let (stop, mut stop_rx) = tokio::sync::watch::channel(false);
         let (records, mut records_rx) = tokio::sync::mpsc::unbounded_channel();
         let sensors = tokio::spawn(async move {
-            let (mut imu, mut stim) = (imu, stim);
+            let (mut stim_rx, mut stim) = stim.into_split();
+            let mut imu = imu;
             let mut mti = MtiEmulator::new(200);
             let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
-            // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds (under
-            // 0.6 cm of travel between counts) and keeps the stimulus UART's traffic light.
-            let mut tick = tokio::time::interval(Duration::from_millis(5));
+            let (mut board, mut lines) = (BoardTime::default(), [0u8; 256]);
+            let (mut started_s, mut t, mut next_s) = (None, 0.0, 0.0);
             loop {
                 tokio::select! {
-                    _ = tick.tick() => {}
+                    n = stim_rx.read(&mut lines) => match n.unwrap() {
+                        0 => break, // QEMU has gone
+                        n if !board.feed(&lines[..n]) => continue,
+                        _ => {}
+                    },
                     _ = stop_rx.changed() => break,
                     Some(record) = records_rx.recv() => {
                         stim.write_all(record).await.unwrap();
                         continue;
                     }
                 }
-                let t = started.elapsed().as_secs_f64();
+                t = board.now_s() - *started_s.get_or_insert(board.now_s());
+                // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds
+                // (under 0.6 cm of travel between counts) and keeps the stimulus UART's
+                // traffic light.
+                if t < next_s {
+                    continue;
+                }
+                next_s = t + 0.005;
                 for (_, m) in mti.messages_until(t) {
                     imu.write_all(&m).await.unwrap();
                 }
@@ -80,8 +91,8 @@ impl Devices {
             // other end hangs up.
             (
                 mti.sent(),
-                wheel.count(started.elapsed().as_secs_f64()),
-                stim,
+                wheel.count(t),
+                stim_rx.reunite(stim).unwrap(),
                 imu,
             )
         });
@@ -158,8 +169,7 @@ async fn the_board_boots_streams_every_sensor_and_exits_cleanly() {
         .unwrap();
     let start = writer.send(HostMessage::Start).await.unwrap();
     // Stream until enough of every sensor has come, however fast this machine runs QEMU
-    // (the devices keep wall time, the guest its own: under load it takes longer, and its
-    // UARTs may drop IMU bytes, counted by the board, but what it sends must be whole).
+    // (the devices keep the board's time: under load it takes longer).
     let enough = |received: &[Envelope<BoardMessage>]| {
         let count =
             |f: fn(&BoardMessage) -> bool| received.iter().filter(|e| f(&e.message)).count();
@@ -353,23 +363,22 @@ async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
     session.start(&Configure::default(), |_| {}).await.unwrap();
     // 300 IMU samples, a reset, and 300 more once the session has started the board again.
     let (mut before, mut after, mut hellos) = (0, 0, 0);
-    let mut hello_at = Vec::new();
+    // The board's tick at the first sample it streamed again: its clock started at the reset.
+    let mut first_after_reset = None;
     let enough = tokio::sync::Notify::new();
     let stop = async {
         enough.notified().await;
     };
     let streaming = session.stream_until(stop, |m| match m {
-        BoardMessage::Hello(_) => {
-            hellos += 1;
-            hello_at.push(Instant::now());
-        }
+        BoardMessage::Hello(_) => hellos += 1,
         BoardMessage::ImuSample(_) if hellos == 0 => {
             before += 1;
             if before == 300 {
                 devices.reset_board();
             }
         }
-        BoardMessage::ImuSample(_) => {
+        BoardMessage::ImuSample(s) => {
+            first_after_reset.get_or_insert(s.tick);
             after += 1;
             if after == 300 {
                 enough.notify_one();
@@ -388,12 +397,12 @@ async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
     // The boot Hello, then the one after the session's Start.
     assert_eq!(hellos, 2);
     assert!(after >= 300);
-    // Stopped, configured and started again at once: each command answered at its first
-    // send. (QEMU's UART took no input after a reset until its model was read, so the
-    // restart waited about a second while the IMU's bytes queued, then arrived late.)
-    let restart = hello_at[1] - hello_at[0];
+    // Stopped, configured and started again at once, on the board's clock: each command
+    // answered at its first send. (QEMU's UART took no input after a reset until its model
+    // was read, so the restart waited about a second while the IMU's bytes queued.)
+    let restart_s = first_after_reset.unwrap() as f64 / f64::from(CLOCK_HZ);
     assert!(
-        restart < Duration::from_millis(400),
-        "restarted in {restart:?}"
+        restart_s < 0.4,
+        "streaming again {restart_s:.3} s after the reset"
     );
 }

@@ -57,11 +57,12 @@ fn main() -> ExitCode {
         let outcome = run_scenarios(&args.elf, &chosen, args.method, |r| {
             let verdict = if r.passed { "passed" } else { "FAILED" };
             println!(
-                "{:<14} {verdict}: ATE {:.3} m; IMU stamped {:.1} ms late at p99, QEMU {:.2} cores; {} damaged frames, {} messages lost and {} dropped on the board ({} counted), {} intact frames lost, {} reconnects, {} board restarts{}",
+                "{:<14} {verdict}: ATE {:.3} m; IMU stamped {:.1} ms late at p99, QEMU {:.2} cores at {:.2}x real time; {} damaged frames, {} messages lost and {} dropped on the board ({} counted), {} intact frames lost, {} reconnects, {} board restarts{}",
                 r.name,
                 r.live_ate_m,
                 r.imu_late_ms_p99,
                 r.qemu_cores,
+                r.board_pace,
                 r.damaged_frames,
                 r.losses,
                 r.dropped_on_board,

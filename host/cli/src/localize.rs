@@ -11,6 +11,7 @@ use groundenc_localizer::evaluate::{
 };
 use groundenc_localizer::measurement::{from_frame_log, from_sequence};
 use groundenc_localizer::{foxglove, LearnedModel, LocalizerConfig, Method, Run};
+use groundenc_model::splits::{splits, Split};
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -337,14 +338,46 @@ pub struct EvaluateArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+    /// Only the sequences of this split of the learned model's (its gate inside a search
+    /// window was chosen on the training split).
+    #[arg(long, value_enum)]
+    split: Option<SplitChoice>,
+    /// The learned model's overlap gate inside a search window, 0..=1 (default: the
+    /// localizer's, 0.30).
+    #[arg(long)]
+    learned_min_overlap_windowed: Option<f64>,
+}
+
+/// A split of the learned model's sequences that a suite holds.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SplitChoice {
+    /// Learned from.
+    Training,
+    /// Chosen on.
+    Validation,
+}
+
+impl SplitChoice {
+    fn split(self) -> Split {
+        match self {
+            SplitChoice::Training => Split::Training,
+            SplitChoice::Validation => Split::Validation,
+        }
+    }
 }
 
 /// Runs every method on every sequence of a folder and prints the ATE table.
 pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
-    let sequences = read_sequences(&args.suite)
+    let mut sequences = read_sequences(&args.suite)
         .with_context(|| format!("cannot read the sequences in {}", args.suite.display()))?;
     if sequences.is_empty() {
         bail!("{} holds no sequence folder", args.suite.display());
+    }
+    if let Some(split) = args.split {
+        sequences.retain(|s| splits().of(&s.name) == split.split());
+        if sequences.is_empty() {
+            bail!("{} holds no sequence of that split", args.suite.display());
+        }
     }
     if let Some(s) = sequences
         .iter()
@@ -355,8 +388,15 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let mut localizer = args.detection.config();
+    if let Some(gate) = args.learned_min_overlap_windowed {
+        if !(0.0..=1.0).contains(&gate) {
+            bail!("--learned-min-overlap-windowed must be within 0..=1, not {gate}");
+        }
+        localizer.closures.learned_min_overlap_windowed = gate;
+    }
     let config = EvaluationConfig {
-        localizer: args.detection.config(),
+        localizer,
         checkpoint: args.checkpoint.path(),
         jobs,
     };

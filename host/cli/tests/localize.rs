@@ -115,6 +115,25 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     ]));
     let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
     assert_eq!(o["detection"], "oracle");
+    // Neither sequence is the suite's, so neither is of the validation split; a gate is a
+    // probability.
+    let folder = dir.to_str().unwrap();
+    for (flags, error) in [
+        (["--split", "validation"], "holds no sequence of that split"),
+        (
+            ["--learned-min-overlap-windowed", "1.5"],
+            "must be within 0..=1",
+        ),
+        (
+            ["--learned-min-overlap-windowed", "NaN"],
+            "must be within 0..=1",
+        ),
+    ] {
+        let out = run(["evaluate", folder, flags[0], flags[1]]);
+        assert!(!out.status.success(), "{flags:?}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(stderr.contains(error), "{flags:?}: {stderr}");
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

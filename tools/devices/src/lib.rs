@@ -187,6 +187,46 @@ pub mod stimulus {
     pub fn count_record(count: i64) -> Vec<u8> {
         format!("C{}\n", count as i32).into_bytes()
     }
+
+    /// The board's clock as it writes it back on the same port, `T<ticks>\n` a millisecond
+    /// of its time apart, read line by line.
+    #[derive(Debug, Default)]
+    pub struct ClockLines {
+        line: Vec<u8>,
+        // A line longer than any clock line: skipped up to its newline.
+        overlong: bool,
+    }
+
+    /// The longest clock line: `T` and a `u64`'s 20 digits.
+    const LONGEST_LINE: usize = 21;
+
+    impl ClockLines {
+        /// Takes the board's bytes; returns the tick of the last whole clock line among
+        /// them, if any (anything else is skipped).
+        pub fn feed(&mut self, bytes: &[u8]) -> Option<u64> {
+            let mut latest = None;
+            for &b in bytes {
+                if b != b'\n' {
+                    self.overlong |= self.line.len() == LONGEST_LINE;
+                    if !self.overlong {
+                        self.line.push(b);
+                    }
+                    continue;
+                }
+                if !self.overlong {
+                    latest = self.tick().or(latest);
+                }
+                self.line.clear();
+                self.overlong = false;
+            }
+            latest
+        }
+
+        fn tick(&self) -> Option<u64> {
+            let digits = self.line.strip_prefix(b"T")?;
+            std::str::from_utf8(digits).ok()?.parse().ok()
+        }
+    }
 }
 
 impl EncoderStimulus {
@@ -242,6 +282,19 @@ mod tests {
     use super::*;
     use groundenc_firmware::gpr::NogginRadar;
     use groundenc_firmware::imu::XbusParser;
+
+    #[test]
+    fn clock_lines_give_the_last_whole_line_across_reads_and_skip_the_rest() {
+        let mut lines = stimulus::ClockLines::default();
+        assert_eq!(lines.feed(b"T25000\nT500"), Some(25_000));
+        // The line cut across two reads is whole at its newline.
+        assert_eq!(lines.feed(b"00\n"), Some(50_000));
+        assert_eq!(lines.feed(b"T75000\nT100000\n"), Some(100_000));
+        // Not a clock line, a damaged one, an overlong one: skipped, and in step after.
+        assert_eq!(lines.feed(b"\nC12\nT12x\nT"), None);
+        assert_eq!(lines.feed(&[b'9'; 40]), None);
+        assert_eq!(lines.feed(b"\nT7\n"), Some(7));
+    }
 
     #[test]
     fn the_noggin_answers_each_request_with_a_full_reply() {

@@ -408,7 +408,7 @@ fn test() -> Result<()> {
         run_command(
             cargo()
                 .args(["test", "--package", "groundenc-hil-tests", "--test", "qemu"])
-                // One QEMU at a time: two would share the cores the devices' real time needs.
+                // One QEMU at a time: each needs a core to run the board at a useful pace.
                 .args(["--", "--ignored", "--test-threads=1"])
                 .env("GROUNDENC_QEMU_ELF", image),
         )?;

@@ -12,6 +12,11 @@
 //! sets the encoder timer to a decimal count; `Q` ends the run: the board sends what it
 //! still holds, then exits QEMU (semihosting); `R` resets the board (`SYSRESETREQ`), as a
 //! watchdog would.
+//!
+//! The board writes its clock back on UART3 as `T<ticks>\n` every millisecond of its
+//! time. Run under `-icount`, QEMU's clock (the board's timers) counts the instructions the
+//! board executes, whatever the host's speed, and the harness paces the devices by these
+//! lines, so that a loaded host slows the whole rig down instead of delaying its bytes.
 #![no_std]
 #![no_main]
 
@@ -25,6 +30,36 @@ use groundenc_firmware::sync::SensorSync;
 
 /// The board's peripheral clock (and the clock of every timestamp).
 const CLOCK_HZ: u32 = 25_000_000;
+
+/// Board ticks between the clock lines on the stimulus UART: 1 ms.
+const CLOCK_LINE_TICKS: u64 = CLOCK_HZ as u64 / 1000;
+
+/// The board's clock written back to the harness, a line at a time, never waiting: a line
+/// the harness has not taken yet is not followed by another.
+#[derive(Default)]
+struct ClockLines {
+    line: heapless::String<24>,
+    written: usize,
+    next_tick: u64,
+}
+
+impl ClockLines {
+    /// Writes what the UART takes now of the line due by `now`.
+    fn poll(&mut self, now: u64, uart: &mut Uart) {
+        use core::fmt::Write as _;
+        if self.written == self.line.len() && now >= self.next_tick {
+            self.line.clear();
+            // 21 digits at most: the line always fits.
+            let _ = write!(self.line, "T{now}\n");
+            self.written = 0;
+            self.next_tick = now + CLOCK_LINE_TICKS;
+        }
+        let rest = &self.line.as_bytes()[self.written..];
+        if !rest.is_empty() && embedded_io::WriteReady::write_ready(uart) == Ok(true) {
+            self.written += embedded_io::Write::write(uart, rest).unwrap_or(0);
+        }
+    }
+}
 
 /// The encoder "timer": the count the harness last sent on the stimulus UART.
 #[derive(Default)]
@@ -120,6 +155,7 @@ fn main() -> ! {
     let mut imu = Uart::new(UART_BASES[2], config.imu_baud, CLOCK_HZ);
     let mut stimulus = Uart::new(UART_BASES[3], 115_200, CLOCK_HZ);
     let mut encoder = HardwareEncoder::new(StimulusCounter::default());
+    let mut clock_lines = ClockLines::default();
     let mut quitting = false;
     let mut buf = [0u8; 64];
     loop {
@@ -144,6 +180,7 @@ fn main() -> ! {
         }
         let n = stimulus.read_available(&mut buf);
         quitting |= encoder.timer_mut().take(&buf[..n], now);
+        clock_lines.poll(now, &mut stimulus);
         let reading = encoder.update();
         // The UARTs cannot fail (their error type is Infallible).
         let _ = sync.poll_sensors(now, reading, &mut radar);
