@@ -1,6 +1,6 @@
 //! The board image in QEMU (mps2-an386) on the simulated rig: its four UARTs on sockets,
-//! the simulated Noggin, MTi-30 and wheel on three of them, driven by a simulated drive at
-//! true time, and its host link handed to the host through a pseudo-terminal that the
+//! the simulated Noggin, MTi-30 and wheel on three of them, driven by a simulated drive on
+//! the board's time, and its host link handed to the host through a pseudo-terminal that the
 //! host opens with tokio-serial by its path, as a USB serial adapter's, with faults done
 //! on the way.
 //!
@@ -53,6 +53,9 @@ pub enum QemuError {
     /// QEMU ended before the host had finished.
     #[error("the board's QEMU exited during the drive")]
     BoardExited,
+    /// The board wrote no clock line for a while: it hangs, or its stimulus UART does.
+    #[error("the board's clock lines stopped for {} s", CLOCK_SILENCE.as_secs())]
+    BoardClockStopped,
     /// The rig's thread ended before it said where the host link is.
     #[error("the rig stopped before the host link was up")]
     NoHostLink,
@@ -372,6 +375,18 @@ impl Tally {
     }
 }
 
+/// How long the board may write no clock line, on the host's clock, before the run is given
+/// up: it takes well under a second even with both cores busy.
+const CLOCK_SILENCE: Duration = Duration::from_secs(10);
+
+/// The bytes read from one of the board's sockets: none is QEMU gone.
+fn from_board_socket(read: std::io::Result<usize>) -> Result<usize, QemuError> {
+    match read? {
+        0 => Err(QemuError::BoardExited),
+        n => Ok(n),
+    }
+}
+
 /// The board's time, from the clock lines it writes on the stimulus UART, made continuous
 /// across its resets (its clock starts from zero again at each): the devices' clock.
 #[derive(Debug, Default)]
@@ -388,14 +403,16 @@ impl BoardTime {
         self.now_s
     }
 
-    /// Takes the board's bytes on the stimulus UART; true if its clock moved on.
+    /// Takes the board's bytes on the stimulus UART; true if they completed a clock line.
     pub fn feed(&mut self, bytes: &[u8]) -> bool {
         let Some(tick) = self.lines.feed(bytes) else {
             return false;
         };
         let since_boot_s = tick as f64 / CLOCK_HZ;
         if self.boot_s + since_boot_s < self.now_s {
-            // A clock gone back has started again: at the last time it told, near enough.
+            // A clock gone back has started again: at the last time it told, near enough
+            // (its lines come a millisecond apart, so the new boot's first is well below
+            // the old boot's last).
             self.boot_s = self.now_s;
         }
         self.now_s = self.boot_s + since_boot_s;
@@ -425,7 +442,7 @@ struct Devices<'w> {
     // The board's time when the host started it, s.
     drive_zero_s: Option<f64>,
     // The host's clock then.
-    started: Option<Instant>,
+    host_started_at: Option<Instant>,
     drive_over: bool,
     // What the board sent, what was written to the host's port after the faults, and
     // what the host read of that.
@@ -464,7 +481,7 @@ impl<'w> Devices<'w> {
             replug_at_s: None,
             board: BoardTime::default(),
             drive_zero_s: None,
-            started: None,
+            host_started_at: None,
             drive_over: false,
             sent: Tally::default(),
             written: Tally::default(),
@@ -498,19 +515,18 @@ impl<'w> Devices<'w> {
         let (mut stim_rx, mut stim) = uarts.stimulus.into_split();
         let mut imu = uarts.imu;
         let mut over = Some(over);
-        let mut from_board = [0; 4096];
-        let (mut from_host, mut from_radar, mut from_stim) = ([0; 4096], [0; 256], [0; 256]);
+        let (mut from_board, mut from_host) = ([0; 4096], [0; 4096]);
+        // Read whole: after a stall, the round runs on the latest of the lines queued.
+        let (mut from_radar, mut from_stim) = ([0; 256], [0; 4096]);
+        let mut last_clock_line = tokio::time::Instant::now();
         loop {
             tokio::select! {
                 // A round each time the board's clock has moved on.
                 n = stim_rx.read(&mut from_stim) => {
-                    let n = n?;
-                    if n == 0 {
-                        return Err(QemuError::BoardExited);
-                    }
-                    if !self.board.feed(&from_stim[..n]) {
+                    if !self.board.feed(&from_stim[..from_board_socket(n)?]) {
                         continue;
                     }
+                    last_clock_line = tokio::time::Instant::now();
                     self.round(&mut host, &mut imu, &mut stim, &mut gpr_tx).await?;
                     if self.drive_over {
                         if let Some(over) = over.take() {
@@ -519,7 +535,7 @@ impl<'w> Devices<'w> {
                     }
                 }
                 n = board_rx.read(&mut from_board) => {
-                    self.outgoing.extend_from_slice(&from_board[..n?]);
+                    self.outgoing.extend_from_slice(&from_board[..from_board_socket(n)?]);
                 }
                 n = host.read(&mut from_host) => match n {
                     // The host hung up: what it sent is delivered, the port stays.
@@ -531,13 +547,18 @@ impl<'w> Devices<'w> {
                     }
                 },
                 n = gpr_rx.read(&mut from_radar) => {
-                    let n = n?;
-                    self.radar_request(&from_radar[..n]);
+                    self.radar_request(&from_radar[..from_board_socket(n)?]);
+                }
+                _ = tokio::time::sleep_until(last_clock_line + CLOCK_SILENCE) => {
+                    return Err(QemuError::BoardClockStopped);
                 }
                 _ = &mut finished => break,
             }
         }
         let qemu_cpu_s = qemu.id().map_or(f64::NAN, cpu_s);
+        let host_s = self
+            .host_started_at
+            .map_or(f64::NAN, |s| s.elapsed().as_secs_f64());
         stim.write_all(stimulus::QUIT).await?;
         // The board exits once it has sent what it holds; a board that does not is killed.
         let _ = tokio::time::timeout(Duration::from_secs(10), qemu.wait()).await;
@@ -548,7 +569,7 @@ impl<'w> Devices<'w> {
             intact_frames: self.read.frames,
             imu_lateness_s,
             qemu_cpu_s,
-            host_s: self.started.map_or(f64::NAN, |s| s.elapsed().as_secs_f64()),
+            host_s,
         };
         Ok((wire, drive_zero_s))
     }
@@ -565,7 +586,7 @@ impl<'w> Devices<'w> {
                 match command.message {
                     HostMessage::Start if self.drive_zero_s.is_none() => {
                         self.drive_zero_s = Some(self.board.now_s);
-                        self.started = Some(Instant::now());
+                        self.host_started_at = Some(Instant::now());
                     }
                     // The first Stop's: the host may send it again, unanswered, and takes the
                     // first Ack that comes.
@@ -697,6 +718,19 @@ mod tests {
             status: 0,
         };
         frame(seq, BoardMessage::ImuSample(sample))
+    }
+
+    #[test]
+    fn the_boards_time_runs_on_through_a_reset() {
+        let mut board = BoardTime::default();
+        assert!(!board.feed(b"T2500"));
+        assert!(board.feed(b"0000\nT50000000\n"));
+        assert_eq!(board.now_s(), 2.0);
+        // The board reset: its clock starts from zero again, the devices' clock goes on.
+        assert!(board.feed(b"T25000\n"));
+        assert!((board.now_s() - 2.001).abs() < 1e-12);
+        assert!(board.feed(b"C7\nT50000\n"));
+        assert!((board.now_s() - 2.002).abs() < 1e-12);
     }
 
     #[test]

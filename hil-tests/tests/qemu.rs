@@ -57,7 +57,7 @@ impl Devices {
             let mut mti = MtiEmulator::new(200);
             let wheel = EncoderStimulus::new(1024, 0.5, vec![(0.0, 0.4)]);
             let (mut board, mut lines) = (BoardTime::default(), [0u8; 256]);
-            let (mut started_s, mut t, mut next_s) = (None, 0.0, 0.0);
+            let (mut started_s, mut next_s, mut sent_count) = (None, 0.0, 0);
             loop {
                 tokio::select! {
                     n = stim_rx.read(&mut lines) => match n.unwrap() {
@@ -71,7 +71,7 @@ impl Devices {
                         continue;
                     }
                 }
-                t = board.now_s() - *started_s.get_or_insert(board.now_s());
+                let t = board.now_s() - *started_s.get_or_insert(board.now_s());
                 // A count every 5 ms is finer than the 2 cm trace spacing at cart speeds
                 // (under 0.6 cm of travel between counts) and keeps the stimulus UART's
                 // traffic light.
@@ -82,19 +82,15 @@ impl Devices {
                 for (_, m) in mti.messages_until(t) {
                     imu.write_all(&m).await.unwrap();
                 }
-                stim.write_all(&stimulus::count_record(wheel.count(t)))
+                sent_count = wheel.count(t);
+                stim.write_all(&stimulus::count_record(sent_count))
                     .await
                     .unwrap();
             }
             stim.write_all(stimulus::QUIT).await.unwrap();
             // Returned, not dropped: QEMU discards what the guest has not read yet when the
             // other end hangs up.
-            (
-                mti.sent(),
-                wheel.count(t),
-                stim_rx.reunite(stim).unwrap(),
-                imu,
-            )
+            (mti.sent(), sent_count, stim_rx.reunite(stim).unwrap(), imu)
         });
 
         Self {
@@ -398,11 +394,12 @@ async fn a_board_reset_mid_stream_is_started_again_and_streams_on() {
     assert_eq!(hellos, 2);
     assert!(after >= 300);
     // Stopped, configured and started again at once, on the board's clock: each command
-    // answered at its first send. (QEMU's UART took no input after a reset until its model
-    // was read, so the restart waited about a second while the IMU's bytes queued.)
+    // answered at its first send, 36 ms after the reset. (QEMU's UART took no input after a
+    // reset until its model was read, so the restart waited while the IMU's bytes queued:
+    // 0.49 and 0.55 s of the board's time on an image without that read.)
     let restart_s = first_after_reset.unwrap() as f64 / f64::from(CLOCK_HZ);
     assert!(
-        restart_s < 0.4,
+        restart_s < 0.2,
         "streaming again {restart_s:.3} s after the reset"
     );
 }

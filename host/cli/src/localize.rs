@@ -338,12 +338,13 @@ pub struct EvaluateArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
-    /// Only the sequences of this split of the learned model's (its gate inside a search
-    /// window was chosen on the training split).
+    /// Only the sequences of this split of the learned model's (host/model/splits.toml; a
+    /// sequence it does not name is training's). Its gate inside a search window was
+    /// chosen on the training split.
     #[arg(long, value_enum)]
     split: Option<SplitChoice>,
     /// The learned model's overlap gate inside a search window, 0..=1 (default: the
-    /// localizer's, 0.30).
+    /// localizer's, 0.30); own detection only, as oracle pairs search every shift.
     #[arg(long)]
     learned_min_overlap_windowed: Option<f64>,
 }
@@ -357,9 +358,9 @@ enum SplitChoice {
     Validation,
 }
 
-impl SplitChoice {
-    fn split(self) -> Split {
-        match self {
+impl From<SplitChoice> for Split {
+    fn from(choice: SplitChoice) -> Self {
+        match choice {
             SplitChoice::Training => Split::Training,
             SplitChoice::Validation => Split::Validation,
         }
@@ -374,7 +375,7 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         bail!("{} holds no sequence folder", args.suite.display());
     }
     if let Some(split) = args.split {
-        sequences.retain(|s| splits().of(&s.name) == split.split());
+        sequences.retain(|s| splits().of(&s.name) == split.into());
         if sequences.is_empty() {
             bail!("{} holds no sequence of that split", args.suite.display());
         }
@@ -392,6 +393,9 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
     if let Some(gate) = args.learned_min_overlap_windowed {
         if !(0.0..=1.0).contains(&gate) {
             bail!("--learned-min-overlap-windowed must be within 0..=1, not {gate}");
+        }
+        if matches!(args.detection, DetectionChoice::Oracle) {
+            bail!("--learned-min-overlap-windowed gates own detection's windowed searches; oracle pairs search every shift");
         }
         localizer.closures.learned_min_overlap_windowed = gate;
     }

@@ -116,20 +116,20 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
     assert_eq!(o["detection"], "oracle");
     // Neither sequence is the suite's, so neither is of the validation split; a gate is a
-    // probability.
+    // probability, and oracle pairs have none inside a window.
     let folder = dir.to_str().unwrap();
+    let gate = "--learned-min-overlap-windowed";
     for (flags, error) in [
         (["--split", "validation"], "holds no sequence of that split"),
-        (
-            ["--learned-min-overlap-windowed", "1.5"],
-            "must be within 0..=1",
-        ),
-        (
-            ["--learned-min-overlap-windowed", "NaN"],
-            "must be within 0..=1",
-        ),
+        ([gate, "1.5"], "must be within 0..=1"),
+        ([gate, "NaN"], "must be within 0..=1"),
+        (["--detection", "oracle"], "oracle pairs search every shift"),
     ] {
-        let out = run(["evaluate", folder, flags[0], flags[1]]);
+        let mut args = vec!["evaluate", folder, flags[0], flags[1]];
+        if flags[0] == "--detection" {
+            args.extend([gate, "0.3"]);
+        }
+        let out = run(args);
         assert!(!out.status.success(), "{flags:?}");
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(error), "{flags:?}: {stderr}");

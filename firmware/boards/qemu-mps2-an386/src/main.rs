@@ -35,7 +35,7 @@ const CLOCK_HZ: u32 = 25_000_000;
 const CLOCK_LINE_TICKS: u64 = CLOCK_HZ as u64 / 1000;
 
 /// The board's clock written back to the harness, a line at a time, never waiting: a line
-/// the harness has not taken yet is not followed by another.
+/// the UART has not taken whole yet is not followed by another.
 #[derive(Default)]
 struct ClockLines {
     line: heapless::String<24>,
@@ -49,7 +49,7 @@ impl ClockLines {
         use core::fmt::Write as _;
         if self.written == self.line.len() && now >= self.next_tick {
             self.line.clear();
-            // 21 digits at most: the line always fits.
+            // `T`, 20 digits at most and the newline: the line always fits.
             let _ = write!(self.line, "T{now}\n");
             self.written = 0;
             self.next_tick = now + CLOCK_LINE_TICKS;
