@@ -11,7 +11,7 @@ use groundenc_localizer::evaluate::{
 };
 use groundenc_localizer::measurement::{from_frame_log, from_sequence};
 use groundenc_localizer::{foxglove, LearnedModel, LocalizerConfig, Method, Run};
-use groundenc_model::splits::{splits, Split};
+use groundenc_model::splits::Split;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -338,9 +338,9 @@ pub struct EvaluateArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
-    /// Only the sequences of this split of the learned model's (host/model/splits.toml; a
-    /// sequence it does not name is training's). Its gate inside a search window was
-    /// chosen on the training split.
+    /// Only the sequences of this split of the learned model's (host/model/splits.toml;
+    /// training is the suite's sequences it does not name). Its gate inside a search
+    /// window was chosen on the training split.
     #[arg(long, value_enum)]
     split: Option<SplitChoice>,
     /// The learned model's overlap gate inside a search window, 0..=1 (default: the
@@ -369,22 +369,10 @@ impl From<SplitChoice> for Split {
 
 /// Runs every method on every sequence of a folder and prints the ATE table.
 pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
-    let mut sequences = read_sequences(&args.suite)
+    let sequences = read_sequences(&args.suite)
         .with_context(|| format!("cannot read the sequences in {}", args.suite.display()))?;
     if sequences.is_empty() {
         bail!("{} holds no sequence folder", args.suite.display());
-    }
-    if let Some(split) = args.split {
-        sequences.retain(|s| splits().of(&s.name) == split.into());
-        if sequences.is_empty() {
-            bail!("{} holds no sequence of that split", args.suite.display());
-        }
-    }
-    if let Some(s) = sequences
-        .iter()
-        .find(|s| s.sequence.ground_truth.is_empty())
-    {
-        bail!("{} has no ground truth (ts_meas.csv): ATE needs it", s.name);
     }
     let jobs = args
         .jobs
@@ -403,13 +391,15 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         localizer,
         checkpoint: args.checkpoint.path(),
         jobs,
+        split: args.split.map(Split::from),
     };
     let bar = indicatif::ProgressBar::new(sequences.len() as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "localizing {bar:40} {pos}/{len} sequences, {msg} {elapsed} ({eta} left)",
         )?,
     );
-    let evaluation = evaluate(&sequences, &config, &|name| {
+    let evaluation = evaluate(&sequences, &config, &|name, total| {
+        bar.set_length(total as u64);
         bar.inc(1);
         bar.set_message(name.to_owned());
     })?;

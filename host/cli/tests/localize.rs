@@ -84,6 +84,10 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     let json = stdout(run(["evaluate", dir.to_str().unwrap(), "--json"]));
     let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(e["detection"], "own");
+    // What it ran with is recorded beside what it measured.
+    assert_eq!(e["split"], serde_json::Value::Null);
+    assert_eq!(e["learned_min_overlap_windowed"], 0.3);
+    assert_eq!(e["checkpoint"].is_string(), cfg!(feature = "learned"));
     assert_eq!(e["sequences"].as_array().unwrap().len(), 2);
     let learned = cfg!(feature = "learned");
     assert_eq!(
@@ -115,12 +119,16 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     ]));
     let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
     assert_eq!(o["detection"], "oracle");
-    // Neither sequence is the suite's, so neither is of the validation split; a gate is a
-    // probability, and oracle pairs have none inside a window.
+    // Neither sequence is the suite's, so neither is of the validation split nor of the
+    // training split; a gate is a probability, and oracle pairs have none inside a window.
     let folder = dir.to_str().unwrap();
     let gate = "--learned-min-overlap-windowed";
     for (flags, error) in [
-        (["--split", "validation"], "holds no sequence of that split"),
+        (
+            ["--split", "validation"],
+            "no sequence of the Validation split",
+        ),
+        (["--split", "training"], "no sequence of the Training split"),
         ([gate, "1.5"], "must be within 0..=1"),
         ([gate, "NaN"], "must be within 0..=1"),
         (["--detection", "oracle"], "oracle pairs search every shift"),

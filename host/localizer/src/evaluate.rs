@@ -8,6 +8,7 @@ use groundenc_dataset::{BadRows, DatasetError};
 pub use groundenc_model::dataset::NamedSequence;
 #[cfg(feature = "learned")]
 use groundenc_model::model::ModelError;
+use groundenc_model::splits::{splits, Split};
 use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
@@ -316,6 +317,12 @@ pub struct GroupResult {
 pub struct Evaluation {
     /// `own` or `oracle`.
     pub detection: &'static str,
+    /// The split of the learned model's the sequences were taken from, if one was asked for.
+    pub split: Option<Split>,
+    /// The learned model's overlap gate inside a search window, as run.
+    pub learned_min_overlap_windowed: f64,
+    /// The learned model's checkpoint, if it ran.
+    pub checkpoint: Option<PathBuf>,
     /// Per sequence.
     pub sequences: Vec<SequenceResult>,
     /// Per environment.
@@ -343,6 +350,8 @@ pub struct EvaluationConfig {
     pub checkpoint: Option<PathBuf>,
     /// Sequences localized at once (each with its own model).
     pub jobs: usize,
+    /// Only the sequences of this split of the learned model's (see [`groundenc_model::splits::Splits::holds`]).
+    pub split: Option<Split>,
 }
 
 /// Why an evaluation could not run.
@@ -364,6 +373,12 @@ pub enum EvaluationError {
     /// There is nothing to evaluate.
     #[error("no sequence to evaluate")]
     NoSequences,
+    /// No sequence given is of the split asked for.
+    #[error("no sequence of the {0:?} split to evaluate")]
+    NoSequenceOfSplit(Split),
+    /// A sequence has no ground truth, which ATE needs.
+    #[error("{0} has no ground truth (ts_meas.csv): ATE needs it")]
+    NoGroundTruth(String),
 }
 
 /// The learned model from its checkpoint, for one worker.
@@ -463,15 +478,33 @@ fn group(results: &[&SequenceResult]) -> GroupResult {
     }
 }
 
-/// Runs every method on every sequence, `config.jobs` sequences at a time; `progress` is
-/// told each sequence's name when it is done.
+/// Runs every method on every sequence (of `config.split`, if given), `config.jobs`
+/// sequences at a time; `progress` is told each sequence's name when it is done, and how
+/// many are run.
 pub fn evaluate(
     sequences: &[NamedSequence],
     config: &EvaluationConfig,
-    progress: &(dyn Fn(&str) + Sync),
+    progress: &(dyn Fn(&str, usize) + Sync),
 ) -> Result<Evaluation, EvaluationError> {
     if sequences.is_empty() {
         return Err(EvaluationError::NoSequences);
+    }
+    let sequences: Vec<&NamedSequence> = sequences
+        .iter()
+        .filter(|s| {
+            config
+                .split
+                .is_none_or(|split| splits().holds(&s.name, split))
+        })
+        .collect();
+    if let Some(split) = config.split.filter(|_| sequences.is_empty()) {
+        return Err(EvaluationError::NoSequenceOfSplit(split));
+    }
+    if let Some(s) = sequences
+        .iter()
+        .find(|s| s.sequence.ground_truth.is_empty())
+    {
+        return Err(EvaluationError::NoGroundTruth(s.name.clone()));
     }
     let load = || config.checkpoint.as_deref().map(load_learned).transpose();
     load()?;
@@ -493,7 +526,7 @@ pub fn evaluate(
                             let result =
                                 sequence_result(sequence, model.as_ref(), &config.localizer);
                             out.push((i, result));
-                            progress(&sequence.name);
+                            progress(&sequence.name, sequences.len());
                         }
                     },
                 )
@@ -518,10 +551,7 @@ pub fn evaluate(
     let all: Vec<&SequenceResult> = sequences.iter().collect();
     let held_out: Vec<&SequenceResult> = sequences
         .iter()
-        .filter(|s| {
-            groundenc_model::splits::splits().of(&s.name)
-                == groundenc_model::splits::Split::Validation
-        })
+        .filter(|s| splits().of(&s.name) == Split::Validation)
         .collect();
     let sum = |f: fn(&Counts) -> u64| -> u64 {
         sequences
@@ -536,6 +566,9 @@ pub fn evaluate(
             Detection::Own => "own",
             Detection::Oracle => "oracle",
         },
+        split: config.split,
+        learned_min_overlap_windowed: config.localizer.closures.learned_min_overlap_windowed,
+        checkpoint: config.checkpoint.clone(),
         environments: environments
             .iter()
             .map(|(name, group_of)| (name.clone(), group(group_of)))

@@ -151,6 +151,13 @@ impl Splits {
             Split::Training
         }
     }
+
+    /// Whether the sequence of this name is one of `split`'s: as [`Splits::of`] says, but a
+    /// training sequence must be the suite's (a sequence the file does not name and the
+    /// suite does not hold, simulated with another seed say, was never learned from).
+    pub fn holds(&self, name: &str, split: Split) -> bool {
+        self.of(name) == split && (split != Split::Training || SUITE.iter().any(|e| e.name == name))
+    }
 }
 
 impl SimulatedSequence {
@@ -254,6 +261,10 @@ mod tests {
         assert_eq!(s.of("garage-loop-9401"), Split::Calibration);
         assert_eq!(s.of("factory-l-shape-9302"), Split::Test);
         assert_eq!(s.of("garage-01-loop"), Split::Training);
+        assert!(s.holds("garage-01-loop", Split::Training));
+        assert!(s.holds("garage-07-loop", Split::Validation));
+        assert!(!s.holds("garage-07-loop", Split::Training));
+        assert!(!s.holds("garage-loop-4242", Split::Training));
     }
 
     #[test]
