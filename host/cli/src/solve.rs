@@ -150,10 +150,16 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
         ..Isam2Params::default()
     });
     let mut update_s = Vec::with_capacity(steps.len());
+    // The previous pose's estimate, which each new pose starts from: untimed in the
+    // protocol, as GTSAM's, but it carries the lazy back-substitution, so it is summed
+    // apart.
+    let mut estimate_s = 0.0;
     let wall = Instant::now();
     for step in steps {
         let mut values = groundenc_smoother::Values::new();
+        let cpu = thread_cpu_s();
         values.insert(step.key, step.initial_value(|k| isam.estimate(k)));
+        estimate_s += thread_cpu_s() - cpu;
         let key = step.key;
         let cpu = thread_cpu_s();
         isam.update(step.factors, values)
@@ -187,6 +193,7 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
         final_error: error,
         fields: serde_json::json!({
             "solve_cpu_s": update_s.iter().sum::<f64>(),
+            "estimate_cpu_s": estimate_s,
             "solve_wall_s": solve_wall_s,
             "update_ms_median": latency.map(|l| l.median_ms),
             "update_ms_p99": latency.map(|l| l.p99_ms),

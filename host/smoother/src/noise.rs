@@ -1,6 +1,6 @@
 //! Noise models: how a factor's error is whitened, and robust kernels.
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 /// Why a noise model cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -171,6 +171,31 @@ impl NoiseModel {
                 *j *= w;
             }
         }
+    }
+
+    /// Whitens a fixed-size error and its Jacobians in place, as
+    /// [`NoiseModel::whiten_system`]; `None` where this model is not `R`-dimensional.
+    pub fn whiten_fixed<const R: usize, const C: usize>(
+        &self,
+        error: &mut SVector<f64, R>,
+        jacobians: &mut [SMatrix<f64, R, C>],
+    ) -> Option<()> {
+        if self.dim() != R {
+            return None;
+        }
+        let r = SMatrix::<f64, R, R>::from_column_slice(self.sqrt_information.as_slice());
+        *error = r * *error;
+        for j in jacobians.iter_mut() {
+            *j = r * *j;
+        }
+        if let Some(kernel) = self.robust {
+            let w = kernel.weight(error.norm()).sqrt();
+            *error *= w;
+            for j in jacobians.iter_mut() {
+                *j *= w;
+            }
+        }
+        Some(())
     }
 
     /// `R v` in place, allocating nothing, column by column of the upper-triangular `R`:

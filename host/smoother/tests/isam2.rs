@@ -157,30 +157,31 @@ fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed
     for (i, (factors, values)) in steps.into_iter().enumerate() {
         let closure = factors.len() > 1;
         let report = isam.update(factors, values).unwrap();
+        let back_substituted = isam.update_delta();
         if closure {
             closures.push(report);
         } else if (i + 1) % 10 != 0 {
-            odometry_only.push(report);
+            odometry_only.push((report, back_substituted));
         }
     }
     // A pose appended by odometry touches only the newest cliques (relinearisation every
     // tenth update aside), and the wildfire stops well short of the whole tree.
     let typical = &odometry_only[odometry_only.len() / 2..];
     assert!(
-        typical.iter().all(|r| r.reeliminated <= 4),
-        "{:?}",
-        typical.iter().map(|r| r.reeliminated).collect::<Vec<_>>()
-    );
-    // Nearly every odometry update back-substitutes only the newest cliques (the few after a
-    // loop closure still carry its correction down the tree).
-    let short = typical.iter().filter(|r| r.back_substituted <= 4).count();
-    assert!(
-        short * 10 >= typical.len() * 9,
+        typical.iter().all(|(r, _)| r.reeliminated <= 4),
         "{:?}",
         typical
             .iter()
-            .map(|r| r.back_substituted)
+            .map(|(r, _)| r.reeliminated)
             .collect::<Vec<_>>()
+    );
+    // Nearly every odometry update back-substitutes only the newest cliques (the few after a
+    // loop closure still carry its correction down the tree).
+    let short = typical.iter().filter(|(_, b)| *b <= 4).count();
+    assert!(
+        short * 10 >= typical.len() * 9,
+        "{:?}",
+        typical.iter().map(|(_, b)| b).collect::<Vec<_>>()
     );
     // A loop closure re-eliminates the path back to the pose it closes on.
     assert!(closures.iter().any(|r| r.reeliminated >= 10));

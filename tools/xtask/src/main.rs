@@ -866,9 +866,9 @@ fn incremental_figures(
     shared: &Path,
     optimum: &std::collections::HashMap<&str, f64>,
 ) -> Result<()> {
-    println!("pose graphs, iSAM2 one pose per update (relinearize skip 10, threshold 0.1): CPU seconds summed over update(), per-update milliseconds median/p99/max");
+    println!("pose graphs, iSAM2 one pose per update (relinearize skip 10, threshold 0.1): CPU seconds summed over update(), per-update milliseconds median/p99/max; +estimates: ours with the previous pose's estimate each update (untimed in both protocols; the lazy back-substitution runs there, for both)");
     println!(
-        "  {:<15} {:>13} {:>13} {:>13} {:>9} {:>8} {:>8} {:>6} {:>20} {:>20}",
+        "  {:<15} {:>13} {:>13} {:>13} {:>9} {:>8} {:>8} {:>6} {:>11} {:>20} {:>20}",
         "dataset",
         "last update",
         "GTSAM",
@@ -877,6 +877,7 @@ fn incremental_figures(
         "ours s",
         "GTSAM s",
         "ratio",
+        "+estimates",
         "ours ms",
         "GTSAM ms"
     );
@@ -912,10 +913,11 @@ fn incremental_figures(
         let batch = optimum.get(name).copied().unwrap_or(f64::NAN);
         let ours_s = num(ours, "solve_cpu_s");
         println!(
-            "  {name:<15} {:>13.4} {peer_final:>13.4} {finished:>13.4} {:>8.4}% {ours_s:>8.2} {peer_s:>8.2} {:>6.2} {:>20} {peer_ms:>20}",
+            "  {name:<15} {:>13.4} {peer_final:>13.4} {finished:>13.4} {:>8.4}% {ours_s:>8.2} {peer_s:>8.2} {:>6.2} {:>11.2} {:>20} {peer_ms:>20}",
             num(ours, "last_update_error"),
             100.0 * (finished - batch) / batch,
             ours_s / peer_s,
+            ours_s + num(ours, "estimate_cpu_s"),
             ms(ours),
         );
     }

@@ -193,8 +193,8 @@ fn main() -> std::process::ExitCode {
     let mut truth = std::collections::BTreeMap::new();
     let (mut squared_m2, mut at_lag_m2) = (0.0, 0.0);
     let lag_keyframes = (args.lag_s / KEYFRAME_INTERVAL_S).floor() as u64 + 1;
+    let mut previous = None;
     for k in 0..keyframes {
-        let previous = (k > 0).then(|| drive::state(smoother.isam2(), k - 1));
         let keyframe = drive.next(previous);
         closures += usize::from(keyframe.closure.is_some());
         truth.insert(k, keyframe.truth);
@@ -209,6 +209,9 @@ fn main() -> std::process::ExitCode {
                 return std::process::ExitCode::FAILURE;
             }
         };
+        // The newest state, as a live run asks for it after each update: the step is
+        // back-substituted then, so it is timed with the update.
+        previous = Some(drive::state(smoother.isam2(), k));
         let ms = started.elapsed().as_secs_f64() * 1e3;
         as_priors += usize::from(update.closure_as_prior);
         for (k, pose) in update.left {

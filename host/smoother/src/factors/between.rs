@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{value_of, Dense, Factor, FactorError, LieGroup};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm, LieGroup};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 
@@ -54,6 +54,19 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, [j1, j2]) = self.fixed(values)?;
+        Ok((e.dynamic_vector(), vec![j1.dynamic(), j2.dynamic()]))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, jacobians) = self.fixed(values)?;
+        fixed_information(&self.keys, e.entries(), jacobians, &self.noise)
+    }
+}
+
+impl<G: LieGroup> BetweenFactor<G> {
+    /// The error and its Jacobians, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 2]), FactorError> {
         let x1: G = value_of(values, self.keys[0])?;
         let x2: G = value_of(values, self.keys[1])?;
         let relative = x1.inverse().compose(&x2);
@@ -61,7 +74,7 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
         let jr_inv = G::right_jacobian_inverse(&e);
         // Perturbing x₁ on the right moves the relative pose by -Ad(relative⁻¹) δ₁.
         let j1 = -(jr_inv * relative.inverse().adjoint());
-        Ok((e.dynamic_vector(), vec![j1.dynamic(), jr_inv.dynamic()]))
+        Ok((e, [j1, jr_inv]))
     }
 }
 

@@ -5,6 +5,7 @@ mod between;
 mod body_velocity;
 mod combined_imu;
 mod ground_offset;
+mod information;
 mod marginal;
 mod prior;
 
@@ -13,12 +14,13 @@ pub use between::BetweenFactor;
 pub use body_velocity::BodyVelocityFactor;
 pub use combined_imu::CombinedImuFactor;
 pub use ground_offset::GroundOffsetFactor;
+pub use information::InformationForm;
 pub use marginal::MarginalFactor;
 pub use prior::PriorFactor;
 
 use std::ops::{Mul, Neg};
 
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
 
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
@@ -43,6 +45,11 @@ pub enum FactorError {
     /// A factor names one variable twice.
     #[error("a factor names variable {0} twice")]
     DuplicateKey(Key),
+    /// A factor's Jacobians do not match its variables and error (a factor's own bug).
+    #[error(
+        "a factor on variable {0} gave Jacobians whose shapes do not match its variables and error"
+    )]
+    BadLinearization(Key),
     /// The value has another type than the factor expects.
     #[error("variable {key} is a {found}, the factor expects a {expected}")]
     WrongType {
@@ -153,6 +160,12 @@ pub trait Factor: Send + Sync {
             jacobians,
         })
     }
+
+    /// The whitened linearisation at `values` in information form, as elimination takes
+    /// it. Factors with fixed-size Jacobians override it to build it from them.
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        InformationForm::from_linear(&self.linearize(values)?)
+    }
 }
 
 /// The Lie-group operations the pose factors need, for Pose2 and Pose3 alike, at fixed size
@@ -186,6 +199,17 @@ pub trait Dense: Copy {
     fn dynamic(&self) -> DMatrix<f64>;
     /// Its entries, column-major, as a dynamic vector.
     fn dynamic_vector(&self) -> DVector<f64>;
+    /// Its entries, column-major.
+    fn entries(&self) -> &[f64];
+    /// The information form on `keys` of the system with raw error `error` (a column of
+    /// this matrix's height) and these Jacobians, whitened by `noise`; `None` where
+    /// `noise` or `error` has another height.
+    fn information_form<const K: usize>(
+        keys: &[Key; K],
+        error: &[f64],
+        jacobians: [Self; K],
+        noise: &NoiseModel,
+    ) -> Option<InformationForm>;
 }
 
 impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
@@ -194,6 +218,18 @@ impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
     }
     fn dynamic_vector(&self) -> DVector<f64> {
         DVector::from_column_slice(self.as_slice())
+    }
+    fn entries(&self) -> &[f64] {
+        self.as_slice()
+    }
+    fn information_form<const K: usize>(
+        keys: &[Key; K],
+        error: &[f64],
+        jacobians: [Self; K],
+        noise: &NoiseModel,
+    ) -> Option<InformationForm> {
+        let error = (error.len() == R).then(|| SVector::<f64, R>::from_column_slice(error))?;
+        InformationForm::from_fixed(keys, error, jacobians, noise)
     }
 }
 
@@ -295,6 +331,21 @@ impl LieGroup for crate::imu::ImuBias {
             _ => None,
         }
     }
+}
+
+/// The information form of a factor's fixed-size linearisation, or why its noise model
+/// cannot whiten it.
+fn fixed_information<M: Dense, const K: usize>(
+    keys: &[Key; K],
+    error: &[f64],
+    jacobians: [M; K],
+    noise: &NoiseModel,
+) -> Result<InformationForm, FactorError> {
+    M::information_form(keys, error, jacobians, noise).ok_or(FactorError::NoiseDimension {
+        keys: keys.to_vec(),
+        error: error.len(),
+        noise: noise.dim(),
+    })
 }
 
 /// The value of `key` as a `G`.

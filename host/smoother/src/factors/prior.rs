@@ -2,7 +2,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{value_of, Dense, Factor, FactorError, LieGroup};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm, LieGroup};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 
@@ -43,10 +43,22 @@ impl<G: LieGroup> Factor for PriorFactor<G> {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, [j]) = self.fixed(values)?;
+        Ok((e.dynamic_vector(), vec![j.dynamic()]))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, jacobians) = self.fixed(values)?;
+        fixed_information(&self.keys, e.entries(), jacobians, &self.noise)
+    }
+}
+
+impl<G: LieGroup> PriorFactor<G> {
+    /// The error and its Jacobian, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 1]), FactorError> {
         let x: G = value_of(values, self.keys[0])?;
         let e = self.prior.inverse().compose(&x).log();
-        let j = G::right_jacobian_inverse(&e);
-        Ok((e.dynamic_vector(), vec![j.dynamic()]))
+        Ok((e, [G::right_jacobian_inverse(&e)]))
     }
 }
 

@@ -24,6 +24,12 @@ impl Dense {
         }
     }
 
+    /// The column-major matrix `data`, `rows × cols`.
+    pub fn from_column_major(rows: usize, cols: usize, data: Vec<f64>) -> Self {
+        assert_eq!(data.len(), rows * cols, "a {rows} × {cols} matrix");
+        Self { rows, cols, data }
+    }
+
     /// A copy of the block `rows × cols` of the column-major matrix `source` whose columns
     /// are `stride` apart.
     pub fn block(source: &[f64], stride: usize, rows: Range<usize>, cols: Range<usize>) -> Self {

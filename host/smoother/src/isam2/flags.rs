@@ -28,6 +28,11 @@ impl Flags {
         self.on.get(i).copied().unwrap_or(false)
     }
 
+    /// True when nothing is marked.
+    pub fn is_empty(&self) -> bool {
+        self.marked.is_empty()
+    }
+
     /// Unmarks everything, at the cost of what was marked.
     pub fn clear(&mut self) {
         for &i in &self.marked {
@@ -49,7 +54,9 @@ mod tests {
         assert!(flags.mark(2));
         assert!(flags.contains(7) && flags.contains(2) && !flags.contains(3));
         assert!(!flags.contains(1000));
+        assert!(!flags.is_empty());
         flags.clear();
+        assert!(flags.is_empty());
         assert!(!flags.contains(7) && !flags.contains(2));
         assert!(flags.mark(7));
     }

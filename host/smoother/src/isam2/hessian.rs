@@ -1,11 +1,7 @@
 //! Gaussian factors in information form, the currency of elimination.
 
-use faer::linalg::matmul::matmul;
-use faer::{Accum, Par};
-
-use super::dense::{column, column_mut, Dense};
-use crate::factors::LinearFactor;
-use crate::linear::offsets;
+use super::dense::Dense;
+use crate::factors::InformationForm;
 
 /// `½ δᵀ H δ + gᵀ δ` over some variables (by slot), their blocks laid out in `vars` order.
 #[derive(Debug, Clone)]
@@ -21,40 +17,14 @@ pub(crate) struct HessianFactor {
 }
 
 impl HessianFactor {
-    /// `H = AᵀA`, `g = Aᵀb` of a whitened linearisation `‖A δ + b‖²` over `vars`.
-    pub fn from_linear(linear: &LinearFactor, vars: Vec<usize>) -> Self {
-        let offsets = offsets(linear.jacobians.iter().map(|j| j.ncols()));
-        let (rows, n) = (linear.error.len(), offsets[offsets.len() - 1]);
-        let mut a = Dense::zeros(rows, n);
-        for (block, jacobian) in linear.jacobians.iter().enumerate() {
-            for c in 0..jacobian.ncols() {
-                a.col_mut(offsets[block] + c)
-                    .copy_from_slice(jacobian.column(c).as_slice());
-            }
-        }
-        let mut information = Dense::zeros(n, n);
-        matmul(
-            information.as_mut(),
-            Accum::Replace,
-            a.as_ref().transpose(),
-            a.as_ref(),
-            1.0,
-            Par::Seq,
-        );
-        let mut g = vec![0.0; n];
-        matmul(
-            column_mut(&mut g),
-            Accum::Replace,
-            a.as_ref().transpose(),
-            column(linear.error.as_slice()),
-            1.0,
-            Par::Seq,
-        );
+    /// A factor's information form, its keys' variables being `vars` (slots).
+    pub fn from_form(form: InformationForm, vars: Vec<usize>) -> Self {
+        let n = form.linear.len();
         Self {
             vars,
-            offsets,
-            information,
-            linear: g,
+            offsets: form.offsets,
+            information: Dense::from_column_major(n, n, form.information),
+            linear: form.linear,
         }
     }
 }

@@ -42,6 +42,8 @@ impl Isam2 {
     /// estimate instead, they did worse on the IMU chain: `docs/smoother.md`). The estimate
     /// of what remains does not change. On error nothing is marginalised.
     pub fn marginalize(&mut self, keys: &[Key]) -> Result<MarginalizationReport, Isam2Error> {
+        // The tree changes below; the step is brought up to date on the tree it was for.
+        self.update_delta();
         let mut leaving = vec![false; self.keys.len()];
         for key in keys {
             let &v = self

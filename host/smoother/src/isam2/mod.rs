@@ -4,9 +4,12 @@
 //! has grown past a per-type threshold (every `relinearize_skip` updates), removes the top
 //! of the tree that the new factors and relinearised variables touch, re-eliminates just
 //! that top (its variables with the new ones ordered last, the untouched subtrees below it
-//! standing in by their cached marginal factors), and back-substitutes only where the
-//! solution changes by more than the wildfire threshold. The estimate is the linearisation
-//! point moved by the current step, as GTSAM's `calculateEstimate`.
+//! standing in by their cached marginal factors). The step is back-substituted lazily, as
+//! GTSAM's `getDelta`: when an estimate is asked for or a relinearisation check needs it,
+//! and then only where the solution changes by more than the wildfire threshold since the
+//! last back-substitution (the cliques re-eliminated meanwhile, and below them). The
+//! estimate is the linearisation point moved by the current step, as GTSAM's
+//! `calculateEstimate`.
 
 mod bayes_tree;
 mod dense;
@@ -15,6 +18,7 @@ mod hessian;
 mod marginalize;
 mod ordering;
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 
 use faer::Mat;
@@ -50,11 +54,6 @@ pub enum Isam2Error {
     /// A factor could not be evaluated.
     #[error(transparent)]
     Factor(#[from] FactorError),
-    /// A factor's Jacobians do not match its keys or its error (a factor's own bug).
-    #[error(
-        "a factor on variable {0} gave Jacobians whose shapes do not match its variables and error"
-    )]
-    BadLinearization(Key),
     /// A query names a variable the smoother does not have.
     #[error("variable {0} is not in the smoother")]
     UnknownVariable(Key),
@@ -152,8 +151,6 @@ pub struct UpdateReport {
     pub reeliminated: usize,
     /// Cliques of the tree after the update.
     pub cliques: usize,
-    /// Cliques whose step was recomputed.
-    pub back_substituted: usize,
     /// The relinearisation due in this update was skipped: at the moved points the system
     /// was indeterminate, so the update went on at the old ones.
     pub relinearization_skipped: bool,
@@ -171,7 +168,7 @@ pub struct Isam2 {
     slots: HashMap<Key, usize>,
     dims: Vec<usize>,
     relinearize_threshold: Vec<f64>,
-    delta: Vec<DVector<f64>>,
+    step: RefCell<Step>,
     var_factors: Vec<Vec<usize>>,
     var_clique: Vec<usize>,
     /// Factors, their variables (slots), and their linearisation at `theta` when current.
@@ -187,10 +184,21 @@ pub struct Isam2 {
     updates: usize,
     scratch: Scratch,
     // Kept between updates (each use clears what it marked): cliques taken down, factors
-    // gathered, cliques made anew, variables whose step changed.
+    // gathered.
     removed: Flags,
     seen: Flags,
+}
+
+/// The current step and what its back-substitution still owes: the cliques re-eliminated
+/// since it was last brought up to date. In a cell, so that the estimates, asked for
+/// through `&self`, bring it up to date first (as GTSAM's `getDelta`).
+#[derive(Default)]
+struct Step {
+    /// Per variable slot.
+    delta: Vec<DVector<f64>>,
+    /// Cliques made anew since the last back-substitution.
     replaced: Flags,
+    /// Variables whose step changed, during a back-substitution.
     changed: Flags,
 }
 
@@ -222,7 +230,7 @@ impl Isam2 {
             slots: HashMap::new(),
             dims: Vec::new(),
             relinearize_threshold: Vec::new(),
-            delta: Vec::new(),
+            step: RefCell::default(),
             var_factors: Vec::new(),
             var_clique: Vec::new(),
             factors: Vec::new(),
@@ -237,8 +245,6 @@ impl Isam2 {
             scratch: Scratch::default(),
             removed: Flags::default(),
             seen: Flags::default(),
-            replaced: Flags::default(),
-            changed: Flags::default(),
         }
     }
 
@@ -331,7 +337,7 @@ impl Isam2 {
             self.dims.push(value.dim());
             self.relinearize_threshold
                 .push(self.params.relinearize_threshold.of(value));
-            self.delta.push(DVector::zeros(value.dim()));
+            self.step.get_mut().delta.push(DVector::zeros(value.dim()));
             self.var_factors.push(Vec::new());
             self.var_clique.push(NONE);
             self.theta.insert(key, *value);
@@ -374,7 +380,7 @@ impl Isam2 {
         }
         self.dims.truncate(checkpoint.variables);
         self.relinearize_threshold.truncate(checkpoint.variables);
-        self.delta.truncate(checkpoint.variables);
+        self.step.get_mut().delta.truncate(checkpoint.variables);
         self.var_factors.truncate(checkpoint.variables);
         self.var_clique.truncate(checkpoint.variables);
         for list in &mut self.var_factors {
@@ -406,12 +412,13 @@ impl Isam2 {
         // variable sharing a factor with one, are re-eliminated.
         let mut relinearized = Vec::new();
         if relinearize != Relinearize::None {
+            self.update_delta();
             for v in 0..checkpoint.variables {
                 let threshold = match relinearize {
                     Relinearize::All => 0.0,
                     _ => self.relinearize_threshold[v],
                 };
-                if self.delta[v]
+                if self.step.get_mut().delta[v]
                     .iter()
                     .any(|&x| x != 0.0 && x.abs() >= threshold)
                 {
@@ -438,8 +445,9 @@ impl Isam2 {
         let mut undo = Vec::with_capacity(vars.len());
         for &v in vars {
             let value = *self.theta.get(self.keys[v]).expect("slot has a value");
-            let moved = value.retract(self.delta[v].as_slice());
-            let delta = std::mem::replace(&mut self.delta[v], DVector::zeros(self.dims[v]));
+            let step = &mut self.step.get_mut().delta[v];
+            let moved = value.retract(step.as_slice());
+            let delta = std::mem::replace(step, DVector::zeros(self.dims[v]));
             undo.push((v, value, delta));
             self.theta.insert(self.keys[v], moved);
             for &f in &self.var_factors[v] {
@@ -454,7 +462,7 @@ impl Isam2 {
     fn restore(&mut self, undo: Vec<(usize, Variable, DVector<f64>)>) {
         for (v, value, delta) in undo {
             self.theta.insert(self.keys[v], value);
-            self.delta[v] = delta;
+            self.step.get_mut().delta[v] = delta;
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
             }
@@ -595,7 +603,7 @@ impl Isam2 {
                 self.roots.push(id);
             }
             let children = clique.children.iter().map(|&c| ids[c]).collect();
-            self.replaced.mark(id);
+            self.step.get_mut().replaced.mark(id);
             self.cliques[id] = Some(Clique {
                 parent,
                 children,
@@ -607,13 +615,10 @@ impl Isam2 {
             self.clique_mut(orphan).parent = parent;
             self.clique_mut(parent).children.push(orphan);
         }
-        let back_substituted = self.back_substitute();
-        self.replaced.clear();
         Ok(UpdateReport {
             relinearized,
             reeliminated: order.len(),
             cliques: self.cliques.len() - self.free.len(),
-            back_substituted,
             relinearization_skipped: false,
             first_factor: FactorId(checkpoint.next_factor_id),
         })
@@ -654,23 +659,19 @@ impl Isam2 {
         if self.linear[f].is_some() {
             return Ok(());
         }
-        let linear = self.factors[f].linearize(&self.theta)?;
-        let shaped = linear.jacobians.len() == self.factor_vars[f].len()
-            && linear
-                .jacobians
-                .iter()
-                .zip(&self.factor_vars[f])
-                .all(|(j, &v)| j.nrows() == linear.error.len() && j.ncols() == self.dims[v]);
-        if !shaped {
-            return Err(Isam2Error::BadLinearization(linear.keys[0]));
+        let factor = &self.factors[f];
+        let form = factor.linearize_information(&self.theta)?;
+        let blocks = self.factor_vars[f].iter().map(|&v| self.dims[v]);
+        if form.offsets != crate::linear::offsets(blocks) {
+            let key = factor.keys()[0];
+            return Err(FactorError::BadLinearization(key).into());
         }
-        if !linear.is_finite() {
+        if !form.is_finite() {
+            // Named by the Jacobians, which the information form mixes.
+            let linear = factor.linearize(&self.theta)?;
             return Err(Isam2Error::NotFinite(linear.non_finite_key(&self.theta)));
         }
-        self.linear[f] = Some(HessianFactor::from_linear(
-            &linear,
-            self.factor_vars[f].clone(),
-        ));
+        self.linear[f] = Some(HessianFactor::from_form(form, self.factor_vars[f].clone()));
         Ok(())
     }
 
@@ -698,7 +699,7 @@ impl Isam2 {
         retain_by(&mut self.keys, dead_var);
         retain_by(&mut self.dims, dead_var);
         retain_by(&mut self.relinearize_threshold, dead_var);
-        retain_by(&mut self.delta, dead_var);
+        retain_by(&mut self.step.get_mut().delta, dead_var);
         retain_by(&mut self.var_clique, dead_var);
         retain_by(&mut self.var_factors, dead_var);
         for list in &mut self.var_factors {
@@ -743,46 +744,58 @@ impl Isam2 {
         self.cliques[c].as_mut().expect("a live clique")
     }
 
-    /// Wildfire back-substitution, as GTSAM's `optimizeWildfire`: a clique's step is
-    /// recomputed where it was re-eliminated or a separator variable changed; a step that
-    /// moved by less than the threshold is kept as it was and does not propagate, so the
-    /// descent stops where the solution no longer changes. Returns how many cliques were
-    /// recomputed.
-    fn back_substitute(&mut self) -> usize {
+    /// Brings the step up to date by wildfire back-substitution, as GTSAM's
+    /// `optimizeWildfire`: a clique's step is recomputed where it was re-eliminated since
+    /// the last back-substitution or a separator variable changed; a step that moved by
+    /// less than the threshold is kept as it was and does not propagate, so the descent
+    /// stops where the solution no longer changes. Returns how many cliques were
+    /// recomputed. The estimates call it; a caller need not.
+    pub fn update_delta(&self) -> usize {
+        let mut step_state = self.step.borrow_mut();
+        let Step {
+            delta,
+            replaced,
+            changed,
+        } = &mut *step_state;
+        if replaced.is_empty() {
+            return 0;
+        }
         let threshold = self.params.wildfire_threshold;
         let mut stack = self.roots.clone();
         let mut count = 0;
         let mut step = Vec::new();
         while let Some(c) = stack.pop() {
             let clique = live(&self.cliques, c);
-            let is_replaced = self.replaced.contains(c);
-            if !is_replaced && !clique.separator.iter().any(|&v| self.changed.contains(v)) {
+            let is_replaced = replaced.contains(c);
+            if !is_replaced && !clique.separator.iter().any(|&v| changed.contains(v)) {
                 continue;
             }
             count += 1;
-            clique.solve(&self.delta, &mut step);
+            clique.solve(delta, &mut step);
             let mut k = 0;
             let moved = clique.frontals.iter().any(|&v| {
-                let d = &self.delta[v];
+                let d = &delta[v];
                 let far = (0..d.len()).any(|i| (d[i] - step[k + i]).abs() >= threshold);
                 k += d.len();
                 far
             });
             if is_replaced || moved {
                 for &v in &clique.frontals {
-                    self.changed.mark(v);
+                    changed.mark(v);
                 }
-                write_step(&clique.frontals, &step, &mut self.delta);
+                write_step(&clique.frontals, &step, delta);
             }
             stack.extend_from_slice(&clique.children);
         }
-        self.changed.clear();
+        changed.clear();
+        replaced.clear();
         count
     }
 
     /// The current estimate: the linearisation point moved by the current step.
     pub fn calculate_estimate(&self) -> Values {
-        self.retracted(&self.delta)
+        self.update_delta();
+        self.retracted(&self.step.borrow().delta)
     }
 
     /// The linearisation point moved by `delta`.
@@ -796,18 +809,19 @@ impl Isam2 {
 
     /// One variable's current estimate.
     pub fn estimate(&self, key: Key) -> Option<Variable> {
+        self.update_delta();
         self.slots.get(&key).map(|&v| self.estimate_of_slot(v))
     }
 
     fn estimate_of_slot(&self, v: usize) -> Variable {
         let value = self.theta.get(self.keys[v]).expect("slot has a value");
-        value.retract(self.delta[v].as_slice())
+        value.retract(self.step.borrow().delta[v].as_slice())
     }
 
     /// The estimate with the step back-substituted through the whole tree (no wildfire),
     /// as GTSAM's `calculateBestEstimate`.
     pub fn calculate_best_estimate(&self) -> Values {
-        let mut delta = self.delta.clone();
+        let mut delta = self.step.borrow().delta.clone();
         let mut stack = self.roots.clone();
         let mut step = Vec::new();
         while let Some(c) = stack.pop() {

@@ -1,0 +1,173 @@
+//! A factor linearised in information form, as elimination takes it: built straight from
+//! fixed-size Jacobians where a factor has them, with no dynamic matrix in between.
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+use nalgebra::{SMatrix, SVector};
+
+use super::{FactorError, LinearFactor};
+use crate::noise::NoiseModel;
+use crate::values::Key;
+
+/// `½ δᵀ H δ + gᵀ δ` over `keys`, with `H = AᵀA` and `g = Aᵀb` of the whitened
+/// linearisation `‖A δ + b‖²`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InformationForm {
+    /// The variables, in the order of their blocks.
+    pub keys: Vec<Key>,
+    /// Where each key's block starts; one more entry, the size.
+    pub offsets: Vec<usize>,
+    /// `H`, column-major, both triangles.
+    pub information: Vec<f64>,
+    /// `g`.
+    pub linear: Vec<f64>,
+}
+
+impl InformationForm {
+    /// From a whitened linearisation; an error where a Jacobian's rows are not the error's.
+    pub fn from_linear(linear: &LinearFactor) -> Result<Self, FactorError> {
+        let rows = linear.error.len();
+        if linear.jacobians.iter().any(|j| j.nrows() != rows) || linear.keys.is_empty() {
+            let key = linear.keys.first().copied().unwrap_or(Key(0));
+            return Err(FactorError::BadLinearization(key));
+        }
+        let offsets = crate::linear::offsets(linear.jacobians.iter().map(|j| j.ncols()));
+        let n = offsets[offsets.len() - 1];
+        let mut a = Vec::with_capacity(rows * n);
+        for jacobian in &linear.jacobians {
+            a.extend_from_slice(jacobian.as_slice());
+        }
+        let a = MatRef::from_column_major_slice(&a, rows, n);
+        let mut information = vec![0.0; n * n];
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut information, n, n),
+            Accum::Replace,
+            a.transpose(),
+            a,
+            1.0,
+            Par::Seq,
+        );
+        let mut g = vec![0.0; n];
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut g, n, 1),
+            Accum::Replace,
+            a.transpose(),
+            MatRef::from_column_major_slice(linear.error.as_slice(), rows, 1),
+            1.0,
+            Par::Seq,
+        );
+        Ok(Self {
+            keys: linear.keys.clone(),
+            offsets,
+            information,
+            linear: g,
+        })
+    }
+
+    /// From a raw error and its `R × C` Jacobians, one per key, whitened by `noise`;
+    /// `None` where `noise` is not `R`-dimensional.
+    pub fn from_fixed<const R: usize, const C: usize, const K: usize>(
+        keys: &[Key; K],
+        mut error: SVector<f64, R>,
+        mut jacobians: [SMatrix<f64, R, C>; K],
+        noise: &NoiseModel,
+    ) -> Option<Self> {
+        noise.whiten_fixed(&mut error, &mut jacobians)?;
+        let n = C * K;
+        let mut information = vec![0.0; n * n];
+        let mut linear = vec![0.0; n];
+        for (a, ja) in jacobians.iter().enumerate() {
+            linear[a * C..(a + 1) * C].copy_from_slice(ja.tr_mul(&error).as_slice());
+            for (b, jb) in jacobians.iter().enumerate().take(a + 1) {
+                // H_ab = J_aᵀ J_b, and H_ba its transpose.
+                let block = ja.tr_mul(jb);
+                for j in 0..C {
+                    for i in 0..C {
+                        information[(b * C + j) * n + a * C + i] = block[(i, j)];
+                        information[(a * C + i) * n + b * C + j] = block[(i, j)];
+                    }
+                }
+            }
+        }
+        Some(Self {
+            keys: keys.to_vec(),
+            offsets: (0..=K).map(|k| k * C).collect(),
+            information,
+            linear,
+        })
+    }
+
+    /// True when `H` and `g` are finite.
+    pub fn is_finite(&self) -> bool {
+        self.information
+            .iter()
+            .chain(&self.linear)
+            .all(|v| v.is_finite())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::{DMatrix, DVector, Matrix2x3, Vector2};
+
+    use super::*;
+    use crate::noise::RobustKernel;
+
+    #[test]
+    fn the_fixed_size_form_is_the_dynamic_one() {
+        let information = DMatrix::from_row_slice(2, 2, &[4.0, 1.0, 1.0, 3.0]);
+        for robust in [None, Some(RobustKernel::Huber { k: 0.5 })] {
+            let mut noise = NoiseModel::from_information(information.clone()).unwrap();
+            if let Some(kernel) = robust {
+                noise = noise.robust(kernel).unwrap();
+            }
+            let error = Vector2::new(0.3, -1.2);
+            let j = [
+                Matrix2x3::new(1.0, 2.0, -1.0, 0.5, 0.0, 3.0),
+                Matrix2x3::new(-2.0, 1.0, 0.0, 4.0, 1.5, -0.5),
+            ];
+            let keys = [Key(1), Key(2)];
+            let fixed = InformationForm::from_fixed(&keys, error, j, &noise).unwrap();
+            let mut e = DVector::from_column_slice(error.as_slice());
+            let mut jacobians: Vec<DMatrix<f64>> = j
+                .iter()
+                .map(|m| DMatrix::from_column_slice(2, 3, m.as_slice()))
+                .collect();
+            noise.whiten_system(&mut e, &mut jacobians);
+            let linear = LinearFactor {
+                keys: keys.to_vec(),
+                error: e,
+                jacobians,
+            };
+            let dynamic = InformationForm::from_linear(&linear).unwrap();
+            assert_eq!(fixed.offsets, dynamic.offsets);
+            for (a, b) in fixed
+                .information
+                .iter()
+                .chain(&fixed.linear)
+                .zip(dynamic.information.iter().chain(&dynamic.linear))
+            {
+                assert!((a - b).abs() < 1e-12, "{a} vs {b}");
+            }
+        }
+        // A model of another dimension is not this system's.
+        let three = NoiseModel::unit(3);
+        let two_rows = [Matrix2x3::zeros()];
+        assert!(
+            InformationForm::from_fixed(&[Key(1)], Vector2::zeros(), two_rows, &three).is_none()
+        );
+    }
+
+    #[test]
+    fn a_jacobian_of_another_height_than_the_error_is_refused() {
+        let linear = LinearFactor {
+            keys: vec![Key(4)],
+            error: DVector::zeros(2),
+            jacobians: vec![DMatrix::zeros(3, 3)],
+        };
+        assert_eq!(
+            InformationForm::from_linear(&linear),
+            Err(FactorError::BadLinearization(Key(4)))
+        );
+    }
+}
