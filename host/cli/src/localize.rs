@@ -6,8 +6,8 @@ use groundenc_dataset::RadarSettings;
 use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
-    duration_s, evaluate, localize, localize_frame_log, read_sequence, read_sequences, run_ate,
-    truth_at, EvaluationConfig, NamedSequence,
+    duration_s, evaluate, in_split, localize, localize_frame_log, read_sequence, read_sequences,
+    run_ate, truth_at, EvaluationConfig, NamedSequence,
 };
 use groundenc_localizer::measurement::{from_frame_log, from_sequence};
 use groundenc_localizer::{foxglove, LearnedModel, LocalizerConfig, Method, Run};
@@ -393,13 +393,13 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         jobs,
         split: args.split.map(Split::from),
     };
-    let bar = indicatif::ProgressBar::new(sequences.len() as u64).with_style(
+    let count = in_split(&sequences, config.split).len();
+    let bar = indicatif::ProgressBar::new(count as u64).with_style(
         indicatif::ProgressStyle::with_template(
             "localizing {bar:40} {pos}/{len} sequences, {msg} {elapsed} ({eta} left)",
         )?,
     );
-    let evaluation = evaluate(&sequences, &config, &|name, total| {
-        bar.set_length(total as u64);
+    let evaluation = evaluate(&sequences, &config, &|name| {
         bar.inc(1);
         bar.set_message(name.to_owned());
     })?;

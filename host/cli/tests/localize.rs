@@ -126,9 +126,9 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     for (flags, error) in [
         (
             ["--split", "validation"],
-            "no sequence of the Validation split",
+            "no sequence of the validation split",
         ),
-        (["--split", "training"], "no sequence of the Training split"),
+        (["--split", "training"], "no sequence of the training split"),
         ([gate, "1.5"], "must be within 0..=1"),
         ([gate, "NaN"], "must be within 0..=1"),
         (["--detection", "oracle"], "oracle pairs search every shift"),

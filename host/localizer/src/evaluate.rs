@@ -374,7 +374,7 @@ pub enum EvaluationError {
     #[error("no sequence to evaluate")]
     NoSequences,
     /// No sequence given is of the split asked for.
-    #[error("no sequence of the {0:?} split to evaluate")]
+    #[error("no sequence of the {0} split to evaluate")]
     NoSequenceOfSplit(Split),
     /// A sequence has no ground truth, which ATE needs.
     #[error("{0} has no ground truth (ts_meas.csv): ATE needs it")]
@@ -478,25 +478,25 @@ fn group(results: &[&SequenceResult]) -> GroupResult {
     }
 }
 
-/// Runs every method on every sequence (of `config.split`, if given), `config.jobs`
-/// sequences at a time; `progress` is told each sequence's name when it is done, and how
-/// many are run.
+/// The sequences of `split` (see [`groundenc_model::splits::Splits::holds`]), or all.
+pub fn in_split(sequences: &[NamedSequence], split: Option<Split>) -> Vec<&NamedSequence> {
+    sequences
+        .iter()
+        .filter(|s| split.is_none_or(|split| splits().holds(&s.name, split)))
+        .collect()
+}
+
+/// Runs every method on every sequence of [`in_split`] (`config.split`), `config.jobs`
+/// sequences at a time; `progress` is told each sequence's name when it is done.
 pub fn evaluate(
     sequences: &[NamedSequence],
     config: &EvaluationConfig,
-    progress: &(dyn Fn(&str, usize) + Sync),
+    progress: &(dyn Fn(&str) + Sync),
 ) -> Result<Evaluation, EvaluationError> {
     if sequences.is_empty() {
         return Err(EvaluationError::NoSequences);
     }
-    let sequences: Vec<&NamedSequence> = sequences
-        .iter()
-        .filter(|s| {
-            config
-                .split
-                .is_none_or(|split| splits().holds(&s.name, split))
-        })
-        .collect();
+    let sequences = in_split(sequences, config.split);
     if let Some(split) = config.split.filter(|_| sequences.is_empty()) {
         return Err(EvaluationError::NoSequenceOfSplit(split));
     }
@@ -526,7 +526,7 @@ pub fn evaluate(
                             let result =
                                 sequence_result(sequence, model.as_ref(), &config.localizer);
                             out.push((i, result));
-                            progress(&sequence.name, sequences.len());
+                            progress(&sequence.name);
                         }
                     },
                 )

@@ -30,6 +30,18 @@ pub enum Split {
     Test,
 }
 
+impl std::fmt::Display for Split {
+    /// Its name as `splits.toml` and the reports spell it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Split::Training => "training",
+            Split::Validation => "validation",
+            Split::Calibration => "calibration",
+            Split::Test => "test",
+        })
+    }
+}
+
 /// A simulated sequence of the calibration or the test split.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -549,3 +549,30 @@ fn on_a_linear_chain_a_removal_is_exact_at_once() {
     with.remove_factors(&[wrong]).unwrap();
     assert!(gap(&with, &without) < 1e-9, "{} off", gap(&with, &without));
 }
+
+#[test]
+fn the_lazy_step_is_the_eager_one() {
+    // With no wildfire threshold a back-substitution is exact, so bringing the step up to
+    // date after every update, or only when asked at the end, gives the same estimate: the
+    // relinearisation checks in between see the same step either way.
+    let params = || Isam2Params {
+        wildfire_threshold: 0.0,
+        ..Isam2Params::default()
+    };
+    let (mut eager, mut lazy) = (Isam2::new(params()), Isam2::new(params()));
+    let mut relinearized = 0;
+    for ((factors, values), (same, again)) in square_drive(200).into_iter().zip(square_drive(200)) {
+        relinearized += eager.update(factors, values).unwrap().relinearized;
+        eager.update_delta();
+        lazy.update(same, again).unwrap();
+    }
+    assert!(relinearized > 0, "the drive relinearises");
+    assert!(
+        lazy.update_delta() > 0,
+        "the lazy smoother still owed its step"
+    );
+    let (a, b) = (eager.calculate_estimate(), lazy.calculate_estimate());
+    for (key, value) in a.iter() {
+        assert_eq!(Some(value), b.get(key), "{key:?}");
+    }
+}

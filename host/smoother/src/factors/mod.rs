@@ -162,7 +162,8 @@ pub trait Factor: Send + Sync {
     }
 
     /// The whitened linearisation at `values` in information form, as elimination takes
-    /// it. Factors with fixed-size Jacobians override it to build it from them.
+    /// it. Between and prior factors override it to build it from their fixed-size
+    /// Jacobians.
     fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
         InformationForm::from_linear(&self.linearize(values)?)
     }

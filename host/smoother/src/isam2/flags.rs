@@ -28,6 +28,11 @@ impl Flags {
         self.on.get(i).copied().unwrap_or(false)
     }
 
+    /// What is marked, in the order it was.
+    pub fn marked(&self) -> &[usize] {
+        &self.marked
+    }
+
     /// True when nothing is marked.
     pub fn is_empty(&self) -> bool {
         self.marked.is_empty()
@@ -55,6 +60,7 @@ mod tests {
         assert!(flags.contains(7) && flags.contains(2) && !flags.contains(3));
         assert!(!flags.contains(1000));
         assert!(!flags.is_empty());
+        assert_eq!(flags.marked(), [7, 2]);
         flags.clear();
         assert!(flags.is_empty());
         assert!(!flags.contains(7) && !flags.contains(2));

@@ -51,7 +51,7 @@ pub enum Isam2Error {
     /// Elimination met a direction nothing constrains (a missing prior, say).
     #[error("indeterminate system: variable {0} is unconstrained in some direction (is a prior missing?)")]
     Indeterminate(Key),
-    /// A factor could not be evaluated.
+    /// A factor could not be evaluated or linearised.
     #[error(transparent)]
     Factor(#[from] FactorError),
     /// A query names a variable the smoother does not have.
@@ -200,6 +200,9 @@ struct Step {
     replaced: Flags,
     /// Variables whose step changed, during a back-substitution.
     changed: Flags,
+    /// Variables whose step reached their relinearisation threshold when it was written:
+    /// the only ones a relinearisation check need look at.
+    over_threshold: Flags,
 }
 
 /// Which variables an update relinearises.
@@ -248,8 +251,9 @@ impl Isam2 {
         }
     }
 
-    /// Adds `factors` and the initial values of the variables they introduce, and updates
-    /// the estimate. On error nothing changes.
+    /// Adds `factors` and the initial values of the variables they introduce, and
+    /// re-eliminates what they touch; the estimate follows when it is asked for. On error
+    /// the smoother holds what it held before.
     pub fn update(
         &mut self,
         factors: FactorGraph,
@@ -395,7 +399,8 @@ impl Isam2 {
         self.linear.truncate(checkpoint.factors);
     }
 
-    /// Relinearises, re-eliminates the affected top and back-substitutes.
+    /// Relinearises and re-eliminates the affected top; the step follows when it is asked
+    /// for.
     fn recalculate(
         &mut self,
         checkpoint: &Checkpoint,
@@ -413,15 +418,18 @@ impl Isam2 {
         let mut relinearized = Vec::new();
         if relinearize != Relinearize::None {
             self.update_delta();
-            for v in 0..checkpoint.variables {
+            let step = self.step.get_mut();
+            let candidates: Vec<usize> = match relinearize {
+                Relinearize::All => (0..checkpoint.variables).collect(),
+                _ => step.over_threshold.marked().to_vec(),
+            };
+            step.over_threshold.clear();
+            for v in candidates.into_iter().filter(|&v| v < checkpoint.variables) {
                 let threshold = match relinearize {
                     Relinearize::All => 0.0,
                     _ => self.relinearize_threshold[v],
                 };
-                if self.step.get_mut().delta[v]
-                    .iter()
-                    .any(|&x| x != 0.0 && x.abs() >= threshold)
-                {
+                if reaches(&step.delta[v], threshold) {
                     relinearized.push(v);
                 }
             }
@@ -462,7 +470,10 @@ impl Isam2 {
     fn restore(&mut self, undo: Vec<(usize, Variable, DVector<f64>)>) {
         for (v, value, delta) in undo {
             self.theta.insert(self.keys[v], value);
-            self.step.get_mut().delta[v] = delta;
+            let step = self.step.get_mut();
+            step.delta[v] = delta;
+            // It was over its threshold, and is again.
+            step.over_threshold.mark(v);
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
             }
@@ -699,7 +710,15 @@ impl Isam2 {
         retain_by(&mut self.keys, dead_var);
         retain_by(&mut self.dims, dead_var);
         retain_by(&mut self.relinearize_threshold, dead_var);
-        retain_by(&mut self.step.get_mut().delta, dead_var);
+        let step = self.step.get_mut();
+        retain_by(&mut step.delta, dead_var);
+        // The marks are by slot: made again over the renumbered ones.
+        step.over_threshold.clear();
+        for (v, d) in step.delta.iter().enumerate() {
+            if reaches(d, self.relinearize_threshold[v]) {
+                step.over_threshold.mark(v);
+            }
+        }
         retain_by(&mut self.var_clique, dead_var);
         retain_by(&mut self.var_factors, dead_var);
         for list in &mut self.var_factors {
@@ -756,6 +775,7 @@ impl Isam2 {
             delta,
             replaced,
             changed,
+            over_threshold,
         } = &mut *step_state;
         if replaced.is_empty() {
             return 0;
@@ -784,6 +804,11 @@ impl Isam2 {
                     changed.mark(v);
                 }
                 write_step(&clique.frontals, &step, delta);
+                for &v in &clique.frontals {
+                    if reaches(&delta[v], self.relinearize_threshold[v]) {
+                        over_threshold.mark(v);
+                    }
+                }
             }
             stack.extend_from_slice(&clique.children);
         }
@@ -1013,6 +1038,11 @@ fn retain_by<T>(items: &mut Vec<T>, dead: &[bool]) {
         i += 1;
         !dead[i - 1]
     });
+}
+
+/// Whether a step has a component that is not zero and reaches `threshold`.
+fn reaches(step: &DVector<f64>, threshold: f64) -> bool {
+    step.iter().any(|&x| x != 0.0 && x.abs() >= threshold)
 }
 
 /// Writes a clique's frontal step (stacked in frontal order) into `delta`.
