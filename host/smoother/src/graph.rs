@@ -2,7 +2,9 @@
 
 use std::collections::HashMap;
 
-use crate::factors::{validate, Factor, FactorError, LinearFactor};
+use crate::factors::{
+    checked_information, validate, Factor, FactorError, InformationForm, LinearFactor, Unusable,
+};
 use crate::values::{Key, Values};
 
 /// Why a graph cannot be solved.
@@ -25,6 +27,15 @@ pub enum GraphError {
     /// A variable no factor touches.
     #[error("indeterminate system: no factor constrains variable {0}")]
     Unconstrained(Key),
+}
+
+impl From<Unusable> for GraphError {
+    fn from(e: Unusable) -> Self {
+        match e {
+            Unusable::Factor(e) => GraphError::Factor(e),
+            Unusable::NotFinite(key) => GraphError::NotFinite(key),
+        }
+    }
 }
 
 /// Factors over keyed variables; the error is the sum of the factors' errors.
@@ -92,6 +103,19 @@ impl FactorGraph {
             return Err(GraphError::NotFinite(l.non_finite_key(values)));
         }
         Ok(linear)
+    }
+
+    /// Every factor linearised at `values` in information form, as the batch solver takes
+    /// it.
+    pub fn linearize_information(
+        &self,
+        values: &Values,
+    ) -> Result<Vec<InformationForm>, GraphError> {
+        let forms = self
+            .factors
+            .iter()
+            .map(|f| checked_information(f.as_ref(), values));
+        Ok(forms.collect::<Result<Vec<_>, _>>()?)
     }
 
     /// Checks that the problem can have a unique solution as far as its structure shows:

@@ -19,7 +19,7 @@ use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 use faer::{Conj, Side};
 use nalgebra::DVector;
 
-use crate::factors::LinearFactor;
+use crate::factors::InformationForm;
 use crate::values::{Key, Values};
 
 /// Why the linear step failed.
@@ -81,24 +81,31 @@ pub(crate) fn offsets(dims: impl Iterator<Item = usize>) -> Vec<usize> {
     out
 }
 
-/// Where each factor's Jacobian blocks go in δ: `(offset, dim)` per key, factor by factor,
-/// resolved once so that refilling the matrix needs no lookup.
+/// Where each factor's blocks go in δ: `(offset, dim)` per key, factor by factor, resolved
+/// once so that refilling the matrix needs no lookup. A factor's block of another dimension
+/// than its variable's is refused.
 fn block_positions(
     ordering: &Ordering,
-    factors: &[LinearFactor],
+    factors: &[InformationForm],
 ) -> Result<Vec<(usize, usize)>, LinearError> {
-    factors
-        .iter()
-        .flat_map(|lf| lf.keys.iter())
-        .map(|&k| ordering.get(k).ok_or(LinearError::UnknownKey(k)))
-        .collect()
+    let mut positions = Vec::new();
+    for f in factors {
+        for (k, &key) in f.keys.iter().enumerate() {
+            let (offset, dim) = ordering.get(key).ok_or(LinearError::UnknownKey(key))?;
+            if f.offsets[k + 1] - f.offsets[k] != dim {
+                return Err(LinearError::OtherFactors);
+            }
+            positions.push((offset, dim));
+        }
+    }
+    Ok(positions)
 }
 
 /// Each factor with its blocks' places in δ (`positions`, as [`block_positions`] gave them).
 fn with_blocks<'a>(
-    factors: &'a [LinearFactor],
+    factors: &'a [InformationForm],
     positions: &'a [(usize, usize)],
-) -> impl Iterator<Item = (&'a LinearFactor, &'a [(usize, usize)])> {
+) -> impl Iterator<Item = (&'a InformationForm, &'a [(usize, usize)])> {
     let mut at = 0;
     factors.iter().map(move |lf| {
         let blocks = &positions[at..at + lf.keys.len()];
@@ -108,26 +115,26 @@ fn with_blocks<'a>(
 }
 
 /// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
-/// same order), then every diagonal entry once more for damping. Each entry is a dot product
-/// of two Jacobian columns (column-major, so each a contiguous slice).
+/// same order), then every diagonal entry once more for damping.
 fn for_each_entry(
     positions: &[(usize, usize)],
-    factors: &[LinearFactor],
+    factors: &[InformationForm],
     total_dim: usize,
     lambda: f64,
     mut entry: impl FnMut(usize, usize, f64),
 ) {
-    for (lf, blocks) in with_blocks(factors, positions) {
-        for (ja, &(oa, da)) in lf.jacobians.iter().zip(blocks) {
-            for (jb, &(ob, db)) in lf.jacobians.iter().zip(blocks) {
+    for (f, blocks) in with_blocks(factors, positions) {
+        let n = f.linear.len();
+        for (&fa, &(oa, da)) in f.offsets.iter().zip(blocks) {
+            for (&fb, &(ob, db)) in f.offsets.iter().zip(blocks) {
                 if ob > oa {
                     continue;
                 }
                 for j in 0..db {
-                    let cb = jb.column(j);
+                    let column = &f.information[(fb + j) * n..(fb + j + 1) * n];
                     let first = if oa == ob { j } else { 0 };
                     for i in first..da {
-                        entry(oa + i, ob + j, ja.column(i).dot(&cb));
+                        entry(oa + i, ob + j, column[fa + i]);
                     }
                 }
             }
@@ -151,7 +158,7 @@ struct VariableGraph {
 impl VariableGraph {
     fn new(
         ordering: &Ordering,
-        factors: &[LinearFactor],
+        factors: &[InformationForm],
         positions: &[(usize, usize)],
     ) -> Result<Self, LinearError> {
         let mut variables: Vec<(usize, usize)> = ordering.offsets.values().copied().collect();
@@ -237,7 +244,7 @@ pub struct NormalEquations {
 
 impl NormalEquations {
     /// Analyses the structure of `factors` (linearised anywhere: only their keys matter).
-    pub fn new(ordering: Ordering, factors: &[LinearFactor]) -> Result<Self, LinearError> {
+    pub fn new(ordering: Ordering, factors: &[InformationForm]) -> Result<Self, LinearError> {
         let n = ordering.total_dim();
         let positions = block_positions(&ordering, factors)?;
         let graph = VariableGraph::new(&ordering, factors, &positions)?;
@@ -294,7 +301,7 @@ impl NormalEquations {
     /// factors `new` analysed, in its order (others are refused).
     pub fn solve(
         &mut self,
-        factors: &[LinearFactor],
+        factors: &[InformationForm],
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
         let keys = factors.iter().flat_map(|lf| lf.keys.iter().copied());
@@ -323,12 +330,11 @@ impl NormalEquations {
             )
             .map_err(|_| LinearError::NotPositiveDefinite)?;
         let mut rhs = Col::<f64>::zeros(n);
-        let blocks = factors
-            .iter()
-            .flat_map(|lf| lf.jacobians.iter().map(move |j| (j, &lf.error)));
-        for ((jacobian, error), &(offset, dim)) in blocks.zip(&self.positions) {
-            for i in 0..dim {
-                rhs[offset + i] -= jacobian.column(i).dot(error);
+        for (f, blocks) in with_blocks(factors, &self.positions) {
+            for (&fa, &(offset, dim)) in f.offsets.iter().zip(blocks) {
+                for i in 0..dim {
+                    rhs[offset + i] -= f.linear[fa + i];
+                }
             }
         }
         llt.solve_in_place_with_conj(

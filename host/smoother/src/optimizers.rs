@@ -112,7 +112,7 @@ pub fn optimize(
     let mut values = initial.clone();
     let initial_error = graph.error(&values)?;
     let mut error = initial_error;
-    let mut linear = graph.linearize(&values)?;
+    let mut linear = graph.linearize_information(&values)?;
     let mut system = NormalEquations::new(Ordering::from_values(&values), &linear)?;
     let mut lambda = match method {
         Method::GaussNewton => 0.0,
@@ -155,7 +155,7 @@ pub fn optimize(
                 }
             }
         }
-        linear = graph.linearize(&values)?;
+        linear = graph.linearize_information(&values)?;
     }
     Ok(Solution {
         values,

@@ -5,9 +5,47 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use nalgebra::{SMatrix, SVector};
 
-use super::{FactorError, LinearFactor};
+use super::{Factor, FactorError, LinearFactor};
 use crate::noise::NoiseModel;
-use crate::values::Key;
+use crate::values::{Key, Values};
+
+/// Why a factor's information form cannot be used.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Unusable {
+    /// The factor could not be linearised, or its blocks are not its variables'.
+    Factor(FactorError),
+    /// Its information is not finite; the variable to blame, as
+    /// [`LinearFactor::non_finite_key`] names it.
+    NotFinite(Key),
+}
+
+impl From<FactorError> for Unusable {
+    fn from(e: FactorError) -> Self {
+        Unusable::Factor(e)
+    }
+}
+
+/// `factor`'s information form at `values`, checked: its blocks are its variables'
+/// dimensions and it is finite.
+pub fn checked_information(
+    factor: &dyn Factor,
+    values: &Values,
+) -> Result<InformationForm, Unusable> {
+    let form = factor.linearize_information(values)?;
+    let dims = factor
+        .keys()
+        .iter()
+        .map(|&k| values.get(k).map_or(0, |v| v.dim()));
+    if form.offsets != crate::linear::offsets(dims) {
+        return Err(FactorError::BadLinearization(factor.keys()[0]).into());
+    }
+    if !form.is_finite() {
+        // Named by the Jacobians, which the information form mixes.
+        let linear = factor.linearize(values)?;
+        return Err(Unusable::NotFinite(linear.non_finite_key(values)));
+    }
+    Ok(form)
+}
 
 /// `½ δᵀ H δ + gᵀ δ` over `keys`, with `H = AᵀA` and `g = Aᵀb` of the whitened
 /// linearisation `‖A δ + b‖²`.
@@ -155,6 +193,54 @@ mod tests {
         let two_rows = [Matrix2x3::zeros()];
         assert!(
             InformationForm::from_fixed(&[Key(1)], Vector2::zeros(), two_rows, &three).is_none()
+        );
+    }
+
+    /// A factor on one Pose2 whose Jacobian has `columns` columns and whose error is `error`.
+    struct Shaped {
+        keys: [Key; 1],
+        noise: NoiseModel,
+        columns: usize,
+        error: f64,
+    }
+
+    impl Factor for Shaped {
+        fn keys(&self) -> &[Key] {
+            &self.keys
+        }
+        fn dim(&self) -> usize {
+            3
+        }
+        fn noise(&self) -> &NoiseModel {
+            &self.noise
+        }
+        fn evaluate(&self, _: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+            let jacobian = DMatrix::identity(3, self.columns);
+            Ok((DVector::repeat(3, self.error), vec![jacobian]))
+        }
+    }
+
+    #[test]
+    fn an_information_form_is_checked_against_its_variables() {
+        let mut values = Values::new();
+        values.insert(
+            Key(3),
+            crate::Variable::Pose2(crate::Pose2::new(0.0, 0.0, 0.0)),
+        );
+        let factor = |columns: usize, error: f64| Shaped {
+            keys: [Key(3)],
+            noise: NoiseModel::unit(3),
+            columns,
+            error,
+        };
+        assert!(checked_information(&factor(3, 1.0), &values).is_ok());
+        assert_eq!(
+            checked_information(&factor(2, 1.0), &values),
+            Err(Unusable::Factor(FactorError::BadLinearization(Key(3))))
+        );
+        assert_eq!(
+            checked_information(&factor(3, f64::NAN), &values),
+            Err(Unusable::NotFinite(Key(3)))
         );
     }
 

@@ -14,7 +14,7 @@ pub use between::BetweenFactor;
 pub use body_velocity::BodyVelocityFactor;
 pub use combined_imu::CombinedImuFactor;
 pub use ground_offset::GroundOffsetFactor;
-pub use information::InformationForm;
+pub use information::{checked_information, InformationForm, Unusable};
 pub use marginal::MarginalFactor;
 pub use prior::PriorFactor;
 

@@ -24,7 +24,7 @@ use std::collections::HashMap;
 use faer::Mat;
 use nalgebra::{DMatrix, DVector};
 
-use crate::factors::{Factor, FactorError};
+use crate::factors::{checked_information, Factor, FactorError, Unusable};
 use crate::graph::FactorGraph;
 use crate::values::{Key, Values};
 use crate::variables::Variable;
@@ -138,6 +138,15 @@ impl Default for Isam2Params {
             relinearize_threshold: RelinearizationThresholds::all(0.1),
             relinearize_skip: 10,
             wildfire_threshold: 0.001,
+        }
+    }
+}
+
+impl From<Unusable> for Isam2Error {
+    fn from(e: Unusable) -> Self {
+        match e {
+            Unusable::Factor(e) => Isam2Error::Factor(e),
+            Unusable::NotFinite(key) => Isam2Error::NotFinite(key),
         }
     }
 }
@@ -670,18 +679,7 @@ impl Isam2 {
         if self.linear[f].is_some() {
             return Ok(());
         }
-        let factor = &self.factors[f];
-        let form = factor.linearize_information(&self.theta)?;
-        let blocks = self.factor_vars[f].iter().map(|&v| self.dims[v]);
-        if form.offsets != crate::linear::offsets(blocks) {
-            let key = factor.keys()[0];
-            return Err(FactorError::BadLinearization(key).into());
-        }
-        if !form.is_finite() {
-            // Named by the Jacobians, which the information form mixes.
-            let linear = factor.linearize(&self.theta)?;
-            return Err(Isam2Error::NotFinite(linear.non_finite_key(&self.theta)));
-        }
+        let form = checked_information(self.factors[f].as_ref(), &self.theta)?;
         self.linear[f] = Some(HessianFactor::from_form(form, self.factor_vars[f].clone()));
         Ok(())
     }
