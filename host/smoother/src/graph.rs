@@ -10,7 +10,7 @@ use crate::values::{Key, Values};
 /// Why a graph cannot be solved.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GraphError {
-    /// A factor could not be evaluated.
+    /// A factor could not be evaluated or linearised.
     #[error(transparent)]
     Factor(#[from] FactorError),
     /// A part of the graph has no prior (no unary factor): its position is arbitrary.
@@ -221,6 +221,10 @@ mod tests {
         values.insert(Key(1), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));
         assert_eq!(
             graph.linearize(&values).err(),
+            Some(GraphError::NotFinite(Key(1)))
+        );
+        assert_eq!(
+            graph.linearize_information(&values).err(),
             Some(GraphError::NotFinite(Key(1)))
         );
     }

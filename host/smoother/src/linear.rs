@@ -37,6 +37,9 @@ pub enum LinearError {
     /// The factors solved are not those the system was analysed for.
     #[error("the factors are not those the system was built for")]
     OtherFactors,
+    /// A factor's information form is not shaped as its variables are.
+    #[error("a factor on variable {0} has blocks of other sizes than its variables'")]
+    BadBlocks(Key),
 }
 
 /// Where each variable's tangent lives in the stacked vector δ.
@@ -90,10 +93,18 @@ fn block_positions(
 ) -> Result<Vec<(usize, usize)>, LinearError> {
     let mut positions = Vec::new();
     for f in factors {
+        let n = f.linear.len();
+        let shaped = f.offsets.len() == f.keys.len() + 1
+            && f.offsets.last() == Some(&n)
+            && f.information.len() == n * n;
+        let first = f.keys.first().copied().unwrap_or(Key(0));
+        if !shaped {
+            return Err(LinearError::BadBlocks(first));
+        }
         for (k, &key) in f.keys.iter().enumerate() {
             let (offset, dim) = ordering.get(key).ok_or(LinearError::UnknownKey(key))?;
             if f.offsets[k + 1] - f.offsets[k] != dim {
-                return Err(LinearError::OtherFactors);
+                return Err(LinearError::BadBlocks(key));
             }
             positions.push((offset, dim));
         }
@@ -107,10 +118,10 @@ fn with_blocks<'a>(
     positions: &'a [(usize, usize)],
 ) -> impl Iterator<Item = (&'a InformationForm, &'a [(usize, usize)])> {
     let mut at = 0;
-    factors.iter().map(move |lf| {
-        let blocks = &positions[at..at + lf.keys.len()];
-        at += lf.keys.len();
-        (lf, blocks)
+    factors.iter().map(move |f| {
+        let blocks = &positions[at..at + f.keys.len()];
+        at += f.keys.len();
+        (f, blocks)
     })
 }
 
@@ -243,7 +254,8 @@ pub struct NormalEquations {
 }
 
 impl NormalEquations {
-    /// Analyses the structure of `factors` (linearised anywhere: only their keys matter).
+    /// Analyses the structure of `factors` (linearised anywhere: only their keys and block
+    /// sizes matter).
     pub fn new(ordering: Ordering, factors: &[InformationForm]) -> Result<Self, LinearError> {
         let n = ordering.total_dim();
         let positions = block_positions(&ordering, factors)?;
@@ -281,7 +293,7 @@ impl NormalEquations {
             ordering,
             keys: factors
                 .iter()
-                .flat_map(|lf| lf.keys.iter().copied())
+                .flat_map(|f| f.keys.iter().copied())
                 .collect(),
             positions,
             matrix: SparseColMat::new(pattern, vec![0.0; nnz]),
@@ -304,8 +316,10 @@ impl NormalEquations {
         factors: &[InformationForm],
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
-        let keys = factors.iter().flat_map(|lf| lf.keys.iter().copied());
-        if !keys.eq(self.keys.iter().copied()) {
+        let keys = factors.iter().flat_map(|f| f.keys.iter().copied());
+        if !keys.eq(self.keys.iter().copied())
+            || block_positions(&self.ordering, factors)? != self.positions
+        {
             return Err(LinearError::OtherFactors);
         }
         let n = self.ordering.total_dim();
@@ -348,5 +362,29 @@ impl NormalEquations {
             return Err(LinearError::NotPositiveDefinite);
         }
         Ok(delta)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::variables::{Pose2, Variable};
+
+    #[test]
+    fn a_form_shaped_otherwise_than_its_variables_is_refused() {
+        let mut values = Values::new();
+        values.insert(Key(1), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+        let form = |offsets: Vec<usize>, n: usize| InformationForm {
+            keys: vec![Key(1)],
+            offsets,
+            information: vec![0.0; n * n],
+            linear: vec![0.0; n],
+        };
+        let ordering = || Ordering::from_values(&values);
+        assert!(NormalEquations::new(ordering(), &[form(vec![0, 3], 3)]).is_ok());
+        for bad in [form(vec![0, 2], 2), form(vec![0, 3], 2), form(vec![0], 3)] {
+            let refused = NormalEquations::new(ordering(), &[bad]).err();
+            assert_eq!(refused, Some(LinearError::BadBlocks(Key(1))));
+        }
     }
 }

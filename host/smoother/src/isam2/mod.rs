@@ -428,6 +428,11 @@ impl Isam2 {
         if relinearize != Relinearize::None {
             self.update_delta();
             let step = self.step.get_mut();
+            debug_assert!(
+                (0..checkpoint.variables).all(|v| step.over_threshold.contains(v)
+                    || !reaches(&step.delta[v], self.relinearize_threshold[v])),
+                "a step that reached its threshold went unmarked"
+            );
             let candidates: Vec<usize> = match relinearize {
                 Relinearize::All => (0..checkpoint.variables).collect(),
                 _ => step.over_threshold.marked().to_vec(),
