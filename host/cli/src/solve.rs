@@ -158,7 +158,7 @@ fn incremental(args: &Args, problem: &G2oProblem, graph: &FactorGraph) -> Result
     for step in steps {
         let mut values = groundenc_smoother::Values::new();
         let cpu = thread_cpu_s();
-        values.insert(step.key, step.initial_value(|k| isam.estimate(k)));
+        values.insert_dyn(step.key, step.initial_value(|k| isam.estimate_dyn(k)));
         estimate_s += thread_cpu_s() - cpu;
         let key = step.key;
         let cpu = thread_cpu_s();

@@ -36,7 +36,7 @@ use groundenc_smoother::imu::{
 };
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::{NoiseModel, RobustKernel};
-use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
+use groundenc_smoother::{FactorGraph, Key, Pose3, Values};
 use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::ate::StampedPose;
@@ -948,24 +948,15 @@ impl<'m> Localizer<'m> {
     }
 
     fn pose(&self, k: usize) -> Option<Pose3> {
-        match self.isam.estimate(pose_key(k))? {
-            Variable::Pose3(p) => Some(p),
-            _ => None,
-        }
+        self.isam.estimate(pose_key(k))
     }
 
     fn velocity(&self, k: usize) -> Option<Vector3<f64>> {
-        match self.isam.estimate(velocity_key(k))? {
-            Variable::Velocity(v) => Some(v),
-            _ => None,
-        }
+        self.isam.estimate(velocity_key(k))
     }
 
     fn bias(&self, k: usize) -> Option<ImuBias> {
-        match self.isam.estimate(bias_key(k))? {
-            Variable::ImuBias(b) => Some(b),
-            _ => None,
-        }
+        self.isam.estimate(bias_key(k))
     }
 
     fn lever_arm(&self) -> Vector3<f64> {
@@ -1069,10 +1060,7 @@ impl<'m> Localizer<'m> {
             .keyframes
             .iter()
             .enumerate()
-            .filter_map(|(k, kf)| match estimate.get(pose_key(k)) {
-                Some(Variable::Pose3(p)) => Some(stamped(kf.time_s, p)),
-                _ => None,
-            })
+            .filter_map(|(k, kf)| Some(stamped(kf.time_s, estimate.get(pose_key(k))?)))
             .collect();
         Run {
             poses,

@@ -15,7 +15,7 @@ use crate::graph::FactorGraph;
 use crate::isam2::{Isam2, Isam2Error, Isam2Params, MarginalizationReport, UpdateReport};
 use crate::noise::{NoiseError, NoiseModel};
 use crate::values::{Key, Values};
-use crate::variables::{Pose3, Variable};
+use crate::variables::{AnyVariable, Pose3};
 
 /// Why a fixed-lag update was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -38,16 +38,26 @@ pub enum FixedLagError {
 
 /// A variable that left the smoother: its last estimate, and its marginal covariance (in
 /// its tangent space) when it was asked for.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Marginalized {
     /// The variable.
     pub key: Key,
     /// Its timestamp, s.
     pub time_s: f64,
     /// Its estimate when it left.
-    pub estimate: Variable,
+    pub estimate: Box<dyn AnyVariable>,
     /// Its marginal covariance then, for the keys named by `keep_covariance`.
     pub covariance: Option<DMatrix<f64>>,
+}
+
+// By hand: a derived comparison of the boxed estimate does not compile.
+impl PartialEq for Marginalized {
+    fn eq(&self, other: &Self) -> bool {
+        self.key == other.key
+            && self.time_s == other.time_s
+            && self.estimate.eq_dyn(other.estimate.as_ref())
+            && self.covariance == other.covariance
+    }
 }
 
 /// What one fixed-lag update did.
@@ -62,7 +72,7 @@ pub struct FixedLagReport {
 }
 
 /// The fixed-lag smoother's settings.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct FixedLagParams {
     /// iSAM2's.
     pub smoother: Isam2Params,
@@ -93,7 +103,7 @@ impl FixedLagSmoother {
     /// A smoother that keeps the variables of the last `params.lag_s` seconds.
     pub fn new(params: FixedLagParams) -> Self {
         Self {
-            smoother: Isam2::new(params.smoother),
+            smoother: Isam2::new(params.smoother.clone()),
             params,
             stamps: Vec::new(),
             keep_covariance: std::collections::HashSet::new(),
@@ -156,7 +166,7 @@ impl FixedLagSmoother {
     fn leaving(&self, key: Key, time_s: f64) -> Result<Marginalized, Isam2Error> {
         let estimate = self
             .smoother
-            .estimate(key)
+            .estimate_dyn(key)
             .ok_or(Isam2Error::UnknownVariable(key))?;
         let covariance = if self.keep_covariance.contains(&key) {
             Some(self.smoother.marginal_covariance(key)?)
@@ -200,7 +210,8 @@ pub fn closure_prior(
     z: &Pose3,
     z_covariance: &Matrix6<f64>,
 ) -> Option<Result<PriorFactor<Pose3>, NoiseError>> {
-    let (Variable::Pose3(pose), Some(covariance)) = (anchor.estimate, &anchor.covariance) else {
+    let (Some(pose), Some(covariance)) = (anchor.estimate.downcast::<Pose3>(), &anchor.covariance)
+    else {
         return None;
     };
     let covariance = Matrix6::from_iterator(covariance.iter().copied());
@@ -225,7 +236,7 @@ mod tests {
         let anchor = Marginalized {
             key: Key(1),
             time_s: 0.0,
-            estimate: Variable::Pose3(anchor_pose),
+            estimate: Box::new(anchor_pose),
             covariance: Some(covariance),
         };
         let ten_ahead = Pose3::new(UnitQuaternion::identity(), Vector3::new(10.0, 0.0, 0.0));
@@ -234,7 +245,7 @@ mod tests {
             .unwrap()
             .unwrap();
         let mut values = Values::new();
-        values.insert(Key(2), Variable::Pose3(anchor_pose.compose(&ten_ahead)));
+        values.insert(Key(2), anchor_pose.compose(&ten_ahead));
         assert!(
             prior.error(&values).unwrap() < 1e-20,
             "its mean is anchor · z"
@@ -242,19 +253,13 @@ mod tests {
         // The anchor turned by its yaw sigma moves the pose 10 m ahead sideways and turns
         // it alike: one sigma along the prior's own direction, half a unit of error …
         let turned = Pose3::exp(&nalgebra::Vector6::new(0.0, 0.0, yaw_sigma, 0.0, 0.0, 0.0));
-        values.insert(
-            Key(2),
-            Variable::Pose3(anchor_pose.compose(&turned).compose(&ten_ahead)),
-        );
+        values.insert(Key(2), anchor_pose.compose(&turned).compose(&ten_ahead));
         let along = 101.0 / (101.0 + 1e-6 / (yaw_sigma * yaw_sigma));
         assert!((prior.error(&values).unwrap() - 0.5 * along).abs() < 1e-6);
         // … while the same 0.1 m sideways without the turn is far off it.
         values.insert(
             Key(2),
-            Variable::Pose3(Pose3::new(
-                UnitQuaternion::identity(),
-                Vector3::new(15.0, 0.1, 0.0),
-            )),
+            Pose3::new(UnitQuaternion::identity(), Vector3::new(15.0, 0.1, 0.0)),
         );
         assert!(prior.error(&values).unwrap() > 25.0);
         let no_covariance = Marginalized {

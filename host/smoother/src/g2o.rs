@@ -9,11 +9,11 @@ use std::path::Path;
 
 use nalgebra::{DMatrix, Matrix3, Matrix6, Quaternion, UnitQuaternion, Vector3};
 
-use crate::factors::{BetweenFactor, FactorError, LieGroup, PriorFactor};
+use crate::factors::{BetweenFactor, FactorError, PriorFactor};
 use crate::graph::FactorGraph;
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
-use crate::variables::{Pose2, Pose3, Variable};
+use crate::variables::{AnyVariable, Pose2, Pose3, Variable};
 
 /// What is wrong at one line of a g2o file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -214,15 +214,17 @@ impl G2oProblem {
             match tag {
                 "VERTEX_SE2" | "VERTEX_SE3:QUAT" => {
                     let key = id(0)?;
-                    let variable = if tag == "VERTEX_SE2" {
-                        Variable::Pose2(Pose2::new(numbers[1], numbers[2], numbers[3]))
+                    let vertex = if tag == "VERTEX_SE2" {
+                        Vertex::Se2(Pose2::new(numbers[1], numbers[2], numbers[3]))
                     } else {
-                        Variable::Pose3(
-                            pose3(&numbers[1..8])
-                                .ok_or_else(|| err(G2oErrorKind::ZeroQuaternion))?,
-                        )
+                        let pose = pose3(&numbers[1..8]);
+                        Vertex::Se3(pose.ok_or_else(|| err(G2oErrorKind::ZeroQuaternion))?)
                     };
-                    if problem.values.insert(Key(key), variable).is_some() {
+                    if problem
+                        .values
+                        .insert_dyn(Key(key), vertex.boxed())
+                        .is_some()
+                    {
                         return Err(err(G2oErrorKind::DuplicateVertex(key)));
                     }
                 }
@@ -318,11 +320,11 @@ impl G2oProblem {
                 key,
                 factors: FactorGraph::new(),
                 odometry: None,
-                file_value: *value,
+                file_value: value.clone_dyn(),
             })
             .collect();
         if let (Some(first), Some(&key)) = (steps.first_mut(), keys.first()) {
-            add_prior(&mut first.factors, key, &first.file_value)?;
+            add_prior(&mut first.factors, key, first.file_value.as_ref())?;
         }
         for edge in &self.edges {
             let (from, to) = edge.vertices();
@@ -345,14 +347,14 @@ impl G2oProblem {
     /// vertex for velocities or biases: they are left out).
     pub fn write(&self, values: &Values, out: &mut impl Write) -> std::io::Result<()> {
         for (key, v) in values.iter() {
-            match v {
-                Variable::Pose2(p) => {
+            match Vertex::of(v) {
+                Some(Vertex::Se2(p)) => {
                     writeln!(out, "VERTEX_SE2 {} {} {} {}", key.0, p.t.x, p.t.y, p.theta)?
                 }
-                Variable::Pose3(p) => {
-                    writeln!(out, "VERTEX_SE3:QUAT {} {}", key.0, pose3_fields(p))?
+                Some(Vertex::Se3(p)) => {
+                    writeln!(out, "VERTEX_SE3:QUAT {} {}", key.0, pose3_fields(&p))?
                 }
-                Variable::Velocity(_) | Variable::ImuBias(_) => {}
+                None => {}
             }
         }
         for edge in &self.edges {
@@ -391,32 +393,30 @@ pub struct IncrementalStep {
     /// The odometry edge from the previous pose, if there is one.
     odometry: Option<IncrementalOdometry>,
     /// The pose's value in the file.
-    file_value: Variable,
+    file_value: Box<dyn AnyVariable>,
 }
 
 /// The previous pose and the relative pose from it to the new one.
 struct IncrementalOdometry {
     previous: Key,
-    relative: Variable,
+    relative: Vertex,
 }
 
 impl IncrementalStep {
     /// The new pose's initial value: the previous pose's current estimate composed with the
     /// odometry edge, or the file's value when there is no such edge or estimate.
-    pub fn initial_value(&self, estimate: impl Fn(Key) -> Option<Variable>) -> Variable {
-        let composed =
-            self.odometry
-                .as_ref()
-                .and_then(|o| match (estimate(o.previous)?, o.relative) {
-                    (Variable::Pose2(p), Variable::Pose2(m)) => {
-                        Some(Variable::Pose2(p.compose(&m)))
-                    }
-                    (Variable::Pose3(p), Variable::Pose3(m)) => {
-                        Some(Variable::Pose3(p.compose(&m)))
-                    }
-                    _ => None,
-                });
-        composed.unwrap_or(self.file_value)
+    pub fn initial_value(
+        &self,
+        estimate: impl Fn(Key) -> Option<Box<dyn AnyVariable>>,
+    ) -> Box<dyn AnyVariable> {
+        let composed = self.odometry.as_ref().and_then(|o| {
+            match (Vertex::of(estimate(o.previous)?.as_ref())?, o.relative) {
+                (Vertex::Se2(p), Vertex::Se2(m)) => Some(Vertex::Se2(p.compose(&m))),
+                (Vertex::Se3(p), Vertex::Se3(m)) => Some(Vertex::Se3(p.compose(&m))),
+                _ => None,
+            }
+        });
+        composed.map_or_else(|| self.file_value.clone(), Vertex::boxed)
     }
 }
 
@@ -429,14 +429,14 @@ impl G2oEdge {
     }
 
     /// The relative pose from `from` to `to` (`forward`), or back.
-    fn relative(&self, forward: bool) -> Variable {
+    fn relative(&self, forward: bool) -> Vertex {
         match self {
-            G2oEdge::Se2 { measured, .. } => Variable::Pose2(if forward {
+            G2oEdge::Se2 { measured, .. } => Vertex::Se2(if forward {
                 *measured
             } else {
                 measured.inverse()
             }),
-            G2oEdge::Se3 { measured, .. } => Variable::Pose3(if forward {
+            G2oEdge::Se3 { measured, .. } => Vertex::Se3(if forward {
                 *measured
             } else {
                 measured.inverse()
@@ -445,12 +445,38 @@ impl G2oEdge {
     }
 }
 
+/// A vertex's value: the two pose types g2o holds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Vertex {
+    Se2(Pose2),
+    Se3(Pose3),
+}
+
+impl Vertex {
+    /// `value` as a vertex, when it is a pose.
+    fn of(value: &dyn AnyVariable) -> Option<Vertex> {
+        let se2 = value.downcast().copied().map(Vertex::Se2);
+        se2.or_else(|| value.downcast().copied().map(Vertex::Se3))
+    }
+
+    fn boxed(self) -> Box<dyn AnyVariable> {
+        match self {
+            Vertex::Se2(p) => Box::new(p),
+            Vertex::Se3(p) => Box::new(p),
+        }
+    }
+}
+
 /// Adds GTSAM's unit-noise prior at `value` (poses only: a g2o file holds nothing else).
-fn add_prior(graph: &mut FactorGraph, key: Key, value: &Variable) -> Result<(), FactorError> {
-    match *value {
-        Variable::Pose2(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
-        Variable::Pose3(p) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
-        Variable::Velocity(_) | Variable::ImuBias(_) => Ok(()),
+fn add_prior(
+    graph: &mut FactorGraph,
+    key: Key,
+    value: &dyn AnyVariable,
+) -> Result<(), FactorError> {
+    match Vertex::of(value) {
+        Some(Vertex::Se2(p)) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(3))),
+        Some(Vertex::Se3(p)) => graph.add(PriorFactor::new(key, p, NoiseModel::unit(6))),
+        None => Ok(()),
     }
 }
 
@@ -473,7 +499,7 @@ fn add_edge(graph: &mut FactorGraph, edge: &G2oEdge) -> Result<(), FactorError> 
 }
 
 /// Adds `from⁻¹ · to = measured` with the (column-major, square) information matrix.
-fn add_between<G: LieGroup>(
+fn add_between<G: Variable>(
     graph: &mut FactorGraph,
     from: u64,
     to: u64,

@@ -121,7 +121,7 @@ impl FactorGraph {
     /// Checks that the problem can have a unique solution as far as its structure shows:
     /// finite values, every variable constrained, every connected part anchored by a prior.
     pub fn check_determined(&self, values: &Values) -> Result<(), GraphError> {
-        if let Some((key, _)) = values.iter().find(|(_, v)| !v.is_finite()) {
+        if let Some((key, _)) = values.iter().find(|(_, v)| !v.is_finite_dyn()) {
             return Err(GraphError::NotFinite(key));
         }
         let index: HashMap<Key, usize> = values
@@ -184,7 +184,7 @@ mod tests {
     use super::*;
     use crate::factors::{BetweenFactor, PriorFactor};
     use crate::noise::NoiseModel;
-    use crate::variables::{Pose2, Variable};
+    use crate::variables::Pose2;
 
     /// `from⁻¹ · to = pose`, unit noise.
     fn between(from: u64, to: u64, pose: Pose2) -> BetweenFactor<Pose2> {
@@ -217,8 +217,8 @@ mod tests {
         let pose = Pose2::new(1.0, 0.0, 0.0);
         graph.add(between(0, 1, pose)).unwrap();
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose2(pose));
-        values.insert(Key(1), Variable::Pose2(Pose2::new(f64::NAN, 0.0, 0.0)));
+        values.insert(Key(0), pose);
+        values.insert(Key(1), Pose2::new(f64::NAN, 0.0, 0.0));
         assert_eq!(
             graph.linearize(&values).err(),
             Some(GraphError::NotFinite(Key(1)))

@@ -368,12 +368,12 @@ impl NormalEquations {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::variables::{Pose2, Variable};
+    use crate::variables::Pose2;
 
     #[test]
     fn a_form_shaped_otherwise_than_its_variables_is_refused() {
         let mut values = Values::new();
-        values.insert(Key(1), Variable::Pose2(Pose2::new(0.0, 0.0, 0.0)));
+        values.insert(Key(1), Pose2::new(0.0, 0.0, 0.0));
         let form = |offsets: Vec<usize>, n: usize| InformationForm {
             keys: vec![Key(1)],
             offsets,

@@ -93,10 +93,10 @@ pub fn retract(values: &Values, ordering: &Ordering, delta: &DVector<f64>) -> Va
     let mut out = Values::new();
     for (key, v) in values.iter() {
         let moved = match ordering.get(key) {
-            Some((offset, dim)) => v.retract(&delta.as_slice()[offset..offset + dim]),
-            None => *v,
+            Some((offset, dim)) => v.retract_dyn(&delta.as_slice()[offset..offset + dim]),
+            None => v.clone_dyn(),
         };
-        out.insert(key, moved);
+        out.insert_dyn(key, moved);
     }
     out
 }

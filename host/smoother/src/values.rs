@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::fmt;
 
-use crate::variables::Variable;
+use crate::variables::{AnyVariable, Variable};
 
 /// A variable's name: GTSAM's layout, a character in the top byte and an index below it
 /// (`x17` is pose 17), or a bare number (g2o's vertex ids).
@@ -35,10 +35,10 @@ impl fmt::Display for Key {
     }
 }
 
-/// The current estimate of every variable, in key order.
+/// The current estimate of every variable, in key order, each of any [`Variable`] type.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Values {
-    map: BTreeMap<Key, Variable>,
+    map: BTreeMap<Key, Box<dyn AnyVariable>>,
 }
 
 impl Values {
@@ -48,18 +48,32 @@ impl Values {
     }
 
     /// Sets `key`'s value; returns the previous one.
-    pub fn insert(&mut self, key: Key, value: Variable) -> Option<Variable> {
+    pub fn insert<V: Variable>(&mut self, key: Key, value: V) -> Option<Box<dyn AnyVariable>> {
+        self.insert_dyn(key, Box::new(value))
+    }
+
+    /// Sets `key`'s value, of a type known only at run time; returns the previous one.
+    pub fn insert_dyn(
+        &mut self,
+        key: Key,
+        value: Box<dyn AnyVariable>,
+    ) -> Option<Box<dyn AnyVariable>> {
         self.map.insert(key, value)
     }
 
     /// Removes `key`; returns its value.
-    pub fn remove(&mut self, key: Key) -> Option<Variable> {
+    pub fn remove(&mut self, key: Key) -> Option<Box<dyn AnyVariable>> {
         self.map.remove(&key)
     }
 
-    /// `key`'s value.
-    pub fn get(&self, key: Key) -> Option<&Variable> {
-        self.map.get(&key)
+    /// `key`'s value when it is a `V`.
+    pub fn get<V: Variable>(&self, key: Key) -> Option<&V> {
+        self.get_dyn(key)?.downcast()
+    }
+
+    /// `key`'s value, of whatever type.
+    pub fn get_dyn(&self, key: Key) -> Option<&dyn AnyVariable> {
+        self.map.get(&key).map(|v| v.as_ref())
     }
 
     /// Number of variables.
@@ -73,8 +87,13 @@ impl Values {
     }
 
     /// Keys and values in key order.
-    pub fn iter(&self) -> impl Iterator<Item = (Key, &Variable)> {
-        self.map.iter().map(|(k, v)| (*k, v))
+    pub fn iter(&self) -> impl Iterator<Item = (Key, &dyn AnyVariable)> {
+        self.map.iter().map(|(k, v)| (*k, v.as_ref()))
+    }
+
+    /// Moves in every value of `other`, replacing any of the same key.
+    pub fn extend(&mut self, other: Values) {
+        self.map.extend(other.map);
     }
 
     /// True when `key` has a value.

@@ -7,7 +7,7 @@ use groundenc_smoother::fixed_lag::{FixedLagError, FixedLagParams, FixedLagSmoot
 use groundenc_smoother::isam2::{Isam2, Isam2Error, Isam2Params};
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
-use groundenc_smoother::{FactorGraph, Key, Pose2, Values, Variable};
+use groundenc_smoother::{FactorGraph, Key, Pose2, Pose3, Values};
 use nalgebra::Vector3;
 
 fn v(i: u64) -> Key {
@@ -47,15 +47,12 @@ fn linear_step(i: u64) -> (FactorGraph, Values) {
         }
     }
     let mut values = Values::new();
-    values.insert(v(i), Variable::Velocity(Vector3::new(i as f64, 0.0, 0.0)));
+    values.insert(v(i), Vector3::new(i as f64, 0.0, 0.0));
     (graph, values)
 }
 
-fn vector(value: Variable) -> Vector3<f64> {
-    match value {
-        Variable::Velocity(v) => v,
-        other => panic!("not a vector: {other:?}"),
-    }
+fn vector(value: Option<&Vector3<f64>>) -> Vector3<f64> {
+    *value.expect("a velocity")
 }
 
 fn params(lag_s: f64) -> FixedLagParams {
@@ -97,7 +94,7 @@ fn on_a_linear_chain_the_window_is_the_full_smoother_to_round_off() {
         );
         let theirs = full.calculate_best_estimate();
         for (key, value) in smoother.calculate_best_estimate().iter() {
-            let gap = (vector(*value) - vector(*theirs.get(key).unwrap())).norm();
+            let gap = (vector(value.downcast()) - vector(theirs.get(key))).norm();
             assert!(gap < 1e-9, "{key} off by {gap} at step {i}");
         }
         let (ours, theirs) = (
@@ -161,15 +158,12 @@ fn planar_step(i: u64, previous: Option<Pose2>) -> (FactorGraph, Values) {
     // A poor guess, so that both smoothers relinearise.
     let off = Pose2::new(0.3 * self::noise(i + 3), 0.3, 0.15 * self::noise(i + 5));
     let guess = previous.map_or(start, |p| p.compose(&z(i)).compose(&off));
-    values.insert(x(i), Variable::Pose2(guess));
+    values.insert(x(i), guess);
     (graph, values)
 }
 
-fn pose(value: Option<Variable>) -> Pose2 {
-    match value {
-        Some(Variable::Pose2(p)) => p,
-        other => panic!("not a pose: {other:?}"),
-    }
+fn pose(value: Option<Pose2>) -> Pose2 {
+    value.expect("a pose")
 }
 
 #[test]
@@ -180,7 +174,7 @@ fn on_a_nonlinear_drive_the_window_stays_at_the_optimum() {
         relinearize_threshold: groundenc_smoother::isam2::RelinearizationThresholds::all(0.01),
         ..Isam2Params::default()
     };
-    let mut full = Isam2::new(tight);
+    let mut full = Isam2::new(tight.clone());
     let mut window = FixedLagSmoother::new(FixedLagParams {
         smoother: tight,
         lag_s: 12.0,
@@ -190,9 +184,7 @@ fn on_a_nonlinear_drive_the_window_stays_at_the_optimum() {
         let previous = (i > 0).then(|| pose(full.estimate(x(i - 1))));
         let (graph, values) = planar_step(i, previous);
         all.extend(graph);
-        for (k, value) in values.iter() {
-            initial.insert(k, *value);
-        }
+        initial.extend(values);
         let (graph, values) = planar_step(i, previous);
         full.update(graph, values).unwrap();
         let (graph, values) = planar_step(i, previous);
@@ -271,7 +263,7 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
         ..Isam2Params::default()
     };
     let keyframes = 60;
-    let mut full = Isam2::new(fixed);
+    let mut full = Isam2::new(fixed.clone());
     let mut window = FixedLagSmoother::new(FixedLagParams {
         smoother: fixed,
         lag_s: 10.0,
@@ -301,7 +293,7 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
             w.smoother().len()
         );
         let (ours, theirs) = (w.smoother().estimate(drive::x(k)), f.estimate(drive::x(k)));
-        let (Some(Variable::Pose3(ours)), Some(Variable::Pose3(theirs))) = (ours, theirs) else {
+        let (Some(ours), Some(theirs)): (Option<Pose3>, Option<Pose3>) = (ours, theirs) else {
             panic!("no pose {k}");
         };
         let (ca, cb) = (
@@ -325,7 +317,7 @@ fn on_the_rigs_imu_chain_marginalising_is_exact_at_fixed_linearisation_points() 
 /// window.
 fn yaw_sigma_after(keyframes: u64, lag_s: Option<f64>) -> f64 {
     let params = Isam2Params::for_imu_chains();
-    let mut full = Isam2::new(params);
+    let mut full = Isam2::new(params.clone());
     let mut window = lag_s.map(|lag_s| {
         FixedLagSmoother::new(FixedLagParams {
             smoother: params,

@@ -271,7 +271,7 @@ use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
-use groundenc_smoother::{FactorGraph, Key, Pose3, Values, Variable};
+use groundenc_smoother::{FactorGraph, Key, Pose3, Values};
 use nalgebra::{DMatrix, UnitQuaternion};
 
 fn pose(s: &NavState) -> Pose3 {
@@ -285,18 +285,12 @@ fn perturbed_values(g: &Value) -> Values {
     let (si, pj) = (state(&g["state_i"]), &g["perturbed_j"]);
     let sj = state(pj);
     let mut values = Values::new();
-    values.insert(KEYS[0], Variable::Pose3(pose(&si)));
-    values.insert(KEYS[1], Variable::Velocity(si.v));
-    values.insert(KEYS[2], Variable::Pose3(pose(&sj)));
-    values.insert(KEYS[3], Variable::Velocity(sj.v));
-    values.insert(
-        KEYS[4],
-        Variable::ImuBias(bias(&g["bias_acc"], &g["bias_gyro"])),
-    );
-    values.insert(
-        KEYS[5],
-        Variable::ImuBias(bias(&pj["bias_acc"], &pj["bias_gyro"])),
-    );
+    values.insert(KEYS[0], pose(&si));
+    values.insert(KEYS[1], si.v);
+    values.insert(KEYS[2], pose(&sj));
+    values.insert(KEYS[3], sj.v);
+    values.insert(KEYS[4], bias(&g["bias_acc"], &g["bias_gyro"]));
+    values.insert(KEYS[5], bias(&pj["bias_acc"], &pj["bias_gyro"]));
     values
 }
 
@@ -320,14 +314,14 @@ fn the_combined_imu_factor_jacobians_match_numerical_differentiation() {
     let (_, analytic) = factor.evaluate(&values).unwrap();
     let h = 1e-6;
     for (k, key) in KEYS.iter().enumerate() {
-        let x = *values.get(*key).unwrap();
+        let x = values.get_dyn(*key).unwrap();
         let mut numeric = DMatrix::zeros(15, x.dim());
         for c in 0..x.dim() {
             let mut d = vec![0.0; x.dim()];
             let mut side = |s: f64| {
                 d[c] = s * h;
                 let mut v = values.clone();
-                v.insert(*key, x.retract(&d));
+                v.insert_dyn(*key, x.retract_dyn(&d));
                 factor.evaluate(&v).unwrap().0
             };
             let diff = side(1.0) - side(-1.0);
@@ -374,13 +368,13 @@ fn imu_problem() -> (FactorGraph, FactorGraph, Values, NavState) {
     let mut imu = FactorGraph::new();
     imu.add(CombinedImuFactor::new(KEYS, pim).unwrap()).unwrap();
     let mut values = perturbed_values(&g);
-    values.insert(KEYS[5], Variable::ImuBias(bi));
+    values.insert(KEYS[5], bi);
     (priors, imu, values, predicted)
 }
 
 /// State j of `values` is the predicted one.
 fn assert_state_j(values: &Values, predicted: &NavState) {
-    let Some(Variable::Pose3(xj)) = values.get(KEYS[2]) else {
+    let Some(xj) = values.get::<Pose3>(KEYS[2]) else {
         panic!("pose j")
     };
     assert!(
@@ -389,7 +383,7 @@ fn assert_state_j(values: &Values, predicted: &NavState) {
         xj.t,
         predicted.p
     );
-    let Some(Variable::Velocity(vj)) = values.get(KEYS[3]) else {
+    let Some(vj) = values.get::<Vector3<f64>>(KEYS[3]) else {
         panic!("velocity j")
     };
     assert!((vj - predicted.v).norm() < 1e-6);
@@ -422,7 +416,7 @@ fn isam2_estimates_poses_velocities_and_biases_step_by_step() {
         } else {
             &mut second
         };
-        target.insert(key, *value);
+        target.insert_dyn(key, value.clone_dyn());
     }
     isam.update(priors, first).unwrap();
     isam.update(imu, second).unwrap();

@@ -10,8 +10,9 @@ use groundenc_smoother::isam2::{
 use groundenc_smoother::linear::Ordering;
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
-use groundenc_smoother::{FactorGraph, Key, Pose2, Values, Variable};
+use groundenc_smoother::{FactorGraph, Key, Pose2, Values};
 use nalgebra::DMatrix;
+use nalgebra::Vector3;
 use std::path::Path;
 
 fn x(i: u64) -> Key {
@@ -28,7 +29,7 @@ fn replay(name: &str) -> (G2oProblem, FactorGraph, Isam2) {
     let mut isam = Isam2::new(Isam2Params::default());
     for step in problem.incremental_steps().unwrap() {
         let mut values = Values::new();
-        values.insert(step.key, step.initial_value(|k| isam.estimate(k)));
+        values.insert_dyn(step.key, step.initial_value(|k| isam.estimate_dyn(k)));
         isam.update(step.factors, values).unwrap();
     }
     (problem, graph, isam)
@@ -102,7 +103,7 @@ fn square_drive(poses: u64) -> Vec<(FactorGraph, Values)> {
         ))
         .unwrap();
     let mut values = Values::new();
-    values.insert(x(0), Variable::Pose2(truth));
+    values.insert(x(0), truth);
     steps.push((first, values));
     let mut path = vec![truth];
     for i in 1..poses {
@@ -128,7 +129,7 @@ fn square_drive(poses: u64) -> Vec<(FactorGraph, Values)> {
                 .unwrap();
         }
         let mut values = Values::new();
-        values.insert(x(i), Variable::Pose2(guess));
+        values.insert(x(i), guess);
         steps.push((factors, values));
     }
     steps
@@ -140,9 +141,7 @@ fn whole(poses: u64) -> (FactorGraph, Values) {
     let mut values = Values::new();
     for (factors, v) in square_drive(poses) {
         graph.extend(factors);
-        for (k, value) in v.iter() {
-            values.insert(k, *value);
-        }
+        values.extend(v);
     }
     (graph, values)
 }
@@ -193,10 +192,7 @@ fn each_update_re_eliminates_only_the_top_and_back_substitutes_only_what_changed
 fn relinearisation_thresholds_apply_per_variable_type() {
     let run = |threshold: f64| {
         let mut isam = Isam2::new(Isam2Params {
-            relinearize_threshold: RelinearizationThresholds {
-                pose2: threshold,
-                ..RelinearizationThresholds::all(0.0)
-            },
+            relinearize_threshold: RelinearizationThresholds::all(0.0).with::<Pose2>(threshold),
             relinearize_skip: 1,
             ..Isam2Params::default()
         });
@@ -283,7 +279,7 @@ fn between(a: u64, b: u64, dx: f64) -> FactorGraph {
 fn poses(keys: &[u64], x0: f64) -> Values {
     let mut v = Values::new();
     for &k in keys {
-        v.insert(x(k), Variable::Pose2(Pose2::new(x0, 0.0, 0.0)));
+        v.insert(x(k), Pose2::new(x0, 0.0, 0.0));
     }
     v
 }
@@ -379,7 +375,7 @@ impl groundenc_smoother::factors::Factor for FlatAtTheStep {
         values: &Values,
     ) -> Result<(nalgebra::DVector<f64>, Vec<DMatrix<f64>>), groundenc_smoother::factors::FactorError>
     {
-        let Some(Variable::Velocity(v)) = values.get(self.keys[0]) else {
+        let Some(v) = values.get::<Vector3<f64>>(self.keys[0]) else {
             panic!("the test gives a velocity");
         };
         let error = nalgebra::DVector::from_vec(vec![v.x - v.x.powi(3) / 3.0 - 1.0, v.y, v.z]);
@@ -407,13 +403,13 @@ fn a_relinearisation_that_leaves_the_system_indeterminate_is_skipped_not_fatal()
         })
         .unwrap();
     let mut values = Values::new();
-    values.insert(v, Variable::Velocity(nalgebra::Vector3::zeros()));
+    values.insert(v, nalgebra::Vector3::zeros());
     let first = isam.update(graph, values).unwrap();
     assert!(!first.relinearization_skipped);
     // The step is 1 in x: relinearising there leaves x unconstrained.
     let second = isam.update(FactorGraph::new(), Values::new()).unwrap();
     assert!(second.relinearization_skipped);
-    let Some(Variable::Velocity(estimate)) = isam.estimate(v) else {
+    let Some(estimate) = isam.estimate::<Vector3<f64>>(v) else {
         panic!("a velocity");
     };
     assert!((estimate.x - 1.0).abs() < 1e-12, "{estimate}");
@@ -438,8 +434,8 @@ fn a_removed_loop_closure_leaves_the_estimate_of_a_smoother_that_never_had_it() 
     let gap = |a: &Isam2, b: &Isam2| {
         let (a, b) = (a.calculate_best_estimate(), b.calculate_best_estimate());
         a.iter()
-            .map(|(k, v)| match (v, b.get(k)) {
-                (Variable::Pose2(p), Some(Variable::Pose2(q))) => (p.t - q.t).norm(),
+            .map(|(k, v)| match (v.downcast::<Pose2>(), b.get::<Pose2>(k)) {
+                (Some(p), Some(q)) => (p.t - q.t).norm(),
                 _ => panic!("poses"),
             })
             .fold(0.0, f64::max)
@@ -518,7 +514,7 @@ fn on_a_linear_chain_a_removal_is_exact_at_once() {
                 .unwrap();
         }
         let mut values = Values::new();
-        values.insert(v(i), Variable::Velocity(nalgebra::Vector3::zeros()));
+        values.insert(v(i), nalgebra::Vector3::zeros());
         (graph, values)
     };
     let (mut with, mut without) = (
@@ -539,10 +535,12 @@ fn on_a_linear_chain_a_removal_is_exact_at_once() {
     let gap = |a: &Isam2, b: &Isam2| {
         let (a, b) = (a.calculate_best_estimate(), b.calculate_best_estimate());
         a.iter()
-            .map(|(k, x)| match (x, b.get(k)) {
-                (Variable::Velocity(p), Some(Variable::Velocity(q))) => (p - q).norm(),
-                _ => panic!("vectors"),
-            })
+            .map(
+                |(k, x)| match (x.downcast::<Vector3<f64>>(), b.get::<Vector3<f64>>(k)) {
+                    (Some(p), Some(q)) => (p - q).norm(),
+                    _ => panic!("vectors"),
+                },
+            )
             .fold(0.0, f64::max)
     };
     assert!(gap(&with, &without) > 1.0);
@@ -573,6 +571,6 @@ fn the_lazy_step_is_the_eager_one() {
     );
     let (a, b) = (eager.calculate_estimate(), lazy.calculate_estimate());
     for (key, value) in a.iter() {
-        assert_eq!(Some(value), b.get(key), "{key:?}");
+        assert!(b.get_dyn(key).is_some_and(|v| v.eq_dyn(value)), "{key:?}");
     }
 }

@@ -44,9 +44,9 @@ impl Localizer<'_> {
                     ]),
                 ),
             );
-            values.insert(x, Variable::Pose3(pose));
-            values.insert(v, Variable::Velocity(velocity));
-            values.insert(b, Variable::ImuBias(bias));
+            values.insert(x, pose);
+            values.insert(v, velocity);
+            values.insert(b, bias);
         } else {
             let previous = &self.keyframes[k - 1];
             let pim = self.pim.clone().unwrap_or_else(|| {
@@ -113,9 +113,9 @@ impl Localizer<'_> {
                     ),
                 );
             }
-            values.insert(x, Variable::Pose3(predicted.0));
-            values.insert(v, Variable::Velocity(predicted.1));
-            values.insert(b, Variable::ImuBias(bias_i));
+            values.insert(x, predicted.0);
+            values.insert(v, predicted.1);
+            values.insert(b, bias_i);
         }
         add(
             &mut graph,

@@ -36,7 +36,7 @@ impl Localizer<'_> {
         let keys = [pose_key(from), pose_key(to.0)];
         let mut values = Values::new();
         for (k, key) in [from, to.0].into_iter().zip(keys) {
-            values.insert(key, Variable::Pose3(self.pose(k)?));
+            values.insert(key, self.pose(k)?);
         }
         let offset = GroundOffsetFactor::new(
             keys[0],

@@ -59,9 +59,7 @@ pub fn state(smoother: &Isam2, k: u64) -> (Pose3, Vector3<f64>, ImuBias) {
         smoother.estimate(v(k)),
         smoother.estimate(b(k)),
     ) {
-        (Some(Variable::Pose3(p)), Some(Variable::Velocity(v)), Some(Variable::ImuBias(b))) => {
-            (p, v, b)
-        }
+        (Some(p), Some(v), Some(b)) => (p, v, b),
         other => panic!("keyframe {k} is not in the smoother: {other:?}"),
     }
 }
@@ -213,9 +211,9 @@ impl Drive {
                     sigmas(&[0.05, 0.05, 0.05, 0.005, 0.005, 0.005]),
                 ))
                 .expect("a prior");
-            values.insert(x(0), Variable::Pose3(start));
-            values.insert(v(0), Variable::Velocity(self.vel));
-            values.insert(b(0), Variable::ImuBias(zero));
+            values.insert(x(0), start);
+            values.insert(v(0), self.vel);
+            values.insert(b(0), zero);
         } else {
             let (pose_i, vel_i, bias_i) = previous.expect("the previous keyframe's estimate");
             let mut pim = PreintegratedCombinedMeasurements::new(self.params.clone(), bias_i);
@@ -249,13 +247,13 @@ impl Drive {
                 .expect("a wheel factor");
             values.insert(
                 x(k),
-                Variable::Pose3(Pose3::new(
+                Pose3::new(
                     UnitQuaternion::from_rotation_matrix(&predicted.rot),
                     predicted.p,
-                )),
+                ),
             );
-            values.insert(v(k), Variable::Velocity(predicted.v));
-            values.insert(b(k), Variable::ImuBias(bias_i));
+            values.insert(v(k), predicted.v);
+            values.insert(b(k), bias_i);
         }
         let speed = self.vel.norm() + self.gaussian(0.02);
         graph

@@ -16,7 +16,7 @@ use groundenc_smoother::fixed_lag::{
     closure_prior, FixedLagError, FixedLagParams, FixedLagSmoother, Marginalized,
 };
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
-use groundenc_smoother::{Key, Pose3, Variable};
+use groundenc_smoother::{Key, Pose3};
 use serde_json::json;
 
 #[derive(Clone, Copy, PartialEq, ValueEnum)]
@@ -115,8 +115,8 @@ impl Smoother {
                 let report = smoother.update(factors, values, &stamps)?;
                 let mut left = Vec::new();
                 for m in report.marginalized {
-                    if let Variable::Pose3(p) = m.estimate {
-                        left.push((m.key.index(), p));
+                    if let Some(p) = m.estimate.downcast::<Pose3>() {
+                        left.push((m.key.index(), *p));
                     }
                     if m.covariance.is_some() {
                         anchors.insert(m.key, m);
@@ -220,7 +220,7 @@ fn main() -> std::process::ExitCode {
             at_lag_m2 += (pose.t - t.t).norm_squared();
         }
         if let (Smoother::Full(s), Some(past)) = (&smoother, k.checked_sub(lag_keyframes)) {
-            if let Some(Variable::Pose3(p)) = s.estimate(x(past)) {
+            if let Some(p) = s.estimate::<Pose3>(x(past)) {
                 at_lag_m2 += (p.t - truth[&past].t).norm_squared();
             }
         }
@@ -257,8 +257,8 @@ fn main() -> std::process::ExitCode {
         }
     }
     for (k, t) in &truth {
-        match smoother.isam2().estimate(x(*k)) {
-            Some(Variable::Pose3(p)) => {
+        match smoother.isam2().estimate::<Pose3>(x(*k)) {
+            Some(p) => {
                 squared_m2 += (p.t - t.t).norm_squared();
                 if *k + lag_keyframes >= keyframes {
                     at_lag_m2 += (p.t - t.t).norm_squared();

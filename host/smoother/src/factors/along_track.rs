@@ -101,7 +101,6 @@ pub(super) fn sensor_offset(
 mod tests {
     use super::*;
     use crate::factors::assert_jacobians_match;
-    use crate::variables::Variable;
     use nalgebra::{Vector3, Vector6};
 
     #[test]
@@ -109,11 +108,11 @@ mod tests {
         let mut values = Values::new();
         values.insert(
             Key(0),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5))),
+            Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5)),
         );
         values.insert(
             Key(1),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.2, 0.1, 0.9, 1.8, 2.4, 0.4))),
+            Pose3::exp(&Vector6::new(0.2, 0.1, 0.9, 1.8, 2.4, 0.4)),
         );
         for lever_arm in [Vector3::zeros(), Vector3::new(0.4, -0.1, 0.3)] {
             let f = AlongTrackFactor::new(
@@ -138,10 +137,10 @@ mod tests {
             0.0,
             0.0,
         ));
-        values.insert(Key(0), Variable::Pose3(heading));
+        values.insert(Key(0), heading);
         // One metre along world y is one metre along the first pose's x (it faces +y).
         let ahead = Pose3::new(heading.rot, nalgebra::Vector3::new(0.0, 1.0, 0.0));
-        values.insert(Key(1), Variable::Pose3(ahead));
+        values.insert(Key(1), ahead);
         let f = AlongTrackFactor::new(Key(0), Key(1), 0.8, NoiseModel::unit(1));
         let (e, _) = f.evaluate(&values).unwrap();
         assert!((e[0] - 0.2).abs() < 1e-12);
@@ -152,7 +151,7 @@ mod tests {
         // Two bodies facing each other 1 m apart, each with its sensor 0.3 m ahead: the
         // sensors are 0.4 m apart.
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose3(Pose3::identity()));
+        values.insert(Key(0), Pose3::identity());
         let facing_back = Pose3::new(
             nalgebra::UnitQuaternion::from_axis_angle(
                 &nalgebra::Vector3::z_axis(),
@@ -160,7 +159,7 @@ mod tests {
             ),
             nalgebra::Vector3::new(1.0, 0.0, 0.0),
         );
-        values.insert(Key(1), Variable::Pose3(facing_back));
+        values.insert(Key(1), facing_back);
         let f = AlongTrackFactor::new(Key(0), Key(1), 0.0, NoiseModel::unit(1))
             .with_lever_arm(Vector3::new(0.3, 0.0, 0.0));
         let (e, _) = f.evaluate(&values).unwrap();

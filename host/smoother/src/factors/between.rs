@@ -2,9 +2,10 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm, LieGroup};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
+use crate::variables::Variable;
 
 /// A measured relative pose between two variables.
 pub struct BetweenFactor<G> {
@@ -13,7 +14,7 @@ pub struct BetweenFactor<G> {
     noise: NoiseModel,
 }
 
-impl<G: LieGroup> BetweenFactor<G> {
+impl<G: Variable> BetweenFactor<G> {
     /// `from⁻¹ · to` should be `measured`, with `noise`.
     pub fn new(from: Key, to: Key, measured: G, noise: NoiseModel) -> Self {
         Self {
@@ -29,7 +30,7 @@ impl<G: LieGroup> BetweenFactor<G> {
     }
 }
 
-impl<G: LieGroup> Factor for BetweenFactor<G> {
+impl<G: Variable> Factor for BetweenFactor<G> {
     fn keys(&self) -> &[Key] {
         &self.keys
     }
@@ -64,7 +65,7 @@ impl<G: LieGroup> Factor for BetweenFactor<G> {
     }
 }
 
-impl<G: LieGroup> BetweenFactor<G> {
+impl<G: Variable> BetweenFactor<G> {
     /// The error and its Jacobians, at their fixed size.
     fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 2]), FactorError> {
         let x1: G = value_of(values, self.keys[0])?;
@@ -82,21 +83,21 @@ impl<G: LieGroup> BetweenFactor<G> {
 mod tests {
     use super::*;
     use crate::factors::numerical_jacobians;
-    use crate::variables::{Pose2, Pose3, Variable};
+    use crate::variables::{Pose2, Pose3};
     use nalgebra::{Vector3, Vector6};
 
     #[test]
     fn between_jacobians_match_numerical_differentiation() {
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose2(Pose2::new(1.0, 2.0, 2.5)));
-        values.insert(Key(1), Variable::Pose2(Pose2::new(-1.0, 0.5, -2.9)));
+        values.insert(Key(0), Pose2::new(1.0, 2.0, 2.5));
+        values.insert(Key(1), Pose2::new(-1.0, 0.5, -2.9));
         values.insert(
             Key(2),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0))),
+            Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0)),
         );
         values.insert(
             Key(3),
-            Variable::Pose3(Pose3::exp(&Vector6::new(-2.0, 0.5, 0.9, -1.0, 0.0, 2.0))),
+            Pose3::exp(&Vector6::new(-2.0, 0.5, 0.9, -1.0, 0.0, 2.0)),
         );
         let f2 = BetweenFactor::new(
             Key(0),
@@ -122,8 +123,8 @@ mod tests {
     #[test]
     fn a_wrong_variable_type_is_a_clear_error() {
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose2(Pose2::identity()));
-        values.insert(Key(1), Variable::Pose3(Pose3::identity()));
+        values.insert(Key(0), Pose2::identity());
+        values.insert(Key(1), Pose3::identity());
         let f = BetweenFactor::new(Key(0), Key(1), Pose2::identity(), NoiseModel::unit(3));
         let err = f.evaluate(&values).unwrap_err();
         assert_eq!(

@@ -72,7 +72,6 @@ impl Factor for BodyVelocityFactor {
 mod tests {
     use super::*;
     use crate::factors::assert_jacobians_match;
-    use crate::variables::Variable;
     use nalgebra::Vector6;
 
     #[test]
@@ -80,9 +79,9 @@ mod tests {
         let mut values = Values::new();
         values.insert(
             Key(0),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5))),
+            Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5)),
         );
-        values.insert(Key(1), Variable::Velocity(Vector3::new(0.4, -0.2, 0.05)));
+        values.insert(Key(1), Vector3::new(0.4, -0.2, 0.05));
         let f = BodyVelocityFactor::new(
             Key(0),
             Key(1),
@@ -103,8 +102,8 @@ mod tests {
             0.0,
             0.0,
         ));
-        values.insert(Key(0), Variable::Pose3(facing_y));
-        values.insert(Key(1), Variable::Velocity(Vector3::new(0.0, 0.8, 0.0)));
+        values.insert(Key(0), facing_y);
+        values.insert(Key(1), Vector3::new(0.0, 0.8, 0.0));
         let f = BodyVelocityFactor::new(
             Key(0),
             Key(1),

@@ -68,7 +68,6 @@ impl Factor for GroundOffsetFactor {
 mod tests {
     use super::*;
     use crate::factors::assert_jacobians_match;
-    use crate::variables::Variable;
     use nalgebra::Vector6;
 
     #[test]
@@ -76,11 +75,11 @@ mod tests {
         let mut values = Values::new();
         values.insert(
             Key(0),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5))),
+            Pose3::exp(&Vector6::new(0.1, -0.3, 0.7, 1.0, 2.0, 0.5)),
         );
         values.insert(
             Key(1),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.2, 0.1, 2.9, 1.8, 2.4, 0.4))),
+            Pose3::exp(&Vector6::new(0.2, 0.1, 2.9, 1.8, 2.4, 0.4)),
         );
         let f = GroundOffsetFactor::new(
             Key(0),
@@ -95,12 +94,12 @@ mod tests {
     #[test]
     fn a_pose_ahead_and_to_the_left_has_that_offset() {
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose3(Pose3::identity()));
+        values.insert(Key(0), Pose3::identity());
         let b = Pose3::new(
             nalgebra::UnitQuaternion::identity(),
             Vector3::new(0.5, 0.2, 0.0),
         );
-        values.insert(Key(1), Variable::Pose3(b));
+        values.insert(Key(1), b);
         let f = GroundOffsetFactor::new(
             Key(0),
             Key(1),

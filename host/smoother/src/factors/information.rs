@@ -35,7 +35,7 @@ pub fn checked_information(
     let dims = factor
         .keys()
         .iter()
-        .map(|&k| values.get(k).map_or(0, |v| v.dim()));
+        .map(|&k| values.get_dyn(k).map_or(0, |v| v.dim()));
     if form.offsets != crate::linear::offsets(dims) {
         return Err(FactorError::BadLinearization(factor.keys()[0]).into());
     }
@@ -223,10 +223,7 @@ mod tests {
     #[test]
     fn an_information_form_is_checked_against_its_variables() {
         let mut values = Values::new();
-        values.insert(
-            Key(3),
-            crate::Variable::Pose2(crate::Pose2::new(0.0, 0.0, 0.0)),
-        );
+        values.insert(Key(3), crate::Pose2::new(0.0, 0.0, 0.0));
         let factor = |columns: usize, error: f64| Shaped {
             keys: [Key(3)],
             noise: NoiseModel::unit(3),

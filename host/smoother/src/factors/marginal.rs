@@ -5,11 +5,10 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, SymmetricEigen, Vector3};
 
-use super::{value_of, Dense, Factor, FactorError, LieGroup};
-use crate::imu::ImuBias;
+use super::{value_of, Factor, FactorError};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
-use crate::variables::{so3, Pose2, Pose3, Variable};
+use crate::variables::{so3, AnyVariable, Pose3};
 
 /// The Gaussian that marginalised variables left on their neighbours, in square-root form
 /// about the linearisation point it was computed at.
@@ -22,7 +21,7 @@ use crate::variables::{so3, Pose2, Pose3, Variable};
 pub struct MarginalFactor {
     keys: Vec<Key>,
     /// Where it was linearised, one value per key.
-    origins: Vec<Variable>,
+    origins: Vec<Box<dyn AnyVariable>>,
     /// For a velocity kept in a pose's body frame, that pose's index in `keys`.
     frames: Vec<Option<usize>>,
     /// `R`, its columns in the keys' order.
@@ -39,7 +38,7 @@ impl MarginalFactor {
     /// constrains nothing.
     pub fn from_information(
         keys: Vec<Key>,
-        origins: Vec<Variable>,
+        origins: Vec<Box<dyn AnyVariable>>,
         information: DMatrix<f64>,
         linear: &DVector<f64>,
         body_velocities: &[(Key, Key)],
@@ -49,7 +48,7 @@ impl MarginalFactor {
             .map(|k| {
                 let pose = body_velocities.iter().find(|(v, _)| v == k)?.1;
                 let j = keys.iter().position(|&p| p == pose)?;
-                matches!(origins[j], Variable::Pose3(_)).then_some(j)
+                origins[j].downcast::<Pose3>().is_some().then_some(j)
             })
             .collect();
         // δ_body = T δ_nav: the quadratic in the body chart is T⁻ᵀ H T⁻¹, its gradient T⁻ᵀ g.
@@ -89,21 +88,21 @@ impl MarginalFactor {
 }
 
 /// Where each key's tangent block starts, and the total.
-fn offsets(origins: &[Variable]) -> Vec<usize> {
-    crate::linear::offsets(origins.iter().map(Variable::dim))
+fn offsets(origins: &[Box<dyn AnyVariable>]) -> Vec<usize> {
+    crate::linear::offsets(origins.iter().map(|o| o.dim()))
 }
 
 /// The Jacobian at the origins of the body chart in the navigation one:
 /// `δ(Rᵀv) = Rᵀ δv + [Rᵀv]× δθ` for a velocity kept in its pose's frame, the identity
 /// elsewhere.
-fn body_chart(origins: &[Variable], frames: &[Option<usize>]) -> DMatrix<f64> {
+fn body_chart(origins: &[Box<dyn AnyVariable>], frames: &[Option<usize>]) -> DMatrix<f64> {
     let at = offsets(origins);
     let mut t = DMatrix::identity(at[at.len() - 1], at[at.len() - 1]);
     for (k, frame) in frames.iter().enumerate() {
-        let (Some(j), Variable::Velocity(v)) = (frame, &origins[k]) else {
+        let (Some(j), Some(v)) = (frame, origins[k].downcast::<Vector3<f64>>()) else {
             continue;
         };
-        let Variable::Pose3(pose) = &origins[*j] else {
+        let Some(pose) = origins[*j].downcast::<Pose3>() else {
             continue;
         };
         let rt = rotation(pose).transpose();
@@ -141,9 +140,10 @@ impl Factor for MarginalFactor {
             .collect();
         for (k, (&key, origin)) in self.keys.iter().zip(&self.origins).enumerate() {
             let block = self.r.columns(at[k], origin.dim());
-            match (self.frames[k], origin) {
-                (Some(j), Variable::Velocity(v0)) => {
-                    let (Variable::Pose3(pose0), pose_key) = (&self.origins[j], self.keys[j])
+            match (self.frames[k], origin.downcast::<Vector3<f64>>()) {
+                (Some(j), Some(v0)) => {
+                    let (Some(pose0), pose_key) =
+                        (self.origins[j].downcast::<Pose3>(), self.keys[j])
                     else {
                         unreachable!("a frame is a pose");
                     };
@@ -158,7 +158,7 @@ impl Factor for MarginalFactor {
                     rotation_columns += turn;
                 }
                 _ => {
-                    let (delta, j) = local(origin, values, key)?;
+                    let (delta, j) = local(origin.as_ref(), values, key)?;
                     error += block * &delta;
                     jacobians[k] += block * j;
                 }
@@ -170,32 +170,23 @@ impl Factor for MarginalFactor {
 
 /// `log(origin⁻¹ x)` for the value of `key`, and its Jacobian in `x` (as a prior's).
 fn local(
-    origin: &Variable,
+    origin: &dyn AnyVariable,
     values: &Values,
     key: Key,
 ) -> Result<(DVector<f64>, DMatrix<f64>), FactorError> {
-    fn of<G: LieGroup>(
-        origin: &G,
-        values: &Values,
-        key: Key,
-    ) -> Result<(DVector<f64>, DMatrix<f64>), FactorError> {
-        let x: G = value_of(values, key)?;
-        let delta = origin.inverse().compose(&x).log();
-        let j = G::right_jacobian_inverse(&delta);
-        Ok((delta.dynamic_vector(), j.dynamic()))
-    }
-    match origin {
-        Variable::Pose2(p) => of::<Pose2>(p, values, key),
-        Variable::Pose3(p) => of::<Pose3>(p, values, key),
-        Variable::Velocity(v) => of::<Vector3<f64>>(v, values, key),
-        Variable::ImuBias(b) => of::<ImuBias>(b, values, key),
-    }
+    let x = values.get_dyn(key).ok_or(FactorError::MissingValue(key))?;
+    origin.local_dyn(x).ok_or(FactorError::WrongType {
+        key,
+        found: x.kind(),
+        expected: origin.kind(),
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::factors::assert_jacobians_match;
+    use crate::variables::Variable;
     use nalgebra::Vector6;
 
     /// A rank-deficient Gaussian over a pose and a velocity: 9 variables, 5 directions.
@@ -214,8 +205,8 @@ mod tests {
 
     fn values(pose: Pose3, velocity: Vector3<f64>) -> Values {
         let mut values = Values::new();
-        values.insert(Key(1), Variable::Pose3(pose));
-        values.insert(Key(2), Variable::Velocity(velocity));
+        values.insert(Key(1), pose);
+        values.insert(Key(2), velocity);
         values
     }
 
@@ -226,7 +217,7 @@ mod tests {
         let pairs = if body { vec![(Key(2), Key(1))] } else { vec![] };
         MarginalFactor::from_information(
             vec![Key(1), Key(2)],
-            vec![Variable::Pose3(pose), Variable::Velocity(velocity)],
+            vec![Box::new(pose), Box::new(velocity)],
             h,
             &g,
             &pairs,
@@ -262,7 +253,7 @@ mod tests {
         assert_jacobians_match(&f, &far);
         assert!(MarginalFactor::from_information(
             vec![Key(2)],
-            vec![Variable::Velocity(velocity)],
+            vec![Box::new(velocity)],
             DMatrix::zeros(3, 3),
             &DVector::zeros(3),
             &[],
@@ -304,7 +295,7 @@ mod tests {
         let rotate = |v: Vector3<f64>| yaw.rot * v;
         let spun = values(yaw.compose(&pose), rotate(velocity));
         let velocity_only = |f: &MarginalFactor, values: &Values| {
-            let (delta_pose, _) = local(&f.origins[0], values, Key(1)).unwrap();
+            let (delta_pose, _) = local(f.origins[0].as_ref(), values, Key(1)).unwrap();
             let mut e = f.evaluate(values).unwrap().0;
             e -= f.r.columns(0, 6) * delta_pose;
             e

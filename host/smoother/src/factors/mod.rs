@@ -18,13 +18,11 @@ pub use information::{checked_information, InformationForm, Unusable};
 pub use marginal::MarginalFactor;
 pub use prior::PriorFactor;
 
-use std::ops::{Mul, Neg};
-
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, SMatrix, SVector, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
-use crate::variables::{Pose2, Pose3, Variable};
+use crate::variables::Variable;
 
 /// Why a factor could not be evaluated.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -105,7 +103,7 @@ impl LinearFactor {
     /// The variable to name when it is not finite: the first whose value at `values` is not
     /// finite, else the first whose Jacobian is not, else its first (the error alone is not).
     pub fn non_finite_key(&self, values: &Values) -> Key {
-        let bad_value = |k: &Key| values.get(*k).is_some_and(|v| !v.is_finite());
+        let bad_value = |k: &Key| values.get_dyn(*k).is_some_and(|v| !v.is_finite_dyn());
         let bad_jacobian = |(_, j): &(&Key, &DMatrix<f64>)| j.iter().any(|v| !v.is_finite());
         self.keys
             .iter()
@@ -169,31 +167,6 @@ pub trait Factor: Send + Sync {
     }
 }
 
-/// The Lie-group operations the pose factors need, for Pose2 and Pose3 alike, at fixed size
-/// (a factor's maths allocates nothing until its result).
-pub trait LieGroup: Copy + Send + Sync + 'static {
-    /// Tangent dimension.
-    const DIM: usize;
-    /// Name, for errors.
-    const NAME: &'static str;
-    /// A tangent vector.
-    type Tangent: Dense;
-    /// A linear map of the tangent space (an adjoint, a Jacobian).
-    type TangentMap: Dense + Mul<Output = Self::TangentMap> + Neg<Output = Self::TangentMap>;
-    /// `self · other`.
-    fn compose(&self, other: &Self) -> Self;
-    /// `self⁻¹`.
-    fn inverse(&self) -> Self;
-    /// Logarithm map.
-    fn log(&self) -> Self::Tangent;
-    /// Adjoint matrix.
-    fn adjoint(&self) -> Self::TangentMap;
-    /// Inverse right Jacobian at tangent `xi`.
-    fn right_jacobian_inverse(xi: &Self::Tangent) -> Self::TangentMap;
-    /// The value of this type stored in `variable`.
-    fn from_variable(variable: &Variable) -> Option<Self>;
-}
-
 /// A fixed-size matrix or vector, stored by a [`LinearFactor`] as a dynamic one.
 pub trait Dense: Copy {
     /// As a dynamic matrix.
@@ -202,6 +175,8 @@ pub trait Dense: Copy {
     fn dynamic_vector(&self) -> DVector<f64>;
     /// Its entries, column-major.
     fn entries(&self) -> &[f64];
+    /// The matrix of these entries, column-major (as many as it holds).
+    fn from_entries(entries: &[f64]) -> Self;
     /// The information form on `keys` of the system with raw error `error` (a column of
     /// this matrix's height) and these Jacobians, whitened by `noise`; `None` where
     /// `noise` or `error` has another height.
@@ -223,6 +198,9 @@ impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
     fn entries(&self) -> &[f64] {
         self.as_slice()
     }
+    fn from_entries(entries: &[f64]) -> Self {
+        Self::from_column_slice(entries)
+    }
     fn information_form<const K: usize>(
         keys: &[Key; K],
         error: &[f64],
@@ -231,106 +209,6 @@ impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
     ) -> Option<InformationForm> {
         let error = (error.len() == R).then(|| SVector::<f64, R>::from_column_slice(error))?;
         InformationForm::from_fixed(keys, error, jacobians, noise)
-    }
-}
-
-/// Implements [`LieGroup`] for a type with its own (inherent) group operations.
-macro_rules! lie_group {
-    ($type:ty, $dim:literal, $name:literal, $variant:ident, $tangent:ty, $map:ty) => {
-        impl LieGroup for $type {
-            const DIM: usize = $dim;
-            const NAME: &'static str = $name;
-            type Tangent = $tangent;
-            type TangentMap = $map;
-            fn compose(&self, other: &Self) -> Self {
-                <$type>::compose(self, other)
-            }
-            fn inverse(&self) -> Self {
-                <$type>::inverse(self)
-            }
-            fn log(&self) -> $tangent {
-                <$type>::log(self)
-            }
-            fn adjoint(&self) -> $map {
-                <$type>::adjoint(self)
-            }
-            fn right_jacobian_inverse(xi: &$tangent) -> $map {
-                <$type>::right_jacobian_inverse(xi)
-            }
-            fn from_variable(variable: &Variable) -> Option<Self> {
-                match variable {
-                    Variable::$variant(p) => Some(*p),
-                    _ => None,
-                }
-            }
-        }
-    };
-}
-
-lie_group!(Pose2, 3, "Pose2", Pose2, Vector3<f64>, Matrix3<f64>);
-lie_group!(Pose3, 6, "Pose3", Pose3, Vector6<f64>, Matrix6<f64>);
-
-/// Velocities are a vector space: composition adds, every Jacobian is the identity.
-impl LieGroup for Vector3<f64> {
-    const DIM: usize = 3;
-    const NAME: &'static str = "Velocity";
-    type Tangent = Vector3<f64>;
-    type TangentMap = Matrix3<f64>;
-    fn compose(&self, other: &Self) -> Self {
-        self + other
-    }
-    fn inverse(&self) -> Self {
-        -self
-    }
-    fn log(&self) -> Vector3<f64> {
-        *self
-    }
-    fn adjoint(&self) -> Matrix3<f64> {
-        Matrix3::identity()
-    }
-    fn right_jacobian_inverse(_: &Vector3<f64>) -> Matrix3<f64> {
-        Matrix3::identity()
-    }
-    fn from_variable(variable: &Variable) -> Option<Self> {
-        match variable {
-            Variable::Velocity(v) => Some(*v),
-            _ => None,
-        }
-    }
-}
-
-/// Biases are a vector space too, accelerometer first.
-impl LieGroup for crate::imu::ImuBias {
-    const DIM: usize = 6;
-    const NAME: &'static str = "ImuBias";
-    type Tangent = Vector6<f64>;
-    type TangentMap = Matrix6<f64>;
-    fn compose(&self, other: &Self) -> Self {
-        Self {
-            accel: self.accel + other.accel,
-            gyro: self.gyro + other.gyro,
-        }
-    }
-    fn inverse(&self) -> Self {
-        Self {
-            accel: -self.accel,
-            gyro: -self.gyro,
-        }
-    }
-    fn log(&self) -> Vector6<f64> {
-        Vector6::from_iterator(self.accel.iter().chain(self.gyro.iter()).copied())
-    }
-    fn adjoint(&self) -> Matrix6<f64> {
-        Matrix6::identity()
-    }
-    fn right_jacobian_inverse(_: &Vector6<f64>) -> Matrix6<f64> {
-        Matrix6::identity()
-    }
-    fn from_variable(variable: &Variable) -> Option<Self> {
-        match variable {
-            Variable::ImuBias(b) => Some(*b),
-            _ => None,
-        }
     }
 }
 
@@ -350,12 +228,12 @@ fn fixed_information<M: Dense, const K: usize>(
 }
 
 /// The value of `key` as a `G`.
-fn value_of<G: LieGroup>(values: &Values, key: Key) -> Result<G, FactorError> {
-    let v = values.get(key).ok_or(FactorError::MissingValue(key))?;
-    G::from_variable(v).ok_or(FactorError::WrongType {
+fn value_of<V: Variable>(values: &Values, key: Key) -> Result<V, FactorError> {
+    let v = values.get_dyn(key).ok_or(FactorError::MissingValue(key))?;
+    v.downcast().copied().ok_or(FactorError::WrongType {
         key,
         found: v.kind(),
-        expected: G::NAME,
+        expected: V::NAME,
     })
 }
 
@@ -378,16 +256,16 @@ pub(crate) fn numerical_jacobians(factor: &dyn Factor, values: &Values) -> Vec<D
         .keys()
         .iter()
         .map(|&key| {
-            let x = *values.get(key).unwrap();
+            let x = values.get_dyn(key).unwrap();
             let mut j = DMatrix::zeros(e0.len(), x.dim());
             for k in 0..x.dim() {
                 let mut d = vec![0.0; x.dim()];
                 d[k] = h;
                 let mut plus = values.clone();
-                plus.insert(key, x.retract(&d));
+                plus.insert_dyn(key, x.retract_dyn(&d));
                 d[k] = -h;
                 let mut minus = values.clone();
-                minus.insert(key, x.retract(&d));
+                minus.insert_dyn(key, x.retract_dyn(&d));
                 let diff = factor.evaluate(&plus).unwrap().0 - factor.evaluate(&minus).unwrap().0;
                 j.set_column(k, &(diff / (2.0 * h)));
             }

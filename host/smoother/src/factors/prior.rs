@@ -2,9 +2,10 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm, LieGroup};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
+use crate::variables::Variable;
 
 /// A prior on one variable: it should be `prior`.
 pub struct PriorFactor<G> {
@@ -13,7 +14,7 @@ pub struct PriorFactor<G> {
     noise: NoiseModel,
 }
 
-impl<G: LieGroup> PriorFactor<G> {
+impl<G: Variable> PriorFactor<G> {
     /// `key` should be `prior`, with `noise`.
     pub fn new(key: Key, prior: G, noise: NoiseModel) -> Self {
         Self {
@@ -24,7 +25,7 @@ impl<G: LieGroup> PriorFactor<G> {
     }
 }
 
-impl<G: LieGroup> Factor for PriorFactor<G> {
+impl<G: Variable> Factor for PriorFactor<G> {
     fn keys(&self) -> &[Key] {
         &self.keys
     }
@@ -53,7 +54,7 @@ impl<G: LieGroup> Factor for PriorFactor<G> {
     }
 }
 
-impl<G: LieGroup> PriorFactor<G> {
+impl<G: Variable> PriorFactor<G> {
     /// The error and its Jacobian, at their fixed size.
     fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 1]), FactorError> {
         let x: G = value_of(values, self.keys[0])?;
@@ -66,16 +67,16 @@ impl<G: LieGroup> PriorFactor<G> {
 mod tests {
     use super::*;
     use crate::factors::numerical_jacobians;
-    use crate::variables::{Pose2, Pose3, Variable};
+    use crate::variables::{Pose2, Pose3};
     use nalgebra::{Vector3, Vector6};
 
     #[test]
     fn prior_jacobians_match_numerical_differentiation() {
         let mut values = Values::new();
-        values.insert(Key(0), Variable::Pose2(Pose2::new(1.0, 2.0, 2.5)));
+        values.insert(Key(0), Pose2::new(1.0, 2.0, 2.5));
         values.insert(
             Key(1),
-            Variable::Pose3(Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0))),
+            Pose3::exp(&Vector6::new(0.4, -1.2, 0.3, 1.0, 2.0, 3.0)),
         );
         let f2 = PriorFactor::new(
             Key(0),

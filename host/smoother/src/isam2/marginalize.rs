@@ -256,7 +256,12 @@ impl Isam2 {
         let keys: Vec<Key> = marginal.vars.iter().map(|&v| self.keys[v]).collect();
         let origins = keys
             .iter()
-            .map(|&k| *self.theta.get(k).expect("a variable has a value"))
+            .map(|&k| {
+                self.theta
+                    .get_dyn(k)
+                    .expect("a variable has a value")
+                    .clone_dyn()
+            })
             .collect();
         MarginalFactor::from_information(keys, origins, information, &linear, body_velocities)
     }

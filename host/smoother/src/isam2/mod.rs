@@ -18,6 +18,7 @@ mod hessian;
 mod marginalize;
 mod ordering;
 
+use std::any::{Any, TypeId};
 use std::cell::RefCell;
 use std::collections::HashMap;
 
@@ -26,8 +27,9 @@ use nalgebra::{DMatrix, DVector};
 
 use crate::factors::{checked_information, Factor, FactorError, Unusable};
 use crate::graph::FactorGraph;
+use crate::imu::ImuBias;
 use crate::values::{Key, Values};
-use crate::variables::Variable;
+use crate::variables::{AnyVariable, Variable};
 use bayes_tree::{clear_positions, eliminate, Clique, Indeterminate, Scratch, NONE};
 use flags::Flags;
 use hessian::HessianFactor;
@@ -69,42 +71,41 @@ pub enum Isam2Error {
 pub struct FactorId(pub u64);
 
 /// Relinearisation thresholds per variable type: a variable is relinearised when any
-/// component of its step exceeds its type's threshold (tangent units: rad, m, m/s).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// component of its step exceeds its type's threshold (tangent units: rad, m, m/s). GTSAM
+/// keys them by a key's character; here they are keyed by the variable's type.
+#[derive(Debug, Clone, PartialEq)]
 pub struct RelinearizationThresholds {
-    /// Planar poses.
-    pub pose2: f64,
-    /// Poses in space.
-    pub pose3: f64,
-    /// Velocities.
-    pub velocity: f64,
-    /// IMU biases.
-    pub imu_bias: f64,
+    /// For every type not given its own.
+    pub default: f64,
+    by_type: Vec<(TypeId, f64)>,
 }
 
 impl RelinearizationThresholds {
     /// One threshold for every type.
     pub fn all(threshold: f64) -> Self {
         Self {
-            pose2: threshold,
-            pose3: threshold,
-            velocity: threshold,
-            imu_bias: threshold,
+            default: threshold,
+            by_type: Vec::new(),
         }
     }
 
-    fn of(&self, v: &Variable) -> f64 {
-        match v {
-            Variable::Pose2(_) => self.pose2,
-            Variable::Pose3(_) => self.pose3,
-            Variable::Velocity(_) => self.velocity,
-            Variable::ImuBias(_) => self.imu_bias,
-        }
+    /// The same, but `threshold` for the variables of type `V`.
+    pub fn with<V: Variable>(mut self, threshold: f64) -> Self {
+        self.by_type.retain(|(t, _)| *t != TypeId::of::<V>());
+        self.by_type.push((TypeId::of::<V>(), threshold));
+        self
+    }
+
+    /// The threshold of `v`'s type.
+    pub fn of(&self, v: &dyn AnyVariable) -> f64 {
+        let id = Any::type_id(v.as_any());
+        let own = self.by_type.iter().find(|(t, _)| *t == id);
+        own.map_or(self.default, |(_, threshold)| *threshold)
     }
 }
 
 /// iSAM2's settings (GTSAM's defaults).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Isam2Params {
     /// When a variable is relinearised.
     pub relinearize_threshold: RelinearizationThresholds,
@@ -121,12 +122,7 @@ impl Isam2Params {
     pub fn for_imu_chains() -> Self {
         Self {
             relinearize_skip: 1,
-            relinearize_threshold: RelinearizationThresholds {
-                pose2: 0.01,
-                pose3: 0.01,
-                velocity: 0.01,
-                imu_bias: 0.001,
-            },
+            relinearize_threshold: RelinearizationThresholds::all(0.01).with::<ImuBias>(0.001),
             ..Self::default()
         }
     }
@@ -317,7 +313,7 @@ impl Isam2 {
             if self.slots.contains_key(&key) {
                 return Err(Isam2Error::DuplicateVariable(key));
             }
-            if !value.is_finite() {
+            if !value.is_finite_dyn() {
                 return Err(Isam2Error::NotFinite(key));
             }
         }
@@ -353,7 +349,7 @@ impl Isam2 {
             self.step.get_mut().delta.push(DVector::zeros(value.dim()));
             self.var_factors.push(Vec::new());
             self.var_clique.push(NONE);
-            self.theta.insert(key, *value);
+            self.theta.insert_dyn(key, value.clone_dyn());
         }
         for factor in factors.into_factors() {
             self.push_factor(factor);
@@ -463,15 +459,16 @@ impl Isam2 {
         &mut self,
         vars: &[usize],
         marked: &mut Vec<usize>,
-    ) -> Vec<(usize, Variable, DVector<f64>)> {
+    ) -> Vec<(usize, Box<dyn AnyVariable>, DVector<f64>)> {
         let mut undo = Vec::with_capacity(vars.len());
         for &v in vars {
-            let value = *self.theta.get(self.keys[v]).expect("slot has a value");
+            let value = self.theta.get_dyn(self.keys[v]).expect("slot has a value");
             let step = &mut self.step.get_mut().delta[v];
-            let moved = value.retract(step.as_slice());
+            let moved = value.retract_dyn(step.as_slice());
+            let value = value.clone_dyn();
             let delta = std::mem::replace(step, DVector::zeros(self.dims[v]));
             undo.push((v, value, delta));
-            self.theta.insert(self.keys[v], moved);
+            self.theta.insert_dyn(self.keys[v], moved);
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
                 marked.extend_from_slice(&self.factor_vars[f]);
@@ -481,9 +478,9 @@ impl Isam2 {
     }
 
     /// Puts back the linearisation points and steps a failed re-elimination moved.
-    fn restore(&mut self, undo: Vec<(usize, Variable, DVector<f64>)>) {
+    fn restore(&mut self, undo: Vec<(usize, Box<dyn AnyVariable>, DVector<f64>)>) {
         for (v, value, delta) in undo {
-            self.theta.insert(self.keys[v], value);
+            self.theta.insert_dyn(self.keys[v], value);
             let step = self.step.get_mut();
             step.delta[v] = delta;
             // It was over its threshold, and is again.
@@ -830,20 +827,22 @@ impl Isam2 {
     fn retracted(&self, delta: &[DVector<f64>]) -> Values {
         let mut out = Values::new();
         for (key, value) in self.theta.iter() {
-            out.insert(key, value.retract(delta[self.slots[&key]].as_slice()));
+            out.insert_dyn(key, value.retract_dyn(delta[self.slots[&key]].as_slice()));
         }
         out
     }
 
-    /// One variable's current estimate.
-    pub fn estimate(&self, key: Key) -> Option<Variable> {
-        self.update_delta();
-        self.slots.get(&key).map(|&v| self.estimate_of_slot(v))
+    /// One variable's current estimate, when it is a `V`.
+    pub fn estimate<V: Variable>(&self, key: Key) -> Option<V> {
+        self.estimate_dyn(key)?.downcast().copied()
     }
 
-    fn estimate_of_slot(&self, v: usize) -> Variable {
-        let value = self.theta.get(self.keys[v]).expect("slot has a value");
-        value.retract(self.step.borrow().delta[v].as_slice())
+    /// One variable's current estimate, of whatever type.
+    pub fn estimate_dyn(&self, key: Key) -> Option<Box<dyn AnyVariable>> {
+        let &v = self.slots.get(&key)?;
+        self.update_delta();
+        let value = self.theta.get_dyn(key).expect("slot has a value");
+        Some(value.retract_dyn(self.step.borrow().delta[v].as_slice()))
     }
 
     /// The estimate with the step back-substituted through the whole tree (no wildfire),

@@ -1,72 +1,225 @@
-//! The variables a factor graph estimates, and the Lie-group maths they need.
+//! The variables a factor graph estimates: an open set of types, each a Lie group (a vector
+//! space is one) with the maths its factors need. A new kind of variable (a wheel scale, an
+//! extrinsic) is one new type that implements [`Variable`]; [`Values`](crate::Values) keeps
+//! any such type behind [`AnyVariable`], and the solvers need nothing more.
 
 pub mod pose2;
 pub mod pose3;
 pub mod so3;
 
-use nalgebra::{Vector3, Vector6};
+use std::any::Any;
+use std::fmt::Debug;
+use std::ops::{Mul, Neg};
+
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3, Vector6};
 pub use pose2::Pose2;
 pub use pose3::Pose3;
 
+use crate::factors::Dense;
 use crate::imu::ImuBias;
 
-/// One estimated variable.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Variable {
-    /// A planar pose (3 degrees of freedom).
-    Pose2(Pose2),
-    /// A pose in space (6 degrees of freedom).
-    Pose3(Pose3),
-    /// A velocity in the navigation frame, m/s (3).
-    Velocity(Vector3<f64>),
-    /// Accelerometer and gyroscope biases (6: accelerometer first).
-    ImuBias(ImuBias),
+/// A type the smoother estimates: a Lie group at fixed size, so that a factor's maths
+/// allocates nothing until its result. Perturbations are on the right: `x ⊕ δ = x · exp(δ)`.
+pub trait Variable: Copy + Debug + PartialEq + Send + Sync + 'static {
+    /// Tangent dimension: its degrees of freedom.
+    const DIM: usize;
+    /// Name, for errors.
+    const NAME: &'static str;
+    /// A tangent vector.
+    type Tangent: Dense;
+    /// A linear map of the tangent space (an adjoint, a Jacobian).
+    type TangentMap: Dense + Mul<Output = Self::TangentMap> + Neg<Output = Self::TangentMap>;
+    /// `self · other`.
+    fn compose(&self, other: &Self) -> Self;
+    /// `self⁻¹`.
+    fn inverse(&self) -> Self;
+    /// Exponential map.
+    fn exp(xi: &Self::Tangent) -> Self;
+    /// Logarithm map.
+    fn log(&self) -> Self::Tangent;
+    /// Adjoint matrix.
+    fn adjoint(&self) -> Self::TangentMap;
+    /// Inverse right Jacobian at tangent `xi`.
+    fn right_jacobian_inverse(xi: &Self::Tangent) -> Self::TangentMap;
+    /// True when every number in it is finite.
+    fn is_finite(&self) -> bool;
+    /// The variable moved by `delta` in its tangent space.
+    fn retract(&self, delta: &Self::Tangent) -> Self {
+        self.compose(&Self::exp(delta))
+    }
 }
 
-impl Variable {
+/// A variable of any type, as [`Values`](crate::Values) keep it: what the solvers need of
+/// it without knowing its type. Every [`Variable`] is one.
+pub trait AnyVariable: Debug + Send + Sync {
     /// Degrees of freedom: the length of its tangent vector.
-    pub fn dim(&self) -> usize {
-        match self {
-            Variable::Pose2(_) => 3,
-            Variable::Pose3(_) => 6,
-            Variable::Velocity(_) => 3,
-            Variable::ImuBias(_) => 6,
-        }
-    }
-
-    /// What kind of variable it is, for errors.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            Variable::Pose2(_) => "Pose2",
-            Variable::Pose3(_) => "Pose3",
-            Variable::Velocity(_) => "Velocity",
-            Variable::ImuBias(_) => "ImuBias",
-        }
-    }
-
-    /// The variable moved by `delta` in its tangent space (right perturbation).
-    pub fn retract(&self, delta: &[f64]) -> Variable {
-        match self {
-            Variable::Pose2(p) => Variable::Pose2(p.retract(&Vector3::from_column_slice(delta))),
-            Variable::Pose3(p) => Variable::Pose3(p.retract(&Vector6::from_column_slice(delta))),
-            Variable::Velocity(v) => Variable::Velocity(v + Vector3::from_column_slice(delta)),
-            Variable::ImuBias(b) => Variable::ImuBias(ImuBias {
-                accel: b.accel + Vector3::from_column_slice(&delta[..3]),
-                gyro: b.gyro + Vector3::from_column_slice(&delta[3..]),
-            }),
-        }
-    }
-
+    fn dim(&self) -> usize;
+    /// What type of variable it is, for errors.
+    fn kind(&self) -> &'static str;
+    /// The variable moved by `delta` (of length [`AnyVariable::dim`]) in its tangent space.
+    fn retract_dyn(&self, delta: &[f64]) -> Box<dyn AnyVariable>;
     /// True when every number in it is finite.
-    pub fn is_finite(&self) -> bool {
-        match self {
-            Variable::Pose2(p) => p.t.iter().all(|v| v.is_finite()) && p.theta.is_finite(),
-            Variable::Pose3(p) => {
-                p.t.iter().all(|v| v.is_finite()) && p.rot.coords.iter().all(|v| v.is_finite())
+    fn is_finite_dyn(&self) -> bool;
+    /// `log(self⁻¹ x)` and its Jacobian in `x` (a prior's at `self`); `None` when `x` is of
+    /// another type.
+    fn local_dyn(&self, x: &dyn AnyVariable) -> Option<(DVector<f64>, DMatrix<f64>)>;
+    /// As `Any`, to downcast.
+    fn as_any(&self) -> &dyn Any;
+    /// A boxed copy.
+    fn clone_dyn(&self) -> Box<dyn AnyVariable>;
+    /// True when `other` is the same type and value.
+    fn eq_dyn(&self, other: &dyn AnyVariable) -> bool;
+}
+
+impl<V: Variable> AnyVariable for V {
+    fn dim(&self) -> usize {
+        V::DIM
+    }
+    fn kind(&self) -> &'static str {
+        V::NAME
+    }
+    fn retract_dyn(&self, delta: &[f64]) -> Box<dyn AnyVariable> {
+        Box::new(self.retract(&V::Tangent::from_entries(delta)))
+    }
+    fn is_finite_dyn(&self) -> bool {
+        self.is_finite()
+    }
+    fn local_dyn(&self, x: &dyn AnyVariable) -> Option<(DVector<f64>, DMatrix<f64>)> {
+        let delta = self.inverse().compose(x.downcast::<V>()?).log();
+        let j = V::right_jacobian_inverse(&delta);
+        Some((delta.dynamic_vector(), j.dynamic()))
+    }
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+    fn clone_dyn(&self) -> Box<dyn AnyVariable> {
+        Box::new(*self)
+    }
+    fn eq_dyn(&self, other: &dyn AnyVariable) -> bool {
+        other.downcast::<V>() == Some(self)
+    }
+}
+
+impl<'a> dyn AnyVariable + 'a {
+    /// The variable as a `V`, when it is one.
+    pub fn downcast<V: Variable>(&self) -> Option<&V> {
+        self.as_any().downcast_ref()
+    }
+}
+
+impl Clone for Box<dyn AnyVariable> {
+    fn clone(&self) -> Self {
+        self.clone_dyn()
+    }
+}
+
+impl PartialEq for Box<dyn AnyVariable> {
+    fn eq(&self, other: &Self) -> bool {
+        self.eq_dyn(other.as_ref())
+    }
+}
+
+/// Implements [`Variable`] for a pose type with its own (inherent) group operations.
+macro_rules! pose_variable {
+    ($type:ty, $dim:literal, $name:literal, $tangent:ty, $map:ty) => {
+        impl Variable for $type {
+            const DIM: usize = $dim;
+            const NAME: &'static str = $name;
+            type Tangent = $tangent;
+            type TangentMap = $map;
+            fn compose(&self, other: &Self) -> Self {
+                <$type>::compose(self, other)
             }
-            Variable::Velocity(v) => v.iter().all(|x| x.is_finite()),
-            Variable::ImuBias(b) => b.accel.iter().chain(b.gyro.iter()).all(|x| x.is_finite()),
+            fn inverse(&self) -> Self {
+                <$type>::inverse(self)
+            }
+            fn exp(xi: &$tangent) -> Self {
+                <$type>::exp(xi)
+            }
+            fn log(&self) -> $tangent {
+                <$type>::log(self)
+            }
+            fn adjoint(&self) -> $map {
+                <$type>::adjoint(self)
+            }
+            fn right_jacobian_inverse(xi: &$tangent) -> $map {
+                <$type>::right_jacobian_inverse(xi)
+            }
+            fn is_finite(&self) -> bool {
+                <$type>::is_finite(self)
+            }
         }
+    };
+}
+
+pose_variable!(Pose2, 3, "Pose2", Vector3<f64>, Matrix3<f64>);
+pose_variable!(Pose3, 6, "Pose3", Vector6<f64>, Matrix6<f64>);
+
+/// A velocity in the navigation frame, m/s: a vector space, where composition adds and every
+/// Jacobian is the identity.
+impl Variable for Vector3<f64> {
+    const DIM: usize = 3;
+    const NAME: &'static str = "Velocity";
+    type Tangent = Vector3<f64>;
+    type TangentMap = Matrix3<f64>;
+    fn compose(&self, other: &Self) -> Self {
+        self + other
+    }
+    fn inverse(&self) -> Self {
+        -self
+    }
+    fn exp(xi: &Vector3<f64>) -> Self {
+        *xi
+    }
+    fn log(&self) -> Vector3<f64> {
+        *self
+    }
+    fn adjoint(&self) -> Matrix3<f64> {
+        Matrix3::identity()
+    }
+    fn right_jacobian_inverse(_: &Vector3<f64>) -> Matrix3<f64> {
+        Matrix3::identity()
+    }
+    fn is_finite(&self) -> bool {
+        self.iter().all(|x| x.is_finite())
+    }
+}
+
+/// IMU biases are a vector space too, accelerometer first.
+impl Variable for ImuBias {
+    const DIM: usize = 6;
+    const NAME: &'static str = "ImuBias";
+    type Tangent = Vector6<f64>;
+    type TangentMap = Matrix6<f64>;
+    fn compose(&self, other: &Self) -> Self {
+        Self {
+            accel: self.accel + other.accel,
+            gyro: self.gyro + other.gyro,
+        }
+    }
+    fn inverse(&self) -> Self {
+        Self {
+            accel: -self.accel,
+            gyro: -self.gyro,
+        }
+    }
+    fn exp(xi: &Vector6<f64>) -> Self {
+        Self {
+            accel: xi.fixed_rows::<3>(0).into(),
+            gyro: xi.fixed_rows::<3>(3).into(),
+        }
+    }
+    fn log(&self) -> Vector6<f64> {
+        Vector6::from_iterator(self.accel.iter().chain(self.gyro.iter()).copied())
+    }
+    fn adjoint(&self) -> Matrix6<f64> {
+        Matrix6::identity()
+    }
+    fn right_jacobian_inverse(_: &Vector6<f64>) -> Matrix6<f64> {
+        Matrix6::identity()
+    }
+    fn is_finite(&self) -> bool {
+        self.log().iter().all(|x| x.is_finite())
     }
 }
 

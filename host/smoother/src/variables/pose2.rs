@@ -93,9 +93,9 @@ impl Pose2 {
         Vector3::new(rho.x, rho.y, theta)
     }
 
-    /// `self · exp(δ)`.
-    pub fn retract(&self, delta: &Vector3<f64>) -> Pose2 {
-        self.compose(&Pose2::exp(delta))
+    /// True when every number in it is finite.
+    pub fn is_finite(&self) -> bool {
+        self.t.iter().all(|v| v.is_finite()) && self.theta.is_finite()
     }
 
     /// Adjoint: `self · exp(ξ) · self⁻¹ = exp(Ad ξ)`.

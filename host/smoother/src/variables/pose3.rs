@@ -83,9 +83,9 @@ impl Pose3 {
         join(&w, &(so3::left_jacobian_inverse(&w) * self.t))
     }
 
-    /// `self · exp(δ)`.
-    pub fn retract(&self, delta: &Vector6<f64>) -> Pose3 {
-        self.compose(&Pose3::exp(delta))
+    /// True when every number in it is finite.
+    pub fn is_finite(&self) -> bool {
+        self.t.iter().all(|v| v.is_finite()) && self.rot.coords.iter().all(|v| v.is_finite())
     }
 
     /// Adjoint in `(ω, v)` order: `[[R, 0], [t^ R, R]]`.
