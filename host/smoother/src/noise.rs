@@ -198,6 +198,34 @@ impl NoiseModel {
         Some(())
     }
 
+    /// Whitens a fixed-size error and its Jacobians of any widths in place, as
+    /// [`NoiseModel::whiten_system`], each Jacobian column-major with the error's `R` rows;
+    /// `None` (and nothing changed) where this model is not `R`-dimensional or a Jacobian's
+    /// entries are not whole columns.
+    pub fn whiten_columns<const R: usize>(
+        &self,
+        error: &mut SVector<f64, R>,
+        jacobians: &mut [&mut [f64]],
+    ) -> Option<()> {
+        if self.dim() != R || R == 0 || jacobians.iter().any(|j| j.len() % R != 0) {
+            return None;
+        }
+        let r = SMatrix::<f64, R, R>::from_column_slice(self.sqrt_information.as_slice());
+        *error = r * *error;
+        for column in jacobians.iter_mut().flat_map(|j| j.chunks_exact_mut(R)) {
+            let whitened = r * SVector::<f64, R>::from_column_slice(column);
+            column.copy_from_slice(whitened.as_slice());
+        }
+        if let Some(kernel) = self.robust {
+            let w = kernel.weight(error.norm()).sqrt();
+            *error *= w;
+            for v in jacobians.iter_mut().flat_map(|j| j.iter_mut()) {
+                *v *= w;
+            }
+        }
+        Some(())
+    }
+
     /// `R v` in place, allocating nothing, column by column of the upper-triangular `R`:
     /// column k adds `v[k]`'s share to the results above it and starts result k, and
     /// `v[k]` is still unchanged when it is reached.

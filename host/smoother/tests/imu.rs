@@ -267,7 +267,7 @@ fn an_increment_through_its_held_halves_integrates_as_its_samples() {
     assert!(apart[1] < 3e-6 && apart[2] < 1e-7, "{apart:?}");
 }
 
-use groundenc_smoother::factors::{CombinedImuFactor, Factor, PriorFactor};
+use groundenc_smoother::factors::{CombinedImuFactor, Factor, InformationForm, PriorFactor};
 use groundenc_smoother::isam2::{Isam2, Isam2Params};
 use groundenc_smoother::noise::NoiseModel;
 use groundenc_smoother::optimizers::{optimize, Method, StoppingRule};
@@ -333,6 +333,21 @@ fn the_combined_imu_factor_jacobians_match_numerical_differentiation() {
             "variable {k}: {worst:e}\n{}\n{numeric}",
             analytic[k]
         );
+    }
+}
+
+#[test]
+fn the_combined_imu_factors_information_form_is_its_dynamic_linearisations() {
+    let g = golden();
+    let factor = CombinedImuFactor::new(KEYS, integrated(&g)).unwrap();
+    let values = perturbed_values(&g);
+    let ours = factor.linearize_information(&values).unwrap();
+    let dynamic = InformationForm::from_linear(&factor.linearize(&values).unwrap()).unwrap();
+    assert_eq!(ours.offsets, vec![0, 6, 9, 15, 18, 24, 30]);
+    assert_eq!(ours.offsets, dynamic.offsets);
+    let pairs = ours.information.iter().chain(&ours.linear);
+    for (a, b) in pairs.zip(dynamic.information.iter().chain(&dynamic.linear)) {
+        assert!((a - b).abs() <= 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
     }
 }
 

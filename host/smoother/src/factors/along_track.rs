@@ -8,9 +8,9 @@
 //! frame) makes it the distance between the sensors rather than the bodies:
 //! `e = x((X_a T)⁻¹ · X_b T) − z` with `T = (I, l)`.
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix1x6, Matrix3x6, Vector1, Vector3};
 
-use super::{value_of, Factor, FactorError};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 use crate::variables::so3;
@@ -61,13 +61,26 @@ impl Factor for AlongTrackFactor {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, [ja, jb]) = self.fixed(values)?;
+        Ok((e.dynamic_vector(), vec![ja.dynamic(), jb.dynamic()]))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, jacobians) = self.fixed(values)?;
+        fixed_information(&self.keys, e.entries(), jacobians, &self.noise)
+    }
+}
+
+impl AlongTrackFactor {
+    /// The error and its Jacobians, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(Vector1<f64>, [Matrix1x6<f64>; 2]), FactorError> {
         let a: Pose3 = value_of(values, self.keys[0])?;
         let b: Pose3 = value_of(values, self.keys[1])?;
         let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
-        let e = DVector::from_element(1, s.x - self.distance_m);
+        let e = Vector1::new(s.x - self.distance_m);
         Ok((
             e,
-            vec![ja.rows(0, 1).into_owned(), jb.rows(0, 1).into_owned()],
+            [ja.fixed_rows::<1>(0).into(), jb.fixed_rows::<1>(0).into()],
         ))
     }
 }
@@ -78,22 +91,22 @@ pub(super) fn sensor_offset(
     a: &Pose3,
     b: &Pose3,
     lever_arm_m: &Vector3<f64>,
-) -> (Vector3<f64>, DMatrix<f64>, DMatrix<f64>) {
+) -> (Vector3<f64>, Matrix3x6<f64>, Matrix3x6<f64>) {
     let relative = a.between(b);
     let rotation = relative.rot.to_rotation_matrix().into_inner();
     let l = *lever_arm_m;
     let arm_b = rotation * l;
     let s = relative.t + arm_b - l;
     // Perturbing a: s ↦ s + (t + R l) × ω_a − ρ_a; perturbing b: s ↦ s + R ρ_b − R (l × ω_b).
-    let mut ja = DMatrix::zeros(3, 6);
-    let mut jb = DMatrix::zeros(3, 6);
-    ja.view_mut((0, 0), (3, 3))
+    let mut ja = Matrix3x6::zeros();
+    let mut jb = Matrix3x6::zeros();
+    ja.fixed_view_mut::<3, 3>(0, 0)
         .copy_from(&so3::hat(&(relative.t + arm_b)));
-    ja.view_mut((0, 3), (3, 3))
+    ja.fixed_view_mut::<3, 3>(0, 3)
         .copy_from(&(-nalgebra::Matrix3::identity()));
-    jb.view_mut((0, 0), (3, 3))
+    jb.fixed_view_mut::<3, 3>(0, 0)
         .copy_from(&(-rotation * so3::hat(&l)));
-    jb.view_mut((0, 3), (3, 3)).copy_from(&rotation);
+    jb.fixed_view_mut::<3, 3>(0, 3).copy_from(&rotation);
     (s, ja, jb)
 }
 

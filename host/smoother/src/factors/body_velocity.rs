@@ -4,9 +4,9 @@
 //! neither slides sideways nor lifts off (the non-holonomic constraint), so `z = (speed, 0,
 //! 0)` with a sigma per axis. Without it an IMU's lateral drift is bounded by nothing.
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x6, Vector3};
 
-use super::{value_of, Factor, FactorError};
+use super::{raw_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 use crate::variables::{so3, Pose3};
@@ -55,16 +55,31 @@ impl Factor for BodyVelocityFactor {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, jp, jv) = self.fixed(values)?;
+        Ok((e.dynamic_vector(), vec![jp.dynamic(), jv.dynamic()]))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, mut jp, mut jv) = self.fixed(values)?;
+        let jacobians = &mut [jp.entries_mut(), jv.entries_mut()];
+        raw_information(&self.keys, e, jacobians, &self.noise)
+    }
+}
+
+/// The error and its Jacobians in the pose and the velocity.
+type Linearized = (Vector3<f64>, Matrix3x6<f64>, Matrix3<f64>);
+
+impl BodyVelocityFactor {
+    /// The error and its Jacobians in the pose and the velocity, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<Linearized, FactorError> {
         let pose: Pose3 = value_of(values, self.keys[0])?;
         let v: Vector3<f64> = value_of(values, self.keys[1])?;
         let rt = pose.rot.to_rotation_matrix().into_inner().transpose();
         let body = rt * v;
-        let e = body - self.velocity_body_mps;
         // Perturbing the rotation by ω: R⁻¹v ↦ exp(−ω) R⁻¹v ≈ R⁻¹v + (R⁻¹v) × ω.
-        let mut jp = DMatrix::zeros(3, 6);
-        jp.view_mut((0, 0), (3, 3)).copy_from(&so3::hat(&body));
-        let jv = DMatrix::from_column_slice(3, 3, rt.as_slice());
-        Ok((DVector::from_column_slice(e.as_slice()), vec![jp, jv]))
+        let mut jp = Matrix3x6::zeros();
+        jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&so3::hat(&body));
+        Ok((body - self.velocity_body_mps, jp, rt))
     }
 }
 

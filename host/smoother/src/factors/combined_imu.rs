@@ -1,9 +1,9 @@
 //! Combined IMU: `e = (log(X_j⁻¹ · X_i · D(X_i, v_i, b_i)), b_i − b_j)`, GTSAM's
 //! `CombinedImuFactor` in `Logmap` mode, with its noise from the preintegration.
 
-use nalgebra::{DMatrix, DVector, SMatrix, Vector3};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector, Vector3};
 
-use super::{value_of, Factor, FactorError};
+use super::{raw_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::imu::{ImuBias, Matrix9, NavState, PreintegratedCombinedMeasurements};
 use crate::noise::{NoiseError, NoiseModel};
 use crate::values::{Key, Values};
@@ -64,6 +64,46 @@ impl Factor for CombinedImuFactor {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, (j0, j1, j2, j3, j4, j5)) = self.fixed(values)?;
+        let jacobians = [j0.dynamic(), j1.dynamic(), j2.dynamic(), j3.dynamic()];
+        let jacobians = jacobians.into_iter().chain([j4.dynamic(), j5.dynamic()]);
+        Ok((e.dynamic_vector(), jacobians.collect()))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, (mut j0, mut j1, mut j2, mut j3, mut j4, mut j5)) = self.fixed(values)?;
+        let jacobians = &mut [
+            j0.entries_mut(),
+            j1.entries_mut(),
+            j2.entries_mut(),
+            j3.entries_mut(),
+            j4.entries_mut(),
+            j5.entries_mut(),
+        ];
+        raw_information(&self.keys, e, jacobians, &self.noise)
+    }
+}
+
+/// A Jacobian of the 15-dimensional error in a pose or a bias, and in a velocity.
+type Rows6 = SMatrix<f64, 15, 6>;
+type Rows3 = SMatrix<f64, 15, 3>;
+/// The Jacobians in the keys' order.
+type Jacobians = (Rows6, Rows3, Rows6, Rows3, Rows6, Rows6);
+
+/// The 15 rows of a Jacobian from its 9 navigation rows and `sign · I` in the bias rows
+/// (`sign` 0 but for a bias).
+fn stacked<const C: usize>(nav_rows: SMatrix<f64, 9, C>, bias_sign: f64) -> SMatrix<f64, 15, C> {
+    let mut j = SMatrix::<f64, 15, C>::zeros();
+    j.fixed_rows_mut::<9>(0).copy_from(&nav_rows);
+    for k in 0..C.min(6) {
+        j[(9 + k, k)] = bias_sign;
+    }
+    j
+}
+
+impl CombinedImuFactor {
+    /// The error and its Jacobians (in the keys' order), at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(SVector<f64, 15>, Jacobians), FactorError> {
         let [ki, kvi, kj, kvj, kbi, kbj] = self.keys;
         let (xi, xj): (Pose3, Pose3) = (value_of(values, ki)?, value_of(values, kj)?);
         let (vi, vj): (Vector3<f64>, Vector3<f64>) =
@@ -116,28 +156,18 @@ impl Factor for CombinedImuFactor {
             .fixed_view_mut::<9, 3>(0, 3)
             .copy_from(&(zeta_to_d * h_gyro));
 
-        let stack = |nav_rows: DMatrix<f64>, bias_rows: Option<f64>| {
-            let cols = nav_rows.ncols();
-            let mut j = DMatrix::zeros(15, cols);
-            j.view_mut((0, 0), (9, cols)).copy_from(&nav_rows);
-            if let Some(sign) = bias_rows {
-                j.view_mut((9, 0), (6, 6))
-                    .copy_from(&(DMatrix::identity(6, 6) * sign));
-            }
-            j
-        };
-        let jacobians = vec![
-            stack(dmatrix(&(jr_inv * pred_h_pose_i)), None),
-            stack(dmatrix(&(jr_inv * pred_h_vel_i)), None),
-            stack(dmatrix(&d_nj.fixed_view::<9, 6>(0, 0).into_owned()), None),
-            stack(dmatrix(&(d_nj.fixed_view::<9, 3>(0, 6) * rj_t)), None),
-            stack(dmatrix(&(jr_inv * pred_h_bias_i)), Some(1.0)),
-            stack(DMatrix::zeros(9, 6), Some(-1.0)),
-        ];
-        let mut e = DVector::zeros(15);
-        e.rows_mut(0, 9).copy_from(&e9);
-        e.rows_mut(9, 3).copy_from(&(bi.accel - bj.accel));
-        e.rows_mut(12, 3).copy_from(&(bi.gyro - bj.gyro));
+        let jacobians = (
+            stacked(jr_inv * pred_h_pose_i, 0.0),
+            stacked(jr_inv * pred_h_vel_i, 0.0),
+            stacked(d_nj.fixed_view::<9, 6>(0, 0).into_owned(), 0.0),
+            stacked(d_nj.fixed_view::<9, 3>(0, 6) * rj_t, 0.0),
+            stacked(jr_inv * pred_h_bias_i, 1.0),
+            stacked(SMatrix::<f64, 9, 6>::zeros(), -1.0),
+        );
+        let mut e = SVector::<f64, 15>::zeros();
+        e.fixed_rows_mut::<9>(0).copy_from(&e9);
+        e.fixed_rows_mut::<3>(9).copy_from(&(bi.accel - bj.accel));
+        e.fixed_rows_mut::<3>(12).copy_from(&(bi.gyro - bj.gyro));
         Ok((e, jacobians))
     }
 }

@@ -4,10 +4,10 @@
 //! The localizer predicts with it where one submap lies from another (and, through its
 //! Jacobians and the joint marginal, how sure it is of that) before it asks a GPR model.
 
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix2x6, Vector2, Vector3};
 
 use super::along_track::sensor_offset;
-use super::{value_of, Factor, FactorError};
+use super::{fixed_information, value_of, Dense, Factor, FactorError, InformationForm};
 use crate::noise::NoiseModel;
 use crate::values::{Key, Values};
 use crate::variables::Pose3;
@@ -53,13 +53,26 @@ impl Factor for GroundOffsetFactor {
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+        let (e, [ja, jb]) = self.fixed(values)?;
+        Ok((e.dynamic_vector(), vec![ja.dynamic(), jb.dynamic()]))
+    }
+
+    fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+        let (e, jacobians) = self.fixed(values)?;
+        fixed_information(&self.keys, e.entries(), jacobians, &self.noise)
+    }
+}
+
+impl GroundOffsetFactor {
+    /// The error and its Jacobians, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(Vector2<f64>, [Matrix2x6<f64>; 2]), FactorError> {
         let a: Pose3 = value_of(values, self.keys[0])?;
         let b: Pose3 = value_of(values, self.keys[1])?;
         let (s, ja, jb) = sensor_offset(&a, &b, &self.lever_arm_m);
-        let e = DVector::from_column_slice(&[s.x - self.offset_m[0], s.y - self.offset_m[1]]);
+        let e = Vector2::new(s.x - self.offset_m[0], s.y - self.offset_m[1]);
         Ok((
             e,
-            vec![ja.rows(0, 2).into_owned(), jb.rows(0, 2).into_owned()],
+            [ja.fixed_rows::<2>(0).into(), jb.fixed_rows::<2>(0).into()],
         ))
     }
 }

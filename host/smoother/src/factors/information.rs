@@ -3,7 +3,7 @@
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{SMatrix, SVector, SVectorView};
 
 use super::{Factor, FactorError, LinearFactor};
 use crate::noise::NoiseModel;
@@ -103,7 +103,9 @@ impl InformationForm {
     }
 
     /// From a raw error and its `R × C` Jacobians, one per key, whitened by `noise`;
-    /// `None` where `noise` is not `R`-dimensional.
+    /// `None` where `noise` is not `R`-dimensional. Where every block has one width it is
+    /// typed, for nalgebra to unroll at that size: parking-garage's linearisation in iSAM2
+    /// takes a fifth fewer instructions than through [`InformationForm::from_raw`].
     pub fn from_fixed<const R: usize, const C: usize, const K: usize>(
         keys: &[Key; K],
         mut error: SVector<f64, R>,
@@ -135,6 +137,44 @@ impl InformationForm {
         })
     }
 
+    /// From a raw error and its Jacobians (column-major, the error's `R` rows, one per key),
+    /// whitened in place by `noise`, with no dynamic matrix in between; `None` where `noise`
+    /// is not `R`-dimensional or a Jacobian's entries are not whole columns.
+    pub fn from_raw<const R: usize>(
+        keys: &[Key],
+        mut error: SVector<f64, R>,
+        jacobians: &mut [&mut [f64]],
+        noise: &NoiseModel,
+    ) -> Option<Self> {
+        noise.whiten_columns(&mut error, jacobians)?;
+        let offsets = crate::linear::offsets(jacobians.iter().map(|j| j.len() / R));
+        let n = offsets[offsets.len() - 1];
+        let columns: Vec<SVectorView<f64, R>> = jacobians
+            .iter()
+            .flat_map(|j| j.chunks_exact(R))
+            .map(SVectorView::from_slice)
+            .collect();
+        // H = AᵀA column by column, its upper triangle mirrored, and g = Aᵀb.
+        let linear = columns.iter().map(|a_q| a_q.dot(&error)).collect();
+        let mut information = vec![0.0; n * n];
+        for (q, h_q) in information.chunks_exact_mut(n).enumerate() {
+            for (h_pq, a_p) in h_q.iter_mut().zip(&columns[..=q]) {
+                *h_pq = a_p.dot(&columns[q]);
+            }
+        }
+        for q in 0..n {
+            for p in q + 1..n {
+                information[q * n + p] = information[p * n + q];
+            }
+        }
+        Some(Self {
+            keys: keys.to_vec(),
+            offsets,
+            information,
+            linear,
+        })
+    }
+
     /// True when `H` and `g` are finite.
     pub fn is_finite(&self) -> bool {
         self.information
@@ -146,54 +186,49 @@ impl InformationForm {
 
 #[cfg(test)]
 mod tests {
-    use nalgebra::{DMatrix, DVector, Matrix2x3, Vector2};
+    use nalgebra::{DMatrix, DVector, Vector2};
 
     use super::*;
     use crate::noise::RobustKernel;
 
     #[test]
-    fn the_fixed_size_form_is_the_dynamic_one() {
+    fn the_form_is_the_jacobians_through_the_noise_models_information() {
         let information = DMatrix::from_row_slice(2, 2, &[4.0, 1.0, 1.0, 3.0]);
+        let error = Vector2::new(0.3, -1.2);
+        let j = [
+            DMatrix::from_row_slice(2, 3, &[1.0, 2.0, -1.0, 0.5, 0.0, 3.0]),
+            DMatrix::from_row_slice(2, 2, &[-2.0, 1.0, 4.0, 1.5]),
+        ];
+        let columns: Vec<_> = j.iter().flat_map(|j| j.column_iter()).collect();
+        let stacked = DMatrix::from_columns(&columns);
+        let e = DVector::from_column_slice(error.as_slice());
         for robust in [None, Some(RobustKernel::Huber { k: 0.5 })] {
             let mut noise = NoiseModel::from_information(information.clone()).unwrap();
+            let mut weight = 1.0;
             if let Some(kernel) = robust {
                 noise = noise.robust(kernel).unwrap();
+                weight = kernel.weight((e.transpose() * &information * &e)[0].sqrt());
             }
-            let error = Vector2::new(0.3, -1.2);
-            let j = [
-                Matrix2x3::new(1.0, 2.0, -1.0, 0.5, 0.0, 3.0),
-                Matrix2x3::new(-2.0, 1.0, 0.0, 4.0, 1.5, -0.5),
-            ];
+            // H = w JᵀΛJ and g = w JᵀΛe, whatever square root of Λ whitens them.
+            let h = stacked.transpose() * &information * &stacked * weight;
+            let g = stacked.transpose() * &information * &e * weight;
+            let (mut j0, mut j1) = (j[0].clone(), j[1].clone());
+            let jacobians = &mut [j0.as_mut_slice(), j1.as_mut_slice()];
             let keys = [Key(1), Key(2)];
-            let fixed = InformationForm::from_fixed(&keys, error, j, &noise).unwrap();
-            let mut e = DVector::from_column_slice(error.as_slice());
-            let mut jacobians: Vec<DMatrix<f64>> = j
-                .iter()
-                .map(|m| DMatrix::from_column_slice(2, 3, m.as_slice()))
-                .collect();
-            noise.whiten_system(&mut e, &mut jacobians);
-            let linear = LinearFactor {
-                keys: keys.to_vec(),
-                error: e,
-                jacobians,
-            };
-            let dynamic = InformationForm::from_linear(&linear).unwrap();
-            assert_eq!(fixed.offsets, dynamic.offsets);
-            for (a, b) in fixed
-                .information
-                .iter()
-                .chain(&fixed.linear)
-                .zip(dynamic.information.iter().chain(&dynamic.linear))
-            {
+            let form = InformationForm::from_raw(&keys, error, jacobians, &noise).unwrap();
+            assert_eq!(form.offsets, vec![0, 3, 5]);
+            let ours = form.information.iter().chain(&form.linear);
+            for (a, b) in ours.zip(h.iter().chain(g.iter())) {
                 assert!((a - b).abs() < 1e-12, "{a} vs {b}");
             }
         }
-        // A model of another dimension is not this system's.
+        // A model of another dimension is not this system's, nor are Jacobians of other rows.
         let three = NoiseModel::unit(3);
-        let two_rows = [Matrix2x3::zeros()];
-        assert!(
-            InformationForm::from_fixed(&[Key(1)], Vector2::zeros(), two_rows, &three).is_none()
-        );
+        let six = &mut [&mut [0.0; 6][..]];
+        assert!(InformationForm::from_raw(&[Key(1)], error, six, &three).is_none());
+        let five = &mut [&mut [0.0; 5][..]];
+        let unit = NoiseModel::unit(2);
+        assert!(InformationForm::from_raw(&[Key(1)], error, five, &unit).is_none());
     }
 
     /// A factor on one Pose2 whose Jacobian has `columns` columns and whose error is `error`.

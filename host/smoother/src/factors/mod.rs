@@ -175,6 +175,8 @@ pub trait Dense: Copy {
     fn dynamic_vector(&self) -> DVector<f64>;
     /// Its entries, column-major.
     fn entries(&self) -> &[f64];
+    /// Its entries, column-major, to change.
+    fn entries_mut(&mut self) -> &mut [f64];
     /// The matrix of these entries, column-major (as many as it holds).
     fn from_entries(entries: &[f64]) -> Self;
     /// The information form on `keys` of the system with raw error `error` (a column of
@@ -198,6 +200,9 @@ impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
     fn entries(&self) -> &[f64] {
         self.as_slice()
     }
+    fn entries_mut(&mut self) -> &mut [f64] {
+        self.as_mut_slice()
+    }
     fn from_entries(entries: &[f64]) -> Self {
         Self::from_column_slice(entries)
     }
@@ -220,11 +225,29 @@ fn fixed_information<M: Dense, const K: usize>(
     jacobians: [M; K],
     noise: &NoiseModel,
 ) -> Result<InformationForm, FactorError> {
-    M::information_form(keys, error, jacobians, noise).ok_or(FactorError::NoiseDimension {
+    let form = M::information_form(keys, error, jacobians, noise);
+    form.ok_or_else(|| noise_dimension(keys, error.len(), noise))
+}
+
+/// The information form of a factor's fixed-size linearisation whose Jacobians (one per
+/// key, column-major, as [`Dense`] entries) have several widths, or why its noise model
+/// cannot whiten it.
+fn raw_information<const R: usize>(
+    keys: &[Key],
+    error: SVector<f64, R>,
+    jacobians: &mut [&mut [f64]],
+    noise: &NoiseModel,
+) -> Result<InformationForm, FactorError> {
+    let form = InformationForm::from_raw(keys, error, jacobians, noise);
+    form.ok_or_else(|| noise_dimension(keys, R, noise))
+}
+
+fn noise_dimension(keys: &[Key], error: usize, noise: &NoiseModel) -> FactorError {
+    FactorError::NoiseDimension {
         keys: keys.to_vec(),
-        error: error.len(),
+        error,
         noise: noise.dim(),
-    })
+    }
 }
 
 /// The value of `key` as a `G`.
@@ -237,13 +260,21 @@ fn value_of<V: Variable>(values: &Values, key: Key) -> Result<V, FactorError> {
     })
 }
 
-/// Asserts that a factor's analytic Jacobians at `values` match central differences.
+/// Asserts that a factor's analytic Jacobians at `values` match central differences, and
+/// that its information form is the one of its dynamic linearisation.
 #[cfg(test)]
 pub(crate) fn assert_jacobians_match(factor: &dyn Factor, values: &Values) {
     let analytic = factor.evaluate(values).unwrap().1;
     let numeric = numerical_jacobians(factor, values);
     for (a, n) in analytic.iter().zip(&numeric) {
         assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
+    }
+    let ours = factor.linearize_information(values).unwrap();
+    let dynamic = InformationForm::from_linear(&factor.linearize(values).unwrap()).unwrap();
+    assert_eq!(ours.offsets, dynamic.offsets);
+    let pairs = ours.information.iter().chain(&ours.linear);
+    for (a, b) in pairs.zip(dynamic.information.iter().chain(&dynamic.linear)) {
+        assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
     }
 }
 
