@@ -343,8 +343,8 @@ impl G2oProblem {
         Ok(steps)
     }
 
-    /// Writes the problem with `values` as its vertices, in g2o's conventions (g2o has no
-    /// vertex for velocities or biases: they are left out).
+    /// Writes the problem with `values` as its vertices, in g2o's conventions (g2o has
+    /// vertices for poses only: other variables are left out).
     pub fn write(&self, values: &Values, out: &mut impl Write) -> std::io::Result<()> {
         for (key, v) in values.iter() {
             match Vertex::of(v) {

@@ -1,6 +1,6 @@
 //! Noise models: how a factor's error is whitened, and robust kernels.
 
-use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+use nalgebra::{DMatrix, DVector, DVectorView, SMatrix, SVector};
 
 /// Why a noise model cannot be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -164,13 +164,8 @@ impl NoiseModel {
                 self.whiten_in_place(column);
             }
         }
-        if let Some(kernel) = self.robust {
-            let w = kernel.weight(error.norm()).sqrt();
-            *error *= w;
-            for j in jacobians.iter_mut() {
-                *j *= w;
-            }
-        }
+        let entries = jacobians.iter_mut().flat_map(|j| j.iter_mut());
+        self.reweight(error.as_mut_slice(), entries);
     }
 
     /// Whitens a fixed-size error and its Jacobians in place, as
@@ -188,13 +183,8 @@ impl NoiseModel {
         for j in jacobians.iter_mut() {
             *j = r * *j;
         }
-        if let Some(kernel) = self.robust {
-            let w = kernel.weight(error.norm()).sqrt();
-            *error *= w;
-            for j in jacobians.iter_mut() {
-                *j *= w;
-            }
-        }
+        let entries = jacobians.iter_mut().flat_map(|j| j.iter_mut());
+        self.reweight(error.as_mut_slice(), entries);
         Some(())
     }
 
@@ -216,14 +206,22 @@ impl NoiseModel {
             let whitened = r * SVector::<f64, R>::from_column_slice(column);
             column.copy_from_slice(whitened.as_slice());
         }
+        let entries = jacobians.iter_mut().flat_map(|j| j.iter_mut());
+        self.reweight(error.as_mut_slice(), entries);
+        Some(())
+    }
+
+    /// A robust model's reweighting (GTSAM's): the whitened error and its Jacobians'
+    /// `entries` scaled by the square root of the kernel's weight at the error's norm.
+    fn reweight<'a>(&self, error: &'a mut [f64], entries: impl Iterator<Item = &'a mut f64>) {
         if let Some(kernel) = self.robust {
-            let w = kernel.weight(error.norm()).sqrt();
-            *error *= w;
-            for v in jacobians.iter_mut().flat_map(|j| j.iter_mut()) {
+            let w = kernel
+                .weight(DVectorView::from_slice(error, error.len()).norm())
+                .sqrt();
+            for v in error.iter_mut().chain(entries) {
                 *v *= w;
             }
         }
-        Some(())
     }
 
     /// `R v` in place, allocating nothing, column by column of the upper-triangular `R`:

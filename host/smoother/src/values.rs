@@ -101,3 +101,13 @@ impl Values {
         self.map.contains_key(&key)
     }
 }
+
+impl IntoIterator for Values {
+    type Item = (Key, Box<dyn AnyVariable>);
+    type IntoIter = std::collections::btree_map::IntoIter<Key, Box<dyn AnyVariable>>;
+
+    /// Keys and values in key order, moved out.
+    fn into_iter(self) -> Self::IntoIter {
+        self.map.into_iter()
+    }
+}

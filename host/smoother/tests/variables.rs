@@ -95,6 +95,43 @@ fn a_variable_of_its_own_type_is_kept_and_read_back_by_type() {
 }
 
 #[test]
+fn values_of_several_types_merge_and_compare_by_type_and_value() {
+    let mut a = Values::new();
+    a.insert(s(0), WheelScale(1.0));
+    let mut b = Values::new();
+    b.insert(s(0), WheelScale(2.0));
+    b.insert(s(1), Pose2::identity());
+    a.extend(b);
+    assert_eq!(a.len(), 2);
+    assert_eq!(
+        a.get::<WheelScale>(s(0)),
+        Some(&WheelScale(2.0)),
+        "extend replaces"
+    );
+    let mut same = Values::new();
+    same.insert(s(0), WheelScale(2.0));
+    same.insert(s(1), Pose2::identity());
+    assert_eq!(a, same);
+    same.insert(s(0), Pose2::identity());
+    assert_ne!(a, same, "another type is another value");
+}
+
+#[test]
+fn a_threshold_given_twice_to_one_type_is_the_second() {
+    let thresholds = RelinearizationThresholds::all(0.1)
+        .with::<WheelScale>(0.5)
+        .with::<WheelScale>(0.2);
+    assert_eq!(thresholds.of(&WheelScale(1.0)), 0.2);
+    let other_order = RelinearizationThresholds::all(0.1)
+        .with::<Pose2>(0.3)
+        .with::<WheelScale>(0.2);
+    let given_first = RelinearizationThresholds::all(0.1)
+        .with::<WheelScale>(0.2)
+        .with::<Pose2>(0.3);
+    assert_eq!(other_order, given_first);
+}
+
+#[test]
 fn the_batch_solver_and_isam2_estimate_it_with_the_librarys_factors() {
     let (graph, values, mean) = calibrations();
     let batch = optimize(
@@ -116,6 +153,12 @@ fn the_batch_solver_and_isam2_estimate_it_with_the_librarys_factors() {
     for _ in 0..3 {
         isam.update(FactorGraph::new(), Values::new()).unwrap();
     }
+    assert_eq!(isam.estimate::<Pose2>(s(0)), None, "asked as another type");
+    let any = isam.estimate_dyn(s(0)).unwrap();
+    assert_eq!(
+        any.downcast::<WheelScale>(),
+        isam.estimate::<WheelScale>(s(0)).as_ref()
+    );
     for i in 0..2 {
         let ours = batch.values.get::<WheelScale>(s(i)).unwrap().0;
         let incremental = isam.estimate::<WheelScale>(s(i)).unwrap().0;

@@ -113,7 +113,7 @@ pub(super) fn sensor_offset(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::assert_jacobians_match;
+    use crate::factors::assert_linearization_matches;
     use nalgebra::{Vector3, Vector6};
 
     #[test]
@@ -135,7 +135,7 @@ mod tests {
                 NoiseModel::isotropic(1, 0.02).unwrap(),
             )
             .with_lever_arm(lever_arm);
-            assert_jacobians_match(&f, &values);
+            assert_linearization_matches(&f, &values);
         }
     }
 

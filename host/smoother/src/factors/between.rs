@@ -82,7 +82,7 @@ impl<G: Variable> BetweenFactor<G> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::numerical_jacobians;
+    use crate::factors::assert_linearization_matches;
     use crate::variables::{Pose2, Pose3};
     use nalgebra::{Vector3, Vector6};
 
@@ -112,11 +112,7 @@ mod tests {
             NoiseModel::unit(6),
         );
         for f in [&f2 as &dyn Factor, &f3] {
-            let analytic = f.evaluate(&values).unwrap().1;
-            let numeric = numerical_jacobians(f, &values);
-            for (a, n) in analytic.iter().zip(&numeric) {
-                assert!((a - n).abs().max() < 1e-5, "{a}\n{n}");
-            }
+            assert_linearization_matches(f, &values);
         }
     }
 

@@ -86,7 +86,7 @@ impl BodyVelocityFactor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::assert_jacobians_match;
+    use crate::factors::assert_linearization_matches;
     use nalgebra::Vector6;
 
     #[test]
@@ -103,7 +103,7 @@ mod tests {
             Vector3::new(0.5, 0.0, 0.0),
             NoiseModel::diagonal(&[0.05, 0.1, 0.05]).unwrap(),
         );
-        assert_jacobians_match(&f, &values);
+        assert_linearization_matches(&f, &values);
     }
 
     #[test]

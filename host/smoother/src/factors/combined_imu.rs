@@ -84,8 +84,9 @@ impl Factor for CombinedImuFactor {
     }
 }
 
-/// A Jacobian of the 15-dimensional error in a pose or a bias, and in a velocity.
+/// A Jacobian of the 15-dimensional error in a pose or a bias.
 type Rows6 = SMatrix<f64, 15, 6>;
+/// A Jacobian of the 15-dimensional error in a velocity.
 type Rows3 = SMatrix<f64, 15, 3>;
 /// The Jacobians in the keys' order.
 type Jacobians = (Rows6, Rows3, Rows6, Rows3, Rows6, Rows6);
@@ -93,6 +94,7 @@ type Jacobians = (Rows6, Rows3, Rows6, Rows3, Rows6, Rows6);
 /// The 15 rows of a Jacobian from its 9 navigation rows and `sign · I` in the bias rows
 /// (`sign` 0 but for a bias).
 fn stacked<const C: usize>(nav_rows: SMatrix<f64, 9, C>, bias_sign: f64) -> SMatrix<f64, 15, C> {
+    debug_assert!(bias_sign == 0.0 || C == 6, "a bias block is 6 wide");
     let mut j = SMatrix::<f64, 15, C>::zeros();
     j.fixed_rows_mut::<9>(0).copy_from(&nav_rows);
     for k in 0..C.min(6) {

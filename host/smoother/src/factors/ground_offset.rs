@@ -80,7 +80,7 @@ impl GroundOffsetFactor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::assert_jacobians_match;
+    use crate::factors::assert_linearization_matches;
     use nalgebra::Vector6;
 
     #[test]
@@ -101,7 +101,7 @@ mod tests {
             Vector3::new(0.3, -0.1, 0.2),
             NoiseModel::diagonal(&[0.02, 0.05]).unwrap(),
         );
-        assert_jacobians_match(&f, &values);
+        assert_linearization_matches(&f, &values);
     }
 
     #[test]

@@ -104,8 +104,8 @@ impl InformationForm {
 
     /// From a raw error and its `R × C` Jacobians, one per key, whitened by `noise`;
     /// `None` where `noise` is not `R`-dimensional. Where every block has one width it is
-    /// typed, for nalgebra to unroll at that size: parking-garage's linearisation in iSAM2
-    /// takes a fifth fewer instructions than through [`InformationForm::from_raw`].
+    /// typed, for nalgebra to unroll at that size (fewer instructions than
+    /// [`InformationForm::from_raw`]: docs/smoother.md).
     pub fn from_fixed<const R: usize, const C: usize, const K: usize>(
         keys: &[Key; K],
         mut error: SVector<f64, R>,
@@ -146,6 +146,7 @@ impl InformationForm {
         jacobians: &mut [&mut [f64]],
         noise: &NoiseModel,
     ) -> Option<Self> {
+        debug_assert_eq!(keys.len(), jacobians.len(), "a Jacobian per key");
         noise.whiten_columns(&mut error, jacobians)?;
         let offsets = crate::linear::offsets(jacobians.iter().map(|j| j.len() / R));
         let n = offsets[offsets.len() - 1];
@@ -224,6 +225,8 @@ mod tests {
         }
         // A model of another dimension is not this system's, nor are Jacobians of other rows.
         let three = NoiseModel::unit(3);
+        let typed = [nalgebra::Matrix2x3::<f64>::zeros()];
+        assert!(InformationForm::from_fixed(&[Key(1)], error, typed, &three).is_none());
         let six = &mut [&mut [0.0; 6][..]];
         assert!(InformationForm::from_raw(&[Key(1)], error, six, &three).is_none());
         let five = &mut [&mut [0.0; 5][..]];

@@ -185,7 +185,7 @@ fn local(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::assert_jacobians_match;
+    use crate::factors::assert_linearization_matches;
     use crate::variables::Variable;
     use nalgebra::Vector6;
 
@@ -244,13 +244,13 @@ mod tests {
             (change - quadratic).abs() < 1e-12,
             "{change} vs {quadratic}"
         );
-        assert_jacobians_match(&f, &moved);
+        assert_linearization_matches(&f, &moved);
         let far = DVector::from_fn(9, |i, _| 0.3 * (i as f64 - 4.0));
         let far = values(
             pose.retract(&Vector6::from_column_slice(&far.as_slice()[..6])),
             velocity + Vector3::from_column_slice(&far.as_slice()[6..]),
         );
-        assert_jacobians_match(&f, &far);
+        assert_linearization_matches(&f, &far);
         assert!(MarginalFactor::from_information(
             vec![Key(2)],
             vec![Box::new(velocity)],
@@ -285,7 +285,7 @@ mod tests {
             pose.retract(&Vector6::new(0.2, -0.1, 0.4, 0.3, 0.0, 0.1)),
             velocity + Vector3::new(0.1, 0.2, -0.3),
         );
-        assert_jacobians_match(&body, &turned);
+        assert_linearization_matches(&body, &turned);
         // Turning pose and velocity together changes the navigation-frame velocity, not the
         // body-frame one: in the body chart only the pose's share of the error moves.
         let yaw = Pose3::new(

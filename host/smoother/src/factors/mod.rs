@@ -160,7 +160,7 @@ pub trait Factor: Send + Sync {
     }
 
     /// The whitened linearisation at `values` in information form, as elimination takes
-    /// it. Between and prior factors override it to build it from their fixed-size
+    /// it. Every factor of a fixed size overrides it to build it from its fixed-size
     /// Jacobians.
     fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
         InformationForm::from_linear(&self.linearize(values)?)
@@ -169,6 +169,8 @@ pub trait Factor: Send + Sync {
 
 /// A fixed-size matrix or vector, stored by a [`LinearFactor`] as a dynamic one.
 pub trait Dense: Copy {
+    /// How many entries it holds.
+    const LEN: usize;
     /// As a dynamic matrix.
     fn dynamic(&self) -> DMatrix<f64>;
     /// Its entries, column-major, as a dynamic vector.
@@ -191,6 +193,7 @@ pub trait Dense: Copy {
 }
 
 impl<const R: usize, const C: usize> Dense for SMatrix<f64, R, C> {
+    const LEN: usize = R * C;
     fn dynamic(&self) -> DMatrix<f64> {
         DMatrix::from_column_slice(R, C, self.as_slice())
     }
@@ -242,6 +245,7 @@ fn raw_information<const R: usize>(
     form.ok_or_else(|| noise_dimension(keys, R, noise))
 }
 
+/// The error for a noise model that is not of the error's dimension.
 fn noise_dimension(keys: &[Key], error: usize, noise: &NoiseModel) -> FactorError {
     FactorError::NoiseDimension {
         keys: keys.to_vec(),
@@ -263,7 +267,7 @@ fn value_of<V: Variable>(values: &Values, key: Key) -> Result<V, FactorError> {
 /// Asserts that a factor's analytic Jacobians at `values` match central differences, and
 /// that its information form is the one of its dynamic linearisation.
 #[cfg(test)]
-pub(crate) fn assert_jacobians_match(factor: &dyn Factor, values: &Values) {
+pub(crate) fn assert_linearization_matches(factor: &dyn Factor, values: &Values) {
     let analytic = factor.evaluate(values).unwrap().1;
     let numeric = numerical_jacobians(factor, values);
     for (a, n) in analytic.iter().zip(&numeric) {

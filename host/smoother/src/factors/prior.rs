@@ -66,7 +66,7 @@ impl<G: Variable> PriorFactor<G> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::factors::numerical_jacobians;
+    use crate::factors::assert_linearization_matches;
     use crate::variables::{Pose2, Pose3};
     use nalgebra::{Vector3, Vector6};
 
@@ -85,9 +85,7 @@ mod tests {
         );
         let f3 = PriorFactor::new(Key(1), Pose3::identity(), NoiseModel::unit(6));
         for f in [&f2 as &dyn Factor, &f3] {
-            let analytic = f.evaluate(&values).unwrap().1;
-            let numeric = numerical_jacobians(f, &values);
-            assert!((&analytic[0] - &numeric[0]).abs().max() < 1e-5);
+            assert_linearization_matches(f, &values);
         }
     }
 }

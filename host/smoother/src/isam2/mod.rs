@@ -20,7 +20,7 @@ mod ordering;
 
 use std::any::{Any, TypeId};
 use std::cell::RefCell;
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 
 use faer::Mat;
 use nalgebra::{DMatrix, DVector};
@@ -77,7 +77,8 @@ pub struct FactorId(pub u64);
 pub struct RelinearizationThresholds {
     /// For every type not given its own.
     pub default: f64,
-    by_type: Vec<(TypeId, f64)>,
+    /// The types given their own: the type's name (for `Debug`) and its threshold.
+    by_type: BTreeMap<TypeId, (&'static str, f64)>,
 }
 
 impl RelinearizationThresholds {
@@ -85,22 +86,20 @@ impl RelinearizationThresholds {
     pub fn all(threshold: f64) -> Self {
         Self {
             default: threshold,
-            by_type: Vec::new(),
+            by_type: BTreeMap::new(),
         }
     }
 
-    /// The same, but `threshold` for the variables of type `V`.
+    /// The same, but `threshold` for the variables of type `V` (replacing any it had).
     pub fn with<V: Variable>(mut self, threshold: f64) -> Self {
-        self.by_type.retain(|(t, _)| *t != TypeId::of::<V>());
-        self.by_type.push((TypeId::of::<V>(), threshold));
+        self.by_type.insert(TypeId::of::<V>(), (V::NAME, threshold));
         self
     }
 
     /// The threshold of `v`'s type.
     pub fn of(&self, v: &dyn AnyVariable) -> f64 {
-        let id = Any::type_id(v.as_any());
-        let own = self.by_type.iter().find(|(t, _)| *t == id);
-        own.map_or(self.default, |(_, threshold)| *threshold)
+        let own = self.by_type.get(&Any::type_id(v.as_any()));
+        own.map_or(self.default, |&(_, threshold)| threshold)
     }
 }
 
@@ -340,16 +339,16 @@ impl Isam2 {
     /// Appends the new variables and factors (linearised later, when eliminated).
     fn add(&mut self, factors: FactorGraph, values: Values) -> Checkpoint {
         let checkpoint = self.checkpoint();
-        for (key, value) in values.iter() {
+        for (key, value) in values {
             self.slots.insert(key, self.keys.len());
             self.keys.push(key);
             self.dims.push(value.dim());
             self.relinearize_threshold
-                .push(self.params.relinearize_threshold.of(value));
+                .push(self.params.relinearize_threshold.of(value.as_ref()));
             self.step.get_mut().delta.push(DVector::zeros(value.dim()));
             self.var_factors.push(Vec::new());
             self.var_clique.push(NONE);
-            self.theta.insert_dyn(key, value.clone_dyn());
+            self.theta.insert_dyn(key, value);
         }
         for factor in factors.into_factors() {
             self.push_factor(factor);
@@ -465,10 +464,9 @@ impl Isam2 {
             let value = self.theta.get_dyn(self.keys[v]).expect("slot has a value");
             let step = &mut self.step.get_mut().delta[v];
             let moved = value.retract_dyn(step.as_slice());
-            let value = value.clone_dyn();
             let delta = std::mem::replace(step, DVector::zeros(self.dims[v]));
-            undo.push((v, value, delta));
-            self.theta.insert_dyn(self.keys[v], moved);
+            let value = self.theta.insert_dyn(self.keys[v], moved);
+            undo.push((v, value.expect("slot has a value"), delta));
             for &f in &self.var_factors[v] {
                 self.linear[f] = None;
                 marked.extend_from_slice(&self.factor_vars[f]);
@@ -832,7 +830,8 @@ impl Isam2 {
         out
     }
 
-    /// One variable's current estimate, when it is a `V`.
+    /// One variable's current estimate; `None` when the smoother has no such variable or
+    /// it is not a `V`.
     pub fn estimate<V: Variable>(&self, key: Key) -> Option<V> {
         self.estimate_dyn(key)?.downcast().copied()
     }

@@ -56,7 +56,10 @@ pub trait AnyVariable: Debug + Send + Sync {
     fn dim(&self) -> usize;
     /// What type of variable it is, for errors.
     fn kind(&self) -> &'static str;
-    /// The variable moved by `delta` (of length [`AnyVariable::dim`]) in its tangent space.
+    /// The variable moved by `delta` in its tangent space.
+    ///
+    /// # Panics
+    /// When `delta`'s length is not [`AnyVariable::dim`] (the solvers' steps always are).
     fn retract_dyn(&self, delta: &[f64]) -> Box<dyn AnyVariable>;
     /// True when every number in it is finite.
     fn is_finite_dyn(&self) -> bool;
@@ -73,6 +76,12 @@ pub trait AnyVariable: Debug + Send + Sync {
 
 impl<V: Variable> AnyVariable for V {
     fn dim(&self) -> usize {
+        const {
+            assert!(
+                V::DIM == V::Tangent::LEN,
+                "a variable's DIM is its tangent's length"
+            )
+        };
         V::DIM
     }
     fn kind(&self) -> &'static str {
