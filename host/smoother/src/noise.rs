@@ -147,7 +147,14 @@ impl NoiseModel {
     /// The factor's share of the graph error for a raw error `e`: `0.5‖R e‖²`, or the robust
     /// loss of `‖R e‖`.
     pub fn loss(&self, error: &DVector<f64>) -> f64 {
-        let x = self.whiten(error).norm();
+        self.loss_in_place(error.clone().as_mut_slice())
+    }
+
+    /// The same for a raw error given as a slice of this model's dimension, whitened in
+    /// place: nothing is allocated.
+    pub fn loss_in_place(&self, error: &mut [f64]) -> f64 {
+        self.whiten_in_place(error);
+        let x = DVectorView::from_slice(error, error.len()).norm();
         match self.robust {
             None => 0.5 * x * x,
             Some(kernel) => kernel.loss(x),

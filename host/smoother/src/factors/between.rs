@@ -44,14 +44,13 @@ impl<G: Variable> Factor for BetweenFactor<G> {
     }
 
     fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
-        let x1: G = value_of(values, self.keys[0])?;
-        let x2: G = value_of(values, self.keys[1])?;
-        let e = self
-            .measured
-            .inverse()
-            .compose(&x1.inverse().compose(&x2))
-            .log();
-        Ok(e.dynamic_vector())
+        Ok(self.fixed_error(values)?.dynamic_vector())
+    }
+
+    fn error(&self, values: &Values) -> Result<f64, FactorError> {
+        Ok(self
+            .noise
+            .loss_in_place(self.fixed_error(values)?.entries_mut()))
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
@@ -66,11 +65,25 @@ impl<G: Variable> Factor for BetweenFactor<G> {
 }
 
 impl<G: Variable> BetweenFactor<G> {
-    /// The error and its Jacobians, at their fixed size.
-    fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 2]), FactorError> {
+    /// `x₁⁻¹ · x₂`.
+    fn relative(&self, values: &Values) -> Result<G, FactorError> {
         let x1: G = value_of(values, self.keys[0])?;
         let x2: G = value_of(values, self.keys[1])?;
-        let relative = x1.inverse().compose(&x2);
+        Ok(x1.inverse().compose(&x2))
+    }
+
+    /// The error alone, at its fixed size.
+    fn fixed_error(&self, values: &Values) -> Result<G::Tangent, FactorError> {
+        Ok(self
+            .measured
+            .inverse()
+            .compose(&self.relative(values)?)
+            .log())
+    }
+
+    /// The error and its Jacobians, at their fixed size.
+    fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 2]), FactorError> {
+        let relative = self.relative(values)?;
         let e = self.measured.inverse().compose(&relative).log();
         let jr_inv = G::right_jacobian_inverse(&e);
         // Perturbing x₁ on the right moves the relative pose by -Ad(relative⁻¹) δ₁.

@@ -32,11 +32,12 @@ pub fn checked_information(
     values: &Values,
 ) -> Result<InformationForm, Unusable> {
     let form = factor.linearize_information(values)?;
-    let dims = factor
-        .keys()
-        .iter()
-        .map(|&k| values.get_dyn(k).map_or(0, |v| v.dim()));
-    if form.offsets != crate::linear::offsets(dims) {
+    let dim = |k: &Key| values.get_dyn(*k).map_or(0, |v| v.dim());
+    let blocks = form.offsets.windows(2).map(|o| o[1] - o[0]);
+    let shaped = form.offsets.first() == Some(&0)
+        && form.offsets.len() == factor.keys().len() + 1
+        && blocks.eq(factor.keys().iter().map(dim));
+    if !shaped {
         return Err(FactorError::BadLinearization(factor.keys()[0]).into());
     }
     if !form.is_finite() {

@@ -265,7 +265,7 @@ fn value_of<V: Variable>(values: &Values, key: Key) -> Result<V, FactorError> {
 }
 
 /// Asserts that a factor's analytic Jacobians at `values` match central differences, and
-/// that its information form is the one of its dynamic linearisation.
+/// that its error and information form are those of its dynamic linearisation.
 #[cfg(test)]
 pub(crate) fn assert_linearization_matches(factor: &dyn Factor, values: &Values) {
     let analytic = factor.evaluate(values).unwrap().1;
@@ -273,6 +273,12 @@ pub(crate) fn assert_linearization_matches(factor: &dyn Factor, values: &Values)
     for (a, n) in analytic.iter().zip(&numeric) {
         assert!((a - n).abs().max() < 1e-6, "{a}\n{n}");
     }
+    let loss = factor.noise().loss(&factor.error_vector(values).unwrap());
+    let error = factor.error(values).unwrap();
+    assert!(
+        (error - loss).abs() <= 1e-12 * (1.0 + loss),
+        "{error} vs {loss}"
+    );
     let ours = factor.linearize_information(values).unwrap();
     let dynamic = InformationForm::from_linear(&factor.linearize(values).unwrap()).unwrap();
     assert_eq!(ours.offsets, dynamic.offsets);

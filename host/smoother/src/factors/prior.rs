@@ -39,8 +39,13 @@ impl<G: Variable> Factor for PriorFactor<G> {
     }
 
     fn error_vector(&self, values: &Values) -> Result<DVector<f64>, FactorError> {
-        let x: G = value_of(values, self.keys[0])?;
-        Ok(self.prior.inverse().compose(&x).log().dynamic_vector())
+        Ok(self.fixed_error(values)?.dynamic_vector())
+    }
+
+    fn error(&self, values: &Values) -> Result<f64, FactorError> {
+        Ok(self
+            .noise
+            .loss_in_place(self.fixed_error(values)?.entries_mut()))
     }
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
@@ -55,10 +60,15 @@ impl<G: Variable> Factor for PriorFactor<G> {
 }
 
 impl<G: Variable> PriorFactor<G> {
+    /// The error alone, at its fixed size.
+    fn fixed_error(&self, values: &Values) -> Result<G::Tangent, FactorError> {
+        let x: G = value_of(values, self.keys[0])?;
+        Ok(self.prior.inverse().compose(&x).log())
+    }
+
     /// The error and its Jacobian, at their fixed size.
     fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 1]), FactorError> {
-        let x: G = value_of(values, self.keys[0])?;
-        let e = self.prior.inverse().compose(&x).log();
+        let e = self.fixed_error(values)?;
         Ok((e, [G::right_jacobian_inverse(&e)]))
     }
 }
