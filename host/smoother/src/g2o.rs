@@ -459,6 +459,7 @@ impl Vertex {
         se2.or_else(|| value.downcast().copied().map(Vertex::Se3))
     }
 
+    /// As a value of its own pose type.
     fn boxed(self) -> Box<dyn AnyVariable> {
         match self {
             Vertex::Se2(p) => Box::new(p),

@@ -137,13 +137,6 @@ impl NoiseModel {
         self.sqrt_information.nrows()
     }
 
-    /// Whitens an error: `R e`.
-    pub fn whiten(&self, error: &DVector<f64>) -> DVector<f64> {
-        let mut whitened = error.clone();
-        self.whiten_in_place(whitened.as_mut_slice());
-        whitened
-    }
-
     /// The factor's share of the graph error for a raw error `e`: `0.5‖R e‖²`, or the robust
     /// loss of `‖R e‖`.
     pub fn loss(&self, error: &DVector<f64>) -> f64 {
@@ -269,7 +262,7 @@ mod tests {
         let j = DMatrix::from_fn(3, 2, |i, c| (i + 2 * c) as f64 - 1.5);
         let (mut we, mut wj) = (e.clone(), [j.clone()]);
         model.whiten_system(&mut we, &mut wj);
-        assert!((we - model.whiten(&e)).abs().max() < 1e-12);
+        assert!((we - &model.sqrt_information * &e).abs().max() < 1e-12);
         let expected = &model.sqrt_information * &j;
         assert!((&wj[0] - expected).abs().max() < 1e-12);
     }

@@ -72,19 +72,20 @@ impl<G: Variable> BetweenFactor<G> {
         Ok(x1.inverse().compose(&x2))
     }
 
+    /// The error at the relative pose `x₁⁻¹ · x₂`.
+    fn error_at(&self, relative: &G) -> G::Tangent {
+        self.measured.inverse().compose(relative).log()
+    }
+
     /// The error alone, at its fixed size.
     fn fixed_error(&self, values: &Values) -> Result<G::Tangent, FactorError> {
-        Ok(self
-            .measured
-            .inverse()
-            .compose(&self.relative(values)?)
-            .log())
+        Ok(self.error_at(&self.relative(values)?))
     }
 
     /// The error and its Jacobians, at their fixed size.
     fn fixed(&self, values: &Values) -> Result<(G::Tangent, [G::TangentMap; 2]), FactorError> {
         let relative = self.relative(values)?;
-        let e = self.measured.inverse().compose(&relative).log();
+        let e = self.error_at(&relative);
         let jr_inv = G::right_jacobian_inverse(&e);
         // Perturbing x₁ on the right moves the relative pose by -Ad(relative⁻¹) δ₁.
         let j1 = -(jr_inv * relative.inverse().adjoint());

@@ -65,9 +65,15 @@ impl Factor for CombinedImuFactor {
 
     fn evaluate(&self, values: &Values) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
         let (e, (j0, j1, j2, j3, j4, j5)) = self.fixed(values)?;
-        let jacobians = [j0.dynamic(), j1.dynamic(), j2.dynamic(), j3.dynamic()];
-        let jacobians = jacobians.into_iter().chain([j4.dynamic(), j5.dynamic()]);
-        Ok((e.dynamic_vector(), jacobians.collect()))
+        let jacobians = vec![
+            j0.dynamic(),
+            j1.dynamic(),
+            j2.dynamic(),
+            j3.dynamic(),
+            j4.dynamic(),
+            j5.dynamic(),
+        ];
+        Ok((e.dynamic_vector(), jacobians))
     }
 
     fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
