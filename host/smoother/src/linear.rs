@@ -9,7 +9,6 @@ use std::collections::HashMap;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::perm::PermRef;
 use faer::prelude::*;
 use faer::sparse::linalg::cholesky::{
     factorize_symbolic_cholesky, CholeskySymbolicParams, SymbolicCholesky, SymmetricOrdering,
@@ -70,6 +69,23 @@ impl Ordering {
     pub fn total_dim(&self) -> usize {
         self.total
     }
+
+    /// The same variables laid out in `order`: each variable's `(offset, dim)` here, first
+    /// to last.
+    fn laid_out(&self, order: &[(usize, usize)]) -> Self {
+        let mut moved = HashMap::with_capacity(order.len());
+        let mut total = 0;
+        for &(offset, dim) in order {
+            moved.insert(offset, total);
+            total += dim;
+        }
+        let offsets = self
+            .offsets
+            .iter()
+            .map(|(&key, &(offset, dim))| (key, (moved[&offset], dim)))
+            .collect();
+        Self { offsets, total }
+    }
 }
 
 /// Running offsets of blocks of the given sizes, with the total last.
@@ -125,14 +141,13 @@ fn with_blocks<'a>(
     })
 }
 
-/// Visits every lower-triangle entry of `AᵀA` (factor by factor, block by block, always in the
-/// same order), then every diagonal entry once more for damping.
-fn for_each_entry(
+/// Visits the lower triangle of `AᵀA` factor by factor and block column by block column,
+/// always in the same order: each block column's entries on and below the diagonal as one
+/// run of rows, `(first row, column, entries)`.
+fn for_each_run(
     positions: &[(usize, usize)],
     factors: &[InformationForm],
-    total_dim: usize,
-    lambda: f64,
-    mut entry: impl FnMut(usize, usize, f64),
+    mut run: impl FnMut(usize, usize, &[f64]),
 ) {
     for (f, blocks) in with_blocks(factors, positions) {
         let n = f.linear.len();
@@ -144,15 +159,10 @@ fn for_each_entry(
                 for j in 0..db {
                     let column = &f.information[(fb + j) * n..(fb + j + 1) * n];
                     let first = if oa == ob { j } else { 0 };
-                    for i in first..da {
-                        entry(oa + i, ob + j, column[fa + i]);
-                    }
+                    run(oa + first, ob + j, &column[fa + first..fa + da]);
                 }
             }
         }
-    }
-    for i in 0..total_dim {
-        entry(i, i, lambda);
     }
 }
 
@@ -211,9 +221,8 @@ impl VariableGraph {
         SymbolicSparseColMat::new_checked(n, n, col_ptr, None, row_idx)
     }
 
-    /// The fill-reducing ordering of δ, by AMD on the variables, each variable's entries
-    /// kept together: (forward, from new position to old; inverse).
-    fn amd(&self, n: usize) -> Result<(Vec<usize>, Vec<usize>), LinearError> {
+    /// The variables' `(offset, dim)` in their fill-reducing order, by AMD.
+    fn amd(&self) -> Result<Vec<(usize, usize)>, LinearError> {
         let m = self.variables.len();
         let (mut order, mut order_inv) = (vec![0usize; m], vec![0usize; m]);
         let nnz = self.pattern.row_idx().len();
@@ -226,25 +235,20 @@ impl VariableGraph {
             MemStack::new(&mut scratch),
         )
         .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
-        let mut forward = Vec::with_capacity(n);
-        for &(offset, dim) in order.iter().map(|&v| &self.variables[v]) {
-            forward.extend(offset..offset + dim);
-        }
-        let mut inverse = vec![0; n];
-        for (new, &old) in forward.iter().enumerate() {
-            inverse[old] = new;
-        }
-        Ok((forward, inverse))
+        Ok(order.iter().map(|&v| self.variables[v]).collect())
     }
 }
 
 /// The normal equations of one graph structure, with their symbolic factorisation.
 pub struct NormalEquations {
     ordering: Ordering,
-    // The factors' keys and their blocks' places in δ, as `new` found them.
+    // The factors' keys, their blocks' offsets and the blocks' places in δ, as `new` found
+    // them.
     keys: Vec<Key>,
+    offsets: Vec<usize>,
     positions: Vec<(usize, usize)>,
-    // The matrix, its pattern fixed; each entry visited lands at `slots[k]` of its values.
+    // The matrix, its pattern fixed; the `k`th run visited starts at `slots[k]` of its
+    // values.
     matrix: SparseColMat<usize, f64>,
     slots: Vec<usize>,
     symbolic: SymbolicCholesky<usize>,
@@ -255,16 +259,20 @@ pub struct NormalEquations {
 
 impl NormalEquations {
     /// Analyses the structure of `factors` (linearised anywhere: only their keys and block
-    /// sizes matter).
+    /// sizes matter). δ is laid out again, in the fill-reducing order, so that the matrix is
+    /// factorised as it is filled, with no permuted copy.
     pub fn new(ordering: Ordering, factors: &[InformationForm]) -> Result<Self, LinearError> {
+        let positions = block_positions(&ordering, factors)?;
+        let order = VariableGraph::new(&ordering, factors, &positions)?.amd()?;
+        let ordering = ordering.laid_out(&order);
         let n = ordering.total_dim();
         let positions = block_positions(&ordering, factors)?;
-        let graph = VariableGraph::new(&ordering, factors, &positions)?;
-        let pattern = graph.scalar_pattern(n);
-        // Where each visited entry lives among the values (rows are sorted in each column).
+        let pattern = VariableGraph::new(&ordering, factors, &positions)?.scalar_pattern(n);
+        // Where each run starts among the values: a variable's rows are consecutive in
+        // every column, sorted.
         let (col_ptr, row_idx) = (pattern.col_ptr(), pattern.row_idx());
         let mut slots = Vec::new();
-        for_each_entry(&positions, factors, n, 0.0, |i, j, _| {
+        for_each_run(&positions, factors, |i, j, _| {
             let (start, end) = (col_ptr[j], col_ptr[j + 1]);
             slots.push(start + row_idx[start..end].binary_search(&i).unwrap_or(0));
         });
@@ -274,11 +282,16 @@ impl NormalEquations {
             supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
             ..Default::default()
         };
-        let (forward, inverse) = graph.amd(n)?;
+        // Unpermuted, faer's analysis reads the upper triangle (whatever side it is told).
+        let upper = pattern
+            .as_ref()
+            .transpose()
+            .to_col_major()
+            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
         let symbolic = factorize_symbolic_cholesky(
-            pattern.as_ref(),
-            Side::Lower,
-            SymmetricOrdering::Custom(PermRef::new_checked(&forward, &inverse, n)),
+            upper.as_ref(),
+            Side::Upper,
+            SymmetricOrdering::Identity,
             params,
         )
         .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
@@ -294,6 +307,10 @@ impl NormalEquations {
             keys: factors
                 .iter()
                 .flat_map(|f| f.keys.iter().copied())
+                .collect(),
+            offsets: factors
+                .iter()
+                .flat_map(|f| f.offsets.iter().copied())
                 .collect(),
             positions,
             matrix: SparseColMat::new(pattern, vec![0.0; nnz]),
@@ -316,20 +333,33 @@ impl NormalEquations {
         factors: &[InformationForm],
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
+        // The same keys and blocks are the same places in δ.
         let keys = factors.iter().flat_map(|f| f.keys.iter().copied());
-        if !keys.eq(self.keys.iter().copied())
-            || block_positions(&self.ordering, factors)? != self.positions
+        let offsets = factors.iter().flat_map(|f| f.offsets.iter().copied());
+        let sized = factors.iter().all(|f| {
+            let n = f.linear.len();
+            f.offsets.last() == Some(&n) && f.information.len() == n * n
+        });
+        if !sized
+            || !keys.eq(self.keys.iter().copied())
+            || !offsets.eq(self.offsets.iter().copied())
         {
             return Err(LinearError::OtherFactors);
         }
         let n = self.ordering.total_dim();
-        let (values, slots) = (self.matrix.val_mut(), &self.slots);
+        let (pattern, values) = self.matrix.parts_mut();
         values.fill(0.0);
-        let mut k = 0;
-        for_each_entry(&self.positions, factors, n, lambda, |_, _, v| {
-            values[slots[k]] += v;
-            k += 1;
+        let mut slots = self.slots.iter();
+        for_each_run(&self.positions, factors, |_, _, run| {
+            let start = *slots.next().expect("a slot per run");
+            for (v, x) in values[start..start + run.len()].iter_mut().zip(run) {
+                *v += x;
+            }
         });
+        // The diagonal leads each column of the lower triangle.
+        for &start in &pattern.col_ptr()[..n] {
+            values[start] += lambda;
+        }
         let par = faer::get_global_parallelism();
         let llt = self
             .symbolic
