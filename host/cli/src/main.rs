@@ -14,6 +14,11 @@ mod simulate;
 mod solve;
 mod submaps;
 
+/// The smoother makes and drops many small matrices per update (cliques, linearised
+/// factors); mimalloc serves them faster than glibc's allocator (docs/smoother.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;

@@ -31,8 +31,8 @@ pub(crate) struct Clique {
     pub children: Vec<usize>,
     /// Lower Cholesky factor of the frontal information block.
     pub l: Dense,
-    /// `L⁻¹ H_FS`.
-    pub s: Dense,
+    /// `Sᵀ`, `S = L⁻¹ H_FS`: a frontal row's column, for the back-substitution's dot products.
+    pub st: Dense,
     /// `-L⁻¹ g_F`.
     pub d: Vec<f64>,
     /// This clique's subtree marginalised onto its separator: what a re-elimination above
@@ -63,6 +63,8 @@ struct Work {
     /// The clique's dense information and linear term.
     information: Vec<f64>,
     linear: Vec<f64>,
+    /// One factor's runs, as [`runs_of`] finds them.
+    runs: Vec<Run>,
     /// The Cholesky kernel's scratch, for frontal blocks up to `cholesky_dim`.
     cholesky: Option<MemBuffer>,
     cholesky_dim: usize,
@@ -233,22 +235,31 @@ fn eliminate_clique(
     g.clear();
     g.resize(n, 0.0);
     for f in factors {
-        for (a, &va) in f.vars.iter().enumerate() {
-            let (fa, da, la) = (f.offsets[a], dims[va], work.local[va]);
-            for i in 0..da {
-                g[la + i] += f.linear[fa + i];
-            }
-            for (b, &vb) in f.vars.iter().enumerate() {
-                let (fb, lb) = (f.offsets[b], work.local[vb]);
+        runs_of(f, dims, &work.local, &mut work.runs);
+        for &Run {
+            factor: fa,
+            clique: la,
+            len: da,
+        } in &work.runs
+        {
+            add(&mut g[la..la + da], &f.linear[fa..fa + da]);
+            for &Run {
+                factor: fb,
+                clique: lb,
+                len: db,
+            } in &work.runs
+            {
                 if lb > la {
                     continue;
                 }
-                for j in 0..dims[vb] {
-                    let from = &f.information.col(fb + j)[fa..fa + da];
-                    let to = &mut h[(lb + j) * n + la..(lb + j) * n + la + da];
-                    for (t, x) in to.iter_mut().zip(from) {
-                        *t += x;
-                    }
+                for j in 0..db {
+                    // In a run's own block, the lower triangle only.
+                    let first = if lb == la { j } else { 0 };
+                    let column = (lb + j) * n;
+                    add(
+                        &mut h[column + la + first..column + la + da],
+                        &f.information.col(fb + j)[fa + first..fa + da],
+                    );
                 }
             }
         }
@@ -274,11 +285,9 @@ fn eliminate_clique(
         let k = layout.partition_point(|&o| o <= index) - 1;
         Indeterminate(frontals[k])
     };
-    // H_FS is the transpose of the assembled H_SF; S = L⁻¹ H_FS.
-    let mut s = Dense::transposed_block(h, n, nf..n, 0..nf);
     {
         // The kernels read only the lower triangle of L.
-        let (mut hff, _, _, _) =
+        let (mut hff, _, mut hsf, _) =
             MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
         cholesky_in_place(
             hff.rb_mut(),
@@ -299,21 +308,22 @@ fn eliminate_clique(
         if let Some(i) = (0..nf).find(|&i| small(i)) {
             return Err(frontal_of(i));
         }
-        solve_lower_triangular_in_place(hff.rb(), s.as_mut(), Par::Seq);
+        // Sᵀ = H_SF L⁻ᵀ, in place of the assembled H_SF: L (Sᵀ)ᵀ = H_FS.
+        solve_lower_triangular_in_place(hff.rb(), hsf.rb_mut().transpose_mut(), Par::Seq);
         solve_lower_triangular_in_place(hff.rb(), column_mut(&mut d), Par::Seq);
     }
     let mut l = Dense::block(h, n, 0..nf, 0..nf);
     for j in 0..nf {
         l.col_mut(j)[..j].fill(0.0);
     }
-    let (_, _, _, hss) =
+    let (_, _, st, hss) =
         MatMut::from_column_major_slice_mut(&mut h[..n * n], n, n).split_at_mut(nf, nf);
     // Both triangles: faer's lower-triangular product is slower at these sizes.
     matmul(
         hss,
         Accum::Add,
-        s.as_ref().transpose(),
-        s.as_ref(),
+        st.rb(),
+        st.rb().transpose(),
         -1.0,
         Par::Seq,
     );
@@ -321,11 +331,12 @@ fn eliminate_clique(
     matmul(
         column_mut(&mut gs),
         Accum::Add,
-        s.as_ref().transpose(),
+        st.rb(),
         column(&d),
         1.0,
         Par::Seq,
     );
+    let st = Dense::block(h, n, nf..n, 0..nf);
     let marginal = HessianFactor {
         offsets: offsets(separator.iter().map(|&v| dims[v])),
         vars: separator.clone(),
@@ -338,10 +349,48 @@ fn eliminate_clique(
         parent,
         children: Vec::new(),
         l,
-        s,
+        st,
         d,
         marginal,
     })
+}
+
+/// Variables that lie next to each other both in a factor and in the clique being
+/// assembled: their blocks are added as one.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    /// Where the run starts in the factor.
+    factor: usize,
+    /// Where it starts in the clique.
+    clique: usize,
+    /// Its length.
+    len: usize,
+}
+
+/// `f`'s variables as runs, into `runs`; `local` is each variable's offset in the clique.
+fn runs_of(f: &HessianFactor, dims: &[usize], local: &[usize], runs: &mut Vec<Run>) {
+    runs.clear();
+    for (&v, &factor) in f.vars.iter().zip(&f.offsets) {
+        let clique = local[v];
+        match runs.last_mut() {
+            // A factor's blocks are consecutive: the clique's decide.
+            Some(run) if run.clique + run.len == clique => {
+                run.len += dims[v];
+            }
+            _ => runs.push(Run {
+                factor,
+                clique,
+                len: dims[v],
+            }),
+        }
+    }
+}
+
+/// `to += from`, entry by entry.
+fn add(to: &mut [f64], from: &[f64]) {
+    for (t, x) in to.iter_mut().zip(from) {
+        *t += x;
+    }
 }
 
 /// Eliminates `frontals` from `factors` (which involve only them and `rest`) and returns
@@ -361,9 +410,9 @@ impl Clique {
     /// rows are `F₂`'s alone, and its marginal on the separator is unchanged.
     pub fn drop_leading_frontals(&mut self, count: usize, dims: &[usize]) {
         let rows: usize = self.frontals[..count].iter().map(|&v| dims[v]).sum();
-        let (nf, ns) = (self.l.nrows(), self.s.ncols());
+        let (nf, ns) = (self.l.nrows(), self.st.nrows());
         self.l = self.l.sub(rows..nf, rows..nf);
-        self.s = self.s.sub(rows..nf, 0..ns);
+        self.st = self.st.sub(0..ns, rows..nf);
         self.d.drain(..rows);
         self.frontals.drain(..count);
     }
@@ -371,17 +420,27 @@ impl Clique {
     /// The frontal variables' step given the separator's, `δ_F = L⁻ᵀ (d - S δ_S)`, into
     /// `step`. (By hand: the blocks are a few rows, too small for a kernel call to pay.)
     pub fn solve(&self, delta: &[DVector<f64>], step: &mut Vec<f64>) {
+        // `step` holds δ_S after the frontals' rows while they are solved.
         step.clear();
         step.extend_from_slice(&self.d);
         let nf = step.len();
-        let mut columns = self.s.as_slice().chunks_exact(nf);
         for &v in &self.separator {
-            for (&x, column) in delta[v].as_slice().iter().zip(&mut columns) {
-                for (r, s) in step.iter_mut().zip(column) {
-                    *r -= s * x;
-                }
+            step.extend_from_slice(delta[v].as_slice());
+        }
+        let (step_f, delta_s) = step.split_at_mut(nf);
+        if !delta_s.is_empty() {
+            for (r, column) in step_f
+                .iter_mut()
+                .zip(self.st.as_slice().chunks_exact(delta_s.len()))
+            {
+                *r -= column
+                    .iter()
+                    .zip(&*delta_s)
+                    .map(|(s, x)| s * x)
+                    .sum::<f64>();
             }
         }
+        step.truncate(nf);
         // Lᵀ x = rhs, from the last row up; column i of L holds row i of Lᵀ.
         for (i, column) in self.l.as_slice().chunks_exact(nf).enumerate().rev() {
             let below: f64 = column[i + 1..]
@@ -404,7 +463,7 @@ impl Clique {
         let nf = self.l.nrows();
         let mut l_inv = Mat::<f64>::identity(nf, nf);
         solve_lower_triangular_in_place(self.l.as_ref(), l_inv.as_mut(), Par::Seq);
-        let mut w = self.s.clone();
+        let mut w = self.st.as_ref().transpose().to_owned();
         solve_upper_triangular_in_place(self.l.as_ref().transpose(), w.as_mut(), Par::Seq);
         let mut ff = Mat::<f64>::zeros(nf, nf);
         matmul(

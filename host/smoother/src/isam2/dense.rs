@@ -15,15 +15,6 @@ pub(crate) struct Dense {
 }
 
 impl Dense {
-    /// Zeros.
-    pub fn zeros(rows: usize, cols: usize) -> Self {
-        Self {
-            rows,
-            cols,
-            data: vec![0.0; rows * cols],
-        }
-    }
-
     /// The column-major matrix `data`, `rows × cols`.
     pub fn from_column_major(rows: usize, cols: usize, data: Vec<f64>) -> Self {
         assert_eq!(data.len(), rows * cols, "a {rows} × {cols} matrix");
@@ -42,23 +33,6 @@ impl Dense {
             cols: cols.len(),
             data,
         }
-    }
-
-    /// The transpose of the block `rows × cols` of the column-major matrix `source` whose
-    /// columns are `stride` apart.
-    pub fn transposed_block(
-        source: &[f64],
-        stride: usize,
-        rows: Range<usize>,
-        cols: Range<usize>,
-    ) -> Self {
-        let mut out = Self::zeros(cols.len(), rows.len());
-        for (j, c) in cols.enumerate() {
-            for (i, r) in rows.clone().enumerate() {
-                out.data[i * out.rows + j] = source[c * stride + r];
-            }
-        }
-        out
     }
 
     /// The symmetric matrix whose lower triangle is that of the square block
@@ -84,11 +58,6 @@ impl Dense {
         self.rows
     }
 
-    /// Columns.
-    pub fn ncols(&self) -> usize {
-        self.cols
-    }
-
     /// Every entry, column by column.
     pub fn as_slice(&self) -> &[f64] {
         &self.data
@@ -108,11 +77,6 @@ impl Dense {
     pub fn as_ref(&self) -> MatRef<'_, f64> {
         MatRef::from_column_major_slice(&self.data, self.rows, self.cols)
     }
-
-    /// A faer view, to change.
-    pub fn as_mut(&mut self) -> MatMut<'_, f64> {
-        MatMut::from_column_major_slice_mut(&mut self.data, self.rows, self.cols)
-    }
 }
 
 /// A column vector's faer view.
@@ -131,12 +95,12 @@ mod tests {
     use super::Dense;
 
     #[test]
-    fn blocks_are_copied_transposed_and_made_symmetric_from_their_lower_triangle() {
+    fn blocks_are_copied_and_made_symmetric_from_their_lower_triangle() {
         // 3 × 3, column-major, with a stale upper triangle (9s) as the assembly leaves it.
         let source = [1.0, 2.0, 3.0, 9.0, 5.0, 6.0, 9.0, 9.0, 8.0];
-        let t = Dense::transposed_block(&source, 3, 1..3, 0..2);
-        assert_eq!((t.nrows(), t.ncols()), (2, 2));
-        assert_eq!([t.col(0), t.col(1)], [[2.0, 5.0], [3.0, 6.0]]);
+        let b = Dense::block(&source, 3, 1..3, 0..2);
+        assert_eq!(b.nrows(), 2);
+        assert_eq!([b.col(0), b.col(1)], [[2.0, 3.0], [5.0, 6.0]]);
         let s = Dense::symmetric_from_lower(&source, 3, 0..3);
         assert_eq!(s.col(0), [1.0, 2.0, 3.0]);
         assert_eq!(s.col(1), [2.0, 5.0, 6.0]);
