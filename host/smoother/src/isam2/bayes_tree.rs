@@ -210,7 +210,7 @@ pub(crate) fn clear_positions(order: &[usize], scratch: &mut Scratch) {
 
 /// Assembles the dense information of one clique from its factors and eliminates its
 /// frontal variables by a partial Cholesky factorisation. Only the information's lower
-/// triangle is assembled and updated (it is symmetric); the marginal is stored whole.
+/// triangle is assembled (it is symmetric), and only the marginal's is kept right.
 fn eliminate_clique(
     frontals: Vec<usize>,
     separator: Vec<usize>,
@@ -236,33 +236,7 @@ fn eliminate_clique(
     g.resize(n, 0.0);
     for f in factors {
         runs_of(f, dims, &work.local, &mut work.runs);
-        for &Run {
-            factor: fa,
-            clique: la,
-            len: da,
-        } in &work.runs
-        {
-            add(&mut g[la..la + da], &f.linear[fa..fa + da]);
-            for &Run {
-                factor: fb,
-                clique: lb,
-                len: db,
-            } in &work.runs
-            {
-                if lb > la {
-                    continue;
-                }
-                for j in 0..db {
-                    // In a run's own block, the lower triangle only.
-                    let first = if lb == la { j } else { 0 };
-                    let column = (lb + j) * n;
-                    add(
-                        &mut h[column + la + first..column + la + da],
-                        &f.information.col(fb + j)[fa + first..fa + da],
-                    );
-                }
-            }
-        }
+        add_factor(f, &work.runs, h, n, g);
     }
     for &v in frontals.iter().chain(&separator) {
         work.local[v] = NONE;
@@ -340,7 +314,7 @@ fn eliminate_clique(
     let marginal = HessianFactor {
         offsets: offsets(separator.iter().map(|&v| dims[v])),
         vars: separator.clone(),
-        information: Dense::symmetric_from_lower(h, n, nf..n),
+        information: Dense::block(h, n, nf..n, nf..n),
         linear: gs,
     };
     Ok(Clique {
@@ -382,6 +356,36 @@ fn runs_of(f: &HessianFactor, dims: &[usize], local: &[usize], runs: &mut Vec<Ru
                 clique,
                 len: dims[v],
             }),
+        }
+    }
+}
+
+/// Adds factor `f`, laid out in the clique as `runs`, to the lower triangle of the
+/// clique's information `h` (`n` by `n`) and to its linear term `g`.
+fn add_factor(f: &HessianFactor, runs: &[Run], h: &mut [f64], n: usize, g: &mut [f64]) {
+    for a in runs {
+        add(
+            &mut g[a.clique..a.clique + a.len],
+            &f.linear[a.factor..a.factor + a.len],
+        );
+        for b in runs.iter().filter(|b| b.clique <= a.clique) {
+            for j in 0..b.len {
+                // In a run's own block, the lower triangle only.
+                let first = if a.clique == b.clique { j } else { 0 };
+                let column = (b.clique + j) * n;
+                let to = &mut h[column + a.clique + first..column + a.clique + a.len];
+                if a.factor >= b.factor {
+                    add(
+                        to,
+                        &f.information.col(b.factor + j)[a.factor + first..a.factor + a.len],
+                    );
+                } else {
+                    // Below the clique's diagonal, above the factor's: read its transpose.
+                    for (i, t) in to.iter_mut().enumerate() {
+                        *t += f.information.col(a.factor + i)[b.factor + j];
+                    }
+                }
+            }
         }
     }
 }
@@ -501,5 +505,64 @@ impl Clique {
             Par::Seq,
         );
         (ff, fv)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `H` (3 × 3, SPD) and `g` over variables 0 (two entries) and 1 (one), as a factor whose
+    /// blocks are laid out in `vars` order, with its upper triangle made stale.
+    fn factor(vars: Vec<usize>) -> HessianFactor {
+        let h = [[4.0, 1.0, 0.5], [1.0, 3.0, -0.7], [0.5, -0.7, 2.0]];
+        let g = [0.3, -1.2, 0.8];
+        // Entries of variable 0 first, or of variable 1 first.
+        let at: Vec<usize> = if vars == [0, 1] {
+            vec![0, 1, 2]
+        } else {
+            vec![1, 2, 0]
+        };
+        let mut information = vec![0.0; 9];
+        for (i, &ai) in at.iter().enumerate() {
+            for (j, &aj) in at.iter().enumerate() {
+                information[aj * 3 + ai] = if ai >= aj { h[i][j] } else { f64::NAN };
+            }
+        }
+        let mut linear = vec![0.0; 3];
+        for (i, &ai) in at.iter().enumerate() {
+            linear[ai] = g[i];
+        }
+        let offsets = if vars == [0, 1] {
+            vec![0, 2, 3]
+        } else {
+            vec![0, 1, 3]
+        };
+        HessianFactor {
+            vars,
+            offsets,
+            information: Dense::from_column_major(3, 3, information),
+            linear,
+        }
+    }
+
+    #[test]
+    fn a_factor_laid_out_otherwise_than_its_clique_is_read_from_its_lower_triangle() {
+        let dims = [2, 1];
+        let eliminated = |f: &HessianFactor| {
+            let mut scratch = Scratch::default();
+            scratch.grow(2);
+            eliminate_clique(vec![0], vec![1], NONE, &dims, &[f], &mut scratch.work).unwrap()
+        };
+        let (natural, reversed) = (
+            eliminated(&factor(vec![0, 1])),
+            eliminated(&factor(vec![1, 0])),
+        );
+        assert_eq!(natural.l, reversed.l);
+        assert_eq!(natural.st, reversed.st);
+        assert_eq!(natural.d, reversed.d);
+        assert_eq!(natural.marginal.linear, reversed.marginal.linear);
+        assert_eq!(natural.marginal.entry(0, 0), reversed.marginal.entry(0, 0));
+        assert!(natural.l.as_slice().iter().all(|x| x.is_finite()));
     }
 }

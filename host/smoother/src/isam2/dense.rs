@@ -35,19 +35,6 @@ impl Dense {
         }
     }
 
-    /// The symmetric matrix whose lower triangle is that of the square block
-    /// `range × range` of the column-major matrix `source` (columns `stride` apart).
-    pub fn symmetric_from_lower(source: &[f64], stride: usize, range: Range<usize>) -> Self {
-        let m = range.len();
-        let mut out = Self::block(source, stride, range.clone(), range);
-        for j in 0..m {
-            for i in 0..j {
-                out.data[j * m + i] = out.data[i * m + j];
-            }
-        }
-        out
-    }
-
     /// A copy of the block `rows × cols`.
     pub fn sub(&self, rows: Range<usize>, cols: Range<usize>) -> Self {
         Self::block(&self.data, self.rows, rows, cols)
@@ -95,15 +82,11 @@ mod tests {
     use super::Dense;
 
     #[test]
-    fn blocks_are_copied_and_made_symmetric_from_their_lower_triangle() {
-        // 3 × 3, column-major, with a stale upper triangle (9s) as the assembly leaves it.
+    fn blocks_are_copied() {
+        // 3 × 3, column-major.
         let source = [1.0, 2.0, 3.0, 9.0, 5.0, 6.0, 9.0, 9.0, 8.0];
         let b = Dense::block(&source, 3, 1..3, 0..2);
         assert_eq!(b.nrows(), 2);
         assert_eq!([b.col(0), b.col(1)], [[2.0, 3.0], [5.0, 6.0]]);
-        let s = Dense::symmetric_from_lower(&source, 3, 0..3);
-        assert_eq!(s.col(0), [1.0, 2.0, 3.0]);
-        assert_eq!(s.col(1), [2.0, 5.0, 6.0]);
-        assert_eq!(s.col(2), [3.0, 6.0, 8.0]);
     }
 }

@@ -10,13 +10,20 @@ pub(crate) struct HessianFactor {
     pub vars: Vec<usize>,
     /// Where each variable's block starts in `information` (one more entry: the size).
     pub offsets: Vec<usize>,
-    /// `H`, both triangles.
+    /// `H`: its lower triangle; the upper one may be stale (a clique's marginal), so it is
+    /// read by [`HessianFactor::entry`].
     pub information: Dense,
     /// `g`.
     pub linear: Vec<f64>,
 }
 
 impl HessianFactor {
+    /// `H[i, j]`, from the lower triangle.
+    pub fn entry(&self, i: usize, j: usize) -> f64 {
+        let (i, j) = if i >= j { (i, j) } else { (j, i) };
+        self.information.col(j)[i]
+    }
+
     /// A factor's information form, its keys' variables being `vars` (slots).
     pub fn from_form(form: InformationForm, vars: Vec<usize>) -> Self {
         let n = form.linear.len();

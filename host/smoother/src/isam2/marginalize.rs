@@ -251,7 +251,7 @@ impl Isam2 {
         if n == 0 {
             return None;
         }
-        let information = nalgebra::DMatrix::from_fn(n, n, |i, j| marginal.information.col(j)[i]);
+        let information = nalgebra::DMatrix::from_fn(n, n, |i, j| marginal.entry(i, j));
         let linear = nalgebra::DVector::from_column_slice(&marginal.linear);
         let keys: Vec<Key> = marginal.vars.iter().map(|&v| self.keys[v]).collect();
         let origins = keys
