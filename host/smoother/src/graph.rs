@@ -191,8 +191,29 @@ mod tests {
         BetweenFactor::new(Key(from), Key(to), pose, NoiseModel::unit(3))
     }
 
+    /// A factor on nothing.
+    struct OnNothing(NoiseModel);
+
+    impl Factor for OnNothing {
+        fn keys(&self) -> &[Key] {
+            &[]
+        }
+        fn dim(&self) -> usize {
+            1
+        }
+        fn noise(&self) -> &NoiseModel {
+            &self.0
+        }
+        fn evaluate(
+            &self,
+            _: &Values,
+        ) -> Result<(nalgebra::DVector<f64>, Vec<nalgebra::DMatrix<f64>>), FactorError> {
+            Ok((nalgebra::DVector::zeros(1), Vec::new()))
+        }
+    }
+
     #[test]
-    fn a_factor_with_a_wrong_noise_or_a_key_twice_is_refused_when_added() {
+    fn a_factor_with_a_wrong_noise_or_a_key_twice_or_none_is_refused_when_added() {
         let mut graph = FactorGraph::new();
         let pose = Pose2::new(0.0, 0.0, 0.0);
         let wrong = graph.add(PriorFactor::new(Key(0), pose, NoiseModel::unit(2)));
@@ -206,6 +227,10 @@ mod tests {
         );
         let twice = graph.add(between(1, 1, pose));
         assert_eq!(twice, Err(FactorError::DuplicateKey(Key(1))));
+        assert_eq!(
+            graph.add(OnNothing(NoiseModel::unit(1))),
+            Err(FactorError::NoVariables)
+        );
         assert!(graph.is_empty(), "nothing refused is kept");
         graph.add(between(0, 1, pose)).unwrap();
         assert_eq!(graph.len(), 1);

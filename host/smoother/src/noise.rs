@@ -19,6 +19,14 @@ pub enum NoiseError {
         /// Its value.
         value: f64,
     },
+    /// The information (or covariance) matrix is not square.
+    #[error("the information matrix is {rows}x{cols}: it must be square")]
+    NotSquare {
+        /// Its rows.
+        rows: usize,
+        /// Its columns.
+        cols: usize,
+    },
     /// A robust kernel's threshold is not finite and positive.
     #[error("robust kernel threshold {0} must be finite and positive")]
     BadThreshold(f64),
@@ -59,6 +67,18 @@ impl RobustKernel {
     }
 }
 
+/// The size of a square matrix; an error for another shape.
+fn square(m: &DMatrix<f64>) -> Result<usize, NoiseError> {
+    if m.is_square() {
+        Ok(m.nrows())
+    } else {
+        Err(NoiseError::NotSquare {
+            rows: m.nrows(),
+            cols: m.ncols(),
+        })
+    }
+}
+
 /// A noise model: Gaussian with a square-root information matrix, optionally robust.
 #[derive(Debug, Clone, PartialEq)]
 pub struct NoiseModel {
@@ -70,7 +90,7 @@ pub struct NoiseModel {
 impl NoiseModel {
     /// From an information matrix (inverse covariance).
     pub fn from_information(information: DMatrix<f64>) -> Result<Self, NoiseError> {
-        let dim = information.nrows();
+        let dim = square(&information)?;
         let symmetric = (&information - information.transpose()).abs().max()
             <= 1e-9 * information.abs().max().max(1.0);
         let finite = information.iter().all(|v| v.is_finite());
@@ -86,7 +106,7 @@ impl NoiseModel {
 
     /// From a covariance matrix.
     pub fn from_covariance(covariance: DMatrix<f64>) -> Result<Self, NoiseError> {
-        let dim = covariance.nrows();
+        let dim = square(&covariance)?;
         let information = covariance
             .try_inverse()
             .ok_or(NoiseError::NotPositiveDefinite { dim })?;
@@ -276,6 +296,10 @@ mod tests {
         );
         let nan = DMatrix::from_row_slice(1, 1, &[f64::NAN]);
         assert!(NoiseModel::from_information(nan).is_err());
+        let not_square = || DMatrix::<f64>::identity(2, 3);
+        let refused = Err(NoiseError::NotSquare { rows: 2, cols: 3 });
+        assert_eq!(NoiseModel::from_information(not_square()), refused);
+        assert_eq!(NoiseModel::from_covariance(not_square()), refused);
         assert!(matches!(
             NoiseModel::diagonal(&[1.0, 0.0]),
             Err(NoiseError::BadSigma { index: 1, .. })

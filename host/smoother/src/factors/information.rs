@@ -26,17 +26,20 @@ impl From<FactorError> for Unusable {
 }
 
 /// `factor`'s information form at `values`, checked: its blocks are its variables'
-/// dimensions and it is finite.
+/// dimensions, its matrix and vector are of their size, and it is finite.
 pub fn checked_information(
     factor: &dyn Factor,
     values: &Values,
 ) -> Result<InformationForm, Unusable> {
     let form = factor.linearize_information(values)?;
     let dim = |k: &Key| values.get_dyn(*k).map_or(0, |v| v.dim());
-    let blocks = form.offsets.windows(2).map(|o| o[1] - o[0]);
+    let blocks = form.offsets.windows(2).map(|o| o[1].checked_sub(o[0]));
+    let n = form.offsets.last().copied().unwrap_or(0);
     let shaped = form.offsets.first() == Some(&0)
         && form.offsets.len() == factor.keys().len() + 1
-        && blocks.eq(factor.keys().iter().map(dim));
+        && blocks.eq(factor.keys().iter().map(|k| Some(dim(k))))
+        && form.linear.len() == n
+        && form.information.len() == n * n;
     if !shaped {
         return Err(FactorError::BadLinearization(factor.keys()[0]).into());
     }
@@ -277,6 +280,48 @@ mod tests {
         assert_eq!(
             checked_information(&factor(3, f64::NAN), &values),
             Err(Unusable::NotFinite(Key(3)))
+        );
+    }
+
+    /// A factor on one Pose2 whose information form's linear term is one entry short.
+    struct ShortLinear(Shaped);
+
+    impl Factor for ShortLinear {
+        fn keys(&self) -> &[Key] {
+            self.0.keys()
+        }
+        fn dim(&self) -> usize {
+            3
+        }
+        fn noise(&self) -> &NoiseModel {
+            self.0.noise()
+        }
+        fn evaluate(
+            &self,
+            values: &Values,
+        ) -> Result<(DVector<f64>, Vec<DMatrix<f64>>), FactorError> {
+            self.0.evaluate(values)
+        }
+        fn linearize_information(&self, values: &Values) -> Result<InformationForm, FactorError> {
+            let mut form = self.0.linearize_information(values)?;
+            form.linear.pop();
+            Ok(form)
+        }
+    }
+
+    #[test]
+    fn a_form_whose_vector_is_not_its_blocks_size_is_refused() {
+        let mut values = Values::new();
+        values.insert(Key(3), crate::Pose2::new(0.0, 0.0, 0.0));
+        let short = ShortLinear(Shaped {
+            keys: [Key(3)],
+            noise: NoiseModel::unit(3),
+            columns: 3,
+            error: 1.0,
+        });
+        assert_eq!(
+            checked_information(&short, &values),
+            Err(Unusable::Factor(FactorError::BadLinearization(Key(3))))
         );
     }
 

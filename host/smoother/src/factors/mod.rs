@@ -40,6 +40,9 @@ pub enum FactorError {
         /// Its noise model's.
         noise: usize,
     },
+    /// A factor names no variable.
+    #[error("a factor names no variable")]
+    NoVariables,
     /// A factor names one variable twice.
     #[error("a factor names variable {0} twice")]
     DuplicateKey(Key),
@@ -61,9 +64,12 @@ pub enum FactorError {
 }
 
 /// Checks what a factor's maths cannot: that its noise model has its error's dimension and
-/// that it names each variable once.
+/// that it names some variables, each once.
 pub fn validate(factor: &dyn Factor) -> Result<(), FactorError> {
     let keys = factor.keys();
+    if keys.is_empty() {
+        return Err(FactorError::NoVariables);
+    }
     let twice = (1..keys.len()).find(|&i| keys[..i].contains(&keys[i]));
     if let Some(i) = twice {
         return Err(FactorError::DuplicateKey(keys[i]));
