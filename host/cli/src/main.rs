@@ -14,17 +14,17 @@ mod simulate;
 mod solve;
 mod submaps;
 
-/// The smoother makes and drops many small matrices per update (cliques, linearised
-/// factors); mimalloc serves them faster than glibc's allocator (docs/smoother.md).
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::{CommandFactory, Parser, Subcommand};
+
+/// The smoother makes and drops many small matrices per update (cliques, linearised
+/// factors); mimalloc serves them faster than glibc's allocator (docs/smoother.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// Localize a ground robot with GPR, wheel odometry and an IMU.
 #[derive(Parser)]

@@ -109,12 +109,8 @@ fn block_positions(
 ) -> Result<Vec<(usize, usize)>, LinearError> {
     let mut positions = Vec::new();
     for f in factors {
-        let n = f.linear.len();
-        let shaped = f.offsets.len() == f.keys.len() + 1
-            && f.offsets.last() == Some(&n)
-            && f.information.len() == n * n;
         let first = f.keys.first().copied().unwrap_or(Key(0));
-        if !shaped {
+        if !shaped(f) {
             return Err(LinearError::BadBlocks(first));
         }
         for (k, &key) in f.keys.iter().enumerate() {
@@ -126,6 +122,15 @@ fn block_positions(
         }
     }
     Ok(positions)
+}
+
+/// True when a form has an offset per key and one more, and a matrix and vector of the
+/// size its offsets end at.
+fn shaped(f: &InformationForm) -> bool {
+    let n = f.linear.len();
+    f.offsets.len() == f.keys.len() + 1
+        && f.offsets.last() == Some(&n)
+        && f.information.len() == n * n
 }
 
 /// Each factor with its blocks' places in δ (`positions`, as [`block_positions`] gave them).
@@ -239,13 +244,54 @@ impl VariableGraph {
     }
 }
 
+/// Where each run [`for_each_run`] visits starts among the values of `pattern`: a
+/// variable's rows are consecutive in every column, sorted.
+fn run_slots(
+    pattern: &SymbolicSparseColMat<usize>,
+    positions: &[(usize, usize)],
+    factors: &[InformationForm],
+) -> Vec<usize> {
+    let (col_ptr, row_idx) = (pattern.col_ptr(), pattern.row_idx());
+    let mut slots = Vec::new();
+    for_each_run(positions, factors, |i, j, _| {
+        let (start, end) = (col_ptr[j], col_ptr[j + 1]);
+        let row = row_idx[start..end].binary_search(&i);
+        slots.push(start + row.expect("the pattern holds every run"));
+    });
+    slots
+}
+
+/// The symbolic Cholesky factorisation of the lower-triangular `pattern`, unpermuted.
+fn symbolic_cholesky(
+    pattern: &SymbolicSparseColMat<usize>,
+) -> Result<SymbolicCholesky<usize>, LinearError> {
+    // Pose graphs are chains of 3×3 or 6×6 blocks: the supernodal factorisation's dense
+    // kernels beat the simplicial one that faer's heuristic picks for such sparse factors.
+    let params = CholeskySymbolicParams {
+        supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+        ..Default::default()
+    };
+    // Unpermuted, faer's analysis reads the upper triangle (whatever side it is told).
+    let upper = pattern
+        .as_ref()
+        .transpose()
+        .to_col_major()
+        .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+    factorize_symbolic_cholesky(
+        upper.as_ref(),
+        Side::Upper,
+        SymmetricOrdering::Identity,
+        params,
+    )
+    .map_err(|e| LinearError::Sparse(format!("{e:?}")))
+}
+
 /// The normal equations of one graph structure, with their symbolic factorisation.
 pub struct NormalEquations {
     ordering: Ordering,
-    // The factors' keys, their blocks' offsets and the blocks' places in δ, as `new` found
-    // them.
+    // The factors' keys and their blocks' places in δ, factor by factor, as `new` found
+    // them (flat, for `solve` to check at the speed of a scan).
     keys: Vec<Key>,
-    offsets: Vec<usize>,
     positions: Vec<(usize, usize)>,
     // The matrix, its pattern fixed; the `k`th run visited starts at `slots[k]` of its
     // values.
@@ -268,33 +314,8 @@ impl NormalEquations {
         let n = ordering.total_dim();
         let positions = block_positions(&ordering, factors)?;
         let pattern = VariableGraph::new(&ordering, factors, &positions)?.scalar_pattern(n);
-        // Where each run starts among the values: a variable's rows are consecutive in
-        // every column, sorted.
-        let (col_ptr, row_idx) = (pattern.col_ptr(), pattern.row_idx());
-        let mut slots = Vec::new();
-        for_each_run(&positions, factors, |i, j, _| {
-            let (start, end) = (col_ptr[j], col_ptr[j + 1]);
-            slots.push(start + row_idx[start..end].binary_search(&i).unwrap_or(0));
-        });
-        // Pose graphs are chains of 3×3 or 6×6 blocks: the supernodal factorisation's dense
-        // kernels beat the simplicial one that faer's heuristic picks for such sparse factors.
-        let params = CholeskySymbolicParams {
-            supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
-            ..Default::default()
-        };
-        // Unpermuted, faer's analysis reads the upper triangle (whatever side it is told).
-        let upper = pattern
-            .as_ref()
-            .transpose()
-            .to_col_major()
-            .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
-        let symbolic = factorize_symbolic_cholesky(
-            upper.as_ref(),
-            Side::Upper,
-            SymmetricOrdering::Identity,
-            params,
-        )
-        .map_err(|e| LinearError::Sparse(format!("{e:?}")))?;
+        let slots = run_slots(&pattern, &positions, factors);
+        let symbolic = symbolic_cholesky(&pattern)?;
         let par = faer::get_global_parallelism();
         let scratch = MemBuffer::new(
             symbolic
@@ -307,10 +328,6 @@ impl NormalEquations {
             keys: factors
                 .iter()
                 .flat_map(|f| f.keys.iter().copied())
-                .collect(),
-            offsets: factors
-                .iter()
-                .flat_map(|f| f.offsets.iter().copied())
                 .collect(),
             positions,
             matrix: SparseColMat::new(pattern, vec![0.0; nnz]),
@@ -333,17 +350,18 @@ impl NormalEquations {
         factors: &[InformationForm],
         lambda: f64,
     ) -> Result<DVector<f64>, LinearError> {
-        // The same keys and blocks are the same places in δ.
-        let keys = factors.iter().flat_map(|f| f.keys.iter().copied());
-        let offsets = factors.iter().flat_map(|f| f.offsets.iter().copied());
-        let sized = factors.iter().all(|f| {
-            let n = f.linear.len();
-            f.offsets.last() == Some(&n) && f.information.len() == n * n
+        // The same keys with blocks of the same sizes are the same places in δ.
+        let mut at = 0;
+        let same = factors.iter().all(|f| {
+            let range = at..at + f.keys.len();
+            at = range.end;
+            let sizes = f.offsets.windows(2).map(|o| o[1].wrapping_sub(o[0]));
+            let blocks = self.positions.get(range.clone()).unwrap_or_default();
+            shaped(f)
+                && self.keys.get(range) == Some(&f.keys[..])
+                && sizes.eq(blocks.iter().map(|&(_, dim)| dim))
         });
-        if !sized
-            || !keys.eq(self.keys.iter().copied())
-            || !offsets.eq(self.offsets.iter().copied())
-        {
+        if !same || at != self.keys.len() {
             return Err(LinearError::OtherFactors);
         }
         let n = self.ordering.total_dim();
@@ -415,6 +433,45 @@ mod tests {
         for bad in [form(vec![0, 2], 2), form(vec![0, 3], 2), form(vec![0], 3)] {
             let refused = NormalEquations::new(ordering(), &[bad]).err();
             assert_eq!(refused, Some(LinearError::BadBlocks(Key(1))));
+        }
+    }
+
+    #[test]
+    fn solving_other_factors_than_those_analysed_is_refused() {
+        let mut values = Values::new();
+        for k in 1..=3 {
+            values.insert(Key(k), Pose2::new(0.0, 0.0, 0.0));
+        }
+        let form = |keys: &[u64]| {
+            let n = 3 * keys.len();
+            let mut information = vec![0.0; n * n];
+            for i in 0..n {
+                information[i * n + i] = 1.0;
+            }
+            InformationForm {
+                keys: keys.iter().map(|&k| Key(k)).collect(),
+                offsets: (0..=keys.len()).map(|k| 3 * k).collect(),
+                information,
+                linear: vec![0.0; n],
+            }
+        };
+        let analysed = [form(&[1, 2]), form(&[3])];
+        let mut system = NormalEquations::new(Ordering::from_values(&values), &analysed).unwrap();
+        assert!(system.solve(&analysed, 0.0).is_ok());
+        // The same keys and offsets, one after the other, split otherwise between the
+        // factors (each form sized by its offsets).
+        let mut first = form(&[1, 2]);
+        first.keys.pop();
+        let mut second = form(&[2, 3]);
+        second.offsets.pop();
+        second.information.truncate(9);
+        second.linear.truncate(3);
+        let regrouped = [first, second];
+        for other in [&regrouped[..], &analysed[..1]] {
+            assert_eq!(
+                system.solve(other, 0.0).err(),
+                Some(LinearError::OtherFactors)
+            );
         }
     }
 }

@@ -31,7 +31,8 @@ pub(crate) struct Clique {
     pub children: Vec<usize>,
     /// Lower Cholesky factor of the frontal information block.
     pub l: Dense,
-    /// `Sᵀ`, `S = L⁻¹ H_FS`: a frontal row's column, for the back-substitution's dot products.
+    /// `Sᵀ`, `S = L⁻¹ H_FS`: its column `i` is `S`'s row `i`, for the back-substitution's
+    /// dot products.
     pub st: Dense,
     /// `-L⁻¹ g_F`.
     pub d: Vec<f64>,

@@ -10,8 +10,9 @@ pub(crate) struct HessianFactor {
     pub vars: Vec<usize>,
     /// Where each variable's block starts in `information` (one more entry: the size).
     pub offsets: Vec<usize>,
-    /// `H`: its lower triangle; the upper one may be stale (a clique's marginal), so it is
-    /// read by [`HessianFactor::entry`].
+    /// `H`: its lower triangle. A clique's marginal leaves the upper one holding what the
+    /// elimination's scratch held before (never read), so it is read by
+    /// [`HessianFactor::entry`].
     pub information: Dense,
     /// `g`.
     pub linear: Vec<f64>,
