@@ -100,6 +100,13 @@ pub(crate) fn offsets(dims: impl Iterator<Item = usize>) -> Vec<usize> {
     out
 }
 
+/// `to += from`, entry by entry.
+pub(crate) fn add(to: &mut [f64], from: &[f64]) {
+    for (t, x) in to.iter_mut().zip(from) {
+        *t += x;
+    }
+}
+
 /// Where each factor's blocks go in δ: `(offset, dim)` per key, factor by factor, resolved
 /// once so that refilling the matrix needs no lookup. A factor's block of another dimension
 /// than its variable's is refused.
@@ -370,9 +377,7 @@ impl NormalEquations {
         let mut slots = self.slots.iter();
         for_each_run(&self.positions, factors, |_, _, run| {
             let start = *slots.next().expect("a slot per run");
-            for (v, x) in values[start..start + run.len()].iter_mut().zip(run) {
-                *v += x;
-            }
+            add(&mut values[start..start + run.len()], run);
         });
         // The diagonal leads each column of the lower triangle.
         for &start in &pattern.col_ptr()[..n] {

@@ -13,7 +13,7 @@ use nalgebra::DVector;
 
 use super::dense::{column, column_mut, Dense};
 use super::hessian::HessianFactor;
-use crate::linear::offsets;
+use crate::linear::{add, offsets};
 
 /// No clique, no position.
 pub(crate) const NONE: usize = usize::MAX;
@@ -388,13 +388,6 @@ fn add_factor(f: &HessianFactor, runs: &[Run], h: &mut [f64], n: usize, g: &mut 
                 }
             }
         }
-    }
-}
-
-/// `to += from`, entry by entry.
-fn add(to: &mut [f64], from: &[f64]) {
-    for (t, x) in to.iter_mut().zip(from) {
-        *t += x;
     }
 }
 
