@@ -339,8 +339,7 @@ pub struct EvaluateArgs {
     #[arg(long)]
     json: bool,
     /// Only the sequences of this split of the learned model's (host/model/splits.toml;
-    /// training is the suite's sequences it does not name). Its gate inside a search
-    /// window was chosen on the training split.
+    /// training is the suite's sequences it does not name).
     #[arg(long, value_enum)]
     split: Option<SplitChoice>,
     /// The learned model's overlap gate inside a search window, 0..=1 (default: the

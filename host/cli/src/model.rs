@@ -81,7 +81,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = TrainConfig::default().correlation_epochs)]
     correlation_epochs: usize,
     /// Extra simulated drives over new ground per training sequence of the suite.
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 3)]
     extra_drives: usize,
     /// White noise (standard deviation, in the inputs' z-scored units) added to the
     /// autoencoder's inputs, which it learns to reconstruct clean (0: none).
@@ -92,6 +92,10 @@ pub struct TrainArgs {
     /// depth gain's slope), or `none`.
     #[arg(long, value_enum, default_value_t = AugmentationChoice::of(TrainConfig::default().augmentation))]
     augmentation: AugmentationChoice,
+    /// The share of the calibration pairs the gates accept that must be revisits
+    /// registered within 5 cm: sets the overlap classifier's operating point.
+    #[arg(long, default_value_t = TrainConfig::default().target_precision, value_parser = share)]
+    target_precision: f64,
     /// Where libtorch runs.
     #[arg(long, value_enum, default_value_t = DeviceChoice::Auto)]
     device: DeviceChoice,
@@ -169,6 +173,14 @@ fn non_negative(text: &str) -> Result<f64, String> {
     match text.parse::<f64>() {
         Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
         _ => Err(format!("{text}: expected a finite number, at least 0")),
+    }
+}
+
+/// A share, within 0..=1.
+fn share(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("{text}: expected a share within 0..=1")),
     }
 }
 
@@ -295,6 +307,7 @@ pub fn train(args: &TrainArgs) -> Result<()> {
         correlation_epochs: args.correlation_epochs,
         input_noise: args.input_noise,
         augmentation: args.augmentation.reach(),
+        target_precision: args.target_precision,
         ..TrainConfig::default()
     };
     let total = config.epochs + config.correlation_epochs;

@@ -117,8 +117,8 @@ fn the_readmes_test_split_figures_are_what_eval_model_prints() {
             );
         }
     }
-    // "precision within 5 cm is 100 %, 99 % of the accepted errors are within 2 σ, and they
-    // accept 4 of the 4779 negatives; 67 % are within 1 σ": said[2] is the 2 of "2 σ".
+    // "precision within 5 cm is 100 %, 98 % of the accepted errors are within 2 σ, and they
+    // accept 0 of the 4779 negatives; 74 % are within 1 σ": said[2] is the 2 of "2 σ".
     let said = numbers_after(&readme, "precision within 5 cm is", 7);
     let share = |key: &str| 100.0 * combined[key].as_f64().unwrap();
     assert!(
@@ -335,8 +335,8 @@ fn the_fdtd_line_is_judged_pair_by_pair_as_the_readme_says() {
         .fold(0.0, f64::max);
     let readme =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../README.md")).unwrap();
-    // "the gates accept 75 of its 78 revisits at 1.01 cm RMSE (engineered 4–20 ns: 1.00 cm),
-    // the worst error 1.6 cm, 52 % within 1 σ and 100 % within 2 σ, and 3 of its 8
+    // "the gates accept 66 of its 78 revisits at 0.95 cm RMSE (engineered 4–20 ns: 1.00 cm),
+    // the worst error 1.3 cm, 48 % within 1 σ and 100 % within 2 σ, and 2 of its 8
     // negatives": said[3] and said[4] are the "4–20".
     let said = numbers_after(&readme, "driven back), the gates accept", 13);
     let number = |key: &str| row[key].as_f64().unwrap();

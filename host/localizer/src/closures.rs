@@ -55,12 +55,12 @@ pub struct ClosureConfig {
     /// beyond 2 sigma: docs/localizer.md).
     pub learned_sigma_floor_m: f64,
     /// The learned model's overlap classifier must give a pair searched within the
-    /// estimate's window at least this (the shipped checkpoint's own operating point, 0.78,
+    /// estimate's window at least this (the shipped checkpoint's own operating point, 0.88,
     /// is set for a search over every shift; inside the window the aliases beyond it cannot
-    /// win, and the consistency check stands behind). Chosen for the shipped checkpoint on
-    /// the suite's ten training sequences: the lowest on a 0.05 grid that accepts no false
-    /// match there (docs/localizer.md). A pair searched over every shift keeps the model's,
-    /// as does a checkpoint whose own point is lower.
+    /// win, and the consistency check stands behind). Kept at 0.30 from the checkpoint
+    /// before: lower gates let closures a metre off bend a wide-windowed garage loop
+    /// (docs/localizer.md). A pair searched over every shift keeps the model's, as does a
+    /// checkpoint whose own point is lower.
     pub learned_min_overlap_windowed: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,

@@ -307,6 +307,21 @@ pub fn score(model: &crate::model::Model, set: &PairSet, split: Split) -> Vec<Sc
                     .then(|| engineered.register(a, b, resolution).map(|r| r.shift_m))
                     .flatten()
             };
+            if p.accepted && !pair.overlap {
+                let (sa, sb) = (&set.submaps[pair.a], &set.submaps[pair.b]);
+                tracing::debug!(
+                    "false accept: {} #{} and {} #{}{}, {:.2} m along and {:.2} m across, predicted {:.2} m at {:.3}",
+                    sa.sequence,
+                    sa.index,
+                    sb.sequence,
+                    sb.index,
+                    if pair.reversed { " reversed" } else { "" },
+                    pair.shift_m,
+                    pair.lateral_m,
+                    p.linear_m,
+                    p.overlap
+                );
+            }
             Scored {
                 pair: *pair,
                 predictions: [

@@ -37,8 +37,9 @@ pub enum ModelError {
     NoData(&'static str),
 }
 
-/// How close to the truth a training revisit's maps must agree to teach the overlap
-/// classifier that the pair shares features, m.
+/// How close to the truth a revisit must be registered to count as registered, m: its
+/// maps' median for the overlap classifier's training labels, its linear head's shift for
+/// the operating point.
 const REGISTERED_M: f64 = 0.05;
 
 /// Numbers fitted beside the networks.
@@ -86,6 +87,9 @@ pub struct TrainConfig {
     pub input_noise: f64,
     /// Random warps of every training view, drawn anew each epoch.
     pub augmentation: Augmentation,
+    /// The share of the calibration pairs the gates accept that must be revisits
+    /// registered within 5 cm: the overlap classifier's operating point.
+    pub target_precision: f64,
 }
 
 /// How far the training views' warps ([`Warp`]) reach: each is drawn uniformly within
@@ -169,6 +173,7 @@ impl Default for TrainConfig {
             head_weight_decay: 1e-3,
             input_noise: 0.0,
             augmentation: Augmentation::DAYS,
+            target_precision: TARGET_PRECISION,
         }
     }
 }
@@ -237,9 +242,9 @@ fn passes(salient: bool, overlap: f64, min_overlap: f64) -> bool {
 /// An operating point above every probability (a sigmoid in f32 can round to 1).
 pub const NONE_ACCEPTED: f64 = 2.0;
 
-/// How many of the training pairs the overlap classifier accepts must be registered right
-/// (revisits whose maps agree on the truth): its operating point.
-pub const TARGET_PRECISION: f64 = 0.95;
+/// How many of the calibration pairs the gates accept must be registered right (revisits
+/// whose linear shift is within 5 cm of the truth), by default: the operating point.
+pub const TARGET_PRECISION: f64 = 0.98;
 
 /// The lowest probability that keeps the pairs at or above it at least `precision` good:
 /// the operating point accepting the most pairs (`(probability, good)`); `NONE_ACCEPTED`
@@ -706,27 +711,15 @@ impl Model {
             .collect();
         saliency.sort_by(f64::total_cmp);
         let min_saliency = 0.5 * saliency[saliency.len() / 20];
-        let overlap = tch::no_grad(|| o.apply(&self.heads.overlap).sigmoid());
-        let overlap = Vec::<f32>::try_from(overlap.to_device(Device::Cpu).flatten(0, -1))?;
-        let salient = |p: &SubmapPair| {
-            set.submaps[p.a].saliency >= min_saliency && set.submaps[p.b].saliency >= min_saliency
-        };
-        // The operating point is judged on the pairs the saliency gate lets through.
-        let scored: Vec<(f64, bool)> = revisits
-            .iter()
-            .chain(&negatives)
-            .zip(overlap.iter().zip(&registered))
-            .filter(|(p, _)| salient(p))
-            .map(|(_, (&o, &g))| (f64::from(o), g > 0.5))
-            .collect();
         self.calibration = Calibration {
             zeroth_shift_m: zeroth,
             min_saliency,
-            min_overlap: operating_point(&scored, TARGET_PRECISION),
             ..self.calibration
         };
-        progress(Progress::Stage("fitting sigma on the calibration split"));
-        self.calibration.variance = self.calibrated_variance(set, &cache)?;
+        progress(Progress::Stage(
+            "fitting the operating point and sigma on the calibration split",
+        ));
+        self.calibrate(set, &cache, config.target_precision)?;
         if let Some(path) = checkpoint {
             self.save(path)?;
         }
@@ -735,32 +728,52 @@ impl Model {
 }
 
 impl Model {
-    /// The variance of the linear head's error against its feature maps' spread, fitted on
-    /// the calibration split's revisits the gates accept (every calibration revisit when
-    /// they accept none), which training never saw: see [`scaled_variance`].
-    fn calibrated_variance(
-        &self,
+    /// Fits the overlap classifier's operating point and the variance on the calibration
+    /// split, which training never saw (so neither is judged on pairs the network learned).
+    ///
+    /// The operating point is the lowest probability at which `precision` of the salient
+    /// calibration pairs accepted, negatives included, are revisits registered within
+    /// `REGISTERED_M`; the variance is [`scaled_variance`] of the linear head's errors on
+    /// the revisits then accepted (every calibration revisit when none is).
+    fn calibrate(
+        &mut self,
         set: &PairSet,
         cache: &FeatureCache,
-    ) -> Result<[f64; 2], ModelError> {
-        let predicted: Vec<(Prediction, f64, f64)> = set
+        precision: f64,
+    ) -> Result<(), ModelError> {
+        let predicted: Vec<(&SubmapPair, Prediction, f64)> = set
             .split(Split::Calibration)
-            .filter(|p| p.overlap)
             .map(|p| {
                 let features = self.correlate_pair(cache, p);
                 let saliency = [set.submaps[p.a].saliency, set.submaps[p.b].saliency];
-                let prediction = self.predict(&features, saliency);
-                (prediction, features.spread_m(), p.shift_m)
+                (p, self.predict(&features, saliency), features.spread_m())
             })
             .collect();
-        if predicted.is_empty() {
+        if !predicted.iter().any(|(p, _, _)| p.overlap) {
             return Err(ModelError::NoData("no calibration revisit"));
         }
+        let registered =
+            |p: &SubmapPair, r: &Prediction| p.overlap && (r.linear_m - p.shift_m).abs() <= REGISTERED_M;
+        let scored: Vec<(f64, bool)> = predicted
+            .iter()
+            .filter(|(_, r, _)| r.salient)
+            .map(|(p, r, _)| (r.overlap, registered(p, r)))
+            .collect();
+        let min_overlap = operating_point(&scored, precision);
+        let accepted = |r: &Prediction| r.accepted_at(min_overlap);
+        let negatives = predicted.iter().filter(|(p, _, _)| !p.overlap);
+        tracing::info!(
+            "operating point {min_overlap:.3}: {} of {} calibration revisits and {} of {} negatives accepted",
+            predicted.iter().filter(|(p, r, _)| p.overlap && accepted(r)).count(),
+            predicted.iter().filter(|(p, _, _)| p.overlap).count(),
+            negatives.clone().filter(|(_, r, _)| accepted(r)).count(),
+            negatives.count(),
+        );
         let samples = |gated: bool| -> Vec<(f64, f64)> {
             predicted
                 .iter()
-                .filter(|(p, _, _)| !gated || p.accepted)
-                .map(|(p, spread, truth)| (spread * spread, p.linear_m - truth))
+                .filter(|(p, r, _)| p.overlap && (!gated || accepted(r)))
+                .map(|(p, r, spread)| (spread * spread, r.linear_m - p.shift_m))
                 .collect()
         };
         let accepted = samples(true);
@@ -769,7 +782,9 @@ impl Model {
         } else {
             accepted
         };
-        Ok(scaled_variance(&samples))
+        self.calibration.min_overlap = min_overlap;
+        self.calibration.variance = scaled_variance(&samples);
+        Ok(())
     }
 }
 
