@@ -752,8 +752,9 @@ impl Model {
         if !predicted.iter().any(|(p, _, _)| p.overlap) {
             return Err(ModelError::NoData("no calibration revisit"));
         }
-        let registered =
-            |p: &SubmapPair, r: &Prediction| p.overlap && (r.linear_m - p.shift_m).abs() <= REGISTERED_M;
+        let registered = |p: &SubmapPair, r: &Prediction| {
+            p.overlap && (r.linear_m - p.shift_m).abs() <= REGISTERED_M
+        };
         let scored: Vec<(f64, bool)> = predicted
             .iter()
             .filter(|(_, r, _)| r.salient)
