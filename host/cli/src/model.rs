@@ -80,7 +80,8 @@ pub struct TrainArgs {
     /// learns the training ground by heart).
     #[arg(long, default_value_t = TrainConfig::default().correlation_epochs)]
     correlation_epochs: usize,
-    /// Extra simulated drives over new ground per training sequence of the suite.
+    /// Extra simulated drives over new ground per training sequence of the suite (the
+    /// suite simulated or read from `--suite`).
     #[arg(long, default_value_t = 3)]
     extra_drives: usize,
     /// White noise (standard deviation, in the inputs' z-scored units) added to the

@@ -530,8 +530,8 @@ impl Model {
 
     /// Trains on the training side of `set`: the autoencoder, then the encoder on the
     /// revisits' cost curves (from `epochs_done` on, saving `checkpoint` after every epoch
-    /// when given), then the heads, the overlap classifier, the saliency gate, the zeroth
-    /// model and the variance.
+    /// when given), then the heads, the overlap classifier, the saliency gate and the
+    /// zeroth model; last the operating point and the variance, on the calibration split.
     pub fn train(
         &mut self,
         set: &PairSet,
@@ -757,23 +757,28 @@ impl Model {
         };
         let scored: Vec<(f64, bool)> = predicted
             .iter()
-            .filter(|(_, r, _)| r.salient)
+            .filter(|(_, r, _)| r.salient && r.overlap.is_finite())
             .map(|(p, r, _)| (r.overlap, registered(p, r)))
             .collect();
         let min_overlap = operating_point(&scored, precision);
-        let accepted = |r: &Prediction| r.accepted_at(min_overlap);
+        if min_overlap == NONE_ACCEPTED {
+            tracing::warn!(
+                "no operating point keeps {precision} of the calibration pairs registered: the gates accept nothing"
+            );
+        }
+        let passes = |r: &Prediction| r.accepted_at(min_overlap);
         let negatives = predicted.iter().filter(|(p, _, _)| !p.overlap);
         tracing::info!(
             "operating point {min_overlap:.3}: {} of {} calibration revisits and {} of {} negatives accepted",
-            predicted.iter().filter(|(p, r, _)| p.overlap && accepted(r)).count(),
+            predicted.iter().filter(|(p, r, _)| p.overlap && passes(r)).count(),
             predicted.iter().filter(|(p, _, _)| p.overlap).count(),
-            negatives.clone().filter(|(_, r, _)| accepted(r)).count(),
+            negatives.clone().filter(|(_, r, _)| passes(r)).count(),
             negatives.count(),
         );
         let samples = |gated: bool| -> Vec<(f64, f64)> {
             predicted
                 .iter()
-                .filter(|(p, r, _)| p.overlap && (!gated || accepted(r)))
+                .filter(|(p, r, _)| p.overlap && (!gated || passes(r)))
                 .map(|(p, r, spread)| (spread * spread, r.linear_m - p.shift_m))
                 .collect()
         };

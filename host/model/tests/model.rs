@@ -63,6 +63,29 @@ fn a_trained_model_round_trips_through_its_checkpoint_and_resumes() {
     assert!(before.linear_m.is_finite());
     assert!(before.sigma_m >= groundenc_model::model::QUANTISATION_VARIANCE_M2.sqrt());
     assert!((0.0..=1.0).contains(&before.overlap));
+    // The operating point keeps its precision on the calibration pairs it was fitted on:
+    // of the salient ones it accepts, revisits registered within 5 cm.
+    let cache = model.feature_cache(&set);
+    let verdicts: Vec<bool> = set
+        .split(Split::Calibration)
+        .filter_map(|p| {
+            let saliency = [set.submaps[p.a].saliency, set.submaps[p.b].saliency];
+            let r = model.predict(&model.correlate_pair(&cache, p), saliency);
+            r.accepted
+                .then_some(p.overlap && (r.linear_m - p.shift_m).abs() <= 0.05)
+        })
+        .collect();
+    let good = verdicts.iter().filter(|&&g| g).count();
+    assert!(
+        good as f64 >= quick().target_precision * verdicts.len() as f64,
+        "{good} of {} accepted calibration pairs registered",
+        verdicts.len()
+    );
+    assert_eq!(
+        verdicts.is_empty(),
+        model.calibration.min_overlap == groundenc_model::model::NONE_ACCEPTED,
+        "an operating point accepts some pair"
+    );
     // The checkpoint gives the same model.
     let loaded = Model::load(&path, Device::Cpu).unwrap();
     assert_eq!(loaded.calibration, model.calibration);
