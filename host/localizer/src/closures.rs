@@ -60,7 +60,7 @@ pub struct ClosureConfig {
     /// win, and the consistency check stands behind). Kept at 0.30 from the checkpoint
     /// before: lower gates let closures a metre off bend a wide-windowed garage loop
     /// (docs/localizer.md). A pair searched over every shift keeps the model's, as does a
-    /// checkpoint whose own point is lower.
+    /// checkpoint whose own point is lower or whose gates accept nothing.
     pub learned_min_overlap_windowed: f64,
     /// The engineered model's fixed sigma, m.
     pub engineered_sigma_m: f64,

@@ -143,6 +143,8 @@ impl Default for LocalizerConfig {
 /// The learned GPR model.
 #[cfg(feature = "learned")]
 pub use groundenc_model::model::Model as LearnedModel;
+#[cfg(feature = "learned")]
+use groundenc_model::model::NONE_ACCEPTED;
 
 /// Built without the `learned` feature (no libtorch), there is no learned model: this type
 /// has no values, so [`Method::Learned`] cannot be made.

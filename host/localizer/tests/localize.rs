@@ -25,7 +25,7 @@ fn learned_loop_closures_found_by_the_localizer_beat_odometry() {
     let config = LocalizerConfig::default();
     let checkpoint = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../model/checkpoints/corr-feat.safetensors");
-    let model = groundenc_localizer::LearnedModel::load(&checkpoint, tch::Device::Cpu).unwrap();
+    let mut model = groundenc_localizer::LearnedModel::load(&checkpoint, tch::Device::Cpu).unwrap();
     let odometry = localize(&sequence, Method::Odometry, &config);
     let learned = localize(&sequence, Method::Learned(&model), &config);
     let oracle = localize(&sequence, Method::Oracle, &config);
@@ -40,6 +40,10 @@ fn learned_loop_closures_found_by_the_localizer_beat_odometry() {
     );
     assert!(l < 0.9 * o, "learned {l:.3} m, odometry {o:.3} m");
     assert!(t < o, "oracle {t:.3} m, odometry {o:.3} m");
+    // A checkpoint whose gates accept nothing closes nothing inside a window either.
+    model.calibration.min_overlap = groundenc_model::model::NONE_ACCEPTED;
+    let refused = localize(&sequence, Method::Learned(&model), &config);
+    assert_eq!(refused.counts.accepted, 0, "{:?}", refused.counts);
     // One keyframe per half metre of travel or second, all of them finite.
     assert!(learned.poses.len() > 40);
     assert!(learned

@@ -186,10 +186,13 @@ impl Localizer<'_> {
                     p.linear_m
                 );
                 // Never stricter than the model's own point (another checkpoint's may be
-                // lower).
-                let windowed = config
-                    .learned_min_overlap_windowed
-                    .min(model.calibration.min_overlap);
+                // lower), and nothing where the model's gates accept nothing.
+                let own = model.calibration.min_overlap;
+                let windowed = if own >= NONE_ACCEPTED {
+                    own
+                } else {
+                    config.learned_min_overlap_windowed.min(own)
+                };
                 let accepted = match window {
                     Some(_) => p.accepted_at(windowed),
                     None => p.accepted,
