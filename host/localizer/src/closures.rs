@@ -58,7 +58,7 @@ pub struct ClosureConfig {
     /// estimate's window at least this (the shipped checkpoint's own operating point, 0.88,
     /// is set for a search over every shift; inside the window the aliases beyond it cannot
     /// win, and the consistency check stands behind). Kept at 0.30 from the checkpoint
-    /// before: lower gates let closures a metre off bend a wide-windowed garage loop
+    /// before: lower gates let closures far off the truth bend a wide-windowed garage loop
     /// (docs/localizer.md). A pair searched over every shift keeps the model's, as does a
     /// checkpoint whose own point is lower or whose gates accept nothing.
     pub learned_min_overlap_windowed: f64,
