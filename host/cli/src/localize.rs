@@ -437,6 +437,7 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         .chain([
             ("combined".to_owned(), &evaluation.combined),
             ("held out".to_owned(), &evaluation.held_out),
+            ("revisiting".to_owned(), &evaluation.revisiting),
         ]);
     for (name, g) in groups.filter(|(_, g)| g.sequences > 0) {
         print_row(

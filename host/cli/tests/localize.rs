@@ -81,6 +81,7 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     let dir = temp("evaluate");
     simulate(&dir, "garage", "forward-back", "7104");
     simulate(&dir, "basement", "l-shape", "7202");
+    simulate(&dir, "factory", "lawnmower", "7303");
     let json = stdout(run(["evaluate", dir.to_str().unwrap(), "--json"]));
     let e: serde_json::Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(e["detection"], "own");
@@ -88,7 +89,9 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     assert_eq!(e["split"], serde_json::Value::Null);
     assert_eq!(e["learned_min_overlap_windowed"], 0.3);
     assert_eq!(e["checkpoint"].is_string(), cfg!(feature = "learned"));
-    assert_eq!(e["sequences"].as_array().unwrap().len(), 2);
+    assert_eq!(e["sequences"].as_array().unwrap().len(), 3);
+    // The lawnmower's passes never share ground: no GPR closure can remove its drift.
+    assert_eq!(e["revisiting"]["sequences"], 2);
     let learned = cfg!(feature = "learned");
     assert_eq!(
         e["combined"].get("learned").is_some(),
@@ -119,7 +122,7 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     ]));
     let o: serde_json::Value = serde_json::from_slice(&oracle).unwrap();
     assert_eq!(o["detection"], "oracle");
-    // Neither sequence is the suite's, so neither is of the validation split nor of the
+    // No sequence is the suite's, so none is of the validation split nor of the
     // training split; a gate is a probability, and oracle pairs have none inside a window.
     let folder = dir.to_str().unwrap();
     let gate = "--learned-min-overlap-windowed";

@@ -57,8 +57,8 @@ pub struct ClosureConfig {
     /// The learned model's overlap classifier must give a pair searched within the
     /// estimate's window at least this (the shipped checkpoint's own operating point, 0.88,
     /// is set for a search over every shift; inside the window the aliases beyond it cannot
-    /// win, and the consistency check stands behind). Kept at 0.30 from the checkpoint
-    /// before: lower gates let closures far off the truth bend a wide-windowed garage loop
+    /// win, and the consistency check stands behind). Kept at 0.30: lower gates let
+    /// closures far off the truth, agreeing with each other, bend a wide-windowed garage loop
     /// (docs/localizer.md). A pair searched over every shift keeps the model's, as does a
     /// checkpoint whose own point is lower or whose gates accept nothing.
     pub learned_min_overlap_windowed: f64,
@@ -84,9 +84,11 @@ pub struct ClosureConfig {
     pub min_support_unchecked: usize,
     /// Closures are neighbours when both their ends lie within this much wheel travel, m.
     pub neighbourhood_m: f64,
-    /// Innovations agree within this many joint sigmas.
+    /// Innovations agree within this many joint sigmas (each closure's the model's own,
+    /// not the factor's floor, so that an alias one bar spacing off stands out).
     pub consistency_sigmas: f64,
-    /// The relative odometry between neighbours drifts by this share of the travel.
+    /// The relative odometry between neighbours drifts by this share of the travel (the
+    /// wheel's own 1 %).
     pub drift_per_m: f64,
 }
 
@@ -113,7 +115,7 @@ impl Default for ClosureConfig {
             min_support_unchecked: 3,
             neighbourhood_m: 4.0,
             consistency_sigmas: 3.0,
-            drift_per_m: 0.02,
+            drift_per_m: 0.01,
         }
     }
 }
@@ -214,7 +216,7 @@ pub struct Innovation {
     pub id: usize,
     /// Measured minus predicted by the current estimate, m.
     pub innovation_m: f64,
-    /// The measurement's sigma, m.
+    /// The measurement's sigma, m: the model's own.
     pub sigma_m: f64,
     /// Wheel travel (odometer) at its two ends, m.
     pub odometer_m: [f64; 2],
@@ -386,5 +388,27 @@ mod tests {
         // Far from every accepted closure, it is judged on its own neighbours again.
         let elsewhere = innovation(5, 0.4, [30.0, 60.0]);
         assert_eq!(judge(&elsewhere, &accepted, &[], &config), Verdict::Pending);
+    }
+
+    #[test]
+    fn an_alias_one_bar_spacing_off_does_not_agree_with_the_truth() {
+        let config = ClosureConfig::default();
+        // Two registrations of one revisit half a metre apart, one of them 20 cm off (a
+        // rebar spacing), each with the learned model's own sigma of 1 cm.
+        let truth = Innovation {
+            sigma_m: 0.01,
+            ..innovation(0, 0.0, [1.0, 20.0])
+        };
+        let alias = Innovation {
+            sigma_m: 0.01,
+            ..innovation(1, 0.20, [1.5, 20.5])
+        };
+        assert_eq!(judge(&alias, &[], &[truth], &config), Verdict::Pending);
+        // Judged by the factor's 5 cm floor they would have agreed and entered together.
+        let floored = |i: Innovation| Innovation { sigma_m: 0.05, ..i };
+        assert_eq!(
+            judge(&floored(alias), &[], &[floored(truth)], &config),
+            Verdict::Accept(vec![0, 1])
+        );
     }
 }

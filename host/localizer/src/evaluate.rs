@@ -331,6 +331,9 @@ pub struct Evaluation {
     pub combined: GroupResult,
     /// Over the sequences the learned model was never trained on (its validation split).
     pub held_out: GroupResult,
+    /// Over the sequences that revisit their ground (the oracle closes a loop there): the
+    /// drift a GPR can remove at all, where a lawnmower's passes never share ground.
+    pub revisiting: GroupResult,
     /// Pairs proposed, summed over sequences and GPR methods.
     pub proposed: u64,
     /// Closures accepted, likewise.
@@ -553,6 +556,14 @@ pub fn evaluate(
         .iter()
         .filter(|s| splits().of(&s.name) == Split::Validation)
         .collect();
+    let revisiting: Vec<&SequenceResult> = sequences
+        .iter()
+        .filter(|s| {
+            s.methods
+                .get("oracle")
+                .is_some_and(|m| m.counts.accepted > 0)
+        })
+        .collect();
     let sum = |f: fn(&Counts) -> u64| -> u64 {
         sequences
             .iter()
@@ -575,6 +586,7 @@ pub fn evaluate(
             .collect(),
         combined: group(&all),
         held_out: group(&held_out),
+        revisiting: group(&revisiting),
         proposed: sum(|c| c.proposed),
         accepted: sum(|c| c.accepted),
         accepted_false_matches: sum(|c| c.accepted_false_matches),

@@ -257,6 +257,8 @@ pub struct Closure {
     pub shift_m: f64,
     /// Its sigma, m.
     pub sigma_m: f64,
+    /// The model's own sigma, m (the learned model's, below the factor's floor).
+    pub model_sigma_m: f64,
     /// The factor's keyframes.
     pub keyframes: [usize; 2],
     /// The factor's measurement (along the first keyframe's x, between the antennas), m.
@@ -367,6 +369,7 @@ struct Match {
     reversed: bool,
     shift_m: f64,
     sigma_m: f64,
+    model_sigma_m: f64,
     score: f64,
     /// The method's verification says the pair shares ground (not only that it looks
     /// alike), so the factor may say it lies on one line wherever the pair is.

@@ -69,6 +69,11 @@ impl Localizer<'_> {
         Some([[p0.x, p0.y], [p1.x, p1.y]])
     }
 
+    /// The true shift of the pair (A, B), m, where the sequence has a truth.
+    fn true_shift_m(&self, a: usize, b: usize) -> Option<f64> {
+        Some(Relation::between(self.true_line(a)?, self.true_line(b)?).shift_m)
+    }
+
     /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
     /// search window.
     fn candidates(&self, b: usize) -> Vec<Result<Candidate, GateMiss>> {
@@ -166,6 +171,7 @@ impl Localizer<'_> {
                     reversed,
                     shift_m: r.shift_m,
                     sigma_m: config.engineered_sigma_m,
+                    model_sigma_m: config.engineered_sigma_m,
                     score: r.score,
                     // A correlation peak says alike, not the same ground: a
                     // neighbouring pass over a regular mat correlates too.
@@ -180,10 +186,20 @@ impl Localizer<'_> {
                 let features = model.correlate_within(&fa[0], &fb[usize::from(reversed)], window);
                 let p = model.predict(&features, [sa.saliency, sb.saliency]);
                 tracing::debug!(
-                    "submaps {a} and {b}: overlap {:.2}, salient {}, shift {:+.3} m",
+                    "submaps {a} and {b}: overlap {:.2}, salient {}, shift {:+.3} m{}{}",
                     p.overlap,
                     p.salient,
-                    p.linear_m
+                    p.linear_m,
+                    window
+                        .map(|(lo, hi)| format!(
+                            " in [{:+.2}, {:+.2}] m",
+                            lo as f64 * resolution,
+                            hi as f64 * resolution
+                        ))
+                        .unwrap_or_default(),
+                    self.true_shift_m(a, b)
+                        .map(|t| format!(", truth {t:+.3} m"))
+                        .unwrap_or_default()
                 );
                 // Never stricter than the model's own point (another checkpoint's may be
                 // lower), and nothing where the model's gates accept nothing.
@@ -202,6 +218,7 @@ impl Localizer<'_> {
                     reversed,
                     shift_m: p.linear_m,
                     sigma_m: p.sigma_m.max(config.learned_sigma_floor_m),
+                    model_sigma_m: p.sigma_m,
                     score: p.overlap,
                     shares_ground: true,
                     across_checked,
@@ -214,6 +231,7 @@ impl Localizer<'_> {
                     reversed,
                     shift_m: relation.shift_m,
                     sigma_m: config.oracle_sigma_m,
+                    model_sigma_m: config.oracle_sigma_m,
                     score: relation.shared,
                     shares_ground: true,
                     across_checked,
@@ -329,6 +347,7 @@ impl Localizer<'_> {
             reversed: m.reversed,
             shift_m: m.shift_m,
             sigma_m: m.sigma_m,
+            model_sigma_m: m.model_sigma_m,
             keyframes: [from, to],
             measured_m,
             // Asserting one line for a match between neighbouring passes would bend the
@@ -358,7 +377,9 @@ impl Localizer<'_> {
         Some(Innovation {
             id,
             innovation_m: c.measured_m - self.predicted(c)?,
-            sigma_m: c.sigma_m,
+            // Agreement is judged by what the model itself knows of its error: the factor's
+            // floor would let an alias one rebar spacing off agree with the truth.
+            sigma_m: c.model_sigma_m,
             odometer_m: c.odometer_m,
             support_needed: if c.across_checked {
                 config.min_support
