@@ -9,7 +9,8 @@ use anyhow::{anyhow, Context, Result};
 use groundenc_sim::gprmax;
 use groundenc_sim::scene::{Environment, Target};
 use groundenc_sim::sequence::{
-    localizer_validation, simulate, SequenceConfig, Simulated, Trigger, SUITE,
+    localizer_garage_loops, localizer_test, localizer_validation, simulate, SequenceConfig,
+    Simulated, Trigger, SUITE,
 };
 use groundenc_sim::trajectory::PathKind;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -60,6 +61,24 @@ enum What {
     /// The localizer's validation set: 36 sequences, every site and path with three seeds of
     /// new ground, on which the localizer's own choices are made.
     LocalizerValidation {
+        /// Where the sequence folders go.
+        out_dir: PathBuf,
+        /// Sequences simulated at once (default: the machine's cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+    /// More of the localizer's validation ground: 24 garage loops (seeds 7351–7374), where a
+    /// search window is widest.
+    LocalizerGarageLoops {
+        /// Where the sequence folders go.
+        out_dir: PathBuf,
+        /// Sequences simulated at once (default: the machine's cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+    /// The localizer's test set: 16 sequences, every site and path on one seed and four more
+    /// garage loops, that no choice looked at; reported on once per change.
+    LocalizerTest {
         /// Where the sequence folders go.
         out_dir: PathBuf,
         /// Sequences simulated at once (default: the machine's cores).
@@ -125,6 +144,10 @@ pub fn run(args: &Args) -> Result<()> {
         What::LocalizerValidation { out_dir, jobs } => {
             write_sequences(out_dir, &localizer_validation(), *jobs)
         }
+        What::LocalizerGarageLoops { out_dir, jobs } => {
+            write_sequences(out_dir, &localizer_garage_loops(), *jobs)
+        }
+        What::LocalizerTest { out_dir, jobs } => write_sequences(out_dir, &localizer_test(), *jobs),
         What::Sequence {
             which,
             trigger_spacing_m,

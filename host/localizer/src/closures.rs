@@ -9,7 +9,7 @@
 //! heading (same or reversed, within a tolerance widened by the relative yaw's uncertainty),
 //! pass a Mahalanobis test across track (2 σ, or 1 σ where the estimate does not know the
 //! offset to `lateral_check_m`), be predicted to share most of its length, and
-//! leave an along-track window (`s ± (3σ + 10 cm)`) that meets the shifts the models can
+//! leave an along-track window (`s ± (2σ + 10 cm)`) that meets the shifts the models can
 //! search; the registration then searches that window only, which keeps rebar aliases out.
 //!
 //! **Consistency** (pairwise, as in PCM, restricted to neighbours): a closure's innovation
@@ -46,7 +46,10 @@ pub struct ClosureConfig {
     /// proposed, m (staggered submaps leave one within a quarter length of any revisit;
     /// farther ones share too little for their true shift to be searched at all).
     pub max_predicted_shift_m: f64,
-    /// Standard deviations of the along-track prediction that the search window spans.
+    /// Standard deviations of the along-track prediction that the search window spans (2:
+    /// the estimate's along-track sigma is conservative, 99.6 % of the validation set's
+    /// true shifts lying within 2 of it, and every rebar spacing a wider window holds is
+    /// one more alias to refuse: docs/localizer.md).
     pub window_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
     pub lateral_tolerance_m: f64,
@@ -101,7 +104,7 @@ impl Default for ClosureConfig {
             gate_chi2: 4.0,
             gate_chi2_unchecked: 1.0,
             max_predicted_shift_m: 0.5,
-            window_sigmas: 3.0,
+            window_sigmas: 2.0,
             lateral_tolerance_m: 0.1,
             learned_sigma_floor_m: 0.05,
             learned_min_overlap_windowed: 0.3,
@@ -307,8 +310,8 @@ mod tests {
     fn the_gate_passes_a_revisit_with_a_window_about_the_prediction() {
         let config = ClosureConfig::default();
         let g = gate(&predicted(0.4, 0.02, 0.01, 1e-4), 0.02, (-50, 50), &config).unwrap();
-        // ±(3σ + 0.1 m) about 0.4 m: about 14 to 26 columns.
-        assert!(g.window.0 >= 12 && g.window.1 <= 28, "{:?}", g.window);
+        // ±(2σ + 0.1 m) about 0.4 m: about 14 to 26 columns.
+        assert!(g.window.0 >= 13 && g.window.1 <= 27, "{:?}", g.window);
         // Reversed passes are proposed as well.
         assert!(gate(&predicted(0.3, 0.0, 3.1, 1e-4), 0.02, (-50, 50), &config).is_ok());
     }

@@ -385,17 +385,45 @@ impl SuiteEntry {
 /// model trained on and apart from the model's splits and the demo. The localizer's own
 /// choices (how a closure enters the graph) are made on it.
 pub fn localizer_validation() -> Vec<(String, SequenceConfig)> {
+    every_site_and_path(7000, 3)
+}
+
+/// More of the localizer's validation ground where a search window is widest: 24 garage
+/// loops (seeds 7351–7374), whose drift over the loop leaves several rebar spacings in the
+/// window of the first revisits.
+pub fn localizer_garage_loops() -> Vec<(String, SequenceConfig)> {
+    (7351..=7374)
+        .map(|seed| named(Environment::Garage, PathKind::Loop, seed))
+        .collect()
+}
+
+/// The localizer's test set: every site and path on one seed (`6EP1`) and four more garage
+/// loops (6312–6315), new ground that no choice of the localizer's or the model's looked
+/// at, made after the model's test split had informed the localizer's windowed gate three
+/// times. Reported on once per change.
+pub fn localizer_test() -> Vec<(String, SequenceConfig)> {
+    let mut sequences = every_site_and_path(6000, 1);
+    sequences.extend((6312..=6315).map(|seed| named(Environment::Garage, PathKind::Loop, seed)));
+    sequences
+}
+
+/// Every site and path, `seeds` seeds of each (`base + 100 E + 10 P + K`).
+fn every_site_and_path(base: u64, seeds: u64) -> Vec<(String, SequenceConfig)> {
     let mut sequences = Vec::new();
     for (e, environment) in (1..).zip(Environment::ALL) {
         for (p, path) in (1..).zip(PathKind::ALL) {
-            for k in 1..=3 {
-                let seed = 7000 + 100 * e + 10 * p + k;
-                let name = format!("{}-{}-{seed}", environment.name(), path.name());
-                sequences.push((name, SequenceConfig::new(environment, path, seed)));
+            for k in 1..=seeds {
+                sequences.push(named(environment, path, base + 100 * e + 10 * p + k));
             }
         }
     }
     sequences
+}
+
+/// A sequence named by its site, path and seed, with the rig's defaults.
+fn named(environment: Environment, path: PathKind, seed: u64) -> (String, SequenceConfig) {
+    let name = format!("{}-{}-{seed}", environment.name(), path.name());
+    (name, SequenceConfig::new(environment, path, seed))
 }
 
 #[cfg(test)]
@@ -413,6 +441,27 @@ mod tests {
         assert!(seeds.iter().all(|s| (7111..=7343).contains(s)));
         assert!(SUITE.iter().all(|e| !seeds.contains(&e.seed)));
         assert_eq!(set[0].0, "basement-loop-7111");
+    }
+
+    #[test]
+    fn the_localizer_test_set_shares_no_seed_with_any_other() {
+        let test = localizer_test();
+        assert_eq!(test.len(), 3 * 4 + 4);
+        let mut seeds: Vec<u64> = test.iter().map(|(_, c)| c.seed).collect();
+        seeds.sort_unstable();
+        seeds.dedup();
+        assert_eq!(seeds.len(), test.len());
+        let others: Vec<u64> = localizer_validation()
+            .iter()
+            .chain(&localizer_garage_loops())
+            .map(|(_, c)| c.seed)
+            .chain(SUITE.iter().map(|e| e.seed))
+            .collect();
+        assert!(seeds
+            .iter()
+            .all(|s| (6111..=6341).contains(s) && !others.contains(s)));
+        let garage_loops = test.iter().filter(|(n, _)| n.starts_with("garage-loop-"));
+        assert_eq!(garage_loops.count(), 5);
     }
 
     #[test]

@@ -69,7 +69,9 @@ impl Localizer<'_> {
         Some([[p0.x, p0.y], [p1.x, p1.y]])
     }
 
-    /// The true shift of the pair (A, B), m, where the sequence has a truth.
+    /// The true shift of the pair (A, B), m, where the sequence has a truth (for the
+    /// learned model's log).
+    #[cfg(feature = "learned")]
     fn true_shift_m(&self, a: usize, b: usize) -> Option<f64> {
         Some(Relation::between(self.true_line(a)?, self.true_line(b)?).shift_m)
     }
