@@ -48,7 +48,7 @@ pub struct ClosureConfig {
     pub max_predicted_shift_m: f64,
     /// Standard deviations of the along-track prediction that the search window spans (2:
     /// the estimate's along-track sigma is conservative, 99.6 % of the validation set's
-    /// true shifts lying within 2 of it, and every rebar spacing a wider window holds is
+    /// true shifts lying within 2σ of it, and every rebar spacing a wider window holds is
     /// one more alias to refuse: docs/localizer.md).
     pub window_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
@@ -309,9 +309,10 @@ mod tests {
     #[test]
     fn the_gate_passes_a_revisit_with_a_window_about_the_prediction() {
         let config = ClosureConfig::default();
-        let g = gate(&predicted(0.4, 0.02, 0.01, 1e-4), 0.02, (-50, 50), &config).unwrap();
-        // ±(2σ + 0.1 m) about 0.4 m: about 14 to 26 columns.
-        assert!(g.window.0 >= 13 && g.window.1 <= 27, "{:?}", g.window);
+        let g = gate(&predicted(0.4, 0.02, 0.01, 0.01), 0.02, (-50, 50), &config).unwrap();
+        // ±(2σ + 0.1 m) about 0.4 m with σ 0.1 m: columns 5 to 35 (3σ would give 0 to 40).
+        assert!((4..=5).contains(&g.window.0), "{:?}", g.window);
+        assert!((35..=36).contains(&g.window.1), "{:?}", g.window);
         // Reversed passes are proposed as well.
         assert!(gate(&predicted(0.3, 0.0, 3.1, 1e-4), 0.02, (-50, 50), &config).is_ok());
     }
@@ -411,6 +412,21 @@ mod tests {
         let floored = |i: Innovation| Innovation { sigma_m: 0.05, ..i };
         assert_eq!(
             judge(&floored(alias), &[], &[floored(truth)], &config),
+            Verdict::Accept(vec![0, 1])
+        );
+        // Two metres apart at both ends the wheel's 1 % still tells them apart, where twice
+        // that would not.
+        let farther = Innovation {
+            odometer_m: [3.0, 22.0],
+            ..alias
+        };
+        assert_eq!(judge(&farther, &[], &[truth], &config), Verdict::Pending);
+        let doubled = ClosureConfig {
+            drift_per_m: 0.02,
+            ..config
+        };
+        assert_eq!(
+            judge(&farther, &[], &[truth], &doubled),
             Verdict::Accept(vec![0, 1])
         );
     }

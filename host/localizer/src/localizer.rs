@@ -257,7 +257,8 @@ pub struct Closure {
     pub shift_m: f64,
     /// Its sigma, m.
     pub sigma_m: f64,
-    /// The model's own sigma, m (the learned model's, below the factor's floor).
+    /// The model's own sigma, m: the learned model's calibrated one before the factor's
+    /// floor, the configured one for the others; the consistency check judges by it.
     pub model_sigma_m: f64,
     /// The factor's keyframes.
     pub keyframes: [usize; 2],
