@@ -449,7 +449,7 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
         );
     }
     println!(
-        "loop closures, every sequence: proposed / refused by the model / accepted / \
+        "loop closures, every sequence: proposed / refused by the model / off the prediction / accepted / \
          inconsistent / unsupported / false matches accepted; of the accepted: within 5 cm, \
          RMS error, within 1 σ / 2 σ; ATE against engineered: better / equal / worse"
     );
@@ -464,9 +464,10 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
             format!("{better} / {equal} / {worse}")
         };
         println!(
-            "  {name:<10} {} / {} / {} / {} / {} / {}; {}, {}, {} / {}; {against}",
+            "  {name:<10} {} / {} / {} / {} / {} / {} / {}; {}, {}, {} / {}; {against}",
             m.proposed,
             m.refused_by_model,
+            m.off_prediction,
             m.accepted,
             m.inconsistent,
             m.unsupported,

@@ -9,8 +9,8 @@ use anyhow::{anyhow, Context, Result};
 use groundenc_sim::gprmax;
 use groundenc_sim::scene::{Environment, Target};
 use groundenc_sim::sequence::{
-    localizer_garage_loops, localizer_test, localizer_validation, simulate, SequenceConfig,
-    Simulated, Trigger, SUITE,
+    localizer_garage_loops, localizer_lawnmowers, localizer_test, localizer_validation, simulate,
+    SequenceConfig, Simulated, Trigger, SUITE,
 };
 use groundenc_sim::trajectory::PathKind;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -70,6 +70,15 @@ enum What {
     /// More of the localizer's validation ground: 24 garage loops (seeds 7351–7374), where a
     /// search window is widest.
     LocalizerGarageLoops {
+        /// Where the sequence folders go.
+        out_dir: PathBuf,
+        /// Sequences simulated at once (default: the machine's cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+    },
+    /// More of the localizer's validation ground: 60 garage lawnmowers (seeds 7401–7460),
+    /// whose neighbouring passes over a regular mat look alike.
+    LocalizerLawnmowers {
         /// Where the sequence folders go.
         out_dir: PathBuf,
         /// Sequences simulated at once (default: the machine's cores).
@@ -146,6 +155,9 @@ pub fn run(args: &Args) -> Result<()> {
         }
         What::LocalizerGarageLoops { out_dir, jobs } => {
             write_sequences(out_dir, &localizer_garage_loops(), *jobs)
+        }
+        What::LocalizerLawnmowers { out_dir, jobs } => {
+            write_sequences(out_dir, &localizer_lawnmowers(), *jobs)
         }
         What::LocalizerTest { out_dir, jobs } => write_sequences(out_dir, &localizer_test(), *jobs),
         What::Sequence {

@@ -51,6 +51,11 @@ pub struct ClosureConfig {
     /// true shifts lying within 2σ of it, and every rebar spacing a wider window holds is
     /// one more alias to refuse: docs/localizer.md).
     pub window_sigmas: f64,
+    /// A registered shift must lie within this many sigmas (the estimate's and the
+    /// model's together) of the predicted one (1.5: the estimate's along-track sigma is
+    /// conservative, and on the localizer's lawnmowers 2 let neighbouring passes through:
+    /// docs/localizer.md).
+    pub shift_gate_sigmas: f64,
     /// Lateral offset a revisit may have besides the estimate's uncertainty, m (the sway).
     pub lateral_tolerance_m: f64,
     /// The learned model's sigma is floored at this, m (a checkpoint's own, 6 mm and up for
@@ -105,6 +110,7 @@ impl Default for ClosureConfig {
             gate_chi2_unchecked: 1.0,
             max_predicted_shift_m: 0.5,
             window_sigmas: 2.0,
+            shift_gate_sigmas: 1.5,
             lateral_tolerance_m: 0.1,
             learned_sigma_floor_m: 0.05,
             learned_min_overlap_windowed: 0.3,
@@ -156,6 +162,20 @@ pub struct Gate {
     /// The estimate knows the pair's offset across to `lateral_check_m`, so a match
     /// between neighbouring passes would show in it.
     pub across_checked: bool,
+    /// The predicted shift, m, and its sigma (the estimate's).
+    pub predicted_shift_m: (f64, f64),
+}
+
+impl Gate {
+    /// Whether a registered shift agrees with the prediction: within `shift_gate_sigmas`
+    /// of the estimate's and the model's sigmas together. The window reaches farther, so
+    /// that the correlation sees a peak beside its edge, not so that such a peak is taken:
+    /// a neighbouring pass over a mat at an angle registers a share of a bar spacing off.
+    pub fn admits(&self, shift_m: f64, model_sigma_m: f64, config: &ClosureConfig) -> bool {
+        let (predicted, sigma) = self.predicted_shift_m;
+        let joint = (sigma * sigma + model_sigma_m * model_sigma_m).sqrt();
+        (shift_m - predicted).abs() <= config.shift_gate_sigmas * joint
+    }
 }
 
 /// Why a pair was not proposed.
@@ -199,8 +219,8 @@ pub fn gate(
     if p.shift_m.abs() > config.max_predicted_shift_m {
         return Err(GateMiss::Along);
     }
-    let reach =
-        config.window_sigmas * p.covariance[(0, 0)].max(0.0).sqrt() + config.lateral_tolerance_m;
+    let along_sigma = p.covariance[(0, 0)].max(0.0).sqrt();
+    let reach = config.window_sigmas * along_sigma + config.lateral_tolerance_m;
     let low = (((p.shift_m - reach) / resolution_m).floor() as isize).max(searchable.0);
     let high = (((p.shift_m + reach) / resolution_m).ceil() as isize).min(searchable.1);
     if low > high {
@@ -209,6 +229,7 @@ pub fn gate(
     Ok(Gate {
         window: (low, high),
         across_checked,
+        predicted_shift_m: (p.shift_m, along_sigma),
     })
 }
 
@@ -315,6 +336,25 @@ mod tests {
         assert!((35..=36).contains(&g.window.1), "{:?}", g.window);
         // Reversed passes are proposed as well.
         assert!(gate(&predicted(0.3, 0.0, 3.1, 1e-4), 0.02, (-50, 50), &config).is_ok());
+    }
+
+    #[test]
+    fn a_shift_found_near_the_windows_edge_is_off_the_prediction() {
+        // A lawnmower's neighbouring pass (garage-lawnmower-7421): predicted 0.246 m ± 7.5 cm
+        // along, the window reaching 0.25 m either side, and the model's peak at 0.019 m,
+        // 3 σ off, with its own sigma of 1 cm.
+        let config = ClosureConfig::default();
+        let p = predicted(0.246, 0.0, 0.0, 0.075f64.powi(2));
+        let g = gate(&p, 0.02, (-50, 50), &config).unwrap();
+        // The window holds it (columns from 0 or below), the test refuses it.
+        assert!(g.window.0 <= 0, "{:?}", g.window);
+        assert!(!g.admits(0.019, 0.01, &config));
+        // A shift within a sigma of the prediction is taken, and the model's own sigma
+        // widens the test where the estimate is sure.
+        assert!(g.admits(0.2, 0.01, &config));
+        let sure = gate(&predicted(0.246, 0.0, 0.0, 1e-6), 0.02, (-50, 50), &config).unwrap();
+        assert!(!sure.admits(0.21, 0.01, &config));
+        assert!(sure.admits(0.21, 0.03, &config));
     }
 
     #[test]

@@ -239,6 +239,8 @@ pub struct MethodSummary {
     pub proposed: u64,
     /// Refused by the model.
     pub refused_by_model: u64,
+    /// Registered farther from the estimate's prediction than its sigmas allow.
+    pub off_prediction: u64,
     /// Accepted into the graph.
     pub accepted: u64,
     /// Refused by the consistency check.
@@ -279,6 +281,7 @@ impl MethodSummary {
         Self {
             proposed: sum(|c| c.proposed),
             refused_by_model: sum(|c| c.refused_by_model),
+            off_prediction: sum(|c| c.off_prediction),
             accepted: sum(|c| c.accepted),
             inconsistent: sum(|c| c.inconsistent),
             unsupported: sum(|c| c.unsupported),

@@ -41,7 +41,7 @@ use nalgebra::{Matrix2, Rotation3, UnitQuaternion, Vector2, Vector3};
 
 use crate::ate::StampedPose;
 use crate::closures::{
-    gate, judge, ClosureConfig, Detection, GateMiss, Innovation, Predicted, Verdict,
+    gate, judge, ClosureConfig, Detection, Gate, GateMiss, Innovation, Predicted, Verdict,
 };
 use crate::measurement::Measurement;
 
@@ -210,6 +210,9 @@ pub struct Counts {
     pub proposed: u64,
     /// Proposals the model refused (gates, low correlation, or truth for the oracle).
     pub refused_by_model: u64,
+    /// Matches whose shift lies farther from the estimate's prediction than its sigmas
+    /// allow.
+    pub off_prediction: u64,
     /// Accepted by the model but a better candidate of the same submap was taken.
     pub superseded: u64,
     /// Closures that entered the graph.
@@ -359,7 +362,8 @@ struct KeptSubmap {
 struct Candidate {
     a: usize,
     reversed: bool,
-    window: Option<(isize, isize)>,
+    /// The estimate's gate (none where the truth proposed the pair).
+    gate: Option<Gate>,
     /// The estimate knows the pair's offset across track (or the truth proposed it).
     across_checked: bool,
 }

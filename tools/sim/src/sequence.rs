@@ -397,6 +397,15 @@ pub fn localizer_garage_loops() -> Vec<(String, SequenceConfig)> {
         .collect()
 }
 
+/// More of the localizer's validation ground where neighbouring passes look alike: 60
+/// garage lawnmowers (seeds 7401–7460), four passes 1 m apart over a regular mat that
+/// never revisit their ground, so every closure accepted on them is a false match.
+pub fn localizer_lawnmowers() -> Vec<(String, SequenceConfig)> {
+    (7401..=7460)
+        .map(|seed| named(Environment::Garage, PathKind::Lawnmower, seed))
+        .collect()
+}
+
 /// The localizer's test set: every site and path on one seed (`6EP1`) and four more garage
 /// loops (6312–6315), new ground that no choice of the localizer's or the model's looked
 /// at, made after the model's test split had informed the localizer's windowed gate three
@@ -454,6 +463,7 @@ mod tests {
         let others: Vec<u64> = localizer_validation()
             .iter()
             .chain(&localizer_garage_loops())
+            .chain(&localizer_lawnmowers())
             .map(|(_, c)| c.seed)
             .chain(SUITE.iter().map(|e| e.seed))
             .collect();

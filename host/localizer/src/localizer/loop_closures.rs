@@ -95,7 +95,7 @@ impl Localizer<'_> {
                             Candidate {
                                 a,
                                 reversed: relation.reversed,
-                                window: None,
+                                gate: None,
                                 across_checked: true,
                             },
                         ))
@@ -141,8 +141,8 @@ impl Localizer<'_> {
         Ok(Candidate {
             a,
             reversed: predicted.heading_cos < 0.0,
-            window: Some(g.window),
             across_checked: g.across_checked,
+            gate: Some(g),
         })
     }
 
@@ -151,9 +151,10 @@ impl Localizer<'_> {
         let &Candidate {
             a,
             reversed,
-            window,
+            gate,
             across_checked,
         } = candidate;
+        let window = gate.map(|g| g.window);
         let config = self.config.closures;
         let (sa, sb) = (&self.submaps[a], &self.submaps[b]);
         let resolution = self.config.submap.resolution_m;
@@ -264,6 +265,18 @@ impl Localizer<'_> {
         let mut matches: Vec<Match> = Vec::new();
         for candidate in candidates {
             match self.register(b, &candidate) {
+                Some(m)
+                    if candidate.gate.is_some_and(|g| {
+                        !g.admits(m.shift_m, m.model_sigma_m, &self.config.closures)
+                    }) =>
+                {
+                    self.counts.off_prediction += 1;
+                    tracing::debug!(
+                        "closure {} → {b}: shift {:+.3} m off the prediction",
+                        candidate.a,
+                        m.shift_m
+                    );
+                }
                 Some(m) => matches.push(m),
                 None => {
                     self.counts.refused_by_model += 1;
