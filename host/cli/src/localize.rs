@@ -7,13 +7,14 @@ use groundenc_localizer::ate::{ate, read_tum, write_tum, Alignment, Ate};
 use groundenc_localizer::closures::Detection;
 use groundenc_localizer::evaluate::{
     duration_s, evaluate, in_split, localize, localize_frame_log, read_sequence, read_sequences,
-    run_ate, truth_at, EvaluationConfig, NamedSequence,
+    run_ate, truth_at, EvaluationConfig, MethodSummary, NamedSequence,
 };
 use groundenc_localizer::measurement::{from_frame_log, from_sequence};
 use groundenc_localizer::{foxglove, LearnedModel, LocalizerConfig, Method, Run};
 use groundenc_model::splits::Split;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::bscan::register_font;
@@ -479,7 +480,32 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
             share(q.within_2_sigma),
         );
     }
+    print_predictions(&evaluation.methods);
     Ok(())
+}
+
+/// How far the truth of each method's proposed revisits lay from its estimate's
+/// along-track prediction: what the search window and the shift gate rest on.
+fn print_predictions(methods: &BTreeMap<String, MethodSummary>) {
+    println!(
+        "the proposed revisits' true shifts against the estimate's prediction, in its sigmas: \
+         revisits; |z| median / 90th percentile; beyond 1σ / 2σ / 3σ (a Gaussian: 0.67 / 1.64; \
+         32 % / 4.6 % / 0.3 %)"
+    );
+    let number = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{x:.2}"));
+    let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.1} %", 100.0 * x));
+    for (name, m) in methods {
+        let p = &m.prediction;
+        println!(
+            "  {name:<10} {}; {} / {}; {} / {} / {}",
+            p.revisits,
+            number(p.median_abs_z),
+            number(p.p90_abs_z),
+            share(p.beyond_1_sigma),
+            share(p.beyond_2_sigma),
+            share(p.beyond_3_sigma),
+        );
+    }
 }
 
 /// The plan view: truth, odometry and the estimate (aligned to the truth), loop closures

@@ -113,6 +113,17 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
     for key in ["proposed", "accepted", "accepted_false_matches"] {
         assert!(e[key].is_u64(), "{key}");
     }
+    // The search window and the shift gate rest on the estimate's along-track sigma: the
+    // true shifts of the garage's and the basement's revisits lie within 2σ of it.
+    let prediction = &e["methods"]["oracle"]["prediction"];
+    assert!(
+        prediction["revisits"].as_u64().unwrap() > 20,
+        "{prediction}"
+    );
+    assert!(
+        prediction["beyond_2_sigma"].as_f64().unwrap() < 0.05,
+        "{prediction}"
+    );
     let oracle = stdout(run([
         "evaluate",
         dir.to_str().unwrap(),

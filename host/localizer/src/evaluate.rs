@@ -122,6 +122,10 @@ pub struct MethodResult {
     /// The accepted closures against the truth, for pooling; not printed.
     #[serde(skip)]
     pub judged: Vec<Judged>,
+    /// The proposed revisits' true shifts against the prediction, in its sigmas, for
+    /// pooling; not printed.
+    #[serde(skip)]
+    pub prediction_z: Vec<f64>,
     /// Per-pose errors (time, error in m), for pooling; not printed.
     #[serde(skip)]
     pub errors: Vec<(f64, f64)>,
@@ -138,21 +142,64 @@ pub struct Latency {
     pub max_ms: f64,
 }
 
+/// The `q` quantile of `sorted` (ascending, not empty), as numpy's linear interpolation.
+fn quantile(sorted: &[f64], q: f64) -> f64 {
+    let x = q * (sorted.len() - 1) as f64;
+    let (i, w) = (x.floor() as usize, x - x.floor());
+    sorted[i] + w * (sorted[(i + 1).min(sorted.len() - 1)] - sorted[i])
+}
+
 impl Latency {
     /// Of `seconds`; `None` when empty.
     pub fn of(seconds: &[f64]) -> Option<Self> {
         let mut ms: Vec<f64> = seconds.iter().map(|s| s * 1e3).collect();
         ms.sort_by(f64::total_cmp);
-        let at = |q: f64| {
-            let x = q * (ms.len() - 1) as f64;
-            let (i, w) = (x.floor() as usize, x - x.floor());
-            ms[i] + w * (ms[(i + 1).min(ms.len() - 1)] - ms[i])
-        };
         (!ms.is_empty()).then(|| Self {
-            median_ms: at(0.5),
-            p99_ms: at(0.99),
+            median_ms: quantile(&ms, 0.5),
+            p99_ms: quantile(&ms, 0.99),
             max_ms: ms[ms.len() - 1],
         })
+    }
+}
+
+/// How far the true shifts of the proposed revisits lay from the estimate's along-track
+/// prediction, in its sigmas (simulated truth): the calibration that the search window
+/// and the shift gate rest on. A Gaussian gives a median |z| of 0.67, a 90th percentile of
+/// 1.64, and 32 %, 4.6 % and 0.27 % beyond 1, 2 and 3 sigmas.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PredictionCalibration {
+    /// Proposed pairs that truly share ground.
+    pub revisits: usize,
+    /// Median |z|.
+    pub median_abs_z: Option<f64>,
+    /// 90th percentile of |z|.
+    pub p90_abs_z: Option<f64>,
+    /// Share with |z| > 1.
+    pub beyond_1_sigma: Option<f64>,
+    /// Share with |z| > 2.
+    pub beyond_2_sigma: Option<f64>,
+    /// Share with |z| > 3.
+    pub beyond_3_sigma: Option<f64>,
+}
+
+impl PredictionCalibration {
+    /// Of the revisits' `z`.
+    pub fn of(z: &[f64]) -> Self {
+        let mut abs: Vec<f64> = z.iter().map(|z| z.abs()).collect();
+        abs.sort_by(f64::total_cmp);
+        if abs.is_empty() {
+            return Self::default();
+        }
+        let beyond =
+            |k: f64| Some(abs.iter().filter(|&&z| z > k).count() as f64 / abs.len() as f64);
+        Self {
+            revisits: abs.len(),
+            median_abs_z: Some(quantile(&abs, 0.5)),
+            p90_abs_z: Some(quantile(&abs, 0.9)),
+            beyond_1_sigma: beyond(1.0),
+            beyond_2_sigma: beyond(2.0),
+            beyond_3_sigma: beyond(3.0),
+        }
     }
 }
 
@@ -251,6 +298,8 @@ pub struct MethodSummary {
     pub accepted_false_matches: u64,
     /// The accepted closures against the truth.
     pub closures: ClosureQuality,
+    /// The estimate's along-track prediction of the revisits it proposed.
+    pub prediction: PredictionCalibration,
     /// Sequences where its ATE is below the engineered model's, equal (within 0.5 mm: most
     /// often neither closed a loop), above.
     pub against_engineered: [usize; 3],
@@ -264,6 +313,10 @@ impl MethodSummary {
             .collect();
         let sum = |f: fn(&Counts) -> u64| runs.iter().map(|r| f(&r.counts)).sum();
         let judged: Vec<Judged> = runs.iter().flat_map(|r| r.judged.iter().copied()).collect();
+        let z: Vec<f64> = runs
+            .iter()
+            .flat_map(|r| r.prediction_z.iter().copied())
+            .collect();
         let mut against_engineered = [0; 3];
         for s in sequences {
             let ate = |m: &str| s.methods.get(m).and_then(|r| r.ate_rmse_m);
@@ -287,6 +340,7 @@ impl MethodSummary {
             unsupported: sum(|c| c.unsupported),
             accepted_false_matches: sum(|c| c.accepted_false_matches),
             closures: ClosureQuality::of(&judged),
+            prediction: PredictionCalibration::of(&z),
             against_engineered,
         }
     }
@@ -425,6 +479,7 @@ fn method_result(
         keyframe_latency_ms: Latency::of(&run.keyframe_latencies_s),
         closures: ClosureQuality::of(&Judged::of(&run.closures)),
         judged: Judged::of(&run.closures),
+        prediction_z: run.prediction_z,
         counts: run.counts,
         errors: ate
             .map(|a| a.matched.iter().map(|m| (m.0, m.3)).collect())
@@ -624,5 +679,24 @@ mod tests {
         assert!((l.p99_ms - 99.01).abs() < 1e-9);
         assert_eq!(l.max_ms, 100.0);
         assert_eq!(Latency::of(&[]), None);
+    }
+
+    #[test]
+    fn the_predictions_calibration_counts_either_side_alike() {
+        // |z| from 0.1 to 4.0: the median of forty values, and the shares beyond.
+        let z: Vec<f64> = (1..=40)
+            .map(|k| if k % 2 == 0 { 1.0 } else { -1.0 } * k as f64 / 10.0)
+            .collect();
+        let c = PredictionCalibration::of(&z);
+        assert_eq!(c.revisits, 40);
+        assert!((c.median_abs_z.unwrap() - 2.05).abs() < 1e-9);
+        assert!((c.p90_abs_z.unwrap() - 3.61).abs() < 1e-9);
+        assert_eq!(c.beyond_1_sigma, Some(30.0 / 40.0));
+        assert_eq!(c.beyond_2_sigma, Some(20.0 / 40.0));
+        assert_eq!(c.beyond_3_sigma, Some(10.0 / 40.0));
+        assert_eq!(
+            PredictionCalibration::of(&[]),
+            PredictionCalibration::default()
+        );
     }
 }

@@ -313,6 +313,9 @@ pub struct Run {
     pub model_s: f64,
     /// Seconds spent in all.
     pub total_s: f64,
+    /// Per proposed pair that truly shares ground (simulated truth): how far its true shift
+    /// lay from the estimate's prediction, in the prediction's sigmas.
+    pub prediction_z: Vec<f64>,
 }
 
 /// The simulated (or surveyed) truth: total-station positions by time.
@@ -442,6 +445,7 @@ pub struct Localizer<'m> {
     // The IMU's turns across gaps, for the next keyframe's update.
     pending_turns: Vec<GapTurn>,
     counts: Counts,
+    prediction_z: Vec<f64>,
     model_s: f64,
     keyframe_latencies_s: Vec<f64>,
     started: Instant,
@@ -493,6 +497,7 @@ impl<'m> Localizer<'m> {
             pending_turns: Vec::new(),
             pending_closures: Vec::new(),
             counts: Counts::default(),
+            prediction_z: Vec::new(),
             model_s: 0.0,
             keyframe_latencies_s: Vec::new(),
             started: Instant::now(),
@@ -1086,6 +1091,7 @@ impl<'m> Localizer<'m> {
             keyframe_latencies_s: self.keyframe_latencies_s,
             model_s: self.model_s,
             total_s: self.started.elapsed().as_secs_f64(),
+            prediction_z: self.prediction_z,
         }
     }
 }

@@ -76,6 +76,15 @@ impl Localizer<'_> {
         Some(Relation::between(self.true_line(a)?, self.true_line(b)?).shift_m)
     }
 
+    /// How far the truth of a proposed pair lies from the estimate's prediction, in its
+    /// sigmas, where the pair truly shares ground (simulated truth).
+    fn prediction_error_z(&self, b: usize, candidate: &Candidate) -> Option<f64> {
+        let (predicted_m, sigma_m) = candidate.gate?.predicted_shift_m;
+        let relation = Relation::between(self.true_line(candidate.a)?, self.true_line(b)?);
+        let shares = relation.classify(&PairRules::default()) == Some(true);
+        (shares && sigma_m > 0.0).then(|| (relation.shift_m - predicted_m) / sigma_m)
+    }
+
     /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
     /// search window.
     fn candidates(&self, b: usize) -> Vec<Result<Candidate, GateMiss>> {
@@ -251,7 +260,12 @@ impl Localizer<'_> {
         let mut candidates = Vec::new();
         for result in self.candidates(b) {
             match result {
-                Ok(candidate) => candidates.push(candidate),
+                Ok(candidate) => {
+                    if let Some(z) = self.prediction_error_z(b, &candidate) {
+                        self.prediction_z.push(z);
+                    }
+                    candidates.push(candidate)
+                }
                 Err(miss) => {
                     *self
                         .counts
