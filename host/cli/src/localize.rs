@@ -487,13 +487,17 @@ pub fn evaluate_command(args: &EvaluateArgs) -> Result<()> {
 /// How far the truth of each method's proposed revisits lay from its estimate's
 /// along-track prediction: what the search window and the shift gate rest on.
 fn print_predictions(methods: &BTreeMap<String, MethodSummary>) {
+    // With the true pairs given nothing is predicted.
+    if methods.values().all(|m| m.prediction.revisits == 0) {
+        return;
+    }
     println!(
         "the proposed revisits' true shifts against the estimate's prediction, in its sigmas: \
          revisits; |z| median / 90th percentile; beyond 1σ / 2σ / 3σ (a Gaussian: 0.67 / 1.64; \
          32 % / 4.6 % / 0.3 %)"
     );
     let number = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{x:.2}"));
-    let share = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.1} %", 100.0 * x));
+    let percent = |v: Option<f64>| v.map_or("—".to_owned(), |x| format!("{:.1} %", 100.0 * x));
     for (name, m) in methods {
         let p = &m.prediction;
         println!(
@@ -501,9 +505,9 @@ fn print_predictions(methods: &BTreeMap<String, MethodSummary>) {
             p.revisits,
             number(p.median_abs_z),
             number(p.p90_abs_z),
-            share(p.beyond_1_sigma),
-            share(p.beyond_2_sigma),
-            share(p.beyond_3_sigma),
+            percent(p.beyond_1_sigma),
+            percent(p.beyond_2_sigma),
+            percent(p.beyond_3_sigma),
         );
     }
 }

@@ -114,14 +114,19 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
         assert!(e[key].is_u64(), "{key}");
     }
     // The search window and the shift gate rest on the estimate's along-track sigma: the
-    // true shifts of the garage's and the basement's revisits lie within 2σ of it.
+    // true shifts of the garage's and the basement's revisits lie closer to the prediction
+    // than a Gaussian's would (a median of 0.67σ, 4.6 % beyond 2σ).
     let prediction = &e["methods"]["oracle"]["prediction"];
     assert!(
         prediction["revisits"].as_u64().unwrap() > 20,
         "{prediction}"
     );
     assert!(
-        prediction["beyond_2_sigma"].as_f64().unwrap() < 0.05,
+        prediction["median_abs_z"].as_f64().unwrap() < 0.67,
+        "{prediction}"
+    );
+    assert!(
+        prediction["beyond_2_sigma"].as_f64().unwrap() < 0.046,
         "{prediction}"
     );
     let oracle = stdout(run([
@@ -156,6 +161,32 @@ fn evaluate_reports_every_method_per_sequence_environment_and_combined() {
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert!(stderr.contains(error), "{flags:?}: {stderr}");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+#[cfg(feature = "learned")]
+fn a_lawnmowers_neighbouring_pass_is_off_the_prediction() {
+    // Passes 1 m apart over a mat at an angle (a validation lawnmower): without the shift
+    // gate the learned model took three registrations a share of a bar spacing off the
+    // prediction, near the window's edge, and the run went from 0.150 to 0.428 m.
+    let dir = temp("lawnmower");
+    let sequence = simulate(&dir, "garage", "lawnmower", "7421");
+    let json = stdout(run([
+        "localize",
+        sequence.to_str().unwrap(),
+        "--method",
+        "learned",
+        "-o",
+        dir.join("out").to_str().unwrap(),
+        "--json",
+    ]));
+    let summary: serde_json::Value = serde_json::from_slice(&json).unwrap();
+    let counts = &summary["counts"];
+    assert!(counts["off_prediction"].as_u64().unwrap() >= 3, "{counts}");
+    assert_eq!(counts["accepted_false_matches"], 0, "{counts}");
+    let (ate, odometry) = (&summary["ate_rmse_m"], &summary["odometry_ate_rmse_m"]);
+    assert!(ate.as_f64().unwrap() <= odometry.as_f64().unwrap() + 1e-3);
     std::fs::remove_dir_all(&dir).ok();
 }
 

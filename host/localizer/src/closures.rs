@@ -10,7 +10,9 @@
 //! pass a Mahalanobis test across track (2 σ, or 1 σ where the estimate does not know the
 //! offset to `lateral_check_m`), be predicted to share most of its length, and
 //! leave an along-track window (`s ± (2σ + 10 cm)`) that meets the shifts the models can
-//! search; the registration then searches that window only, which keeps rebar aliases out.
+//! search; the registration then searches that window only, which keeps rebar aliases out,
+//! and its shift is taken only within 1.5 sigmas (the estimate's and the model's) of `s`,
+//! which keeps out the peaks beside the window's edge that neighbouring passes give.
 //!
 //! **Consistency** (pairwise, as in PCM, restricted to neighbours): a closure's innovation
 //! `ν = z − h(x̂)` is how far the estimate is from what it measures. Two closures over the
@@ -162,8 +164,10 @@ pub struct Gate {
     /// The estimate knows the pair's offset across to `lateral_check_m`, so a match
     /// between neighbouring passes would show in it.
     pub across_checked: bool,
-    /// The predicted shift, m, and its sigma (the estimate's).
-    pub predicted_shift_m: (f64, f64),
+    /// The predicted shift, m …
+    pub predicted_shift_m: f64,
+    /// … and its sigma (the estimate's along track, as the window's), m.
+    pub predicted_sigma_m: f64,
 }
 
 impl Gate {
@@ -171,10 +175,15 @@ impl Gate {
     /// of the estimate's and the model's sigmas together. The window reaches farther, so
     /// that the correlation sees a peak beside its edge, not so that such a peak is taken:
     /// a neighbouring pass over a mat at an angle registers a share of a bar spacing off.
+    /// (The window's sway term has no place here: sway moves the antenna across track.)
     pub fn admits(&self, shift_m: f64, model_sigma_m: f64, config: &ClosureConfig) -> bool {
-        let (predicted, sigma) = self.predicted_shift_m;
-        let joint = (sigma * sigma + model_sigma_m * model_sigma_m).sqrt();
-        (shift_m - predicted).abs() <= config.shift_gate_sigmas * joint
+        (shift_m - self.predicted_shift_m).abs()
+            <= config.shift_gate_sigmas * self.joint_sigma_m(model_sigma_m)
+    }
+
+    /// The estimate's and the model's sigmas together, m.
+    pub fn joint_sigma_m(&self, model_sigma_m: f64) -> f64 {
+        self.predicted_sigma_m.hypot(model_sigma_m)
     }
 }
 
@@ -216,7 +225,7 @@ pub fn gate(
     if p.across_m * p.across_m > chi2 * lateral_var {
         return Err(GateMiss::Lateral);
     }
-    if p.shift_m.abs() > config.max_predicted_shift_m {
+    if !p.shift_m.is_finite() || p.shift_m.abs() > config.max_predicted_shift_m {
         return Err(GateMiss::Along);
     }
     let along_sigma = p.covariance[(0, 0)].max(0.0).sqrt();
@@ -229,7 +238,8 @@ pub fn gate(
     Ok(Gate {
         window: (low, high),
         across_checked,
-        predicted_shift_m: (p.shift_m, along_sigma),
+        predicted_shift_m: p.shift_m,
+        predicted_sigma_m: along_sigma,
     })
 }
 

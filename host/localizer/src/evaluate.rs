@@ -694,6 +694,8 @@ mod tests {
         assert_eq!(c.beyond_1_sigma, Some(30.0 / 40.0));
         assert_eq!(c.beyond_2_sigma, Some(20.0 / 40.0));
         assert_eq!(c.beyond_3_sigma, Some(10.0 / 40.0));
+        let negated: Vec<f64> = z.iter().map(|z| -z).collect();
+        assert_eq!(PredictionCalibration::of(&negated), c);
         assert_eq!(
             PredictionCalibration::of(&[]),
             PredictionCalibration::default()

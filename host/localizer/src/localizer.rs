@@ -361,14 +361,18 @@ struct KeptSubmap {
 }
 
 /// A proposed pair: the earlier submap, whether the later ran the other way, and the
-/// shifts to search (columns; all when `None`).
+/// estimate's gate (none where the truth proposed the pair: every shift is searched).
 struct Candidate {
     a: usize,
     reversed: bool,
-    /// The estimate's gate (none where the truth proposed the pair).
     gate: Option<Gate>,
-    /// The estimate knows the pair's offset across track (or the truth proposed it).
-    across_checked: bool,
+}
+
+impl Candidate {
+    /// The estimate knows the pair's offset across track, or the truth proposed it.
+    fn across_checked(&self) -> bool {
+        self.gate.is_none_or(|g| g.across_checked)
+    }
 }
 
 /// A registered candidate.

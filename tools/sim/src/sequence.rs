@@ -453,6 +453,27 @@ mod tests {
     }
 
     #[test]
+    fn the_localizer_lawnmowers_are_garage_lawnmowers_on_seeds_of_their_own() {
+        let set = localizer_lawnmowers();
+        assert_eq!(set.len(), 60);
+        assert_eq!(set[0].0, "garage-lawnmower-7401");
+        assert!(set
+            .iter()
+            .all(|(_, c)| c.environment == Environment::Garage && c.path == PathKind::Lawnmower));
+        let others: Vec<u64> = localizer_validation()
+            .iter()
+            .chain(&localizer_garage_loops())
+            .chain(&localizer_test())
+            .map(|(_, c)| c.seed)
+            .chain(SUITE.iter().map(|e| e.seed))
+            .collect();
+        let mut seeds: Vec<u64> = set.iter().map(|(_, c)| c.seed).collect();
+        seeds.dedup();
+        assert_eq!(seeds.len(), 60);
+        assert!(seeds.iter().all(|s| !others.contains(s)));
+    }
+
+    #[test]
     fn the_localizer_test_set_shares_no_seed_with_any_other() {
         let test = localizer_test();
         assert_eq!(test.len(), 3 * 4 + 4);
@@ -463,7 +484,6 @@ mod tests {
         let others: Vec<u64> = localizer_validation()
             .iter()
             .chain(&localizer_garage_loops())
-            .chain(&localizer_lawnmowers())
             .map(|(_, c)| c.seed)
             .chain(SUITE.iter().map(|e| e.seed))
             .collect();

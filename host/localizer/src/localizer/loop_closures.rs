@@ -79,10 +79,14 @@ impl Localizer<'_> {
     /// How far the truth of a proposed pair lies from the estimate's prediction, in its
     /// sigmas, where the pair truly shares ground (simulated truth).
     fn prediction_error_z(&self, b: usize, candidate: &Candidate) -> Option<f64> {
-        let (predicted_m, sigma_m) = candidate.gate?.predicted_shift_m;
+        let gate = candidate.gate?;
         let relation = Relation::between(self.true_line(candidate.a)?, self.true_line(b)?);
-        let shares = relation.classify(&PairRules::default()) == Some(true);
-        (shares && sigma_m > 0.0).then(|| (relation.shift_m - predicted_m) / sigma_m)
+        // The truth's shift refers to B's end where it runs the other way: compare like
+        // with like.
+        let shares = relation.classify(&PairRules::default()) == Some(true)
+            && relation.reversed == candidate.reversed;
+        let z = (relation.shift_m - gate.predicted_shift_m) / gate.predicted_sigma_m;
+        (shares && z.is_finite()).then_some(z)
     }
 
     /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
@@ -105,7 +109,6 @@ impl Localizer<'_> {
                                 a,
                                 reversed: relation.reversed,
                                 gate: None,
-                                across_checked: true,
                             },
                         ))
                     })
@@ -150,19 +153,14 @@ impl Localizer<'_> {
         Ok(Candidate {
             a,
             reversed: predicted.heading_cos < 0.0,
-            across_checked: g.across_checked,
             gate: Some(g),
         })
     }
 
     /// Registers one candidate with the method; `None` when the model refuses it.
     fn register(&mut self, b: usize, candidate: &Candidate) -> Option<Match> {
-        let &Candidate {
-            a,
-            reversed,
-            gate,
-            across_checked,
-        } = candidate;
+        let &Candidate { a, reversed, gate } = candidate;
+        let across_checked = candidate.across_checked();
         let window = gate.map(|g| g.window);
         let config = self.config.closures;
         let (sa, sb) = (&self.submaps[a], &self.submaps[b]);
@@ -254,6 +252,29 @@ impl Localizer<'_> {
         found
     }
 
+    /// Whether a match lies farther from the estimate's prediction than the shift gate
+    /// allows (said and counted). The oracle's true shift is never refused: it is the
+    /// reference the models are judged against.
+    fn off_prediction(&mut self, b: usize, candidate: &Candidate, m: &Match) -> bool {
+        let Some(g) = candidate.gate else {
+            return false;
+        };
+        if matches!(self.method, Method::Oracle)
+            || g.admits(m.shift_m, m.model_sigma_m, &self.config.closures)
+        {
+            return false;
+        }
+        self.counts.off_prediction += 1;
+        tracing::debug!(
+            "closure {} → {b}: shift {:+.3} m, predicted {:+.3} ± {:.3} m: off the prediction",
+            candidate.a,
+            m.shift_m,
+            g.predicted_shift_m,
+            g.joint_sigma_m(m.model_sigma_m)
+        );
+        true
+    }
+
     /// Proposes, registers and checks closures for the new submap `b`.
     pub(super) fn close_loops(&mut self, b: usize) {
         self.expire_pending(b);
@@ -279,19 +300,11 @@ impl Localizer<'_> {
         let mut matches: Vec<Match> = Vec::new();
         for candidate in candidates {
             match self.register(b, &candidate) {
-                Some(m)
-                    if candidate.gate.is_some_and(|g| {
-                        !g.admits(m.shift_m, m.model_sigma_m, &self.config.closures)
-                    }) =>
-                {
-                    self.counts.off_prediction += 1;
-                    tracing::debug!(
-                        "closure {} → {b}: shift {:+.3} m off the prediction",
-                        candidate.a,
-                        m.shift_m
-                    );
+                Some(m) => {
+                    if !self.off_prediction(b, &candidate, &m) {
+                        matches.push(m);
+                    }
                 }
-                Some(m) => matches.push(m),
                 None => {
                     self.counts.refused_by_model += 1;
                     tracing::debug!(
