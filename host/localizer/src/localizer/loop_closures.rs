@@ -69,18 +69,16 @@ impl Localizer<'_> {
         Some([[p0.x, p0.y], [p1.x, p1.y]])
     }
 
-    /// The true shift of the pair (A, B), m, where the sequence has a truth (for the
-    /// learned model's log).
-    #[cfg(feature = "learned")]
-    fn true_shift_m(&self, a: usize, b: usize) -> Option<f64> {
-        Some(Relation::between(self.true_line(a)?, self.true_line(b)?).shift_m)
+    /// How submaps A and B truly lie to each other, where the sequence has a truth.
+    fn true_relation(&self, a: usize, b: usize) -> Option<Relation> {
+        Some(Relation::between(self.true_line(a)?, self.true_line(b)?))
     }
 
     /// How far the truth of a proposed pair lies from the estimate's prediction, in its
     /// sigmas, where the pair truly shares ground (simulated truth).
     fn prediction_error_z(&self, b: usize, candidate: &Candidate) -> Option<f64> {
         let gate = candidate.gate?;
-        let relation = Relation::between(self.true_line(candidate.a)?, self.true_line(b)?);
+        let relation = self.true_relation(candidate.a, b)?;
         // The truth's shift refers to B's end where it runs the other way: compare like
         // with like.
         let shares = relation.classify(&PairRules::default()) == Some(true)
@@ -90,7 +88,7 @@ impl Localizer<'_> {
     }
 
     /// The pairs the detection proposes for the new submap `b`: earlier submap, reversed,
-    /// search window.
+    /// the estimate's gate.
     fn candidates(&self, b: usize) -> Vec<Result<Candidate, GateMiss>> {
         let config = &self.config.closures;
         let sb = &self.submaps[b];
@@ -207,8 +205,8 @@ impl Localizer<'_> {
                             hi as f64 * resolution
                         ))
                         .unwrap_or_default(),
-                    self.true_shift_m(a, b)
-                        .map(|t| format!(", truth {t:+.3} m"))
+                    self.true_relation(a, b)
+                        .map(|t| format!(", truth {:+.3} m", t.shift_m))
                         .unwrap_or_default()
                 );
                 // Never stricter than the model's own point (another checkpoint's may be
@@ -235,7 +233,7 @@ impl Localizer<'_> {
                 })
             }
             Method::Oracle => {
-                let relation = Relation::between(self.true_line(a)?, self.true_line(b)?);
+                let relation = self.true_relation(a, b)?;
                 (relation.classify(&PairRules::default()) == Some(true)).then_some(Match {
                     a,
                     reversed,
@@ -374,7 +372,7 @@ impl Localizer<'_> {
                 truth.at(self.keyframes[from].time_s)?,
                 truth.at(self.keyframes[to].time_s)?,
             );
-            let relation = Relation::between(self.true_line(m.a)?, self.true_line(b)?);
+            let relation = self.true_relation(m.a, b)?;
             let truly_shared = relation.lateral_m < 0.25
                 && relation.cos > 20f64.to_radians().cos()
                 && relation.shared > 0.0;
